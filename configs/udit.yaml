@@ -1,0 +1,46 @@
+# The embedded default: U-DiT on Lift, low-dim observations, scripted demonstrations that udit
+# collects itself on first use (data/lift_scripted_100.hdf5). Sized to learn in minutes on a laptop
+# CPU; the values equal the CLI defaults, so `udit fit` with no --config trains the same run.
+seed_everything: 0
+trainer:
+  max_steps: 2500
+  default_root_dir: runs/udit_lift   # each run gets runs/udit_lift/version_N
+  check_val_every_n_epoch: 10
+  log_every_n_steps: 10
+  num_sanity_val_steps: 0
+model:
+  backbone: udit
+  block: adaln             # cross_attn | film: the paper's conditioning ablations
+  mask: bidirectional      # causal: the attention-mask ablation
+  decoder: asymmetric      # symmetric: the decoder ablation
+  width: 64                # stage widths 64 / 128 / 256 over 32 / 16 / 8 action steps
+  depth: [1, 1, 1]         # DiT blocks per stage
+  head_dim: 32
+  obs_encoder: mlp
+  obs_feature_dim: 64
+  horizon: 32              # the paper's 32-step chunk
+  n_obs_steps: 2
+  n_action_steps: 8
+  num_train_timesteps: 100
+  sampler: ddim
+  num_inference_steps: 10
+  lr: 0.0003
+  weight_decay: 1.0e-06
+  warmup_steps: 200
+data:
+  path: null               # null: scripted demos; or a robomimic HDF5 file of your own
+  obs_keys: [object, robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos]
+  n_demos: null            # the data-scaling study: e.g. 10
+  batch_size: 128
+  demo_task: Lift
+  demo_episodes: 100
+ema:
+  power: 0.75
+  max_decay: 0.9999
+rollout:
+  every_n_epochs: 50
+  n_episodes: 10
+  max_steps: 200
+wandb:
+  mode: auto               # online when logged in and reachable, else offline
+  project: udit

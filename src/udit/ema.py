@@ -1,0 +1,34 @@
+"""Exponential moving average of the weights, through Lightning's weight-averaging callback."""
+
+from __future__ import annotations
+
+import torch
+from lightning.pytorch.callbacks import WeightAveraging
+
+
+def ema_decay(step: int, power: float = 0.75, max_decay: float = 0.9999) -> float:
+    """Diffusion Policy's warm-up: ``1 - (1 + step) ** -power``, so early averages follow the weights."""
+    return min(max_decay, 1.0 - (1.0 + step) ** -power)
+
+
+class EMA(WeightAveraging):
+    """EMA weights with a warm-up decay; validation, rollouts and checkpoints use the averaged weights.
+
+    Buffers (the fitted normaliser) are copied rather than averaged, so the averaged policy always
+    normalises exactly like the one being trained.
+    """
+
+    def __init__(self, power: float = 0.75, max_decay: float = 0.9999, update_after_step: int = 0) -> None:
+        self.power, self.max_decay, self.update_after_step = power, max_decay, update_after_step
+        super().__init__(use_buffers=False, multi_avg_fn=self._update)
+
+    def _update(self, averaged: list[torch.Tensor], current: list[torch.Tensor], n_averaged: torch.Tensor) -> None:
+        decay = ema_decay(int(n_averaged), self.power, self.max_decay)
+        torch._foreach_lerp_(averaged, current, 1.0 - decay)
+
+    def should_update(self, step_idx: int | None = None, epoch_idx: int | None = None) -> bool:
+        return step_idx is not None and step_idx >= self.update_after_step
+
+    def averaged_module(self) -> torch.nn.Module | None:
+        """The averaged copy of the LightningModule while fitting, else None."""
+        return self._average_model.module if self._average_model is not None else None

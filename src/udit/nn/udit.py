@@ -1,0 +1,139 @@
+"""U-DiT: a U-shaped diffusion transformer over the action chunk (the paper's noise network).
+
+Encoder stages halve the sequence and double the width (32 x w -> 16 x 2w -> 8 x 4w); decoder
+stages upsample, concatenate the matching encoder stage's output and fuse it with a linear layer
+before their DiT blocks. The decoder's widths come from the registered ``decoder`` symmetry.
+"""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from udit import registry
+from udit.nn.embeddings import ConditionEmbedder
+from udit.registry import register
+
+
+@register("decoder", "asymmetric")
+class AsymmetricDecoder:
+    """The paper's decoder: the last stage keeps the penultimate width instead of halving it."""
+
+    def widths(self, encoder_widths: list[int]) -> list[int]:
+        widths = encoder_widths[-2::-1]
+        return widths[:-1] + [widths[-2]] if len(widths) > 1 else widths
+
+    def __repr__(self) -> str:
+        return "asymmetric"
+
+
+@register("decoder", "symmetric")
+class SymmetricDecoder:
+    """The ablation: decoder stages mirror the encoder widths."""
+
+    def widths(self, encoder_widths: list[int]) -> list[int]:
+        return encoder_widths[-2::-1]
+
+    def __repr__(self) -> str:
+        return "symmetric"
+
+
+class Stage(nn.Module):
+    """A stack of conditioning blocks at one temporal resolution, with its own step/condition embedder."""
+
+    def __init__(
+        self, width: int, depth: int, head_dim: int, block: str, mask: str, cond_dim: int, n_obs_steps: int,
+        mlp_ratio: float, dropout: float,
+    ) -> None:
+        super().__init__()
+        block_cls = registry.get("block", block)
+        heads = max(1, width // head_dim)
+        self.condition = ConditionEmbedder(width, cond_dim, n_obs_steps, tokens=block_cls.cond_tokens)
+        self.blocks = nn.ModuleList(block_cls(width, heads, mlp_ratio, dropout) for _ in range(depth))
+        self.mask = registry.get("mask", mask)
+
+    def forward(self, x: Tensor, timestep: Tensor, cond: Tensor) -> Tensor:
+        c = self.condition(timestep, cond)
+        mask = self.mask(x.shape[1], x.device)
+        for block in self.blocks:
+            x = block(x, c, mask)
+        return x
+
+
+@register("backbone", "udit")
+class UDiT(nn.Module):
+    """Noise network ``forward(sample[B,T,Da], timestep[B], cond[B,To,Dc]) -> [B,T,Da]``."""
+
+    def __init__(
+        self,
+        action_dim: int,
+        horizon: int,
+        cond_dim: int,
+        n_obs_steps: int,
+        width: int = 64,
+        depth: list[int] = (2, 2, 2),
+        head_dim: int = 32,
+        mlp_ratio: float = 4.0,
+        dropout: float = 0.0,
+        block: str = "adaln",
+        mask: str = "bidirectional",
+        decoder: str = "asymmetric",
+    ) -> None:
+        super().__init__()
+        depth = list(depth)
+        n = len(depth)
+        if n < 2:
+            raise ValueError(f"U-DiT needs at least two stages, got depth={depth}")
+        if horizon % 2 ** (n - 1):
+            raise ValueError(f"horizon {horizon} must be divisible by {2 ** (n - 1)} for {n} stages")
+        self.encoder_widths = [width * 2**i for i in range(n)]
+        self.decoder_widths = registry.build("decoder", decoder).widths(self.encoder_widths)
+        stage = dict(head_dim=head_dim, block=block, mask=mask, cond_dim=cond_dim, n_obs_steps=n_obs_steps,
+                     mlp_ratio=mlp_ratio, dropout=dropout)
+
+        self.input = nn.Linear(action_dim, width)
+        self.position = nn.Parameter(torch.zeros(1, horizon, width))
+        self.encoder = nn.ModuleList(Stage(w, d, **stage) for w, d in zip(self.encoder_widths, depth))
+        self.down = nn.ModuleList(
+            nn.Conv1d(w, 2 * w, kernel_size=2, stride=2) for w in self.encoder_widths[:-1]
+        )
+        self.up, self.fuse, self.decoder = nn.ModuleList(), nn.ModuleList(), nn.ModuleList()
+        previous = self.encoder_widths[-1]
+        for level, w in zip(range(n - 2, -1, -1), self.decoder_widths):
+            self.up.append(nn.ConvTranspose1d(previous, w, kernel_size=2, stride=2))
+            self.fuse.append(nn.Linear(w + self.encoder_widths[level], w))
+            self.decoder.append(Stage(w, depth[level], **stage))
+            previous = w
+        self.norm = nn.LayerNorm(previous)
+        self.head = nn.Linear(previous, action_dim)
+        self.initialize_weights()
+
+    def initialize_weights(self) -> None:
+        """DiT's initialisation: Xavier linears, N(0, 0.02) step embedders, zeroed gates and head."""
+        for module in self.modules():
+            if isinstance(module, nn.Linear):
+                nn.init.xavier_uniform_(module.weight)
+                nn.init.zeros_(module.bias)
+        nn.init.normal_(self.position, std=0.02)
+        for stage in [*self.encoder, *self.decoder]:
+            for layer in stage.condition.time.mlp:
+                if isinstance(layer, nn.Linear):
+                    nn.init.normal_(layer.weight, std=0.02)
+            for block in stage.blocks:
+                block.zero_init()
+        nn.init.zeros_(self.head.weight)
+        nn.init.zeros_(self.head.bias)
+
+    def forward(self, sample: Tensor, timestep: Tensor, cond: Tensor) -> Tensor:
+        x = self.input(sample) + self.position
+        skips = []
+        for i, stage in enumerate(self.encoder):
+            x = stage(x, timestep, cond)
+            if i < len(self.down):
+                skips.append(x)
+                x = self.down[i](x.transpose(1, 2)).transpose(1, 2)
+        for up, fuse, stage in zip(self.up, self.fuse, self.decoder):
+            x = up(x.transpose(1, 2)).transpose(1, 2)
+            x = fuse(torch.cat([x, skips.pop()], dim=-1))
+            x = stage(x, timestep, cond)
+        return self.head(self.norm(x))

@@ -1,0 +1,157 @@
+"""DiffusionPolicy: the LightningModule that composes registered components into a policy.
+
+Normaliser -> observation encoder -> noise network (``noise_net``), trained with DDPM's
+epsilon objective and sampled with the registered sampler. Every constructor argument is saved as
+a hyperparameter, so ``DiffusionPolicy.load_from_checkpoint(path)`` rebuilds a policy that acts.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any
+
+import lightning as L
+import torch
+import torch.nn.functional as F
+from diffusers.optimization import get_cosine_schedule_with_warmup
+from torch import Tensor
+
+from udit import registry
+from udit.data.normalizer import Normalizer
+from udit.errors import UditError
+
+registry.discover()
+
+
+class DiffusionPolicy(L.LightningModule):
+    """A diffusion policy over action chunks, conditioned on ``n_obs_steps`` observations.
+
+    Args:
+        backbone, block, mask, decoder: registered components of the noise network.
+        width, depth, head_dim, mlp_ratio, dropout: the backbone's size (depth: blocks per stage).
+        obs_encoder, obs_feature_dim: registered observation encoder and its feature size.
+        horizon, n_obs_steps, n_action_steps: predicted chunk length, observation window, and how many
+            predicted actions run before the policy predicts again (receding horizon).
+        sampler, num_inference_steps: registered scheduler used to sample, and its step count.
+        action_dim, obs_shapes, env_args: filled in from the dataset by the CLI.
+    """
+
+    def __init__(
+        self,
+        backbone: registry.choice("backbone") = "udit",
+        block: registry.choice("block") = "adaln",
+        mask: registry.choice("mask") = "bidirectional",
+        decoder: registry.choice("decoder") = "asymmetric",
+        width: int = 64,
+        depth: list[int] = [1, 1, 1],  # noqa: B006 - jsonargparse needs the literal default
+        head_dim: int = 32,
+        mlp_ratio: float = 4.0,
+        dropout: float = 0.0,
+        obs_encoder: registry.choice("obs_encoder") = "mlp",
+        obs_feature_dim: int = 64,
+        horizon: int = 32,
+        n_obs_steps: int = 2,
+        n_action_steps: int = 8,
+        num_train_timesteps: int = 100,
+        beta_schedule: str = "squaredcos_cap_v2",
+        sampler: registry.choice("scheduler") = "ddim",
+        num_inference_steps: int = 10,
+        lr: float = 3e-4,
+        weight_decay: float = 1e-6,
+        betas: tuple[float, float] = (0.95, 0.999),
+        warmup_steps: int = 200,
+        action_dim: int = 7,
+        obs_shapes: dict[str, list[int]] | None = None,
+        env_args: dict[str, Any] | None = None,
+    ) -> None:
+        super().__init__()
+        self.save_hyperparameters()
+        if not 0 < n_action_steps <= horizon - n_obs_steps + 1:
+            raise UditError(f"--model.n_action_steps={n_action_steps}: must be in 1..horizon-n_obs_steps+1")
+        obs_shapes = obs_shapes or {}
+        self.normalizer = Normalizer({"action": action_dim, **{k: math.prod(s) for k, s in obs_shapes.items()}})
+        self.obs_encoder = registry.build("obs_encoder", obs_encoder, obs_shapes=obs_shapes,
+                                          feature_dim=obs_feature_dim)
+        self.noise_net = registry.build(
+            "backbone", backbone, action_dim=action_dim, horizon=horizon, cond_dim=self.obs_encoder.output_dim,
+            n_obs_steps=n_obs_steps, width=width, depth=depth, head_dim=head_dim, mlp_ratio=mlp_ratio,
+            dropout=dropout, block=block, mask=mask, decoder=decoder,
+        )
+        schedule = dict(num_train_timesteps=num_train_timesteps, beta_schedule=beta_schedule)
+        self.noise_scheduler = registry.build("scheduler", "ddpm", **schedule)
+        self.sampler = registry.build("scheduler", sampler, **schedule)
+
+    # ---- training -------------------------------------------------------------------------------
+
+    def setup(self, stage: str) -> None:
+        datamodule = getattr(self.trainer, "datamodule", None)
+        if stage == "fit" and datamodule is not None:
+            if datamodule.action_dim != self.hparams.action_dim:
+                raise UditError(f"{datamodule.path}: actions have width {datamodule.action_dim}, "
+                                f"the model expects {self.hparams.action_dim}")
+            if not bool(self.normalizer.fitted):
+                self.normalizer.fit(datamodule.stats())
+
+    def condition(self, obs: dict[str, Tensor]) -> Tensor:
+        """Normalised observations [B, To, ...] -> encoder features [B, To, D]."""
+        missing = [k for k in self.obs_encoder.keys if k not in obs]
+        if missing:
+            raise UditError(f"observation is missing key(s) {missing}; the policy uses {self.obs_encoder.keys}")
+        To = self.hparams.n_obs_steps
+        return self.obs_encoder({k: self.normalizer.normalize(k, obs[k][:, :To]) for k in self.obs_encoder.keys})
+
+    def loss(self, batch: dict[str, Any], generator: torch.Generator | None = None) -> Tensor:
+        """Epsilon-prediction MSE on one batch."""
+        action = self.normalizer.normalize("action", batch["action"])
+        cond = self.condition(batch["obs"])
+        noise = torch.randn(action.shape, device=action.device, generator=generator)
+        t = torch.randint(0, self.hparams.num_train_timesteps, (len(action),), device=action.device,
+                          generator=generator)
+        noisy = self.noise_scheduler.add_noise(action, noise, t)
+        return F.mse_loss(self.noise_net(noisy, t, cond), noise)
+
+    def training_step(self, batch: dict[str, Any], batch_idx: int) -> Tensor:
+        loss = self.loss(batch)
+        self.log("train/loss", loss, prog_bar=True, batch_size=len(batch["action"]))
+        return loss
+
+    def validation_step(self, batch: dict[str, Any], batch_idx: int) -> Tensor:
+        # Fixed noise per batch, so validation losses compare across epochs.
+        generator = torch.Generator(device=self.device).manual_seed(batch_idx)
+        loss = self.loss(batch, generator)
+        self.log("val/loss", loss, prog_bar=True, sync_dist=True, batch_size=len(batch["action"]))
+        return loss
+
+    def on_before_optimizer_step(self, optimizer: torch.optim.Optimizer) -> None:
+        grads = [p.grad for p in self.parameters() if p.grad is not None]
+        if grads:
+            self.log("train/grad_norm", torch.nn.utils.get_total_norm(grads))
+
+    def configure_optimizers(self) -> dict[str, Any]:
+        hp = self.hparams
+        optimizer = torch.optim.AdamW(self.parameters(), lr=hp.lr, betas=tuple(hp.betas), weight_decay=hp.weight_decay)
+        schedule = get_cosine_schedule_with_warmup(optimizer, hp.warmup_steps, self.trainer.estimated_stepping_batches)
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": schedule, "interval": "step"}}
+
+    # ---- acting ---------------------------------------------------------------------------------
+
+    @torch.no_grad()
+    def sample(self, cond: Tensor, generator: torch.Generator | None = None) -> Tensor:
+        """Denoise a whole chunk [B, horizon, Da] (normalised units) from Gaussian noise."""
+        hp = self.hparams
+        x = torch.randn((len(cond), hp.horizon, hp.action_dim), device=cond.device, generator=generator)
+        self.sampler.set_timesteps(hp.num_inference_steps)
+        for t in self.sampler.timesteps:
+            eps = self.noise_net(x, t.to(cond.device).expand(len(cond)), cond)
+            x = self.sampler.step(eps, t, x, generator=generator).prev_sample
+        return x
+
+    @torch.no_grad()
+    def predict_action(self, obs: dict[str, Tensor], generator: torch.Generator | None = None) -> Tensor:
+        """Raw observations [B, To, ...] -> the next ``n_action_steps`` actions [B, Ta, Da], env units."""
+        if not bool(self.normalizer.fitted):
+            raise UditError("the policy's normaliser was never fitted: train it (udit fit) before acting")
+        obs = {k: v.to(self.device, torch.float32) for k, v in obs.items()}
+        chunk = self.normalizer.unnormalize("action", self.sample(self.condition(obs), generator))
+        start = self.hparams.n_obs_steps - 1
+        return chunk[:, start : start + self.hparams.n_action_steps]

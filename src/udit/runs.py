@@ -1,0 +1,84 @@
+"""Where a training run's files go: versioned run directories, atomic checkpoints, the wandb logger."""
+
+from __future__ import annotations
+
+import netrc
+import os
+import re
+import socket
+import uuid
+from pathlib import Path
+from typing import Any
+from urllib.parse import urlparse
+
+from lightning.pytorch.plugins.io import TorchCheckpointIO
+
+WANDB_ID_FILE = "wandb_run_id"
+
+
+class AtomicCheckpointIO(TorchCheckpointIO):
+    """Writes each checkpoint to a temporary file and renames it, so a kill never leaves a torn one."""
+
+    def save_checkpoint(self, checkpoint: dict[str, Any], path: str | Path, storage_options: Any = None) -> None:
+        path = Path(path)
+        tmp = path.with_name(f".{path.name}.tmp")
+        super().save_checkpoint(checkpoint, tmp, storage_options)
+        os.replace(tmp, path)
+
+
+def _version(path: Path) -> int:
+    match = re.fullmatch(r"version_(\d+)", path.name)
+    return int(match.group(1)) if match else -1
+
+
+def new_run_dir(root: str | Path) -> Path:
+    """A fresh directory under ``root``: one per SLURM job (so requeues share it), else ``version_N``."""
+    root = Path(root)
+    if os.environ.get("SLURM_JOB_ID"):
+        run = root / f"slurm_{os.environ['SLURM_JOB_ID']}"
+    else:
+        taken = [_version(p) for p in root.glob("version_*")] if root.is_dir() else []
+        run = root / f"version_{max(taken, default=-1) + 1}"
+    run.mkdir(parents=True, exist_ok=True)
+    return run
+
+
+def latest_run_dir(root: str | Path) -> Path | None:
+    """The most recently written run under ``root`` that has a ``checkpoints/last.ckpt``."""
+    runs = [p.parent.parent for p in Path(root).glob("*/checkpoints/last.ckpt")]
+    return max(runs, key=lambda p: (p / "checkpoints" / "last.ckpt").stat().st_mtime, default=None)
+
+
+def wandb_mode(requested: str = "auto") -> str:
+    """``online`` only when logged in and the server answers; never a prompt or a 90-second hang."""
+    if requested != "auto":
+        return requested
+    if os.environ.get("WANDB_MODE"):
+        return os.environ["WANDB_MODE"]
+    host = urlparse(os.environ.get("WANDB_BASE_URL", "https://api.wandb.ai")).hostname or "api.wandb.ai"
+    if not (os.environ.get("WANDB_API_KEY") or _netrc_has(host)):
+        return "offline"
+    try:
+        socket.create_connection((host, 443), timeout=3).close()
+    except OSError:
+        return "offline"
+    return "online"
+
+
+def _netrc_has(host: str) -> bool:
+    try:
+        return netrc.netrc(os.environ.get("NETRC")).authenticators(host) is not None
+    except (FileNotFoundError, netrc.NetrcParseError, OSError):
+        return False
+
+
+def wandb_logger(run_dir: Path, project: str, name: str | None, mode: str, resume: bool) -> Any:
+    """A WandbLogger writing under ``run_dir``; a resumed run continues the same wandb run id."""
+    from lightning.pytorch.loggers import WandbLogger
+
+    id_file = run_dir / WANDB_ID_FILE
+    run_id = id_file.read_text().strip() if resume and id_file.is_file() else uuid.uuid4().hex[:8]
+    id_file.write_text(run_id)
+    kwargs = {"mode": "disabled"} if mode == "disabled" else {}
+    return WandbLogger(project=project, name=name or run_dir.parent.name, save_dir=str(run_dir),
+                       offline=mode == "offline", id=run_id, resume="allow", **kwargs)

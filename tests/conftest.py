@@ -1,0 +1,21 @@
+"""Shared fixtures: a small real Lift dataset made by udit's scripted expert, and quiet wandb."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("WANDB_SILENT", "true")
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+
+@pytest.fixture(scope="session")
+def lift_hdf5(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Six scripted Lift demonstrations in the robomimic layout (5 train, 1 valid)."""
+    from udit.data.collect import collect
+
+    out = tmp_path_factory.mktemp("data") / "lift6.hdf5"
+    collect("Lift", 6, out, seed=0, progress=False)
+    return out

@@ -1,0 +1,143 @@
+"""The udit command end to end, as a user runs it: fit, eval, params, ablation flags, errors, resume."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+import yaml
+
+from udit.cli import main
+from udit.policy import DiffusionPolicy
+
+ROOT = Path(__file__).resolve().parents[1]
+UDIT = [sys.executable, "-m", "udit.cli"]
+
+
+def tiny(data: Path, runs: Path, *extra: str) -> list[str]:
+    """Flags for a few-second run on the small test dataset."""
+    return ["fit", "--data.path", str(data), "--trainer.default_root_dir", str(runs),
+            "--model.width", "16", "--model.head_dim", "8", "--model.horizon", "16", "--data.batch_size", "32",
+            "--trainer.enable_progress_bar", "false", "--trainer.enable_model_summary", "false", *extra]
+
+
+def run_udit(*args: str, **kwargs) -> subprocess.CompletedProcess:
+    env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true"}
+    return subprocess.run([*UDIT, *args], capture_output=True, text=True, env=env, cwd=ROOT, **kwargs)
+
+
+@pytest.mark.slow
+def test_fit_then_eval_end_to_end(lift_hdf5: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    runs = tmp_path / "runs"
+    main(tiny(lift_hdf5, runs, "--trainer.max_steps", "6", "--rollout.n_episodes", "1",
+              "--rollout.max_steps", "16", "--wandb.mode", "offline"))
+    run = runs / "version_0"
+    assert (run / "checkpoints" / "last.ckpt").is_file() and (run / "config.yaml").is_file()
+    record = json.loads((run / "rollouts.jsonl").read_text().splitlines()[-1])
+    assert record["step"] == 6 and 0.0 <= record["success_rate"] <= 1.0
+    run_id = (run / "wandb_run_id").read_text()
+    assert list((run / "wandb").glob(f"offline-run-*-{run_id}")), "the real wandb client wrote an offline run"
+
+    # The checkpoint alone rebuilds a policy that acts (EMA weights, fitted normaliser, env_args).
+    policy = DiffusionPolicy.load_from_checkpoint(run / "checkpoints" / "last.ckpt", map_location="cpu")
+    assert bool(policy.normalizer.fitted) and policy.hparams.env_args["env_name"] == "Lift"
+    obs = {k: torch.zeros(1, 2, *s) for k, s in policy.hparams.obs_shapes.items()}
+    assert policy.predict_action(obs).shape == (1, 8, 7)
+
+    out = tmp_path / "result.json"
+    capsys.readouterr()
+    main(["eval", "--ckpt_path", str(run / "checkpoints" / "last.ckpt"), "--n_episodes", "2",
+          "--max_steps", "10", "--out", str(out)])
+    assert "success rate" in capsys.readouterr().out
+    result = json.loads(out.read_text())
+    assert result["n_episodes"] == 2 and 0.0 <= result["success_rate"] <= 1.0
+    assert [e["seed"] for e in result["episodes"]] == [100000, 100001]
+    assert all(set(e) >= {"success", "episode_return", "length"} for e in result["episodes"])
+
+    before = out.read_bytes()  # a results file is never overwritten
+    with pytest.raises(SystemExit) as exit_info:
+        main(["eval", "--ckpt_path", str(run / "checkpoints" / "last.ckpt"), "--out", str(out)])
+    assert exit_info.value.code == 2 and out.read_bytes() == before
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("flag", ["--model.block=cross_attn", "--model.block=film", "--model.mask=causal",
+                                  "--model.decoder=symmetric"])
+def test_ablation_flags_train(flag: str, lift_hdf5: Path, tmp_path: Path) -> None:
+    main(tiny(lift_hdf5, tmp_path, flag, "--trainer.max_steps", "2", "--rollout.n_episodes", "0",
+              "--wandb.mode", "disabled"))
+    ckpt = torch.load(tmp_path / "version_0" / "checkpoints" / "last.ckpt", weights_only=False)
+    key, value = flag[len("--model."):].split("=")
+    assert ckpt["global_step"] == 2 and ckpt["hyper_parameters"][key] == value
+
+
+def test_unknown_block_is_one_line_listing_the_registered_blocks() -> None:
+    result = run_udit("fit", "--model.block=nope")
+    assert result.returncode != 0
+    lines = result.stderr.strip().splitlines()
+    assert lines == ["udit: error: --model.block: 'nope' is not a registered block; "
+                     "choose from adaln, cross_attn, film"]
+
+
+def test_missing_dataset_is_one_line(tmp_path: Path) -> None:
+    result = run_udit("fit", "--data.path", str(tmp_path / "missing.hdf5"))
+    assert result.returncode == 2
+    assert result.stderr.strip().splitlines() == [
+        f"udit: error: {tmp_path / 'missing.hdf5'}: no such file (expected a robomimic HDF5 dataset)"]
+
+
+def print_config(capsys: pytest.CaptureFixture, *args: str) -> dict:
+    with pytest.raises(SystemExit):
+        main(["fit", *args, "--print_config"])
+    return yaml.safe_load(capsys.readouterr().out)
+
+
+def test_no_config_trains_the_embedded_default(capsys: pytest.CaptureFixture) -> None:
+    embedded = print_config(capsys, "--config", str(ROOT / "configs" / "udit.yaml"))
+    plain = print_config(capsys)
+    assert plain == embedded
+    assert plain["model"]["backbone"] == "udit" and plain["data"]["demo_task"] == "Lift"
+
+
+def test_params_json_counts_each_component(lift_hdf5: Path, capsys: pytest.CaptureFixture) -> None:
+    main(["params", "--data.path", str(lift_hdf5), "--json"])
+    counts = json.loads(capsys.readouterr().out)
+    assert set(counts) == {"noise_net", "obs_encoder", "total"}
+    assert counts["total"] == counts["noise_net"] + counts["obs_encoder"] > 0
+    main(["params", "--data.path", str(lift_hdf5), "--json", "--model.width", "32"])
+    assert json.loads(capsys.readouterr().out)["noise_net"] < counts["noise_net"]
+
+
+@pytest.mark.slow
+def test_sigkill_then_resume_from_last(lift_hdf5: Path, tmp_path: Path) -> None:
+    runs = tmp_path / "runs"
+    args = tiny(lift_hdf5, runs, "--rollout.n_episodes", "0", "--trainer.check_val_every_n_epoch", "1000",
+                "--wandb.mode", "offline")
+    proc = subprocess.Popen([*UDIT, *args, "--trainer.max_steps", "100000"], cwd=ROOT, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.DEVNULL, env={**os.environ, "WANDB_SILENT": "true"})
+    last = runs / "version_0" / "checkpoints" / "last.ckpt"
+    deadline = time.time() + 240
+    while time.time() < deadline and not (last.exists() and torch.load(last, weights_only=False)["global_step"] >= 20):
+        time.sleep(0.5)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait()
+    killed_at = torch.load(last, weights_only=False)["global_step"]
+    assert killed_at >= 20
+    run_id = (runs / "version_0" / "wandb_run_id").read_text()
+    for ckpt in (runs / "version_0" / "checkpoints").glob("*.ckpt"):
+        torch.load(ckpt, weights_only=False)  # nothing written is left corrupt
+
+    result = run_udit(*args, "--trainer.max_steps", str(killed_at + 8), "--ckpt_path", "last", timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "Restored all states from the checkpoint" in result.stderr + result.stdout
+    resumed = torch.load(last, weights_only=False)
+    assert resumed["global_step"] == killed_at + 8
+    assert sorted(p.name for p in runs.iterdir()) == ["version_0"]  # same run directory
+    assert (runs / "version_0" / "wandb_run_id").read_text() == run_id  # same wandb run

@@ -1,0 +1,207 @@
+"""Tests for the Lift environment factory, the scripted expert and the demo collector."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+import pytest
+
+from udit.data import collect as collect_module
+from udit.data.collect import collect
+from udit.errors import UditError
+from udit.sim.env import default_env_args, make_env, observation, reset
+
+N_EPISODES = 4
+DEMO_DATASETS = ("states", "actions", "rewards", "dones")
+# Keys fixed by the simulator state; joint_acc also depends on the last control torques.
+POSE_KEYS = (
+    "object",
+    "robot0_eef_pos",
+    "robot0_eef_quat",
+    "robot0_gripper_qpos",
+    "robot0_joint_pos",
+)
+# Read straight from qpos, so exact in every frame.
+QPOS_KEYS = ("robot0_gripper_qpos", "robot0_joint_pos")
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, dict[str, Any]]:
+    """A small collected Lift dataset and the summary collect returned."""
+    out = tmp_path_factory.mktemp("demos") / "nested" / "lift.hdf5"
+    summary = collect("Lift", N_EPISODES, out, seed=0, progress=False)
+    return out, summary
+
+
+@pytest.fixture(scope="module")
+def env() -> Iterator[Any]:
+    """One Lift environment built from the default env_args."""
+    environment = make_env(default_env_args("Lift"))
+    yield environment
+    environment.close()
+
+
+def _demo_names(file: h5py.File) -> list[str]:
+    """Demo group names in index order."""
+    return sorted(file["data"], key=lambda name: int(name.split("_")[1]))
+
+
+def test_summary_reports_every_episode_kept(dataset: tuple[Path, dict[str, Any]]) -> None:
+    out, summary = dataset
+    assert summary["path"] == str(out)
+    assert summary["n_attempted"] == N_EPISODES
+    assert summary["n_kept"] == N_EPISODES
+    assert summary["success_rate"] == 1.0
+    assert 0 < summary["mean_length"] < 100
+    assert summary["seconds"] > 0
+
+
+def test_file_has_robomimic_layout(dataset: tuple[Path, dict[str, Any]]) -> None:
+    out, summary = dataset
+    with h5py.File(out, "r") as file:
+        names = _demo_names(file)
+        assert names == [f"demo_{i}" for i in range(summary["n_kept"])]
+        lengths = []
+        for name in names:
+            demo = file["data"][name]
+            n = int(demo.attrs["num_samples"])
+            lengths.append(n)
+            assert "<mujoco" in demo.attrs["model_file"]
+            for key in DEMO_DATASETS:
+                assert demo[key].shape[0] == n
+            assert demo["actions"].shape == (n, 7)
+            assert demo["actions"].dtype == np.float32
+            assert np.abs(demo["actions"][:]).max() <= 1.0
+            assert demo["states"].ndim == 2
+            assert demo["dones"][:].tolist() == [0] * (n - 1) + [1]
+            assert demo["rewards"][-1] == 1.0
+            assert set(demo["obs"]) == set(demo["next_obs"])
+            assert {"object", "robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos"} <= set(
+                demo["obs"]
+            )
+            assert "object-state" not in demo["obs"]
+            for key in demo["obs"]:
+                assert demo["obs"][key].shape[0] == n
+                # next_obs is obs shifted by one step.
+                np.testing.assert_array_equal(demo["next_obs"][key][:-1], demo["obs"][key][1:])
+        assert file["data"].attrs["total"] == sum(lengths)
+        train = [name.decode() for name in file["mask/train"][:]]
+        valid = [name.decode() for name in file["mask/valid"][:]]
+        assert file["mask/train"].dtype.kind == "S"
+        assert len(valid) >= 1
+        assert sorted(train + valid) == sorted(names)
+        assert not set(train) & set(valid)
+
+
+def test_env_args_round_trip_and_build(dataset: tuple[Path, dict[str, Any]]) -> None:
+    out, _ = dataset
+    with h5py.File(out, "r") as file:
+        env_args = json.loads(file["data"].attrs["env_args"])
+        model_file = file["data/demo_0"].attrs["model_file"]
+    assert env_args == default_env_args("Lift")
+    assert env_args["type"] == 1
+    arm = env_args["env_kwargs"]["controller_configs"]["body_parts"]["right"]
+    assert (arm["type"], arm["input_type"]) == ("OSC_POSE", "delta")
+    environment = make_env(env_args)
+    try:
+        assert environment.action_dim == 7
+        # The rebuilt model is the one the demos were recorded in (same cube size).
+        assert environment.sim.model.get_xml() == model_file
+    finally:
+        environment.close()
+
+
+def test_states_replay_reproduces_obs(dataset: tuple[Path, dict[str, Any]], env: Any) -> None:
+    out, _ = dataset
+    with h5py.File(out, "r") as file:
+        demo = file["data/demo_1"]
+        states = demo["states"][:]
+        recorded = {key: demo["obs"][key][:] for key in POSE_KEYS}
+    env.reset()
+    for index in range(len(states)):
+        env.sim.set_state_from_flattened(states[index])
+        env.sim.forward()
+        replayed = observation(env._get_observations(force_update=True))
+        # After env.step, robosuite reads body poses that MuJoCo computed before the last
+        # physics substep's integration (no mj_forward follows it), so they lag qpos by
+        # one 2 ms substep; only the reset frame, which is forwarded, matches exactly.
+        pose_tolerance = 1e-10 if index == 0 else 2e-3
+        for key in POSE_KEYS:
+            atol = 1e-10 if key in QPOS_KEYS else pose_tolerance
+            np.testing.assert_allclose(
+                replayed[key], recorded[key][index], rtol=0, atol=atol, err_msg=f"{key}[{index}]"
+            )
+
+
+def test_same_seed_same_initial_state_across_instances(env: Any) -> None:
+    other = make_env(default_env_args("Lift"))
+    try:
+        reset(env, 11)  # whatever ran before must not matter
+        first = reset(env, 3)
+        second = reset(other, 3)
+    finally:
+        other.close()
+    np.testing.assert_array_equal(first["object"], second["object"])
+    np.testing.assert_array_equal(first["robot0_joint_pos"], second["robot0_joint_pos"])
+    different = reset(env, 4)
+    assert not np.allclose(first["object"][:3], different["object"][:3])
+
+
+def test_observation_renames_object_state() -> None:
+    raw = {
+        "object-state": np.zeros(10),
+        "robot0_eef_pos": np.ones(3),
+        "agentview_image": np.zeros((2, 2, 3)),
+    }
+    obs = observation(raw)
+    assert set(obs) == {"object", "robot0_eef_pos", "agentview_image"}
+    assert obs["agentview_image"].shape == (2, 2, 3)
+
+
+def test_existing_output_is_not_overwritten(tmp_path: Path) -> None:
+    out = tmp_path / "demos.hdf5"
+    out.write_bytes(b"precious")
+    with pytest.raises(UditError, match=str(out)):
+        collect("Lift", 1, out, progress=False)
+    assert out.read_bytes() == b"precious"
+    assert list(tmp_path.iterdir()) == [out]
+
+
+def test_interrupted_run_leaves_existing_file(
+    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
+) -> None:
+    out = tmp_path / "demos.hdf5"
+    out.write_bytes(b"precious")
+    real_run = collect_module.run_episode
+    calls = []
+
+    def interrupt_second(*args: Any, **kwargs: Any) -> Any:
+        calls.append(1)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+        return real_run(*args, **kwargs)
+
+    monkeypatch.setattr(collect_module, "run_episode", interrupt_second)
+    with pytest.raises(KeyboardInterrupt):
+        collect("Lift", 3, out, progress=False, overwrite=True)
+    assert out.read_bytes() == b"precious"
+    assert list(tmp_path.iterdir()) == [out]
+
+
+def test_unknown_task_is_a_one_line_error() -> None:
+    with pytest.raises(UditError, match="Lift") as info:
+        default_env_args("Stack")
+    assert "\n" not in str(info.value)
+
+
+def test_no_success_is_an_error_and_writes_nothing(tmp_path: Path) -> None:
+    out = tmp_path / "demos.hdf5"
+    # One step is far too few to lift the cube.
+    with pytest.raises(UditError, match="none of 1 episodes"):
+        collect("Lift", 1, out, max_steps=1, progress=False)
+    assert list(tmp_path.iterdir()) == []

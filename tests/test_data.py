@@ -1,0 +1,164 @@
+"""The robomimic datamodule: windows, padding, filters, statistics, and one-line errors on bad files."""
+
+from __future__ import annotations
+
+import hashlib
+import shutil
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+import torch
+
+from udit.data.normalizer import Normalizer
+from udit.data.robomimic import Demos, RobomimicDataModule, WindowDataset
+from udit.errors import UditError
+
+
+def digest(path: Path) -> str:
+    return hashlib.sha256(path.read_bytes()).hexdigest()
+
+
+def datamodule(path: Path, **kwargs) -> RobomimicDataModule:
+    dm = RobomimicDataModule(path=str(path), horizon=16, n_obs_steps=2, n_action_steps=8, **kwargs)
+    dm.setup("fit")
+    return dm
+
+
+def test_windows_pad_with_edge_frames(lift_hdf5: Path) -> None:
+    dm = datamodule(lift_hdf5)
+    demos = dm.train_demos
+    dataset = WindowDataset(demos, horizon=16, n_obs_steps=2, n_action_steps=8)
+    first = dataset[0]
+    length = int(demos.lengths[0])
+    actions = demos.actions[:length]
+    # The first window starts one step before the episode: frame 0 is repeated.
+    assert torch.equal(first["obs"]["robot0_eef_pos"][0], first["obs"]["robot0_eef_pos"][1])
+    assert torch.equal(first["action"][1:], torch.from_numpy(actions[:15]))
+    # The last window of the episode runs 7 steps past its end: the last action is repeated.
+    last = dataset[len([w for w in dataset.windows if w[0] == 0]) - 1]
+    assert torch.equal(last["action"][-8:], torch.from_numpy(actions[-1]).expand(8, -1))
+    assert first["obs"]["object"].shape == (2, 10) and first["action"].shape == (16, 7)
+
+
+def test_batches_gather_the_same_windows_as_items(lift_hdf5: Path) -> None:
+    dm = datamodule(lift_hdf5, batch_size=4)
+    batch = next(iter(dm.val_dataloader()))
+    items = [WindowDataset(dm.valid_demos, 16, 2, 8)[i] for i in range(4)]
+    assert torch.equal(batch["action"], torch.stack([i["action"] for i in items]))
+    assert batch["obs"]["object"].shape == (4, 2, 10)
+
+
+def test_train_and_valid_follow_the_mask_filters(lift_hdf5: Path) -> None:
+    dm = datamodule(lift_hdf5)
+    with h5py.File(lift_hdf5) as f:
+        train = sorted(n.decode() for n in f["mask/train"][()])
+        valid = [n.decode() for n in f["mask/valid"][()]]
+    assert sorted(dm.train_demos.names) == train
+    assert dm.valid_demos.names == valid
+    assert not set(train) & set(valid)
+
+
+def test_n_demos_limits_training_demos(lift_hdf5: Path) -> None:
+    dm = datamodule(lift_hdf5, n_demos=2)
+    assert len(dm.train_demos.names) == 2
+    with pytest.raises(UditError, match="n_demos=99"):
+        datamodule(lift_hdf5, n_demos=99)
+
+
+def test_shapes_and_env_args_come_from_the_file(lift_hdf5: Path) -> None:
+    dm = RobomimicDataModule(path=str(lift_hdf5))
+    assert dm.action_dim == 7
+    assert dm.obs_shapes == {"object": [10], "robot0_eef_pos": [3], "robot0_eef_quat": [4],
+                             "robot0_gripper_qpos": [2]}
+    assert dm.env_args["env_name"] == "Lift"
+
+
+def test_normaliser_maps_training_range_to_unit_interval(lift_hdf5: Path) -> None:
+    dm = datamodule(lift_hdf5)
+    stats = dm.stats()
+    norm = Normalizer({"action": 7, "robot0_eef_pos": 3, "robot0_eef_quat": 4})
+    norm.fit(stats)
+    pos = torch.from_numpy(dm.train_demos.obs["robot0_eef_pos"])
+    y = norm.normalize("robot0_eef_pos", pos)
+    assert torch.allclose(y.min(0).values, -torch.ones(3), atol=1e-5)
+    assert torch.allclose(y.max(0).values, torch.ones(3), atol=1e-5)
+    assert torch.allclose(norm.unnormalize("robot0_eef_pos", y), pos, atol=1e-5)
+    quat = torch.from_numpy(dm.train_demos.obs["robot0_eef_quat"])
+    assert torch.equal(norm.normalize("robot0_eef_quat", quat), quat)  # rotations are left alone
+
+
+def test_normaliser_maps_constant_dimensions_to_zero() -> None:
+    norm = Normalizer({"x": 2})
+    norm.fit({"x": {"min": torch.tensor([0.0, 3.0]), "max": torch.tensor([2.0, 3.0])}})
+    assert norm.normalize("x", torch.tensor([[1.0, 3.0]])).tolist() == [[0.0, 0.0]]
+    assert bool(norm.fitted)
+
+
+# ---- bad input: one clear error naming the file and key; the file is never touched ---------------
+
+
+def copy(lift_hdf5: Path, tmp_path: Path) -> Path:
+    path = tmp_path / "copy.hdf5"
+    shutil.copy(lift_hdf5, path)
+    return path
+
+
+def expect_error(path: Path, match: str, **kwargs) -> None:
+    before = digest(path) if path.exists() else None
+    with pytest.raises(UditError, match=match) as info:
+        datamodule(path, **kwargs)
+    message = str(info.value)
+    assert "\n" not in message and (str(path) in message)
+    assert (digest(path) if path.exists() else None) == before
+
+
+def test_missing_file(tmp_path: Path) -> None:
+    expect_error(tmp_path / "nope.hdf5", "no such file")
+    assert not (tmp_path / "nope.hdf5").exists()  # a user's path is never generated
+
+
+def test_truncated_file(lift_hdf5: Path, tmp_path: Path) -> None:
+    path = copy(lift_hdf5, tmp_path)
+    data = path.read_bytes()
+    path.write_bytes(data[: len(data) // 3])
+    expect_error(path, "not a readable HDF5 file|cannot be read")
+
+
+def test_not_hdf5(tmp_path: Path) -> None:
+    path = tmp_path / "notes.hdf5"
+    path.write_text("not a dataset")
+    expect_error(path, "not a readable HDF5 file")
+
+
+def test_hdf5_without_robomimic_layout(tmp_path: Path) -> None:
+    path = tmp_path / "other.hdf5"
+    with h5py.File(path, "w") as f:
+        f["images"] = np.zeros((3, 4))
+    expect_error(path, "not a robomimic dataset")
+
+
+def test_missing_observation_key(lift_hdf5: Path) -> None:
+    expect_error(lift_hdf5, r"data/demo_\d+ has no key 'obs/nonexistent'", obs_keys=["object", "nonexistent"])
+
+
+def test_nan_actions(lift_hdf5: Path, tmp_path: Path) -> None:
+    path = copy(lift_hdf5, tmp_path)
+    with h5py.File(path, "a") as f:
+        f["data/demo_2/actions"][3, 1] = np.nan
+    expect_error(path, r"data/demo_2/actions contains NaN")
+
+
+def test_wrong_action_width(lift_hdf5: Path, tmp_path: Path) -> None:
+    path = copy(lift_hdf5, tmp_path)
+    with h5py.File(path, "a") as f:
+        actions = f["data/demo_3/actions"][()]
+        del f["data/demo_3/actions"]
+        f["data/demo_3/actions"] = actions[:, :6]
+    expect_error(path, r"data/demo_3/actions has width 6, expected 7")
+
+
+def test_demos_load_every_selected_demo(lift_hdf5: Path) -> None:
+    demos = Demos(lift_hdf5, ["object"], ["demo_0", "demo_1"])
+    assert len(demos.actions) == demos.lengths.sum() and len(demos.obs["object"]) == len(demos.actions)

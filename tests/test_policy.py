@@ -1,0 +1,103 @@
+"""DiffusionPolicy: learning signal, acting in environment units, EMA, and registry-built ablations."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from udit.data.robomimic import RobomimicDataModule
+from udit.ema import EMA, ema_decay
+from udit.policy import DiffusionPolicy
+
+
+def small_policy(dm: RobomimicDataModule, **kwargs) -> DiffusionPolicy:
+    args = dict(width=16, depth=[1, 1, 1], head_dim=8, horizon=16, n_obs_steps=2, n_action_steps=8,
+                action_dim=dm.action_dim, obs_shapes=dm.obs_shapes, env_args=dm.env_args, warmup_steps=0)
+    return DiffusionPolicy(**{**args, **kwargs})
+
+
+@pytest.fixture()
+def dm(lift_hdf5: Path) -> RobomimicDataModule:
+    dm = RobomimicDataModule(path=str(lift_hdf5), horizon=16, n_obs_steps=2, n_action_steps=8, batch_size=32)
+    dm.setup("fit")
+    return dm
+
+
+def test_loss_falls_when_fitting_a_batch(dm: RobomimicDataModule) -> None:
+    torch.manual_seed(0)
+    policy = small_policy(dm)
+    policy.normalizer.fit(dm.stats())
+    batch = next(iter(dm.train_dataloader()))
+    optimizer = torch.optim.AdamW(policy.parameters(), lr=3e-3)
+    generator = lambda: torch.Generator().manual_seed(0)  # noqa: E731 - the same noise every step
+    first = policy.loss(batch, generator()).item()
+    for _ in range(60):
+        optimizer.zero_grad()
+        policy.loss(batch, generator()).backward()
+        optimizer.step()
+    assert policy.loss(batch, generator()).item() < 0.5 * first
+
+
+def test_predict_action_returns_the_executed_slice_in_env_units(dm: RobomimicDataModule) -> None:
+    policy = small_policy(dm).eval()
+    policy.normalizer.fit(dm.stats())
+    batch = next(iter(dm.train_dataloader()))
+    obs = {k: v[:3] for k, v in batch["obs"].items()}
+    action = policy.predict_action(obs, torch.Generator().manual_seed(0))
+    assert action.shape == (3, 8, 7)
+    stats = dm.stats()["action"]
+    # A fresh (zero-output) network denoises to clipped samples: inside the training range.
+    assert (action >= stats["min"] - 1e-4).all() and (action <= stats["max"] + 1e-4).all()
+    again = policy.predict_action(obs, torch.Generator().manual_seed(0))
+    assert torch.equal(action, again)  # DDIM from seeded noise is deterministic
+
+
+def test_predict_action_needs_a_fitted_normaliser_and_every_key(dm: RobomimicDataModule) -> None:
+    from udit.errors import UditError
+
+    policy = small_policy(dm)
+    obs = {k: v[:1] for k, v in next(iter(dm.train_dataloader()))["obs"].items()}
+    with pytest.raises(UditError, match="never fitted"):
+        policy.predict_action(obs)
+    policy.normalizer.fit(dm.stats())
+    obs.pop("object")
+    with pytest.raises(UditError, match="missing key"):
+        policy.predict_action(obs)
+
+
+@pytest.mark.parametrize("overrides", [{"block": "cross_attn"}, {"block": "film"}, {"mask": "causal"},
+                                        {"decoder": "symmetric"}, {"sampler": "ddpm", "num_inference_steps": 5}])
+def test_ablations_build_and_act(dm: RobomimicDataModule, overrides: dict) -> None:
+    policy = small_policy(dm, **overrides)
+    policy.normalizer.fit(dm.stats())
+    batch = next(iter(dm.train_dataloader()))
+    policy.loss(batch).backward()
+    assert policy.predict_action({k: v[:1] for k, v in batch["obs"].items()}).shape == (1, 8, 7)
+
+
+def test_ema_decay_warms_up_then_caps() -> None:
+    assert ema_decay(0) == 0.0
+    assert 0.9 < ema_decay(100) < ema_decay(1000) < 0.9999
+    assert ema_decay(10**9) == 0.9999
+
+
+def test_ema_averages_weights_but_copies_buffers(dm: RobomimicDataModule) -> None:
+    policy = small_policy(dm)
+    ema = EMA()
+    from torch.optim.swa_utils import AveragedModel
+
+    ema._average_model = AveragedModel(policy, use_buffers=False, multi_avg_fn=ema._update)
+    ema._average_model.update_parameters(policy)
+    policy.normalizer.fit(dm.stats())
+    with torch.no_grad():
+        for p in policy.parameters():
+            p.add_(1.0)
+    ema._average_model.update_parameters(policy)
+    averaged = ema.averaged_module()
+    decay = ema_decay(1)
+    p0, a0 = next(policy.parameters()), next(averaged.parameters())
+    assert torch.allclose(a0, p0 - decay * 1.0, atol=1e-6)
+    assert bool(averaged.normalizer.fitted)  # buffers follow the live model exactly
+    assert torch.equal(averaged.normalizer.ranges["action"].scale, policy.normalizer.ranges["action"].scale)

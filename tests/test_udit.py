@@ -1,0 +1,111 @@
+"""The paper's U-DiT structure, shown by behaviour: stages, widths, masks, decoder, zero init."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+from torch import nn
+
+from udit import registry
+
+W, H, DA, DC, TO = 16, 32, 7, 12, 2
+
+
+def build(**kwargs) -> nn.Module:
+    args = dict(action_dim=DA, horizon=H, cond_dim=DC, n_obs_steps=TO, width=W, depth=[1, 1, 1], head_dim=8)
+    return registry.build("backbone", "udit", **{**args, **kwargs})
+
+
+def randomise(model: nn.Module) -> nn.Module:
+    """Undo the zero initialisation, so every path carries signal."""
+    torch.manual_seed(0)
+    for p in model.parameters():
+        nn.init.normal_(p, std=0.2)
+    return model
+
+
+def inputs(batch: int = 2):
+    torch.manual_seed(1)
+    return torch.randn(batch, H, DA), torch.randint(0, 100, (batch,)), torch.randn(batch, TO, DC)
+
+
+@pytest.mark.parametrize("block", ["adaln", "cross_attn", "film"])
+def test_bidirectional_first_step_sees_last_input(block: str) -> None:
+    model = randomise(build(block=block, mask="bidirectional")).eval()
+    x, t, c = inputs()
+    x2 = x.clone()
+    x2[:, -1] += 1.0
+    assert not torch.allclose(model(x, t, c)[:, 0], model(x2, t, c)[:, 0], atol=1e-5)
+
+
+@pytest.mark.parametrize("block", ["adaln", "cross_attn", "film"])
+def test_causal_first_step_ignores_later_inputs(block: str) -> None:
+    model = randomise(build(block=block, mask="causal")).eval()
+    x, t, c = inputs()
+    x2 = x.clone()
+    x2[:, -1] += 1.0
+    y, y2 = model(x, t, c), model(x2, t, c)
+    assert torch.allclose(y[:, 0], y2[:, 0], atol=1e-6)
+    assert not torch.allclose(y[:, -1], y2[:, -1], atol=1e-5)
+
+
+def stage_shapes(model: nn.Module) -> tuple[list, list]:
+    encoder, decoder = [], []
+    for stage in model.encoder:
+        stage.register_forward_hook(lambda m, i, o: encoder.append(tuple(o.shape[1:])))
+    for stage in model.decoder:
+        stage.register_forward_hook(lambda m, i, o: decoder.append(tuple(o.shape[1:])))
+    model(*inputs())
+    return encoder, decoder
+
+
+def test_encoder_stages_halve_length_and_double_width() -> None:
+    encoder, decoder = stage_shapes(build())
+    assert encoder == [(32, W), (16, 2 * W), (8, 4 * W)]
+    assert [length for length, _ in decoder] == [16, 32]
+
+
+def test_asymmetric_decoder_keeps_penultimate_width() -> None:
+    _, decoder = stage_shapes(build(decoder="asymmetric"))
+    assert decoder == [(16, 2 * W), (32, 2 * W)]
+
+
+def test_symmetric_decoder_halves_last_width() -> None:
+    _, decoder = stage_shapes(build(decoder="symmetric"))
+    assert decoder == [(16, 2 * W), (32, W)]
+
+
+def test_each_stage_has_its_own_condition_embedding() -> None:
+    model = build()
+    embedders = [stage.condition for stage in [*model.encoder, *model.decoder]]
+    assert len({id(e) for e in embedders}) == 5
+    assert [e.time.mlp[-1].out_features for e in embedders] == [W, 2 * W, 4 * W, 2 * W, 2 * W]
+
+
+def test_fresh_adaln_model_predicts_zeros() -> None:
+    model = build(block="adaln")
+    x, t, c = inputs()
+    assert torch.equal(model(x, t, c), torch.zeros(2, H, DA))
+    for stage in [*model.encoder, *model.decoder]:
+        for block in stage.blocks:
+            assert torch.count_nonzero(block.modulation[-1].weight) == 0
+
+
+@pytest.mark.parametrize("block", ["adaln", "cross_attn", "film"])
+def test_every_parameter_gets_a_gradient(block: str) -> None:
+    """No unused parameters: DDP needs none, and a dead branch would be a bug."""
+    model = randomise(build(block=block))
+    x, t, c = inputs()
+    model(x, t, c).pow(2).mean().backward()
+    assert [n for n, p in model.named_parameters() if p.grad is None or not p.grad.any()] == []
+
+
+def test_horizon_must_divide_into_stages() -> None:
+    with pytest.raises(ValueError, match="divisible by 4"):
+        build(horizon=30)
+
+
+def test_masks() -> None:
+    assert registry.build("mask", "bidirectional", length=4) is None
+    causal = registry.build("mask", "causal", length=3)
+    assert causal.tolist() == [[True, False, False], [True, True, False], [True, True, True]]
