@@ -3,7 +3,7 @@
 # CPU; the values equal the CLI defaults, so `udit fit` with no --config trains the same run.
 seed_everything: 0
 trainer:
-  max_steps: 2500
+  max_steps: 2000
   default_root_dir: runs/udit_lift   # each run gets runs/udit_lift/version_N
   check_val_every_n_epoch: 10
   log_every_n_steps: 10
@@ -13,12 +13,15 @@ model:
   block: adaln             # cross_attn | film: the paper's conditioning ablations
   mask: bidirectional      # causal: the attention-mask ablation
   decoder: asymmetric      # symmetric: the decoder ablation
-  width: 64                # stage widths 64 / 128 / 256 over 32 / 16 / 8 action steps
+  width: 64                # stage widths 64 / 128 / 256
   depth: [1, 1, 1]         # DiT blocks per stage
   head_dim: 32
   obs_encoder: mlp
   obs_feature_dim: 64
-  horizon: 32              # the paper's 32-step chunk
+  # The paper predicts a 32-step chunk (stages 32 / 16 / 8: --model.horizon 32). The scripted Lift
+  # demos are ~34 steps long, and on a 2-core CPU a 16-step chunk (stages 16 / 8 / 4) learns in
+  # half the steps, so the CPU default uses 16, as Diffusion Policy does.
+  horizon: 16
   n_obs_steps: 2
   n_action_steps: 8
   num_train_timesteps: 100
@@ -31,16 +34,19 @@ data:
   path: null               # null: scripted demos; or a robomimic HDF5 file of your own
   obs_keys: [object, robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos]
   n_demos: null            # the data-scaling study: e.g. 10
-  batch_size: 128
+  batch_size: 256
   demo_task: Lift
   demo_episodes: 100
 ema:
   power: 0.75
   max_decay: 0.9999
+checkpoint:
+  every_n_epochs: 5        # last.ckpt (a link to the newest epoch checkpoint) every 5 epochs
+  save_top_k: 1
 rollout:
   every_n_epochs: 50
   n_episodes: 10
-  max_steps: 200
+  max_steps: 200          # in-training episodes; udit eval defaults to Diffusion Policy's 400
 wandb:
   mode: auto               # online when logged in and reachable, else offline
   project: udit

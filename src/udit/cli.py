@@ -25,7 +25,7 @@ from udit.runs import AtomicCheckpointIO, latest_run_dir, new_run_dir, wandb_log
 from udit.sim.callback import RolloutCallback
 
 TRAINER_DEFAULTS = {
-    "max_steps": 2500,
+    "max_steps": 2000,
     "default_root_dir": "runs/udit_lift",
     "check_val_every_n_epoch": 10,
     "log_every_n_steps": 10,
@@ -34,7 +34,7 @@ TRAINER_DEFAULTS = {
 CHECKPOINT_DEFAULTS = {
     "checkpoint.filename": "epoch{epoch:04d}-step{step:06d}",
     "checkpoint.auto_insert_metric_name": False,
-    "checkpoint.every_n_epochs": 1,
+    "checkpoint.every_n_epochs": 5,
     "checkpoint.save_top_k": 1,
     "checkpoint.save_last": "link",
 }

@@ -49,7 +49,7 @@ class DiffusionPolicy(L.LightningModule):
         dropout: float = 0.0,
         obs_encoder: registry.choice("obs_encoder") = "mlp",
         obs_feature_dim: int = 64,
-        horizon: int = 32,
+        horizon: int = 16,
         n_obs_steps: int = 2,
         n_action_steps: int = 8,
         num_train_timesteps: int = 100,
