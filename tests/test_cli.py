@@ -14,7 +14,7 @@ import pytest
 import torch
 import yaml
 
-from udit.cli import main
+from udit.cli import UditCLI, main
 from udit.policy import DiffusionPolicy
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -36,8 +36,11 @@ def run_udit(*args: str, **kwargs) -> subprocess.CompletedProcess:
 @pytest.mark.slow
 def test_fit_then_eval_end_to_end(lift_hdf5: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     runs = tmp_path / "runs"
-    main(tiny(lift_hdf5, runs, "--trainer.max_steps", "6", "--rollout.n_episodes", "1",
-              "--rollout.max_steps", "16", "--wandb.mode", "offline"))
+    cli = UditCLI(tiny(lift_hdf5, runs, "--trainer.max_steps", "6", "--rollout.n_episodes", "1",
+                       "--rollout.max_steps", "16", "--wandb.mode", "offline", "--trainer.log_every_n_steps", "1",
+                       "--trainer.check_val_every_n_epoch", "1"))
+    logged = set(cli.trainer.logged_metrics)
+    assert {"train/loss", "train/lr", "train/grad_norm", "val/loss", "rollout/success_rate"} <= logged, logged
     run = runs / "version_0"
     assert (run / "checkpoints" / "last.ckpt").is_file() and (run / "config.yaml").is_file()
     record = json.loads((run / "rollouts.jsonl").read_text().splitlines()[-1])

@@ -113,14 +113,18 @@ class DiffusionPolicy(L.LightningModule):
     def training_step(self, batch: dict[str, Any], batch_idx: int) -> Tensor:
         loss = self.loss(batch)
         self.log("train/loss", loss, prog_bar=True, batch_size=len(batch["action"]))
+        self.log("train/lr", self.optimizers().param_groups[0]["lr"], batch_size=len(batch["action"]))
         return loss
 
-    def validation_step(self, batch: dict[str, Any], batch_idx: int) -> Tensor:
+    def validation_step(self, batch: dict[str, Any], batch_idx: int, stage: str = "val") -> Tensor:
         # Fixed noise per batch, so validation losses compare across epochs.
         generator = torch.Generator(device=self.device).manual_seed(batch_idx)
         loss = self.loss(batch, generator)
-        self.log("val/loss", loss, prog_bar=True, sync_dist=True, batch_size=len(batch["action"]))
+        self.log(f"{stage}/loss", loss, prog_bar=True, sync_dist=True, batch_size=len(batch["action"]))
         return loss
+
+    def test_step(self, batch: dict[str, Any], batch_idx: int) -> Tensor:
+        return self.validation_step(batch, batch_idx, stage="test")
 
     def on_before_optimizer_step(self, optimizer: torch.optim.Optimizer) -> None:
         grads = [p.grad for p in self.parameters() if p.grad is not None]

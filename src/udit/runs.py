@@ -12,6 +12,7 @@ from typing import Any
 from urllib.parse import urlparse
 
 from lightning.pytorch.plugins.io import TorchCheckpointIO
+from lightning.pytorch.utilities.rank_zero import rank_zero_only
 
 WANDB_ID_FILE = "wandb_run_id"
 
@@ -77,8 +78,12 @@ def wandb_logger(run_dir: Path, project: str, name: str | None, mode: str, resum
     from lightning.pytorch.loggers import WandbLogger
 
     id_file = run_dir / WANDB_ID_FILE
-    run_id = id_file.read_text().strip() if resume and id_file.is_file() else uuid.uuid4().hex[:8]
-    id_file.write_text(run_id)
+    if rank_zero_only.rank != 0 or (resume and id_file.is_file()):
+        # Only rank 0 logs; the other ranks must not replace the id it wrote.
+        run_id = id_file.read_text().strip() if id_file.is_file() else None
+    else:
+        run_id = uuid.uuid4().hex[:8]
+        id_file.write_text(run_id)
     kwargs = {"mode": "disabled"} if mode == "disabled" else {}
     return WandbLogger(project=project, name=name or run_dir.parent.name, save_dir=str(run_dir),
                        offline=mode == "offline", id=run_id, resume="allow", **kwargs)

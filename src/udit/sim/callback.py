@@ -43,6 +43,10 @@ class RolloutCallback(L.Callback):
         if last or (self.every_n_epochs > 0 and (trainer.current_epoch + 1) % self.every_n_epochs == 0):
             self.evaluate(trainer, pl_module)
 
+    def on_test_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        if self.n_episodes > 0:
+            self.evaluate(trainer, pl_module)
+
     def evaluate(self, trainer: L.Trainer, pl_module: L.LightningModule) -> dict[str, Any] | None:
         """Roll out, log and record one evaluation; returns the summary on every rank."""
         if trainer.global_step == self._last_step:
@@ -74,7 +78,7 @@ class RolloutCallback(L.Callback):
                             "rollout/mean_return": summary["mean_return"]}, on_epoch=True)
         rank_zero_info(f"rollout at step {summary['step']}: success {summary['success_rate']:.2f} "
                        f"over {self.n_episodes} episodes")
-        if trainer.is_global_zero and trainer.log_dir:
+        if trainer.is_global_zero and trainer.log_dir and trainer.state.fn == "fit":
             path = Path(trainer.log_dir) / "rollouts.jsonl"
             path.parent.mkdir(parents=True, exist_ok=True)
             with open(path, "a") as f:

@@ -1,0 +1,60 @@
+"""Per-key min/max normalisation to [-1, 1], stored as buffers so checkpoints carry it."""
+
+from __future__ import annotations
+
+import torch
+from torch import Tensor, nn
+
+from udit.errors import UditError
+
+# Unit quaternions and 6-D rotations are already bounded; rescaling them would distort the rotation.
+_ROTATION_MARKERS = ("quat", "rot6d")
+
+
+def is_rotation(key: str) -> bool:
+    """Whether ``key`` holds a rotation that is left unnormalised."""
+    return any(marker in key for marker in _ROTATION_MARKERS)
+
+
+class _Range(nn.Module):
+    """``y = x * scale + offset`` for one key."""
+
+    def __init__(self, dim: int) -> None:
+        super().__init__()
+        self.register_buffer("scale", torch.ones(dim))
+        self.register_buffer("offset", torch.zeros(dim))
+
+
+class Normalizer(nn.Module):
+    """Maps every key to [-1, 1] from training-set min/max; constant dimensions map to 0."""
+
+    def __init__(self, dims: dict[str, int]) -> None:
+        super().__init__()
+        self.ranges = nn.ModuleDict({key: _Range(dim) for key, dim in dims.items()})
+        self.register_buffer("fitted", torch.tensor(False))
+
+    def fit(self, stats: dict[str, dict[str, Tensor]], eps: float = 1e-4) -> None:
+        """Set scale and offset from ``stats[key] = {"min": ..., "max": ...}``."""
+        for key, r in self.ranges.items():
+            if key not in stats:
+                raise UditError(f"normaliser: no statistics for key {key!r}")
+            lo = torch.as_tensor(stats[key]["min"], dtype=torch.float32).flatten()
+            hi = torch.as_tensor(stats[key]["max"], dtype=torch.float32).flatten()
+            if is_rotation(key):
+                scale, offset = torch.ones_like(lo), torch.zeros_like(lo)
+            else:
+                span = hi - lo
+                constant = span < eps
+                scale = torch.where(constant, torch.ones_like(span), 2.0 / span.clamp_min(eps))
+                offset = torch.where(constant, -lo, -1.0 - lo * scale)
+            r.scale.copy_(scale)
+            r.offset.copy_(offset)
+        self.fitted.fill_(True)
+
+    def normalize(self, key: str, x: Tensor) -> Tensor:
+        r = self.ranges[key]
+        return x * r.scale + r.offset
+
+    def unnormalize(self, key: str, y: Tensor) -> Tensor:
+        r = self.ranges[key]
+        return (y - r.offset) / r.scale
