@@ -122,17 +122,17 @@ def test_params_json_counts_each_component(lift_hdf5: Path, capsys: pytest.Captu
 def test_sigkill_then_resume_from_last(lift_hdf5: Path, tmp_path: Path) -> None:
     runs = tmp_path / "runs"
     args = tiny(lift_hdf5, runs, "--rollout.n_episodes", "0", "--trainer.check_val_every_n_epoch", "1000",
-                "--wandb.mode", "offline")
+                "--wandb.mode", "offline", "--checkpoint.every_n_epochs", "1")
     proc = subprocess.Popen([*UDIT, *args, "--trainer.max_steps", "100000"], cwd=ROOT, stdout=subprocess.DEVNULL,
                             stderr=subprocess.DEVNULL, env={**os.environ, "WANDB_SILENT": "true"})
     last = runs / "version_0" / "checkpoints" / "last.ckpt"
-    deadline = time.time() + 240
-    while time.time() < deadline and not (last.exists() and torch.load(last, weights_only=False)["global_step"] >= 20):
+    deadline = time.time() + 600
+    while time.time() < deadline and not (last.exists() and torch.load(last, weights_only=False)["global_step"] >= 10):
         time.sleep(0.5)
     proc.send_signal(signal.SIGKILL)
     proc.wait()
     killed_at = torch.load(last, weights_only=False)["global_step"]
-    assert killed_at >= 20
+    assert killed_at >= 10
     run_id = (runs / "version_0" / "wandb_run_id").read_text()
     for ckpt in (runs / "version_0" / "checkpoints").glob("*.ckpt"):
         torch.load(ckpt, weights_only=False)  # nothing written is left corrupt

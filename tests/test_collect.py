@@ -1,4 +1,4 @@
-"""Tests for the Lift environment factory, the scripted expert and the demo collector."""
+"""Tests for the environment factory, the Lift expert, the demo collector and its cameras."""
 
 from __future__ import annotations
 
@@ -81,9 +81,7 @@ def test_file_has_robomimic_layout(dataset: tuple[Path, dict[str, Any]]) -> None
             assert demo["dones"][:].tolist() == [0] * (n - 1) + [1]
             assert demo["rewards"][-1] == 1.0
             assert set(demo["obs"]) == set(demo["next_obs"])
-            assert {"object", "robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos"} <= set(
-                demo["obs"]
-            )
+            assert {"object", "robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos"} <= set(demo["obs"])
             assert "object-state" not in demo["obs"]
             for key in demo["obs"]:
                 assert demo["obs"][key].shape[0] == n
@@ -103,6 +101,7 @@ def test_env_args_round_trip_and_build(dataset: tuple[Path, dict[str, Any]]) -> 
     with h5py.File(out, "r") as file:
         env_args = json.loads(file["data"].attrs["env_args"])
         model_file = file["data/demo_0"].attrs["model_file"]
+        seed = int(file["data/demo_0"].attrs["seed"])
     assert env_args == default_env_args("Lift")
     assert env_args["type"] == 1
     arm = env_args["env_kwargs"]["controller_configs"]["body_parts"]["right"]
@@ -110,7 +109,9 @@ def test_env_args_round_trip_and_build(dataset: tuple[Path, dict[str, Any]]) -> 
     environment = make_env(env_args)
     try:
         assert environment.action_dim == 7
-        # The rebuilt model is the one the demos were recorded in (same cube size).
+        # The rebuilt model, reset to the demo's seed, is the one the demo was recorded in
+        # (same cube size; reset also sets the sites' display colours).
+        reset(environment, seed)
         assert environment.sim.model.get_xml() == model_file
     finally:
         environment.close()
@@ -172,9 +173,7 @@ def test_existing_output_is_not_overwritten(tmp_path: Path) -> None:
     assert list(tmp_path.iterdir()) == [out]
 
 
-def test_interrupted_run_leaves_existing_file(
-    tmp_path: Path, monkeypatch: pytest.MonkeyPatch
-) -> None:
+def test_interrupted_run_leaves_existing_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     out = tmp_path / "demos.hdf5"
     out.write_bytes(b"precious")
     real_run = collect_module.run_episode
@@ -195,8 +194,63 @@ def test_interrupted_run_leaves_existing_file(
 
 def test_unknown_task_is_a_one_line_error() -> None:
     with pytest.raises(UditError, match="Lift") as info:
-        default_env_args("Stack")
+        default_env_args("Wipe")
     assert "\n" not in str(info.value)
+
+
+def test_camera_env_args() -> None:
+    env_kwargs = default_env_args("Lift", cameras=["agentview"], image_size=64)["env_kwargs"]
+    assert env_kwargs["has_offscreen_renderer"] and env_kwargs["use_camera_obs"]
+    assert env_kwargs["camera_names"] == ["agentview"]
+    assert (env_kwargs["camera_heights"], env_kwargs["camera_widths"]) == (64, 64)
+    assert "camera_names" not in default_env_args("Lift")["env_kwargs"]
+
+
+def test_observation_flips_images_upright() -> None:
+    image = np.arange(2 * 3 * 3, dtype=np.uint8).reshape(2, 3, 3)
+    obs = observation({"agentview_image": image})
+    # robosuite renders with OpenGL's convention, bottom row first.
+    np.testing.assert_array_equal(obs["agentview_image"], image[::-1])
+    assert obs["agentview_image"].dtype == np.uint8
+
+
+def _red_pixels(image: np.ndarray) -> np.ndarray:
+    """(row, col) of the clearly red pixels (the Lift cube) of an RGB image."""
+    rgb = image.astype(int)
+    return np.argwhere((rgb[..., 0] > rgb[..., 1] + 60) & (rgb[..., 0] > rgb[..., 2] + 60))
+
+
+@pytest.mark.slow
+def test_camera_collection_is_upright(tmp_path: Path, env: Any) -> None:
+    from robosuite.utils.camera_utils import (
+        get_camera_transform_matrix,
+        project_points_from_world_to_camera,
+    )
+
+    out = tmp_path / "lift_images.hdf5"
+    cameras = ["agentview", "robot0_eye_in_hand"]
+    summary = collect("Lift", 1, out, progress=False, cameras=cameras, image_size=84)
+    assert summary["n_kept"] == 1
+    with h5py.File(out, "r") as file:
+        assert json.loads(file["data"].attrs["env_args"]) == default_env_args("Lift", cameras=cameras)
+        demo = file["data/demo_0"]
+        n = int(demo.attrs["num_samples"])
+        for group in ("obs", "next_obs"):
+            for camera in cameras:
+                images = demo[group][f"{camera}_image"]
+                assert images.shape == (n, 84, 84, 3) and images.dtype == np.uint8
+        first_image = demo["obs/agentview_image"][0]
+        cube = demo["obs/object"][0][:3]
+    # Where the red cube must appear in an upright picture (row 0 at the top).
+    reset(env, 0)
+    transform = get_camera_transform_matrix(env.sim, "agentview", 84, 84)
+    row, col = project_points_from_world_to_camera(cube[None], transform, 84, 84)[0]
+    red = _red_pixels(first_image)
+    assert len(red) > 0
+    centre = red.mean(axis=0)
+    assert abs(centre[0] - row) < 3 and abs(centre[1] - col) < 3
+    # In an upside-down image the cube would sit this far from where it belongs.
+    assert abs((83 - centre[0]) - row) > 6
 
 
 def test_no_success_is_an_error_and_writes_nothing(tmp_path: Path) -> None:

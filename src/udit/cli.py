@@ -13,6 +13,7 @@ from typing import Any, Literal
 
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
+from lightning.pytorch.loggers import WandbLogger
 from lightning.pytorch.plugins.io import CheckpointIO
 from lightning.pytorch.utilities import rank_zero_warn
 
@@ -35,8 +36,9 @@ CHECKPOINT_DEFAULTS = {
     "checkpoint.filename": "epoch{epoch:04d}-step{step:06d}",
     "checkpoint.auto_insert_metric_name": False,
     "checkpoint.every_n_epochs": 5,
+    "checkpoint.save_on_train_epoch_end": True,  # on schedule, whether or not validation ran
     "checkpoint.save_top_k": 1,
-    "checkpoint.save_last": "link",
+    "checkpoint.save_last": True,  # a copy, not a link: a link dangles while its target is replaced
 }
 # Which registry kind each model flag chooses from, for one-line errors that list the choices.
 MODEL_CHOICES = {"backbone": "backbone", "block": "block", "mask": "mask", "decoder": "decoder",
@@ -118,6 +120,12 @@ class UditCLI(LightningCLI):
         os.environ["UDIT_RUN_DIR"] = str(run)
         return run
 
+    def after_fit(self) -> None:
+        # Close the wandb run, so a later fit in the same process (a notebook) starts its own.
+        for logger in self.trainer.loggers:
+            if isinstance(logger, WandbLogger) and logger._experiment is not None:
+                logger.experiment.finish()
+
     def instantiate_trainer(self, **kwargs: Any) -> Any:
         config = self._get(self.config_init, "trainer", default={})
         plugins = config.get("plugins") or []
@@ -167,6 +175,8 @@ def eval_main(argv: list[str]) -> None:
     p.add_argument("--n_episodes", type=int, default=50)
     p.add_argument("--seed", type=int, default=100000, help="episode i starts from seed + i")
     p.add_argument("--max_steps", type=int, default=400)
+    p.add_argument("--n_workers", type=int, default=0,
+                   help="0: run episodes in this process; N: in N single-threaded worker processes")
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     p.add_argument("--out", help="write a JSON result here (an existing file is never overwritten)")
     a = p.parse_args(argv)
@@ -177,7 +187,7 @@ def eval_main(argv: list[str]) -> None:
     if not policy.hparams.get("env_args"):
         raise UditError(f"{a.ckpt_path}: the checkpoint has no env_args to build its environment")
     seeds = [a.seed + i for i in range(a.n_episodes)]
-    episodes = run_episodes(policy, policy.hparams.env_args, seeds, a.max_steps, progress=True)
+    episodes = run_episodes(policy, policy.hparams.env_args, seeds, a.max_steps, progress=True, n_workers=a.n_workers)
     rate = sum(e.success for e in episodes) / max(1, len(episodes))
     print(f"success rate {rate:.3f} over {len(episodes)} episodes ({a.ckpt_path})")
     crashed = [e.seed for e in episodes if e.error]

@@ -19,6 +19,7 @@ from torch import Tensor
 from udit import registry
 from udit.data.normalizer import Normalizer
 from udit.errors import UditError
+from udit.nn.encoders import is_image
 
 registry.discover()
 
@@ -69,7 +70,8 @@ class DiffusionPolicy(L.LightningModule):
         if not 0 < n_action_steps <= horizon - n_obs_steps + 1:
             raise UditError(f"--model.n_action_steps={n_action_steps}: must be in 1..horizon-n_obs_steps+1")
         obs_shapes = obs_shapes or {}
-        self.normalizer = Normalizer({"action": action_dim, **{k: math.prod(s) for k, s in obs_shapes.items()}})
+        lowdim = {k: math.prod(s) for k, s in obs_shapes.items() if not is_image(s)}
+        self.normalizer = Normalizer({"action": action_dim, **lowdim})  # images are scaled by their encoder
         self.obs_encoder = registry.build("obs_encoder", obs_encoder, obs_shapes=obs_shapes,
                                           feature_dim=obs_feature_dim)
         self.noise_net = registry.build(
@@ -98,7 +100,11 @@ class DiffusionPolicy(L.LightningModule):
         if missing:
             raise UditError(f"observation is missing key(s) {missing}; the policy uses {self.obs_encoder.keys}")
         To = self.hparams.n_obs_steps
-        return self.obs_encoder({k: self.normalizer.normalize(k, obs[k][:, :To]) for k in self.obs_encoder.keys})
+        ranges = self.normalizer.ranges
+        return self.obs_encoder({
+            k: self.normalizer.normalize(k, obs[k][:, :To].float()) if k in ranges else obs[k][:, :To]
+            for k in self.obs_encoder.keys
+        })
 
     def loss(self, batch: dict[str, Any], generator: torch.Generator | None = None) -> Tensor:
         """Epsilon-prediction MSE on one batch."""
@@ -155,7 +161,7 @@ class DiffusionPolicy(L.LightningModule):
         """Raw observations [B, To, ...] -> the next ``n_action_steps`` actions [B, Ta, Da], env units."""
         if not bool(self.normalizer.fitted):
             raise UditError("the policy's normaliser was never fitted: train it (udit fit) before acting")
-        obs = {k: v.to(self.device, torch.float32) for k, v in obs.items()}
+        obs = {k: v.to(self.device) for k, v in obs.items()}
         chunk = self.normalizer.unnormalize("action", self.sample(self.condition(obs), generator))
         start = self.hparams.n_obs_steps - 1
         return chunk[:, start : start + self.hparams.n_action_steps]

@@ -6,6 +6,7 @@ import json
 import os
 import time
 import uuid
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -16,9 +17,16 @@ from tqdm import tqdm
 
 from udit.data.experts import EXPERTS
 from udit.errors import UditError
-from udit.sim.env import default_env_args, is_success, make_env, observation, reset
+from udit.sim.env import (
+    DEFAULT_IMAGE_SIZE,
+    default_env_args,
+    is_success,
+    make_env,
+    observation,
+    reset,
+)
 
-# Steps recorded after the first success, so the last frames show the cube held up.
+# Steps recorded after the first success, so the last frames show the solved scene.
 STEPS_AFTER_SUCCESS = 8
 VALID_FRACTION = 0.1
 
@@ -33,6 +41,10 @@ class Episode:
     obs: list[dict[str, np.ndarray]] = field(default_factory=list)
     next_obs: list[dict[str, np.ndarray]] = field(default_factory=list)
     success: bool = False
+    # MJCF of the episode's model, taken after reset: some tasks (Door) move bodies in the
+    # model itself, which the flattened sim state does not record.
+    model_file: str = ""
+    seed: int = 0
 
     def __len__(self) -> int:
         """Number of recorded steps."""
@@ -41,9 +53,13 @@ class Episode:
 
 def run_episode(env: Any, expert: Any, seed: int, max_steps: int) -> Episode:
     """Roll the expert out from the initial state of seed, recording every step."""
-    episode = Episode()
+    episode = Episode(seed=seed)
     obs = reset(env, seed)
+    episode.model_file = env.sim.model.get_xml()
     expert.reset()
+    # Experts that read privileged simulator state get the env of this episode.
+    if hasattr(expert, "bind"):
+        expert.bind(env)
     first_success: int | None = None
     for step in range(max_steps):
         # The state is taken before the action, so states[i] pairs with obs[i].
@@ -71,12 +87,25 @@ def _stack_obs(frames: list[dict[str, np.ndarray]]) -> dict[str, np.ndarray]:
     return {key: np.stack([frame[key] for frame in frames]) for key in frames[0]}
 
 
-def write_demo(data: h5py.Group, name: str, episode: Episode, model_file: str) -> None:
+def _create_obs_dataset(group: h5py.Group, key: str, value: np.ndarray) -> None:
+    """Store one observation key; images are gzip-compressed (they dominate the file size)."""
+    if value.dtype == np.uint8 and value.ndim == 4:
+        # One chunk per frame keeps random access to single frames cheap for data loaders.
+        chunks = (1, *value.shape[1:])
+        group.create_dataset(key, data=value, chunks=chunks, compression="gzip", compression_opts=4)
+    else:
+        group.create_dataset(key, data=value)
+
+
+def write_demo(data: h5py.Group, name: str, episode: Episode, model_file: str | None = None) -> None:
     """Write one episode as data/<name> in the robomimic layout."""
     demo = data.create_group(name)
     n = len(episode)
     demo.attrs["num_samples"] = n
-    demo.attrs["model_file"] = model_file
+    demo.attrs["model_file"] = model_file if model_file is not None else episode.model_file
+    # Not part of robomimic's layout (readers ignore it): reset(env, seed) rebuilds the
+    # episode's initial scene, model-side placements included.
+    demo.attrs["seed"] = episode.seed
     demo.create_dataset("states", data=np.stack(episode.states))
     demo.create_dataset("actions", data=np.stack(episode.actions).astype(np.float32))
     demo.create_dataset("rewards", data=np.asarray(episode.rewards, dtype=np.float64))
@@ -86,7 +115,7 @@ def write_demo(data: h5py.Group, name: str, episode: Episode, model_file: str) -
     for group_name, frames in (("obs", episode.obs), ("next_obs", episode.next_obs)):
         group = demo.create_group(group_name)
         for key, value in _stack_obs(frames).items():
-            group.create_dataset(key, data=value)
+            _create_obs_dataset(group, key, value)
 
 
 def split_masks(names: list[str], seed: int) -> dict[str, list[str]]:
@@ -124,13 +153,12 @@ def _record(
     """Run the expert on every seed, writing the kept demos; return their lengths."""
     expert = EXPERTS[task]()
     data = file["data"]
-    model_file = env.sim.model.get_xml()
     lengths: list[int] = []
     with tqdm(seeds, desc=f"collect {task}", unit="ep", disable=not progress) as bar:
         for attempted, seed in enumerate(bar, start=1):
             episode = run_episode(env, expert, seed, max_steps)
             if episode.success:
-                write_demo(data, f"demo_{len(lengths)}", episode, model_file)
+                write_demo(data, f"demo_{len(lengths)}", episode)
                 lengths.append(len(episode))
             bar.set_postfix(success=f"{len(lengths) / attempted:.2f}")
     return lengths
@@ -144,8 +172,14 @@ def collect(
     max_steps: int = 400,
     progress: bool = True,
     overwrite: bool = False,
+    cameras: Sequence[str] | None = None,
+    image_size: int = DEFAULT_IMAGE_SIZE,
 ) -> dict[str, Any]:
-    """Run the task's expert on seeds seed.. seed+n_episodes-1 and save the successes to out."""
+    """Run the task's expert on seeds seed.. seed+n_episodes-1 and save the successes to out.
+
+    cameras (e.g. ["agentview", "robot0_eye_in_hand"]) also records upright uint8
+    obs/<camera>_image frames of image_size x image_size pixels.
+    """
     start = time.perf_counter()
     out = Path(out)
     _check_out(out, overwrite)
@@ -153,7 +187,7 @@ def collect(
         raise UditError(f"no expert for task {task!r}; experts exist for: {', '.join(EXPERTS)}")
     if n_episodes < 1:
         raise UditError(f"n_episodes must be at least 1, got {n_episodes}")
-    env_args = default_env_args(task)
+    env_args = default_env_args(task, cameras=cameras, image_size=image_size)
     out.parent.mkdir(parents=True, exist_ok=True)
     env = make_env(env_args)
     # Beside out, so the final os.replace is a same-filesystem rename; not mkstemp, whose

@@ -21,6 +21,7 @@ from lightning.pytorch.utilities.rank_zero import rank_zero_only
 from torch.utils.data import DataLoader, Dataset
 
 from udit.errors import UditError
+from udit.nn.encoders import is_image
 
 LOWDIM_KEYS = ["object", "robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos"]
 
@@ -52,12 +53,17 @@ class Demos:
         self.lengths = np.array([len(a) for a in actions])
         self.starts = np.concatenate([[0], np.cumsum(self.lengths)[:-1]])
         self.actions = np.concatenate(actions).astype(np.float32)
-        self.obs = {k: np.concatenate(v).astype(np.float32).reshape(len(self.actions), -1) for k, v in obs.items()}
+        self.obs = {k: _obs_array(np.concatenate(v)) for k, v in obs.items()}
 
     def stats(self) -> dict[str, dict[str, torch.Tensor]]:
-        """Min and max of actions and every observation key."""
-        arrays = {"action": self.actions, **self.obs}
+        """Min and max of actions and every low-dim observation key."""
+        arrays = {"action": self.actions, **{k: v for k, v in self.obs.items() if not is_image(list(v.shape[1:]))}}
         return {k: {"min": torch.from_numpy(v.min(0)), "max": torch.from_numpy(v.max(0))} for k, v in arrays.items()}
+
+
+def _obs_array(x: np.ndarray) -> np.ndarray:
+    """Images stay uint8 [N, H, W, 3]; low-dim keys become float32 [N, D]."""
+    return x if is_image(list(x.shape[1:])) else x.astype(np.float32).reshape(len(x), -1)
 
 
 def open_robomimic(path: Path) -> h5py.File:

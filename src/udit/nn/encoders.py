@@ -13,6 +13,11 @@ from torch import Tensor, nn
 from udit.registry import register
 
 
+def is_image(shape: list[int]) -> bool:
+    """Camera observations are stored as [H, W, 3] per step (robomimic's layout)."""
+    return len(shape) == 3 and shape[-1] == 3
+
+
 def _flat_dim(obs_shapes: dict[str, list[int]]) -> int:
     return sum(math.prod(shape) for shape in obs_shapes.values())
 

@@ -22,13 +22,16 @@ class RolloutCallback(L.Callback):
     Episodes use the EMA weights when an :class:`~udit.ema.EMA` callback is present, seeds
     ``seed, seed + 1, ...`` (fixed, so checkpoints compare), and are split over DDP ranks; the logged
     ``rollout/success_rate`` and ``rollout/mean_return`` cover all episodes. Each evaluation is also
-    appended to ``rollouts.jsonl`` in the run directory. ``n_episodes=0`` turns rollouts off.
+    appended to ``rollouts.jsonl`` in the run directory. ``n_episodes=0`` turns rollouts off;
+    ``n_workers >= 1`` runs the episodes in that many processes.
     """
 
     def __init__(
-        self, every_n_epochs: int = 50, n_episodes: int = 10, seed: int = 100000, max_steps: int = 200
+        self, every_n_epochs: int = 50, n_episodes: int = 10, seed: int = 100000, max_steps: int = 200,
+        n_workers: int = 0,
     ) -> None:
         self.every_n_epochs, self.n_episodes, self.seed, self.max_steps = every_n_epochs, n_episodes, seed, max_steps
+        self.n_workers = n_workers
         self._fit_start = time.perf_counter()
         self._last_step = -1
 
@@ -58,7 +61,7 @@ class RolloutCallback(L.Callback):
             return None
         policy = _averaged_policy(trainer) or pl_module
         seeds = [self.seed + i for i in range(self.n_episodes)][trainer.global_rank :: trainer.world_size]
-        episodes = run_episodes(policy, env_args, seeds, self.max_steps)
+        episodes = run_episodes(policy, env_args, seeds, self.max_steps, n_workers=self.n_workers)
         success, returns = MeanMetric().to(pl_module.device), MeanMetric().to(pl_module.device)
         for e in episodes:
             success.update(float(e.success))

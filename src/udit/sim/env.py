@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import json
 import logging
+import os
+from collections.abc import Sequence
 from types import ModuleType
 from typing import Any
 
@@ -11,7 +13,21 @@ import numpy as np
 
 from udit.errors import UditError
 
-SUPPORTED_TASKS = ("Lift",)
+# Headless offscreen rendering; must be set before mujoco is first imported (robosuite
+# imports it), and setdefault leaves a user's own choice (osmesa, glx) alone.
+os.environ.setdefault("MUJOCO_GL", "egl")
+
+# Per-task control-step budget: enough for the scripted expert, and robomimic's 400 for
+# Lift/Can/Square so that rollouts are judged like published numbers.
+TASK_HORIZONS = {
+    "Lift": 400,
+    "PickPlaceCan": 400,
+    "NutAssemblySquare": 400,
+    "Stack": 400,
+    "Door": 400,
+}
+SUPPORTED_TASKS = tuple(TASK_HORIZONS)
+DEFAULT_IMAGE_SIZE = 84
 
 # robosuite logs through this logger name (robosuite/utils/log_utils.py), not "robosuite".
 _ROBOSUITE_LOGGER = "robosuite_logs"
@@ -41,8 +57,32 @@ def _check_task(task: str) -> None:
         raise UditError(f"unknown task {task!r}; supported tasks: {', '.join(SUPPORTED_TASKS)}")
 
 
-def default_env_args(task: str = "Lift", horizon: int = 400) -> dict[str, Any]:
-    """robomimic-style env_args (JSON-serialisable) for a low-dim Panda task with delta OSC_POSE."""
+def _camera_kwargs(cameras: Sequence[str] | None, image_size: int) -> dict[str, Any]:
+    """env_kwargs that switch rendered camera observations on (or off when cameras is empty)."""
+    if not cameras:
+        return {"has_offscreen_renderer": False, "use_camera_obs": False}
+    if image_size < 1:
+        raise UditError(f"image_size must be positive, got {image_size}")
+    return {
+        "has_offscreen_renderer": True,
+        "use_camera_obs": True,
+        "camera_names": list(cameras),
+        "camera_heights": image_size,
+        "camera_widths": image_size,
+    }
+
+
+def default_env_args(
+    task: str = "Lift",
+    horizon: int | None = None,
+    cameras: Sequence[str] | None = None,
+    image_size: int = DEFAULT_IMAGE_SIZE,
+) -> dict[str, Any]:
+    """robomimic-style env_args (JSON-serialisable) for a Panda task with delta OSC_POSE.
+
+    horizon defaults to the task's TASK_HORIZONS entry; cameras (e.g. ["agentview",
+    "robot0_eye_in_hand"]) adds image_size x image_size RGB observations.
+    """
     _check_task(task)
     robosuite = _robosuite()
     from robosuite.controllers import load_composite_controller_config
@@ -53,16 +93,15 @@ def default_env_args(task: str = "Lift", horizon: int = 400) -> dict[str, Any]:
         # A JSON round trip gives plain dicts/lists, so the dict equals what a file stores.
         "controller_configs": json.loads(json.dumps(controller)),
         "has_renderer": False,
-        "has_offscreen_renderer": False,
-        "use_camera_obs": False,
+        **_camera_kwargs(cameras, image_size),
         "use_object_obs": True,
         "reward_shaping": False,
         "control_freq": 20,
-        "horizon": horizon,
+        "horizon": TASK_HORIZONS[task] if horizon is None else horizon,
         "ignore_done": True,
         "hard_reset": False,
-        # The cube's size is drawn from env.rng once, when the model is built; a fixed
-        # construction seed makes every instance build the same model. Episodes are
+        # Some sizes (Lift's cube) are drawn from env.rng once, when the model is built; a
+        # fixed construction seed makes every instance build the same model. Episodes are
         # seeded separately by reset().
         "seed": 0,
     }
@@ -86,7 +125,8 @@ def make_env(env_args: dict[str, Any]) -> Any:
 def _seed_sampler(sampler: Any, rng: np.random.Generator) -> None:
     """Point a placement sampler (and any sub-samplers) at rng."""
     sampler.rng = rng
-    # Composite samplers keep their parts in a dict, each with its own rng reference.
+    # Composite samplers (PickPlace, NutAssembly) keep their parts in a dict, each with its
+    # own rng reference taken when the model was built.
     for sub in getattr(sampler, "samplers", {}).values():
         _seed_sampler(sub, rng)
 
@@ -101,13 +141,30 @@ def reset(env: Any, seed: int) -> dict[str, np.ndarray]:
     return observation(env.reset())
 
 
+def _images_upside_down() -> bool:
+    """Whether robosuite renders with the OpenGL convention (row 0 at the bottom)."""
+    _robosuite()  # imported through the helper so its log lines stay quiet
+    from robosuite import macros
+
+    return macros.IMAGE_CONVENTION == "opengl"
+
+
 def observation(raw: dict[str, Any]) -> dict[str, np.ndarray]:
-    """robosuite observation -> robomimic key names ("object-state" becomes "object")."""
+    """robosuite observation -> robomimic key names, with images turned upright.
+
+    "object-state" becomes "object"; every "<camera>_image" is flipped vertically here, so
+    that demonstrations and policy rollouts see the same pictures.
+    """
     obs: dict[str, np.ndarray] = {}
+    flip: bool | None = None
     for key, value in raw.items():
         name = "object" if key == "object-state" else key
         if key.endswith("_image"):
-            obs[name] = value
+            if flip is None:
+                flip = _images_upside_down()
+            image = np.asarray(value, dtype=np.uint8)
+            # ascontiguousarray copies, so the stored frame owns its pixels.
+            obs[name] = np.ascontiguousarray(image[::-1] if flip else image)
         else:
             # Copy, so later steps cannot alter arrays a caller has stored.
             obs[name] = np.array(value).reshape(-1)

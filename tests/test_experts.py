@@ -1,0 +1,114 @@
+"""Collection tests for the scripted experts of the tasks beyond Lift."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import h5py
+import mujoco
+import numpy as np
+import pytest
+
+from udit.data.collect import collect
+from udit.data.experts import EXPERTS
+from udit.sim.env import SUPPORTED_TASKS, default_env_args, is_success, make_env, reset
+
+N_EPISODES = 3
+LOW_DIM_KEYS = {"object", "robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos"}
+
+
+@pytest.fixture(scope="module", params=[task for task in SUPPORTED_TASKS if task != "Lift"])
+def collected(
+    request: pytest.FixtureRequest, tmp_path_factory: pytest.TempPathFactory
+) -> tuple[str, Path, dict[str, Any]]:
+    """A few demos of one task, with the summary collect returned."""
+    task = request.param
+    out = tmp_path_factory.mktemp(task) / f"{task}.hdf5"
+    return task, out, collect(task, N_EPISODES, out, seed=0, progress=False)
+
+
+def _demo_names(file: h5py.File) -> list[str]:
+    """Demo group names in index order."""
+    return sorted(file["data"], key=lambda name: int(name.split("_")[1]))
+
+
+def _check_demo(demo: h5py.Group) -> None:
+    """Assert the robomimic per-demo layout."""
+    n = int(demo.attrs["num_samples"])
+    assert "<mujoco" in demo.attrs["model_file"]
+    assert demo["states"].shape[0] == n and demo["states"].ndim == 2
+    assert demo["actions"].shape == (n, 7) and demo["actions"].dtype == np.float32
+    assert np.abs(demo["actions"][:]).max() <= 1.0
+    assert demo["rewards"].shape == (n,) and demo["rewards"][-1] == 1.0
+    assert demo["dones"][:].tolist() == [0] * (n - 1) + [1]
+    assert LOW_DIM_KEYS <= set(demo["obs"]) and set(demo["obs"]) == set(demo["next_obs"])
+    for key in demo["obs"]:
+        assert demo["obs"][key].shape[0] == n
+        np.testing.assert_array_equal(demo["next_obs"][key][:-1], demo["obs"][key][1:])
+
+
+def test_every_tried_task_has_an_expert() -> None:
+    assert set(EXPERTS) == set(SUPPORTED_TASKS)
+
+
+def test_privileged_expert_needs_bind() -> None:
+    obs = {"robot0_eef_pos": np.zeros(3), "robot0_eef_quat_site": np.array([0.0, 0.0, 0.0, 1.0])}
+    with pytest.raises(RuntimeError, match="bind"):
+        EXPERTS["Stack"]().act(obs)
+
+
+def test_expert_keeps_every_episode(collected: tuple[str, Path, dict[str, Any]]) -> None:
+    task, _, summary = collected
+    assert summary["n_kept"] == N_EPISODES, f"{task}: {summary}"
+    assert summary["mean_length"] <= default_env_args(task)["env_kwargs"]["horizon"]
+
+
+def test_demos_have_robomimic_layout(collected: tuple[str, Path, dict[str, Any]]) -> None:
+    task, out, summary = collected
+    with h5py.File(out, "r") as file:
+        names = _demo_names(file)
+        assert names == [f"demo_{i}" for i in range(summary["n_kept"])]
+        assert json.loads(file["data"].attrs["env_args"]) == default_env_args(task)
+        for name in names:
+            _check_demo(file["data"][name])
+        assert file["data"].attrs["total"] == sum(file["data"][n].attrs["num_samples"] for n in names)
+        masks = [name.decode() for key in ("train", "valid") for name in file[f"mask/{key}"][:]]
+        assert sorted(masks) == sorted(names)
+
+
+def test_model_file_is_the_episode_scene(collected: tuple[str, Path, dict[str, Any]]) -> None:
+    task, out, _ = collected
+    with h5py.File(out, "r") as file:
+        demo = file["data/demo_1"]
+        seed, model_file = int(demo.attrs["seed"]), demo.attrs["model_file"]
+    env = make_env(default_env_args(task))
+    try:
+        # Door places its frame by editing the model (PickPlace its unused objects), so each
+        # demo keeps its own MJCF. The text itself is not compared: MuJoCo's export adds
+        # attributes after the first call.
+        reset(env, seed)
+        saved = mujoco.MjModel.from_xml_string(model_file)
+        # The MJCF keeps about six significant digits.
+        np.testing.assert_allclose(saved.body_pos, env.sim.model.body_pos, rtol=0, atol=1e-5)
+        np.testing.assert_allclose(saved.body_quat, env.sim.model.body_quat, rtol=0, atol=1e-5)
+    finally:
+        env.close()
+
+
+def test_last_recorded_state_is_a_success(collected: tuple[str, Path, dict[str, Any]]) -> None:
+    task, out, _ = collected
+    with h5py.File(out, "r") as file:
+        demos = [(int(d.attrs["seed"]), d["states"][-1]) for d in file["data"].values()]
+    env = make_env(default_env_args(task))
+    try:
+        for seed, last_state in demos:
+            # The seeded reset restores placements kept in the model (Door's frame), which the
+            # flattened state does not hold.
+            reset(env, seed)
+            env.sim.set_state_from_flattened(last_state)
+            env.sim.forward()
+            assert is_success(env), f"{task} seed {seed}"
+    finally:
+        env.close()
