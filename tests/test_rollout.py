@@ -1,0 +1,42 @@
+"""Rollouts: seeded episodes, receding-horizon execution, worker processes."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+import torch
+
+from udit.data.robomimic import RobomimicDataModule
+from udit.policy import DiffusionPolicy
+from udit.sim.rollout import run_episodes
+
+
+@pytest.fixture(scope="module")
+def policy(lift_hdf5: Path) -> DiffusionPolicy:
+    dm = RobomimicDataModule(path=str(lift_hdf5), horizon=16)
+    torch.manual_seed(0)
+    policy = DiffusionPolicy(width=16, head_dim=8, horizon=16, action_dim=dm.action_dim, obs_shapes=dm.obs_shapes,
+                             env_args=dm.env_args)
+    policy.normalizer.fit(dm.stats())
+    for p in policy.noise_net.parameters():  # a non-trivial policy: the arm moves
+        torch.nn.init.normal_(p, std=0.05)
+    return policy
+
+
+def test_episodes_follow_their_seeds(policy: DiffusionPolicy) -> None:
+    first = run_episodes(policy, policy.hparams.env_args, [5, 6], max_steps=12)
+    again = run_episodes(policy, policy.hparams.env_args, [6], max_steps=12)
+    assert [e.seed for e in first] == [5, 6]
+    assert first[1].episode_return == again[0].episode_return and first[1].length == again[0].length == 12
+    assert all(e.error is None for e in first)
+
+
+@pytest.mark.slow
+def test_outcomes_do_not_depend_on_the_number_of_workers(policy: DiffusionPolicy) -> None:
+    seeds = [100000, 100001, 100002]
+    one = run_episodes(policy, policy.hparams.env_args, seeds, max_steps=16, n_workers=1)
+    two = run_episodes(policy, policy.hparams.env_args, seeds, max_steps=16, n_workers=2)
+    strip = lambda episodes: [(e.seed, e.success, e.episode_return, e.length, e.error) for e in episodes]  # noqa: E731
+    assert strip(one) == strip(two)
+    assert [e.seed for e in two] == seeds
