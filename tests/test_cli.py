@@ -28,9 +28,14 @@ def tiny(data: Path, runs: Path, *extra: str) -> list[str]:
             "--trainer.enable_progress_bar", "false", "--trainer.enable_model_summary", "false", *extra]
 
 
+def fresh_env() -> dict[str, str]:
+    """The environment of a new shell: no wandb service inherited from runs inside this test process."""
+    env = {k: v for k, v in os.environ.items() if not k.startswith("WANDB_")}
+    return {**env, "WANDB_MODE": "offline", "WANDB_SILENT": "true"}
+
+
 def run_udit(*args: str, **kwargs) -> subprocess.CompletedProcess:
-    env = {**os.environ, "WANDB_MODE": "offline", "WANDB_SILENT": "true"}
-    return subprocess.run([*UDIT, *args], capture_output=True, text=True, env=env, cwd=ROOT, **kwargs)
+    return subprocess.run([*UDIT, *args], capture_output=True, text=True, env=fresh_env(), cwd=ROOT, **kwargs)
 
 
 @pytest.mark.slow
@@ -124,7 +129,7 @@ def test_sigkill_then_resume_from_last(lift_hdf5: Path, tmp_path: Path) -> None:
     args = tiny(lift_hdf5, runs, "--rollout.n_episodes", "0", "--trainer.check_val_every_n_epoch", "1000",
                 "--wandb.mode", "offline", "--checkpoint.every_n_epochs", "1")
     proc = subprocess.Popen([*UDIT, *args, "--trainer.max_steps", "100000"], cwd=ROOT, stdout=subprocess.DEVNULL,
-                            stderr=subprocess.DEVNULL, env={**os.environ, "WANDB_SILENT": "true"})
+                            stderr=subprocess.DEVNULL, env=fresh_env())
     last = runs / "version_0" / "checkpoints" / "last.ckpt"
     deadline = time.time() + 600
     while time.time() < deadline and not (last.exists() and torch.load(last, weights_only=False)["global_step"] >= 10):
