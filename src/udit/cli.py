@@ -152,14 +152,18 @@ def collect_main(argv: list[str]) -> None:
     from udit.data.collect import collect
 
     p = argparse.ArgumentParser(prog="udit collect", description=collect_main.__doc__)
-    p.add_argument("--task", default="Lift")
+    p.add_argument("--task", default="Lift", help="Lift, PickPlaceCan, NutAssemblySquare, Stack or Door")
     p.add_argument("--n_episodes", type=int, default=100)
     p.add_argument("--out", required=True, help="output .hdf5 (never overwritten unless --overwrite)")
     p.add_argument("--seed", type=int, default=0, help="first episode seed; episode i uses seed + i")
     p.add_argument("--max_steps", type=int, default=400)
     p.add_argument("--overwrite", action="store_true")
+    p.add_argument("--cameras", nargs="+", default=None, metavar="CAMERA",
+                   help="also record obs/<camera>_image, e.g. --cameras agentview robot0_eye_in_hand")
+    p.add_argument("--image_size", type=int, default=84, help="camera image height and width in pixels")
     a = p.parse_args(argv)
-    report = collect(a.task, a.n_episodes, a.out, seed=a.seed, max_steps=a.max_steps, overwrite=a.overwrite)
+    report = collect(a.task, a.n_episodes, a.out, seed=a.seed, max_steps=a.max_steps, overwrite=a.overwrite,
+                     cameras=a.cameras, image_size=a.image_size)
     print(f"kept {report['n_kept']}/{report['n_attempted']} episodes (expert success rate "
           f"{report['success_rate']:.2f}, mean length {report['mean_length']:.0f}) -> {report['path']}")
 

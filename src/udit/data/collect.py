@@ -139,7 +139,7 @@ def _write_masks(file: h5py.File, masks: dict[str, list[str]]) -> None:
 def _check_out(out: Path, overwrite: bool) -> None:
     """Refuse to replace an existing output file unless asked to."""
     if out.exists() and not overwrite:
-        raise UditError(f"{out} already exists; pass overwrite=True to replace it")
+        raise UditError(f"{out} already exists; pass --overwrite (overwrite=True) to replace it")
 
 
 def _record(

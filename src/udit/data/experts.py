@@ -235,7 +235,7 @@ class _PickAndPlace(_PrivilegedExpert):
         memo = self._memo
         speed = float(np.linalg.norm(eef_pos - memo.get("last_eef", eef_pos)))
         memo["last_eef"], memo["speed"] = eef_pos.copy(), speed
-        if self.phase in ("carry", "lower") and self._dropped(eef_pos):
+        if self.phase in ("carry", "lower") and self._dropped(eef_pos, rotation):
             # Start over from the object's new pose.
             self._goto("hover")
             for key in ("grasp_rotation", "carry_rotation"):
@@ -272,7 +272,8 @@ class _PickAndPlace(_PrivilegedExpert):
             self._goto("lift")
         # Straight up until the held point is at carrying height.
         held = self._held_point()
-        self._memo["hold_offset"] = held - eef_pos
+        # In the gripper's frame, which the held object turns with.
+        self._memo["hold_offset"] = rotation.inv().apply(held - eef_pos)
         if held[2] < self.carry_height - 0.02:
             lift = self._memo["grip_pos"].copy()
             lift[2] = eef_pos[2] + (self.carry_height - held[2])
@@ -280,9 +281,9 @@ class _PickAndPlace(_PrivilegedExpert):
         self._goto("carry")
         return eef_pos, grasp_rotation, GRIPPER_CLOSED
 
-    def _dropped(self, eef_pos: np.ndarray) -> bool:
+    def _dropped(self, eef_pos: np.ndarray, rotation: Rotation) -> bool:
         """Whether the held point has left the place in the grip it had when lifted."""
-        offset = self._held_point() - eef_pos
+        offset = rotation.inv().apply(self._held_point() - eef_pos)
         return not _near(offset, self._memo["hold_offset"], self.drop_distance)
 
     def _plan_place(
@@ -457,11 +458,12 @@ class DoorExpert(_PrivilegedExpert):
     """Door: grasp the lever handle, turn it down round its pivot until the latch clears the
     frame, then pull the door open round its hinge, still holding the lever down."""
 
-    first_phase = "approach"
+    first_phase = "orient"
     approach_distance = 0.08  # metres in front of the lever before moving in to grasp it
     grasp_radius = 0.10  # grasp point's distance from the lever's pivot, along the lever
     lever_offset = -0.10  # the lever's offset from its pivot along the pivot axis (door_lock.xml)
     approach_tolerance = 0.01
+    orient_tolerance = 0.15  # radians of turn left before moving towards the lever
     grasp_tolerance = 0.008
     rotation_tolerance = 0.05
     # Measured: a pulled door stays shut up to a lever angle of about 1.0 rad and swings
@@ -521,10 +523,17 @@ class DoorExpert(_PrivilegedExpert):
         return point, swing * turn * memo["grip_rotation"]
 
     def _plan(self, eef_pos: np.ndarray, rotation: Rotation) -> tuple[np.ndarray, Rotation, float]:
-        """Advance the approach / reach / close / turn / pull phase machine."""
+        """Advance the orient / approach / reach / close / turn / pull phase machine."""
         memo = self._memo
-        if self.phase in ("approach", "reach"):
+        if self.phase in ("orient", "approach", "reach"):
             grasp, grasp_rotation = self._grasp_pose()
+            if self.phase == "orient":
+                # Turning the gripper level while also moving it drives some initial poses
+                # of the arm into its wrist joint limits; turning on the spot does not.
+                memo.setdefault("start_pos", eef_pos.copy())
+                if _angle_error(grasp_rotation, rotation) > self.orient_tolerance:
+                    return memo["start_pos"], grasp_rotation, GRIPPER_OPEN
+                self._goto("approach")
             if self.phase == "approach":
                 approach = self._approach_point(grasp, grasp_rotation)
                 aligned = _angle_error(grasp_rotation, rotation) < self.rotation_tolerance

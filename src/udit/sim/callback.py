@@ -81,8 +81,9 @@ class RolloutCallback(L.Callback):
                             "rollout/mean_return": summary["mean_return"]}, on_epoch=True)
         rank_zero_info(f"rollout at step {summary['step']}: success {summary['success_rate']:.2f} "
                        f"over {self.n_episodes} episodes")
-        if trainer.is_global_zero and trainer.log_dir and trainer.state.fn == "fit":
-            path = Path(trainer.log_dir) / "rollouts.jsonl"
+        log_dir = trainer.log_dir  # on every rank: it is a collective broadcast under DDP
+        if trainer.is_global_zero and log_dir and trainer.state.fn == "fit":
+            path = Path(log_dir) / "rollouts.jsonl"
             path.parent.mkdir(parents=True, exist_ok=True)
             with open(path, "a") as f:
                 f.write(json.dumps(summary) + "\n")
