@@ -149,3 +149,18 @@ def test_sigkill_then_resume_from_last(lift_hdf5: Path, tmp_path: Path) -> None:
     assert resumed["global_step"] == killed_at + 8
     assert sorted(p.name for p in runs.iterdir()) == ["version_0"]  # same run directory
     assert (runs / "version_0" / "wandb_run_id").read_text() == run_id  # same wandb run
+
+
+@pytest.mark.slow
+def test_image_config_trains_and_rolls_out_with_cameras(tmp_path: Path) -> None:
+    from udit.data.collect import collect
+
+    data = tmp_path / "cams.hdf5"
+    collect("Lift", 2, data, cameras=["agentview", "robot0_eye_in_hand"], image_size=84, progress=False)
+    cli = UditCLI(["fit", "--config", str(ROOT / "configs" / "udit_image.yaml"), "--data.path", str(data),
+                   "--trainer.default_root_dir", str(tmp_path / "runs"), "--trainer.max_steps", "2",
+                   "--rollout.n_episodes", "1", "--rollout.max_steps", "5", "--wandb.mode", "disabled",
+                   "--trainer.enable_progress_bar", "false"])
+    assert cli.model.hparams.obs_shapes["agentview_image"] == [84, 84, 3]
+    assert "rollout/success_rate" in cli.trainer.logged_metrics
+    assert (tmp_path / "runs" / "version_0" / "checkpoints" / "last.ckpt").is_file()

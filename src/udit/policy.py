@@ -30,7 +30,8 @@ class DiffusionPolicy(L.LightningModule):
     Args:
         backbone, block, mask, decoder: registered components of the noise network.
         width, depth, head_dim, mlp_ratio, dropout: the backbone's size (depth: blocks per stage).
-        obs_encoder, obs_feature_dim: registered observation encoder and its feature size.
+        obs_encoder, obs_feature_dim, obs_encoder_kwargs: registered observation encoder, its feature
+            size, and its own options (e.g. ``{crop: 76, weights: path/to/resnet18.pt}`` for cameras).
         horizon, n_obs_steps, n_action_steps: predicted chunk length, observation window, and how many
             predicted actions run before the policy predicts again (receding horizon).
         sampler, num_inference_steps: registered scheduler used to sample, and its step count.
@@ -50,6 +51,7 @@ class DiffusionPolicy(L.LightningModule):
         dropout: float = 0.0,
         obs_encoder: registry.choice("obs_encoder") = "mlp",
         obs_feature_dim: int = 64,
+        obs_encoder_kwargs: dict[str, Any] | None = None,
         horizon: int = 16,
         n_obs_steps: int = 2,
         n_action_steps: int = 8,
@@ -73,7 +75,7 @@ class DiffusionPolicy(L.LightningModule):
         lowdim = {k: math.prod(s) for k, s in obs_shapes.items() if not is_image(s)}
         self.normalizer = Normalizer({"action": action_dim, **lowdim})  # images are scaled by their encoder
         self.obs_encoder = registry.build("obs_encoder", obs_encoder, obs_shapes=obs_shapes,
-                                          feature_dim=obs_feature_dim)
+                                          feature_dim=obs_feature_dim, **(obs_encoder_kwargs or {}))
         self.noise_net = registry.build(
             "backbone", backbone, action_dim=action_dim, horizon=horizon, cond_dim=self.obs_encoder.output_dim,
             n_obs_steps=n_obs_steps, width=width, depth=depth, head_dim=head_dim, mlp_ratio=mlp_ratio,

@@ -147,8 +147,9 @@ class RobomimicDataModule(L.LightningDataModule):
     """Robomimic HDF5 demonstrations; with no ``path``, scripted demonstrations udit makes itself.
 
     Args:
-        path: a robomimic HDF5 file. None: ``{demo_dir}/{demo_task}_scripted_{demo_episodes}.hdf5``,
-            collected with udit's scripted expert the first time it is needed.
+        path: a robomimic HDF5 file. None: ``{demo_dir}/{demo_task}_scripted_{demo_episodes}.hdf5``
+            (``..._{image_size}px.hdf5`` with cameras), collected with udit's scripted expert the
+            first time it is needed, recording ``demo_cameras`` if given.
         obs_keys: low-dim observation keys under ``data/demo_<i>/obs``.
         n_demos: use only the first N training demonstrations (the data-scaling study).
         train_filter, valid_filter: ``mask/<name>`` filter keys; without ``mask/<train_filter>`` every
@@ -171,9 +172,13 @@ class RobomimicDataModule(L.LightningDataModule):
         demo_episodes: int = 100,
         demo_dir: str = "data",
         demo_seed: int = 0,
+        demo_cameras: list[str] | None = None,
+        demo_image_size: int = 84,
     ) -> None:
         super().__init__()
-        self.path = Path(path) if path else Path(demo_dir) / f"{demo_task.lower()}_scripted_{demo_episodes}.hdf5"
+        name = f"{demo_task.lower()}_scripted_{demo_episodes}" + (f"_{demo_image_size}px" if demo_cameras else "")
+        self.path = Path(path) if path else Path(demo_dir) / f"{name}.hdf5"
+        self.demo_cameras, self.demo_image_size = demo_cameras, demo_image_size
         self.scripted = path is None
         self.obs_keys = list(obs_keys)
         self.horizon, self.n_obs_steps, self.n_action_steps = horizon, n_obs_steps, n_action_steps
@@ -193,7 +198,8 @@ class RobomimicDataModule(L.LightningDataModule):
             return
         from udit.data.collect import collect
 
-        collect(self.demo_task, self.demo_episodes, self.path, seed=self.demo_seed)
+        collect(self.demo_task, self.demo_episodes, self.path, seed=self.demo_seed, cameras=self.demo_cameras,
+                image_size=self.demo_image_size)
 
     def _read_meta(self) -> dict[str, Any]:
         if self._meta is None:
