@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from typing import Any
 
 import numpy as np
@@ -121,7 +122,7 @@ def _down_closing_along(heading: float) -> Rotation:
     return Rotation.from_euler("z", turn) * _DOWN
 
 
-class _PrivilegedExpert:
+class _PrivilegedExpert(ABC):
     """Base for experts that read object poses from the bound env and servo the gripper.
 
     Subclasses implement _plan(eef_pos, eef_rotation) -> (target position, target rotation,
@@ -164,9 +165,9 @@ class _PrivilegedExpert:
         action[6] = gripper
         return np.clip(action, -1.0, 1.0).astype(np.float32)
 
+    @abstractmethod
     def _plan(self, eef_pos: np.ndarray, rotation: Rotation) -> tuple[np.ndarray, Rotation, float]:
         """Advance the phase machine; return position/rotation targets and gripper command."""
-        raise NotImplementedError
 
     def _goto(self, phase: str) -> None:
         """Enter phase, restarting its step counter."""
@@ -210,21 +211,21 @@ class _PickAndPlace(_PrivilegedExpert):
     settle_speed = 0.002  # metres per step; closing while still moving grips off-centre
     drop_distance = 0.03  # the held point this much off its place in the grip means a drop
 
+    @abstractmethod
     def _grasp_point(self) -> np.ndarray:
         """Where the grip site closes on the object."""
-        raise NotImplementedError
 
     def _grasp_rotation(self) -> Rotation:
         """Gripper orientation for the grasp."""
         return _DOWN
 
+    @abstractmethod
     def _held_point(self) -> np.ndarray:
         """The point of the held object that must reach the goal."""
-        raise NotImplementedError
 
+    @abstractmethod
     def _goal_point(self) -> np.ndarray:
         """Where the held point is let go."""
-        raise NotImplementedError
 
     def _carry_rotation(self, grasp_rotation: Rotation) -> Rotation:
         """Gripper orientation while carrying and placing (by default the grasp one)."""
