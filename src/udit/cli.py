@@ -100,18 +100,21 @@ class UditCLI(LightningCLI):
 
     def _resolve_run_dir(self, config: Any) -> Path:
         root = Path(config.trainer.default_root_dir)
-        if os.environ.get("LOCAL_RANK", "0") != "0" and os.environ.get("UDIT_RUN_DIR"):
-            return Path(os.environ["UDIT_RUN_DIR"])  # a DDP worker joins the run its launcher made
+        # A DDP worker process joins the run that its launcher made.
+        joined = os.environ.get("UDIT_RUN_DIR") if os.environ.get("LOCAL_RANK", "0") != "0" else None
         ckpt = config.ckpt_path
         if ckpt == "last":
-            run = latest_run_dir(root)
-            if run is None:
+            run = Path(joined) if joined else latest_run_dir(root)
+            last = run / "checkpoints" / "last.ckpt" if run is not None else None
+            if last is None or not last.is_file():
                 rank_zero_warn(f"--ckpt_path last: no {root}/*/checkpoints/last.ckpt yet, training from scratch")
                 config.ckpt_path = None
             else:
-                config.ckpt_path = str(run / "checkpoints" / "last.ckpt")
+                config.ckpt_path = str(last)
         elif ckpt and not Path(ckpt).is_file():
             raise UditError(f"--ckpt_path {ckpt}: no such checkpoint")
+        if joined:
+            return Path(joined)
         ckpt = config.ckpt_path
         if ckpt and Path(ckpt).parent.name == "checkpoints":
             run = Path(ckpt).parent.parent
