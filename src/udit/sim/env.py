@@ -119,7 +119,36 @@ def make_env(env_args: dict[str, Any]) -> Any:
     if missing:
         raise UditError(f"env_args lacks {', '.join(missing)}; got keys {sorted(env_args)}")
     robosuite = _robosuite()
-    return robosuite.make(env_args["env_name"], **env_args["env_kwargs"])
+    return robosuite.make(env_args["env_name"], **upgrade_env_args(env_args)["env_kwargs"])
+
+
+# robosuite 1.4 part-controller keys that robosuite 1.5 renamed.
+_RENAMED_CONTROLLER_KEYS = {"damping": "damping_ratio", "damping_limits": "damping_ratio_limits"}
+
+
+def upgrade_env_args(env_args: dict[str, Any]) -> dict[str, Any]:
+    """robosuite 1.4 env_args (published robomimic files) in robosuite 1.5's composite controller form.
+
+    1.4 stores the arm's controller flat (``{"type": "OSC_POSE", "control_delta": true, ...}``);
+    1.5 wants a composite config with the arm under ``body_parts.right`` and silently ignores
+    ``control_delta``, so absolute-action datasets would be replayed as deltas without this.
+    """
+    kwargs = dict(env_args["env_kwargs"])
+    old = kwargs.get("controller_configs")
+    if not isinstance(old, dict) or "body_parts" in old or "type" not in old:
+        return env_args
+    part = {_RENAMED_CONTROLLER_KEYS.get(k, k): v for k, v in old.items() if k != "control_delta"}
+    part["input_type"] = "delta" if old.get("control_delta", True) else "absolute"
+    part.setdefault("gripper", {"type": "GRIP"})
+    robots = kwargs.get("robots", "Panda")
+    robot = robots[0] if isinstance(robots, list) else robots
+    from robosuite.controllers import load_composite_controller_config
+
+    _robosuite()
+    composite = load_composite_controller_config(controller="BASIC", robot=robot)
+    composite["body_parts"] = {**composite.get("body_parts", {}), "right": part}
+    kwargs["controller_configs"] = composite
+    return {**env_args, "env_kwargs": kwargs}
 
 
 def _seed_sampler(sampler: Any, rng: np.random.Generator) -> None:

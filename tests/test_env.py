@@ -1,0 +1,61 @@
+"""Environment args from published robomimic files (robosuite 1.4) under robosuite 1.5."""
+
+from __future__ import annotations
+
+import json
+import shutil
+from pathlib import Path
+
+import h5py
+import numpy as np
+import pytest
+
+from udit.data.robomimic import RobomimicDataModule
+from udit.policy import DiffusionPolicy
+from udit.sim.env import make_env, reset, upgrade_env_args
+from udit.sim.rollout import run_episodes
+
+
+def robosuite_14_env_args(control_delta: bool) -> dict:
+    """env_args as robomimic's published Lift files store them (flat OSC_POSE controller config)."""
+    controller = {"type": "OSC_POSE", "input_max": 1, "input_min": -1,
+                  "output_max": [0.05, 0.05, 0.05, 0.5, 0.5, 0.5],
+                  "output_min": [-0.05, -0.05, -0.05, -0.5, -0.5, -0.5],
+                  "kp": 150, "damping": 1, "impedance_mode": "fixed", "kp_limits": [0, 300], "damping_limits": [0, 10],
+                  "position_limits": None, "orientation_limits": None, "uncouple_pos_ori": True,
+                  "control_delta": control_delta, "interpolation": None, "ramp_ratio": 0.2}
+    kwargs = {"has_renderer": False, "has_offscreen_renderer": False, "ignore_done": True, "use_object_obs": True,
+              "use_camera_obs": False, "control_freq": 20, "controller_configs": controller, "robots": ["Panda"],
+              "camera_depths": False, "camera_heights": 84, "camera_widths": 84, "reward_shaping": False}
+    return {"env_name": "Lift", "type": 1, "env_kwargs": kwargs}
+
+
+@pytest.mark.parametrize(("control_delta", "input_type"), [(True, "delta"), (False, "absolute")])
+def test_robosuite_14_controller_becomes_a_composite_arm(control_delta: bool, input_type: str) -> None:
+    upgraded = upgrade_env_args(robosuite_14_env_args(control_delta))
+    arm = upgraded["env_kwargs"]["controller_configs"]["body_parts"]["right"]
+    assert arm["type"] == "OSC_POSE" and arm["input_type"] == input_type
+    assert arm["damping_ratio"] == 1 and "damping" not in arm and "control_delta" not in arm
+    env = make_env(robosuite_14_env_args(control_delta))
+    reset(env, 0)
+    assert env.robots[0].part_controllers["right"].input_type == input_type
+    env.step(np.zeros(7))
+    env.close()
+
+
+def test_current_env_args_are_left_alone(lift_hdf5: Path) -> None:
+    env_args = RobomimicDataModule(path=str(lift_hdf5)).env_args
+    assert upgrade_env_args(env_args) == env_args
+
+
+def test_dataset_with_robosuite_14_env_args_rolls_out(lift_hdf5: Path, tmp_path: Path) -> None:
+    path = tmp_path / "v14.hdf5"
+    shutil.copy(lift_hdf5, path)
+    with h5py.File(path, "a") as f:
+        f["data"].attrs["env_args"] = json.dumps(robosuite_14_env_args(control_delta=True))
+    dm = RobomimicDataModule(path=str(path))
+    policy = DiffusionPolicy(width=16, head_dim=8, action_dim=dm.action_dim, obs_shapes=dm.obs_shapes,
+                             env_args=dm.env_args)
+    policy.normalizer.fit(dm.stats())
+    episodes = run_episodes(policy, policy.hparams.env_args, [100000], max_steps=8)
+    assert episodes[0].error is None and episodes[0].length == 8
