@@ -32,7 +32,7 @@ def _demo_index(name: str) -> int:
 
 
 class Demos:
-    """Selected demonstrations of one HDF5 file, checked and loaded into memory (low-dim)."""
+    """Selected demonstrations of one HDF5 file, checked and loaded into memory (images stay uint8)."""
 
     def __init__(self, path: str | Path, obs_keys: list[str], demos: list[str], action_dim: int | None = None) -> None:
         self.path = Path(path)
