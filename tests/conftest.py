@@ -19,3 +19,13 @@ def lift_hdf5(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("data") / "lift6.hdf5"
     collect("Lift", 6, out, seed=0, progress=False)
     return out
+
+
+@pytest.fixture(scope="session")
+def camera_hdf5(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """Two scripted Lift demonstrations with 84 x 84 front and wrist camera images."""
+    from udit.data.collect import collect
+
+    out = tmp_path_factory.mktemp("data") / "lift2_cams.hdf5"
+    collect("Lift", 2, out, seed=0, progress=False, cameras=["agentview", "robot0_eye_in_hand"], image_size=84)
+    return out

@@ -45,13 +45,20 @@ def test_fit_then_eval_end_to_end(lift_hdf5: Path, tmp_path: Path, capsys: pytes
                        "--rollout.max_steps", "16", "--wandb.mode", "offline", "--trainer.log_every_n_steps", "1",
                        "--trainer.check_val_every_n_epoch", "1"))
     logged = set(cli.trainer.logged_metrics)
-    assert {"train/loss", "train/lr", "train/grad_norm", "val/loss", "rollout/success_rate"} <= logged, logged
+    expected = {"train/loss", "train/lr", "train/grad_norm", "val/loss", "rollout/success_rate",
+                "rollout/Lift/success_rate"}
+    assert expected <= logged, logged
     run = runs / "version_0"
     assert (run / "checkpoints" / "last.ckpt").is_file() and (run / "config.yaml").is_file()
     record = json.loads((run / "rollouts.jsonl").read_text().splitlines()[-1])
     assert record["step"] == 6 and 0.0 <= record["success_rate"] <= 1.0
+    assert record["task"] == "Lift" and [e["seed"] for e in record["episodes"]] == [100000]
     run_id = (run / "wandb_run_id").read_text()
-    assert list((run / "wandb").glob(f"offline-run-*-{run_id}")), "the real wandb client wrote an offline run"
+    offline = list((run / "wandb").glob(f"offline-run-*-{run_id}"))
+    assert offline, "the real wandb client wrote an offline run"
+    # The rollout video is an mp4 beside the checkpoints and a media file of the wandb run.
+    assert [p.name for p in (run / "videos").glob("*.mp4")] == ["step0000006_seed100000.mp4"]
+    assert list((offline[0] / "files" / "media" / "videos").rglob("*.mp4")), "video logged to wandb"
 
     # The checkpoint alone rebuilds a policy that acts (EMA weights, fitted normaliser, env_args).
     policy = DiffusionPolicy.load_from_checkpoint(run / "checkpoints" / "last.ckpt", map_location="cpu")
@@ -68,6 +75,11 @@ def test_fit_then_eval_end_to_end(lift_hdf5: Path, tmp_path: Path, capsys: pytes
     assert result["n_episodes"] == 2 and 0.0 <= result["success_rate"] <= 1.0
     assert [e["seed"] for e in result["episodes"]] == [100000, 100001]
     assert all(set(e) >= {"success", "episode_return", "length"} for e in result["episodes"])
+
+    main(["eval", "--ckpt_path", str(run / "checkpoints" / "last.ckpt"), "--n_episodes", "2", "--max_steps", "10",
+          "--video", "1", "--n_workers", "2"])
+    video = run / "videos" / "eval_last_seed100000.mp4"
+    assert video.is_file() and video.stat().st_size > 1000 and not (run / "videos" / "eval_last_seed100001.mp4").exists()
 
     before = out.read_bytes()  # a results file is never overwritten
     with pytest.raises(SystemExit) as exit_info:
@@ -152,12 +164,8 @@ def test_sigkill_then_resume_from_last(lift_hdf5: Path, tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
-def test_image_config_trains_and_rolls_out_with_cameras(tmp_path: Path) -> None:
-    from udit.data.collect import collect
-
-    data = tmp_path / "cams.hdf5"
-    collect("Lift", 2, data, cameras=["agentview", "robot0_eye_in_hand"], image_size=84, progress=False)
-    cli = UditCLI(["fit", "--config", str(ROOT / "configs" / "udit_image.yaml"), "--data.path", str(data),
+def test_image_config_trains_and_rolls_out_with_cameras(camera_hdf5: Path, tmp_path: Path) -> None:
+    cli = UditCLI(["fit", "--config", str(ROOT / "configs" / "udit_image.yaml"), "--data.path", str(camera_hdf5),
                    "--trainer.default_root_dir", str(tmp_path / "runs"), "--trainer.max_steps", "2",
                    "--rollout.n_episodes", "1", "--rollout.max_steps", "5", "--wandb.mode", "disabled",
                    "--trainer.enable_progress_bar", "false"])

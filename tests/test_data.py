@@ -12,7 +12,7 @@ import pytest
 import torch
 
 from udit.data.normalizer import Normalizer
-from udit.data.robomimic import Demos, RobomimicDataModule, WindowDataset
+from udit.data.robomimic import Demos, LazyFrames, RobomimicDataModule, WindowDataset
 from udit.errors import UditError
 
 
@@ -162,3 +162,39 @@ def test_wrong_action_width(lift_hdf5: Path, tmp_path: Path) -> None:
 def test_demos_load_every_selected_demo(lift_hdf5: Path) -> None:
     demos = Demos(lift_hdf5, ["object"], ["demo_0", "demo_1"])
     assert len(demos.actions) == demos.lengths.sum() and len(demos.obs["object"]) == len(demos.actions)
+
+
+IMAGE_KEYS = ["agentview_image", "robot0_eye_in_hand_image", "robot0_eef_pos"]
+
+
+def test_lazy_images_give_the_same_batches_as_in_memory(camera_hdf5: Path) -> None:
+    names = ["demo_0", "demo_1"]
+    eager = WindowDataset(Demos(camera_hdf5, IMAGE_KEYS, names), 16, 2, 8)
+    lazy = WindowDataset(Demos(camera_hdf5, IMAGE_KEYS, names, images_in_memory=False), 16, 2, 8)
+    assert isinstance(lazy.demos.obs["agentview_image"], LazyFrames)
+    assert isinstance(lazy.demos.obs["robot0_eef_pos"], np.ndarray)  # low-dim keys are always in memory
+    indices = list(np.random.default_rng(0).permutation(len(eager))[:40])
+    a, b = eager.__getitems__(indices), lazy.__getitems__(indices)
+    for key in IMAGE_KEYS:
+        assert a["obs"][key].dtype == b["obs"][key].dtype and torch.equal(a["obs"][key], b["obs"][key])
+    assert torch.equal(a["action"], b["action"])
+
+
+def test_lazy_images_load_in_worker_processes(camera_hdf5: Path) -> None:
+    """Each DataLoader worker opens the file itself; the batches equal the in-memory ones."""
+    def batches(**kwargs) -> list[dict]:
+        dm = datamodule(camera_hdf5, obs_keys=IMAGE_KEYS, valid_filter=None, batch_size=8, **kwargs)
+        return list(dm._loader(dm.train_demos, shuffle=False))
+
+    eager = batches()
+    lazy = batches(images_in_memory_gb=0, num_workers=2)
+    assert len(eager) == len(lazy)
+    for a, b in zip(eager, lazy):
+        assert torch.equal(a["obs"]["agentview_image"], b["obs"]["agentview_image"])
+
+
+def test_image_datasets_above_the_memory_limit_stay_on_disk(camera_hdf5: Path) -> None:
+    keys = ["agentview_image", "robot0_eef_pos"]
+    assert isinstance(datamodule(camera_hdf5, obs_keys=keys).train_demos.obs["agentview_image"], np.ndarray)
+    small_limit = datamodule(camera_hdf5, obs_keys=keys, images_in_memory_gb=1e-6)
+    assert isinstance(small_limit.train_demos.obs["agentview_image"], LazyFrames)

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
 from udit.data.robomimic import RobomimicDataModule
 from udit.policy import DiffusionPolicy
-from udit.sim.rollout import run_episodes
+from udit.sim.rollout import VideoSpec, run_episodes
 
 
 @pytest.fixture(scope="module")
@@ -37,6 +38,24 @@ def test_outcomes_do_not_depend_on_the_number_of_workers(policy: DiffusionPolicy
     seeds = [100000, 100001, 100002]
     one = run_episodes(policy, policy.hparams.env_args, seeds, max_steps=16, n_workers=1)
     two = run_episodes(policy, policy.hparams.env_args, seeds, max_steps=16, n_workers=2)
-    strip = lambda episodes: [(e.seed, e.success, e.episode_return, e.length, e.error) for e in episodes]  # noqa: E731
-    assert strip(one) == strip(two)
+    assert outcomes(one) == outcomes(two)
     assert [e.seed for e in two] == seeds
+
+
+def outcomes(episodes: list) -> list[tuple]:
+    return [(e.seed, e.success, e.episode_return, e.length, e.error) for e in episodes]
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("n_workers", [0, 2])
+def test_filmed_episodes_carry_frames_and_keep_their_outcomes(policy: DiffusionPolicy, n_workers: int) -> None:
+    seeds = [7, 8]
+    plain = run_episodes(policy, policy.hparams.env_args, seeds, max_steps=10)
+    filmed = run_episodes(policy, policy.hparams.env_args, seeds, max_steps=10, n_workers=n_workers,
+                          video=VideoSpec(seeds=(8,), size=48))
+    assert outcomes(filmed) == outcomes(plain)
+    assert filmed[0].frames is None
+    frames = filmed[1].frames
+    assert frames.shape == (11, 48, 48, 3) and frames.dtype == np.uint8  # reset frame + one per step
+    assert frames.std() > 10  # a real picture, not a blank buffer
+    assert not np.array_equal(frames[0], frames[-1])  # the arm moved

@@ -87,6 +87,7 @@ class UditCLI(LightningCLI):
         parser.add_argument("--wandb.name", type=str | None, default=None)
         for key in ("horizon", "n_obs_steps", "n_action_steps"):
             parser.link_arguments(f"model.{key}", f"data.{key}")
+        parser.link_arguments("data.action_space", "model.action_space")
         for key in ("action_dim", "obs_shapes", "env_args"):
             parser.link_arguments(f"data.{key}", f"model.{key}", apply_on="instantiate")
 
@@ -175,7 +176,7 @@ def eval_main(argv: list[str]) -> None:
     """udit eval: success rate of a checkpoint over seeded robosuite episodes."""
     import torch
 
-    from udit.sim.rollout import run_episodes
+    from udit.sim.rollout import VideoSpec, run_episodes, write_video
 
     p = argparse.ArgumentParser(prog="udit eval", description=eval_main.__doc__)
     p.add_argument("--ckpt_path", required=True)
@@ -186,6 +187,11 @@ def eval_main(argv: list[str]) -> None:
                    help="0: run episodes in this process; N: in N single-threaded worker processes")
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     p.add_argument("--out", help="write a JSON result here (an existing file is never overwritten)")
+    p.add_argument("--video", type=int, default=0, metavar="N",
+                   help="film the first N episodes as mp4 files in --video_dir")
+    p.add_argument("--video_dir", help="default: videos/ in the checkpoint's run directory")
+    p.add_argument("--video_camera", default="agentview")
+    p.add_argument("--video_size", type=int, default=128, help="frame height and width in pixels")
     a = p.parse_args(argv)
     out = Path(a.out) if a.out else None
     if out is not None and out.exists():
@@ -194,7 +200,15 @@ def eval_main(argv: list[str]) -> None:
     if not policy.hparams.get("env_args"):
         raise UditError(f"{a.ckpt_path}: the checkpoint has no env_args to build its environment")
     seeds = [a.seed + i for i in range(a.n_episodes)]
-    episodes = run_episodes(policy, policy.hparams.env_args, seeds, a.max_steps, progress=True, n_workers=a.n_workers)
+    video = VideoSpec(tuple(seeds[: a.video]), a.video_camera, a.video_size)
+    episodes = run_episodes(policy, policy.hparams.env_args, seeds, a.max_steps, progress=True, n_workers=a.n_workers,
+                            video=video)
+    ckpt = Path(a.ckpt_path)
+    run_dir = ckpt.parent.parent if ckpt.parent.name == "checkpoints" else ckpt.parent
+    video_dir = Path(a.video_dir) if a.video_dir else run_dir / "videos"
+    for e in episodes:
+        if e.frames is not None:
+            print(f"video: {write_video(video_dir / f'eval_{ckpt.stem}_seed{e.seed}.mp4', e.frames)}")
     rate = sum(e.success for e in episodes) / max(1, len(episodes))
     print(f"success rate {rate:.3f} over {len(episodes)} episodes ({a.ckpt_path})")
     crashed = [e.seed for e in episodes if e.error]

@@ -17,6 +17,7 @@ from diffusers.optimization import get_cosine_schedule_with_warmup
 from torch import Tensor
 
 from udit import registry
+from udit.data import actions as actions_lib
 from udit.data.normalizer import Normalizer
 from udit.errors import UditError
 from udit.nn.encoders import is_image
@@ -35,7 +36,8 @@ class DiffusionPolicy(L.LightningModule):
         horizon, n_obs_steps, n_action_steps: predicted chunk length, observation window, and how many
             predicted actions run before the policy predicts again (receding horizon).
         sampler, num_inference_steps: registered scheduler used to sample, and its step count.
-        action_dim, obs_shapes, env_args: filled in from the dataset by the CLI.
+        action_dim, obs_shapes, env_args, action_space: filled in from the dataset by the CLI
+            (``action_space`` says how predicted actions become env actions; :mod:`udit.data.actions`).
     """
 
     def __init__(
@@ -66,6 +68,7 @@ class DiffusionPolicy(L.LightningModule):
         action_dim: int = 7,
         obs_shapes: dict[str, list[int]] | None = None,
         env_args: dict[str, Any] | None = None,
+        action_space: actions_lib.ActionSpace = "delta",
     ) -> None:
         super().__init__()
         self.save_hyperparameters()
@@ -160,10 +163,10 @@ class DiffusionPolicy(L.LightningModule):
 
     @torch.no_grad()
     def predict_action(self, obs: dict[str, Tensor], generator: torch.Generator | None = None) -> Tensor:
-        """Raw observations [B, To, ...] -> the next ``n_action_steps`` actions [B, Ta, Da], env units."""
+        """Raw observations [B, To, ...] -> the next ``n_action_steps`` env actions [B, Ta, 7] (env units)."""
         if not bool(self.normalizer.fitted):
             raise UditError("the policy's normaliser was never fitted: train it (udit fit) before acting")
         obs = {k: v.to(self.device) for k, v in obs.items()}
         chunk = self.normalizer.unnormalize("action", self.sample(self.condition(obs), generator))
         start = self.hparams.n_obs_steps - 1
-        return chunk[:, start : start + self.hparams.n_action_steps]
+        return actions_lib.to_env(chunk[:, start : start + self.hparams.n_action_steps], self.hparams.action_space)

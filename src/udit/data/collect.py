@@ -19,6 +19,7 @@ from udit.data.experts import EXPERTS
 from udit.errors import UditError
 from udit.sim.env import (
     DEFAULT_IMAGE_SIZE,
+    absolute_action,
     default_env_args,
     is_success,
     make_env,
@@ -37,6 +38,8 @@ class Episode:
 
     states: list[np.ndarray] = field(default_factory=list)
     actions: list[np.ndarray] = field(default_factory=list)
+    # The same steps as absolute controller goals (udit.data.actions), for absolute action spaces.
+    actions_abs: list[np.ndarray] = field(default_factory=list)
     rewards: list[float] = field(default_factory=list)
     obs: list[dict[str, np.ndarray]] = field(default_factory=list)
     next_obs: list[dict[str, np.ndarray]] = field(default_factory=list)
@@ -69,6 +72,7 @@ def run_episode(env: Any, expert: Any, seed: int, max_steps: int) -> Episode:
         next_obs = observation(raw)
         episode.states.append(state)
         episode.actions.append(action)
+        episode.actions_abs.append(absolute_action(env, action))
         episode.rewards.append(float(reward))
         episode.obs.append(obs)
         episode.next_obs.append(next_obs)
@@ -108,6 +112,7 @@ def write_demo(data: h5py.Group, name: str, episode: Episode, model_file: str | 
     demo.attrs["seed"] = episode.seed
     demo.create_dataset("states", data=np.stack(episode.states))
     demo.create_dataset("actions", data=np.stack(episode.actions).astype(np.float32))
+    demo.create_dataset("actions_abs", data=np.stack(episode.actions_abs).astype(np.float32))
     demo.create_dataset("rewards", data=np.asarray(episode.rewards, dtype=np.float64))
     dones = np.zeros(n, dtype=np.int64)
     dones[-1] = 1

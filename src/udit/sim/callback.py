@@ -3,17 +3,21 @@
 from __future__ import annotations
 
 import json
+import logging
+import math
 import time
 from pathlib import Path
 from typing import Any
 
 import lightning as L
 import torch
+from lightning.pytorch.loggers import WandbLogger
 from lightning.pytorch.utilities import rank_zero_info, rank_zero_warn
-from torchmetrics.aggregation import MeanMetric
 
 from udit.ema import EMA
-from udit.sim.rollout import run_episodes
+from udit.sim.rollout import Episode, VideoSpec, run_episodes, write_video
+
+log = logging.getLogger(__name__)
 
 
 class RolloutCallback(L.Callback):
@@ -21,17 +25,20 @@ class RolloutCallback(L.Callback):
 
     Episodes use the EMA weights when an :class:`~udit.ema.EMA` callback is present, seeds
     ``seed, seed + 1, ...`` (fixed, so checkpoints compare), and are split over DDP ranks; the logged
-    ``rollout/success_rate`` and ``rollout/mean_return`` cover all episodes. Each evaluation is also
-    appended to ``rollouts.jsonl`` in the run directory. ``n_episodes=0`` turns rollouts off;
-    ``n_workers >= 1`` runs the episodes in that many processes.
+    ``rollout/success_rate``, ``rollout/<task>/success_rate`` and ``rollout/mean_return`` count every
+    episode of every rank once. Each evaluation, with its per-episode outcomes, is appended to
+    ``rollouts.jsonl`` in the run directory. The first ``n_videos`` episodes are filmed from
+    ``video_camera``: mp4 files in ``<run>/videos`` and, with a wandb logger, ``rollout/video`` there.
+    ``n_episodes=0`` turns rollouts off; ``n_workers >= 1`` runs the episodes in that many processes.
     """
 
     def __init__(
         self, every_n_epochs: int = 50, n_episodes: int = 10, seed: int = 100000, max_steps: int = 200,
-        n_workers: int = 0,
+        n_workers: int = 0, n_videos: int = 2, video_camera: str = "agentview", video_size: int = 128,
     ) -> None:
         self.every_n_epochs, self.n_episodes, self.seed, self.max_steps = every_n_epochs, n_episodes, seed, max_steps
         self.n_workers = n_workers
+        self.n_videos, self.video_camera, self.video_size = n_videos, video_camera, video_size
         self._fit_start = time.perf_counter()
         self._last_step = -1
 
@@ -61,33 +68,59 @@ class RolloutCallback(L.Callback):
             return None
         policy = _averaged_policy(trainer) or pl_module
         seeds = [self.seed + i for i in range(self.n_episodes)][trainer.global_rank :: trainer.world_size]
-        episodes = run_episodes(policy, env_args, seeds, self.max_steps, n_workers=self.n_workers)
-        success, returns = MeanMetric().to(pl_module.device), MeanMetric().to(pl_module.device)
-        for e in episodes:
-            success.update(float(e.success))
-            returns.update(e.episode_return)
-        failures = [e for e in episodes if e.error]
-        for e in failures:
-            rank_zero_warn(f"rollout seed {e.seed} crashed and counts as a failure: {e.error}")
+        # Only rank 0 films, so the videos land in the one process that holds the logger.
+        video = VideoSpec(tuple(seeds[: self.n_videos]) if trainer.is_global_zero else (), self.video_camera,
+                          self.video_size)
+        episodes = run_episodes(policy, env_args, seeds, self.max_steps, n_workers=self.n_workers, video=video)
+        outcomes = _gather(trainer, pl_module, episodes, self.n_episodes)
+        for e in episodes:  # on the rank that ran it, with the simulator's message
+            if e.error:
+                log.warning(f"rollout seed {e.seed} crashed in the simulator and counts as a failure: {e.error}")
+        task = env_args.get("env_name", "env")
+        success = sum(e["success"] for e in outcomes) / len(outcomes)
         summary = {
             "step": trainer.global_step,
             "epoch": trainer.current_epoch,
             "minutes": (time.perf_counter() - self._fit_start) / 60,
-            "success_rate": float(success.compute()),
-            "mean_return": float(returns.compute()),
-            "n_episodes": self.n_episodes,
+            "task": task,
+            "success_rate": success,
+            "mean_return": sum(e["return"] for e in outcomes) / len(outcomes),
+            "n_episodes": len(outcomes),
+            "n_errors": sum(e["error"] for e in outcomes),
+            "episodes": outcomes,
         }
-        pl_module.log_dict({"rollout/success_rate": summary["success_rate"],
+        # Every rank holds the same gathered numbers, so logging them needs no further reduction.
+        pl_module.log_dict({"rollout/success_rate": success, f"rollout/{task}/success_rate": success,
                             "rollout/mean_return": summary["mean_return"]}, on_epoch=True)
-        rank_zero_info(f"rollout at step {summary['step']}: success {summary['success_rate']:.2f} "
-                       f"over {self.n_episodes} episodes")
+        rank_zero_info(f"rollout at step {summary['step']}: {task} success {success:.2f} over {len(outcomes)} episodes")
         log_dir = trainer.log_dir  # on every rank: it is a collective broadcast under DDP
-        if trainer.is_global_zero and log_dir and trainer.state.fn == "fit":
-            path = Path(log_dir) / "rollouts.jsonl"
-            path.parent.mkdir(parents=True, exist_ok=True)
-            with open(path, "a") as f:
-                f.write(json.dumps(summary) + "\n")
+        if trainer.is_global_zero and log_dir:
+            self._save_videos(trainer, Path(log_dir) / "videos", [e for e in episodes if e.frames is not None])
+            if trainer.state.fn == "fit":
+                with open(Path(log_dir) / "rollouts.jsonl", "a") as f:
+                    f.write(json.dumps(summary) + "\n")
         return summary
+
+    def _save_videos(self, trainer: L.Trainer, folder: Path, episodes: list[Episode]) -> None:
+        if not episodes:
+            return
+        paths = [write_video(folder / f"step{trainer.global_step:07d}_seed{e.seed}.mp4", e.frames) for e in episodes]
+        captions = [f"seed {e.seed}: {'success' if e.success else 'failure'}" for e in episodes]
+        for logger in trainer.loggers:
+            if isinstance(logger, WandbLogger):
+                logger.log_video("rollout/video", [str(p) for p in paths], step=trainer.global_step,
+                                 caption=captions, format=["mp4"] * len(paths))
+
+
+def _gather(trainer: L.Trainer, pl_module: L.LightningModule, episodes: list[Episode], n: int) -> list[dict]:
+    """Every rank's outcomes, in seed order, on every rank (rows padded to one size for all_gather)."""
+    rows = torch.full((math.ceil(n / trainer.world_size), 4), -1.0, dtype=torch.float64)
+    for i, e in enumerate(episodes):
+        rows[i] = torch.tensor([e.seed, e.success, e.episode_return, e.error is not None], dtype=torch.float64)
+    if trainer.world_size > 1:
+        rows = trainer.strategy.all_gather(rows.to(pl_module.device)).reshape(-1, 4).cpu()
+    rows = sorted(r for r in rows.tolist() if r[0] >= 0)
+    return [{"seed": int(s), "success": bool(ok), "return": ret, "error": bool(err)} for s, ok, ret, err in rows]
 
 
 def _averaged_policy(trainer: L.Trainer) -> torch.nn.Module | None:

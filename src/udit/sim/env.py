@@ -170,6 +170,17 @@ def reset(env: Any, seed: int) -> dict[str, np.ndarray]:
     return observation(env.reset())
 
 
+def with_renderer(env_args: dict[str, Any]) -> dict[str, Any]:
+    """env_args with an offscreen renderer, for videos of envs that observe no cameras."""
+    return {**env_args, "env_kwargs": {**env_args["env_kwargs"], "has_offscreen_renderer": True}}
+
+
+def render(env: Any, camera: str, size: int) -> np.ndarray:
+    """An upright uint8 [size, size, 3] frame from ``camera`` (needs an offscreen renderer)."""
+    frame = env.sim.render(camera_name=camera, width=size, height=size)
+    return np.ascontiguousarray(frame[::-1] if _images_upside_down() else frame)
+
+
 def _images_upside_down() -> bool:
     """Whether robosuite renders with the OpenGL convention (row 0 at the bottom)."""
     _robosuite()  # imported through the helper so its log lines stay quiet
@@ -198,6 +209,20 @@ def observation(raw: dict[str, Any]) -> dict[str, np.ndarray]:
             # Copy, so later steps cannot alter arrays a caller has stored.
             obs[name] = np.array(value).reshape(-1)
     return obs
+
+
+def absolute_action(env: Any, action: np.ndarray) -> np.ndarray:
+    """The absolute form of the delta ``action`` the env has just been stepped with.
+
+    The arm's OSC controller turned the delta into a goal pose in the robot base frame; that goal
+    (position, rotation vector) with the same gripper command replays the step under
+    ``input_type="absolute"``.
+    """
+    from scipy.spatial.transform import Rotation
+
+    arm = env.robots[0].composite_controller.part_controllers["right"]
+    rotvec = Rotation.from_matrix(arm.goal_ori).as_rotvec()
+    return np.concatenate([arm.goal_pos, rotvec, action[6:]]).astype(np.float32)
 
 
 def is_success(env: Any) -> bool:
