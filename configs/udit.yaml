@@ -37,6 +37,7 @@ data:
   batch_size: 256
   demo_task: Lift
   demo_episodes: 100
+  action_space: delta      # absolute | absolute_6d: the controller's absolute goal pose (configs/udit_absolute.yaml)
 ema:
   power: 0.75
   max_decay: 0.9999
@@ -49,6 +50,8 @@ rollout:
   every_n_epochs: 50
   n_episodes: 10
   max_steps: 200          # in-training episodes; udit eval defaults to Diffusion Policy's 400
+  n_workers: 0             # N: episodes run in N worker processes (same outcomes for any N)
+  n_videos: 2              # mp4s in <run>/videos, and in the wandb run
 wandb:
   mode: auto               # online when logged in and reachable, else offline
   project: udit

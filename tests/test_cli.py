@@ -79,7 +79,8 @@ def test_fit_then_eval_end_to_end(lift_hdf5: Path, tmp_path: Path, capsys: pytes
     main(["eval", "--ckpt_path", str(run / "checkpoints" / "last.ckpt"), "--n_episodes", "2", "--max_steps", "10",
           "--video", "1", "--n_workers", "2"])
     video = run / "videos" / "eval_last_seed100000.mp4"
-    assert video.is_file() and video.stat().st_size > 1000 and not (run / "videos" / "eval_last_seed100001.mp4").exists()
+    assert video.is_file() and video.stat().st_size > 1000
+    assert not (run / "videos" / "eval_last_seed100001.mp4").exists()  # only the first episode is filmed
 
     before = out.read_bytes()  # a results file is never overwritten
     with pytest.raises(SystemExit) as exit_info:
@@ -89,7 +90,8 @@ def test_fit_then_eval_end_to_end(lift_hdf5: Path, tmp_path: Path, capsys: pytes
 
 @pytest.mark.slow
 @pytest.mark.parametrize("flag", ["--model.block=cross_attn", "--model.block=film", "--model.mask=causal",
-                                  "--model.decoder=symmetric"])
+                                  "--model.decoder=symmetric", "--model.backbone=unet",
+                                  "--model.backbone=transformer", "--model.backbone=dit"])
 def test_ablation_flags_train(flag: str, lift_hdf5: Path, tmp_path: Path) -> None:
     main(tiny(lift_hdf5, tmp_path, flag, "--trainer.max_steps", "2", "--rollout.n_episodes", "0",
               "--wandb.mode", "disabled"))
@@ -172,3 +174,22 @@ def test_image_config_trains_and_rolls_out_with_cameras(camera_hdf5: Path, tmp_p
     assert cli.model.hparams.obs_shapes["agentview_image"] == [84, 84, 3]
     assert "rollout/success_rate" in cli.trainer.logged_metrics
     assert (tmp_path / "runs" / "version_0" / "checkpoints" / "last.ckpt").is_file()
+
+
+@pytest.mark.slow
+def test_ddp_on_two_cpu_processes_counts_every_rollout_episode_once(lift_hdf5: Path, tmp_path: Path) -> None:
+    runs = tmp_path / "runs"
+    result = run_udit(*tiny(lift_hdf5, runs, "--trainer.accelerator", "cpu", "--trainer.devices", "2",
+                            "--trainer.strategy", "ddp", "--trainer.max_steps", "4", "--rollout.n_episodes", "3",
+                            "--rollout.max_steps", "8", "--wandb.mode", "disabled"), timeout=600)
+    assert result.returncode == 0, result.stderr[-3000:]
+    assert sorted(p.name for p in runs.iterdir()) == ["version_0"]  # both ranks wrote into one run
+    records = [json.loads(line) for line in (runs / "version_0" / "rollouts.jsonl").read_text().splitlines()]
+    assert len(records) == 1  # written once, by rank 0
+    # Rank 0 ran seeds 100000 and 100002, rank 1 ran 100001: each is counted once.
+    assert [e["seed"] for e in records[0]["episodes"]] == [100000, 100001, 100002]
+    assert records[0]["n_episodes"] == 3
+    assert records[0]["success_rate"] == sum(e["success"] for e in records[0]["episodes"]) / 3
+    # Only rank 0 films (n_videos=2 of its own episodes), so the videos are all in the one run.
+    videos = sorted(p.name for p in (runs / "version_0" / "videos").glob("*.mp4"))
+    assert videos == ["step0000004_seed100000.mp4", "step0000004_seed100002.mp4"]

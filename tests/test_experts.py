@@ -11,6 +11,7 @@ import mujoco
 import numpy as np
 import pytest
 
+from udit.data.actions import with_input_type
 from udit.data.collect import collect
 from udit.data.experts import EXPERTS
 from udit.sim.env import SUPPORTED_TASKS, default_env_args, is_success, make_env, reset
@@ -41,6 +42,8 @@ def _check_demo(demo: h5py.Group) -> None:
     assert demo["states"].shape[0] == n and demo["states"].ndim == 2
     assert demo["actions"].shape == (n, 7) and demo["actions"].dtype == np.float32
     assert np.abs(demo["actions"][:]).max() <= 1.0
+    assert demo["actions_abs"].shape == (n, 7) and np.isfinite(demo["actions_abs"][:]).all()
+    np.testing.assert_array_equal(demo["actions_abs"][:, 6], demo["actions"][:, 6])  # same gripper command
     assert demo["rewards"].shape == (n,) and demo["rewards"][-1] == 1.0
     assert demo["dones"][:].tolist() == [0] * (n - 1) + [1]
     assert LOW_DIM_KEYS <= set(demo["obs"]) and set(demo["obs"]) == set(demo["next_obs"])
@@ -112,3 +115,36 @@ def test_last_recorded_state_is_a_success(collected: tuple[str, Path, dict[str, 
             assert is_success(env), f"{task} seed {seed}"
     finally:
         env.close()
+
+
+def test_absolute_actions_replay_to_success(collected: tuple[str, Path, dict[str, Any]]) -> None:
+    """Each task's actions_abs, stepped under input_type=absolute, solves the task like the deltas did."""
+    task, out, _ = collected
+    with h5py.File(out, "r") as file:
+        demo = file["data/demo_0"]
+        seed, absolute = int(demo.attrs["seed"]), demo["actions_abs"][()]
+    env = make_env(with_input_type(default_env_args(task), "absolute"))
+    try:
+        reset(env, seed)
+        for action in absolute:
+            env.step(action)
+        assert is_success(env), task
+    finally:
+        env.close()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", SUPPORTED_TASKS)
+def test_camera_files_have_robomimic_layout(task: str, tmp_path: Path) -> None:
+    cameras = ["agentview", "robot0_eye_in_hand"]
+    out = tmp_path / f"{task}_cams.hdf5"
+    summary = collect(task, 1, out, seed=0, progress=False, cameras=cameras, image_size=32)
+    assert summary["n_kept"] == 1
+    with h5py.File(out, "r") as file:
+        assert json.loads(file["data"].attrs["env_args"]) == default_env_args(task, cameras=cameras, image_size=32)
+        demo = file["data/demo_0"]
+        _check_demo(demo)
+        n = int(demo.attrs["num_samples"])
+        for camera in cameras:
+            image = demo["obs"][f"{camera}_image"]
+            assert image.shape == (n, 32, 32, 3) and image.dtype == np.uint8 and image[0].std() > 5

@@ -30,6 +30,8 @@ class DiffusionPolicy(L.LightningModule):
 
     Args:
         backbone, block, mask, decoder: registered components of the noise network.
+        backbone_kwargs: the backbone's own options, e.g. ``{down_dims: [256, 512, 1024], kernel_size: 5}``
+            for ``unet``; the shared ones below go to every backbone that takes them.
         width, depth, head_dim, mlp_ratio, dropout: the backbone's size (depth: blocks per stage).
         obs_encoder, obs_feature_dim, obs_encoder_kwargs: registered observation encoder, its feature
             size, and its own options (e.g. ``{crop: 76, weights: path/to/resnet18.pt}`` for cameras).
@@ -46,6 +48,7 @@ class DiffusionPolicy(L.LightningModule):
         block: registry.choice("block") = "adaln",
         mask: registry.choice("mask") = "bidirectional",
         decoder: registry.choice("decoder") = "asymmetric",
+        backbone_kwargs: dict[str, Any] | None = None,
         width: int = 64,
         depth: list[int] = [1, 1, 1],  # noqa: B006 - jsonargparse needs the literal default
         head_dim: int = 32,
@@ -79,11 +82,10 @@ class DiffusionPolicy(L.LightningModule):
         self.normalizer = Normalizer({"action": action_dim, **lowdim})  # images are scaled by their encoder
         self.obs_encoder = registry.build("obs_encoder", obs_encoder, obs_shapes=obs_shapes,
                                           feature_dim=obs_feature_dim, **(obs_encoder_kwargs or {}))
-        self.noise_net = registry.build(
-            "backbone", backbone, action_dim=action_dim, horizon=horizon, cond_dim=self.obs_encoder.output_dim,
-            n_obs_steps=n_obs_steps, width=width, depth=depth, head_dim=head_dim, mlp_ratio=mlp_ratio,
-            dropout=dropout, block=block, mask=mask, decoder=decoder,
-        )
+        shared = dict(action_dim=action_dim, horizon=horizon, cond_dim=self.obs_encoder.output_dim,
+                      n_obs_steps=n_obs_steps, width=width, depth=depth, head_dim=head_dim, mlp_ratio=mlp_ratio,
+                      dropout=dropout, block=block, mask=mask, decoder=decoder)
+        self.noise_net = registry.build_with("backbone", backbone, shared, **(backbone_kwargs or {}))
         schedule = dict(num_train_timesteps=num_train_timesteps, beta_schedule=beta_schedule)
         self.noise_scheduler = registry.build("scheduler", "ddpm", **schedule)
         self.sampler = registry.build("scheduler", sampler, **schedule)
@@ -144,7 +146,14 @@ class DiffusionPolicy(L.LightningModule):
 
     def configure_optimizers(self) -> dict[str, Any]:
         hp = self.hparams
-        optimizer = torch.optim.AdamW(self.parameters(), lr=hp.lr, betas=tuple(hp.betas), weight_decay=hp.weight_decay)
+        # A backbone may define its own decay groups (DP-T decays only linear and attention weights).
+        if hasattr(self.noise_net, "optim_groups"):
+            groups = self.noise_net.optim_groups(hp.weight_decay)
+        else:
+            groups = [{"params": list(self.noise_net.parameters())}]
+        groups.append({"params": [p for n, p in self.named_parameters() if not n.startswith("noise_net.")]})
+        groups = [g for g in groups if g["params"]]
+        optimizer = torch.optim.AdamW(groups, lr=hp.lr, betas=tuple(hp.betas), weight_decay=hp.weight_decay)
         schedule = get_cosine_schedule_with_warmup(optimizer, hp.warmup_steps, self.trainer.estimated_stepping_batches)
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": schedule, "interval": "step"}}
 

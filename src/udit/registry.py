@@ -8,6 +8,7 @@ file in ``udit/nn/`` (or an installed plugin package) is usable from the CLI wit
 from __future__ import annotations
 
 import importlib
+import inspect
 import pkgutil
 from collections.abc import Callable
 from importlib.metadata import entry_points
@@ -71,6 +72,23 @@ def get(kind: str, name: str) -> Callable[..., Any]:
 def build(kind: str, name: str, **kwargs: Any) -> Any:
     """Instantiate the component registered as ``name``."""
     return get(kind, name)(**kwargs)
+
+
+def build_with(kind: str, name: str, shared: dict[str, Any], **own: Any) -> Any:
+    """Instantiate ``name`` with the ``shared`` arguments its signature accepts, plus its ``own``.
+
+    Components of one kind share a few knobs (every backbone gets ``action_dim``, ``width``, ...), but
+    not all of them: a U-Net has no attention ``mask``. Unknown ``own`` arguments still raise.
+    """
+    cls = get(kind, name)
+    params = inspect.signature(cls).parameters
+    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
+        return cls(**{**shared, **own})
+    unknown = sorted(set(own) - set(params))
+    if unknown:
+        raise UditError(f"{kind} {name!r} takes no argument(s) {', '.join(unknown)}; "
+                        f"its own arguments: {', '.join(p for p in params if p not in shared)}")
+    return cls(**{**{k: v for k, v in shared.items() if k in params}, **own})
 
 
 def choice(kind: str) -> Any:

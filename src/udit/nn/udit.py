@@ -60,6 +60,26 @@ class Stage(nn.Module):
         return x
 
 
+def initialize_dit(model: nn.Module, stages: list[Stage]) -> None:
+    """DiT's initialisation: Xavier linears, N(0, 0.02) positions and step embedders, zeroed gates and head.
+
+    ``model`` has ``position`` and ``head`` (U-DiT and DiT do).
+    """
+    for module in model.modules():
+        if isinstance(module, nn.Linear):
+            nn.init.xavier_uniform_(module.weight)
+            nn.init.zeros_(module.bias)
+    nn.init.normal_(model.position, std=0.02)
+    for stage in stages:
+        for layer in stage.condition.time.mlp:
+            if isinstance(layer, nn.Linear):
+                nn.init.normal_(layer.weight, std=0.02)
+        for block in stage.blocks:
+            block.zero_init()
+    nn.init.zeros_(model.head.weight)
+    nn.init.zeros_(model.head.bias)
+
+
 @register("backbone", "udit")
 class UDiT(nn.Module):
     """Noise network ``forward(sample[B,T,Da], timestep[B], cond[B,To,Dc]) -> [B,T,Da]``."""
@@ -109,20 +129,7 @@ class UDiT(nn.Module):
         self.initialize_weights()
 
     def initialize_weights(self) -> None:
-        """DiT's initialisation: Xavier linears, N(0, 0.02) step embedders, zeroed gates and head."""
-        for module in self.modules():
-            if isinstance(module, nn.Linear):
-                nn.init.xavier_uniform_(module.weight)
-                nn.init.zeros_(module.bias)
-        nn.init.normal_(self.position, std=0.02)
-        for stage in [*self.encoder, *self.decoder]:
-            for layer in stage.condition.time.mlp:
-                if isinstance(layer, nn.Linear):
-                    nn.init.normal_(layer.weight, std=0.02)
-            for block in stage.blocks:
-                block.zero_init()
-        nn.init.zeros_(self.head.weight)
-        nn.init.zeros_(self.head.bias)
+        initialize_dit(self, [*self.encoder, *self.decoder])
 
     def forward(self, sample: Tensor, timestep: Tensor, cond: Tensor) -> Tensor:
         x = self.input(sample) + self.position

@@ -1,0 +1,126 @@
+"""The paper's baselines as registered backbones: reference parameter counts and defining behaviour."""
+
+from __future__ import annotations
+
+import pytest
+import torch
+
+from udit import registry
+from udit.nn.transformer import TransformerForDiffusion
+from udit.nn.unet import ConditionalUNet1D, FiLMResidualBlock
+
+# Diffusion Policy's noise networks at its Lift low-dim settings (references.md; the DP-T count is the
+# reference's layer arithmetic: 8 pre-norm decoder layers of width 256 plus stems and head).
+DP_UNET_LIFT_LOWDIM = 65.8e6
+DP_TRANSFORMER_LIFT_LOWDIM = 8_965_895
+
+
+def n_params(module: torch.nn.Module) -> int:
+    return sum(p.numel() for p in module.parameters())
+
+
+def reference_unet() -> ConditionalUNet1D:
+    return ConditionalUNet1D(7, 16, 19, 2, down_dims=[256, 512, 1024], step_dim=256, kernel_size=5, n_groups=8)
+
+
+def reference_transformer() -> TransformerForDiffusion:
+    return TransformerForDiffusion(7, 10, 19, 2, width=256, n_layer=8, n_head=4, p_drop_emb=0.0, p_drop_attn=0.3)
+
+
+def test_unet_has_the_reference_parameter_count() -> None:
+    assert abs(n_params(reference_unet()) - DP_UNET_LIFT_LOWDIM) / DP_UNET_LIFT_LOWDIM < 0.005
+
+
+def test_transformer_has_the_reference_parameter_count() -> None:
+    count = n_params(reference_transformer())
+    assert abs(count - DP_TRANSFORMER_LIFT_LOWDIM) / DP_TRANSFORMER_LIFT_LOWDIM < 0.005
+
+
+def test_unet_film_reaches_every_residual_block() -> None:
+    """Changing only the observation changes the output of every residual block (scale and bias)."""
+    torch.manual_seed(0)
+    net = ConditionalUNet1D(7, 16, 5, 2, width=16, depth=[1, 1, 1], n_groups=4).eval()
+    blocks = [m for m in net.modules() if isinstance(m, FiLMResidualBlock)]
+    assert len(blocks) == 3 * 2 + 2 + 2 * 2  # two per down level, two in the middle, two per up level
+    outputs: dict[int, list[torch.Tensor]] = {i: [] for i in range(len(blocks))}
+    for i, block in enumerate(blocks):
+        block.register_forward_hook(lambda _m, _in, out, i=i: outputs[i].append(out))
+    sample, t = torch.randn(2, 16, 7), torch.tensor([3, 50])
+    net(sample, t, torch.zeros(2, 2, 5))
+    net(sample, t, torch.ones(2, 2, 5))
+    for i, (a, b) in outputs.items():
+        # The first block sees the same input both times, so any change there comes from FiLM alone.
+        assert not torch.allclose(a, b), f"residual block {i} ignores the condition"
+    film = blocks[0].film[1]
+    assert film.out_features == 2 * blocks[0].conv1[0].out_channels  # a scale and a bias per channel
+
+
+def test_transformer_self_attention_is_causal() -> None:
+    torch.manual_seed(0)
+    net = TransformerForDiffusion(7, 10, 5, 2, width=32, n_layer=2, n_head=2, p_drop_attn=0.0).eval()
+    sample, t, cond = torch.randn(1, 10, 7), torch.tensor([10]), torch.randn(1, 2, 5)
+    changed = sample.clone()
+    changed[:, 6] += 1.0
+    a, b = net(sample, t, cond), net(changed, t, cond)
+    assert torch.allclose(a[:, :6], b[:, :6], atol=1e-6)  # earlier actions cannot see step 6
+    assert not torch.allclose(a[:, 6:], b[:, 6:])
+
+
+def test_transformer_memory_mask_hides_later_observations_from_the_first_action() -> None:
+    """Action t reads the step token and observations up to t + 1 (mask t >= s - 1)."""
+    torch.manual_seed(0)
+    net = TransformerForDiffusion(7, 10, 5, 3, width=32, n_layer=2, n_head=2, p_drop_attn=0.0).eval()
+    sample, t, cond = torch.randn(1, 10, 7), torch.tensor([10]), torch.randn(1, 3, 5)
+    changed = cond.clone()
+    changed[:, 2] += 1.0  # the third observation: condition token s = 3
+    a, b = net(sample, t, cond), net(sample, t, changed)
+    assert torch.allclose(a[:, :2], b[:, :2], atol=1e-6)  # actions 0 and 1 may read obs tokens up to 1 and 2
+    assert not torch.allclose(a[:, 2:], b[:, 2:])
+
+
+def test_transformer_decays_only_linear_and_attention_weights() -> None:
+    net = reference_transformer()
+    decay, no_decay = net.optim_groups(1e-3)
+    assert decay["weight_decay"] == 1e-3 and no_decay["weight_decay"] == 0.0
+    names = {id(p): n for n, p in net.named_parameters()}
+    assert all(names[id(p)].endswith("weight") and "norm" not in names[id(p)] for p in decay["params"])
+    no_decay_names = {names[id(p)] for p in no_decay["params"]}
+    assert {"position", "cond_position"} <= no_decay_names
+    assert all(n.endswith("bias") or "norm" in n or "position" in n for n in no_decay_names)
+    assert len(decay["params"]) + len(no_decay["params"]) == len(list(net.parameters()))
+
+
+@pytest.mark.parametrize("block", ["adaln", "cross_attn", "film"])
+def test_dit_outputs_zero_at_initialisation(block: str) -> None:
+    net = registry.build("backbone", "dit", action_dim=7, horizon=16, cond_dim=12, n_obs_steps=2, width=32,
+                         depth=[2], head_dim=16, block=block)
+    out = net(torch.randn(3, 16, 7), torch.tensor([1, 2, 3]), torch.randn(3, 2, 12))
+    assert out.shape == (3, 16, 7) and torch.count_nonzero(out) == 0
+
+
+def test_dit_reuses_the_udit_block_and_is_bidirectional() -> None:
+    from udit.nn.blocks import AdaLNBlock
+
+    torch.manual_seed(0)
+    net = registry.build("backbone", "dit", action_dim=7, horizon=16, cond_dim=12, n_obs_steps=2, width=32,
+                         depth=[2], head_dim=16)
+    assert all(isinstance(b, AdaLNBlock) for b in net.stage.blocks)
+    for p in net.parameters():  # leave the zero initialisation, so the output depends on the input
+        torch.nn.init.normal_(p, std=0.1)
+    sample, t, cond = torch.randn(1, 16, 7), torch.tensor([5]), torch.randn(1, 2, 12)
+    changed = sample.clone()
+    changed[:, 15] += 1.0
+    assert not torch.allclose(net(sample, t, cond)[:, 0], net(changed, t, cond)[:, 0])
+
+
+@pytest.mark.parametrize("backbone", ["unet", "transformer", "dit"])
+def test_backbones_take_the_shared_size_knobs(backbone: str) -> None:
+    """One config serves every backbone: unknown shared knobs are dropped, unknown own options raise."""
+    from udit.errors import UditError
+
+    shared = dict(action_dim=7, horizon=16, cond_dim=19, n_obs_steps=2, width=32, depth=[1, 1, 1], head_dim=16,
+                  mlp_ratio=4.0, dropout=0.0, block="adaln", mask="bidirectional", decoder="asymmetric")
+    net = registry.build_with("backbone", backbone, shared)
+    assert net(torch.randn(2, 16, 7), torch.tensor([1, 2]), torch.randn(2, 2, 19)).shape == (2, 16, 7)
+    with pytest.raises(UditError, match="takes no argument"):
+        registry.build_with("backbone", backbone, shared, nonsense=1)
