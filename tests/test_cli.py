@@ -130,11 +130,17 @@ def test_no_config_trains_the_embedded_default(capsys: pytest.CaptureFixture) ->
 
 def test_params_json_counts_each_component(lift_hdf5: Path, capsys: pytest.CaptureFixture) -> None:
     main(["params", "--data.path", str(lift_hdf5), "--json"])
-    counts = json.loads(capsys.readouterr().out)
+    report = json.loads(capsys.readouterr().out)
+    counts, flops = report["params"], report["flops"]
     assert set(counts) == {"noise_net", "obs_encoder", "total"}
     assert counts["total"] == counts["noise_net"] + counts["obs_encoder"] > 0
+    # Each weight is used at least once and at most once per action token (2 FLOPs per multiply-add);
+    # U-DiT's wide stages see fewer tokens, so it sits well inside the bounds.
+    assert 2 * counts["noise_net"] < flops["noise_net"] < 2 * counts["noise_net"] * 16
+    assert flops["per_chunk"] > 10 * flops["noise_net"]  # 10 DDIM steps plus the encoder
     main(["params", "--data.path", str(lift_hdf5), "--json", "--model.width", "32"])
-    assert json.loads(capsys.readouterr().out)["noise_net"] < counts["noise_net"]
+    smaller = json.loads(capsys.readouterr().out)
+    assert smaller["params"]["noise_net"] < counts["noise_net"] and smaller["flops"]["noise_net"] < flops["noise_net"]
 
 
 @pytest.mark.slow

@@ -233,19 +233,48 @@ def load_policy(ckpt_path: str | Path, device: str = "cpu") -> DiffusionPolicy:
 
 
 def params_main(argv: list[str]) -> None:
-    """udit params: parameter counts per component for a config (same flags as udit fit)."""
+    """udit params: parameter counts per component and inference FLOPs for a config (same flags as udit fit)."""
+    import warnings
+
     as_json = "--json" in argv
     argv = [a for a in argv if a != "--json"]
-    cli = UditCLI(args=argv, run=False)
+    with warnings.catch_warnings():
+        warnings.filterwarnings("ignore", message="LightningCLI's args parameter")
+        logging.getLogger("lightning.pytorch").setLevel(logging.WARNING)  # the Trainer's device banner
+        cli = UditCLI(args=argv, run=False)
     counts = {name: sum(p.numel() for p in module.parameters()) for name, module in cli.model.named_children()}
     counts = {k: v for k, v in counts.items() if v}
     counts["total"] = sum(p.numel() for p in cli.model.parameters())
+    flops = inference_flops(cli.model)
     if as_json:
-        print(json.dumps(counts))
+        print(json.dumps({"params": counts, "flops": flops}))
         return
     width = max(len(k) for k in counts)
     for name, n in counts.items():
         print(f"{name:<{width}}  {n:>12,d}  ({n / 1e6:.2f}M)")
+    print(f"FLOPs, one noise prediction (batch 1): {flops['noise_net'] / 1e9:.3f} G; one action chunk "
+          f"({cli.model.hparams.num_inference_steps} steps + encoder): {flops['per_chunk'] / 1e9:.3f} G")
+
+
+def inference_flops(policy: DiffusionPolicy) -> dict[str, int]:
+    """Forward FLOPs (multiply-add = 2) of one noise prediction and of one sampled chunk, at batch 1."""
+    import torch
+    from torch.utils.flop_counter import FlopCounterMode
+
+    hp = policy.hparams
+    obs = {k: torch.zeros(1, hp.n_obs_steps, *s) for k, s in (hp.obs_shapes or {}).items()}
+    was_training = policy.training
+    policy.eval()
+    with torch.no_grad():
+        with FlopCounterMode(display=False) as encoder:
+            cond = policy.obs_encoder(obs)
+        sample = torch.zeros(1, hp.horizon, hp.action_dim)
+        with FlopCounterMode(display=False) as net:
+            policy.noise_net(sample, torch.zeros(1, dtype=torch.long), cond)
+    policy.train(was_training)
+    per_prediction = net.get_total_flops()
+    return {"noise_net": per_prediction,
+            "per_chunk": per_prediction * hp.num_inference_steps + encoder.get_total_flops()}
 
 
 def _write_json(path: Path, data: dict[str, Any]) -> None:
