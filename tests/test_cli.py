@@ -14,8 +14,8 @@ import pytest
 import torch
 import yaml
 
-from udit.cli import UditCLI, main
-from udit.policy import DiffusionPolicy
+from udit.cli import UditCLI, load_policy, main
+from udit.policy import ACTPolicy, DiffusionPolicy
 
 ROOT = Path(__file__).resolve().parents[1]
 UDIT = [sys.executable, "-m", "udit.cli"]
@@ -125,7 +125,8 @@ def test_no_config_trains_the_embedded_default(capsys: pytest.CaptureFixture) ->
     embedded = print_config(capsys, "--config", str(ROOT / "configs" / "udit.yaml"))
     plain = print_config(capsys)
     assert plain == embedded
-    assert plain["model"]["backbone"] == "udit" and plain["data"]["demo_task"] == "Lift"
+    assert plain["model"]["class_path"] == "udit.DiffusionPolicy"
+    assert plain["model"]["init_args"]["backbone"] == "udit" and plain["data"]["demo_task"] == "Lift"
 
 
 def test_params_json_counts_each_component(lift_hdf5: Path, capsys: pytest.CaptureFixture) -> None:
@@ -199,3 +200,18 @@ def test_ddp_on_two_cpu_processes_counts_every_rollout_episode_once(lift_hdf5: P
     # Only rank 0 films (n_videos=2 of its own episodes), so the videos are all in the one run.
     videos = sorted(p.name for p in (runs / "version_0" / "videos").glob("*.mp4"))
     assert videos == ["step0000004_seed100000.mp4", "step0000004_seed100002.mp4"]
+
+
+@pytest.mark.slow
+def test_act_trains_rolls_out_and_evaluates_from_the_same_config(lift_hdf5: Path, tmp_path: Path,
+                                                                 capsys: pytest.CaptureFixture) -> None:
+    runs = tmp_path / "runs"
+    cli = UditCLI(tiny(lift_hdf5, runs, "--model", "ACTPolicy", "--model.n_heads", "2", "--trainer.max_steps", "4",
+                       "--rollout.n_episodes", "1", "--rollout.max_steps", "8", "--wandb.mode", "disabled"))
+    assert isinstance(cli.model, ACTPolicy) and cli.model.hparams.width == 16  # shared flags carry over
+    assert "rollout/success_rate" in cli.trainer.logged_metrics
+    ckpt = runs / "version_0" / "checkpoints" / "last.ckpt"
+    assert isinstance(load_policy(ckpt), ACTPolicy)
+    out = tmp_path / "act.json"
+    main(["eval", "--ckpt_path", str(ckpt), "--n_episodes", "1", "--max_steps", "8", "--out", str(out)])
+    assert json.loads(out.read_text())["n_episodes"] == 1

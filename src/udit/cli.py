@@ -6,6 +6,7 @@ import argparse
 import json
 import logging
 import os
+import pickle
 import re
 import sys
 from pathlib import Path
@@ -21,7 +22,7 @@ from udit import registry
 from udit.data.robomimic import RobomimicDataModule
 from udit.ema import EMA
 from udit.errors import UditError
-from udit.policy import DiffusionPolicy
+from udit.policy import DiffusionPolicy, Policy
 from udit.runs import AtomicCheckpointIO, latest_run_dir, new_run_dir, wandb_logger, wandb_mode
 from udit.sim.callback import RolloutCallback
 
@@ -56,7 +57,10 @@ class UditParser(LightningArgumentParser):
 
 
 def _one_line(message: str) -> str:
-    key = re.search(r'key "(?:\w+\.)?model\.(\w+)"', message)
+    # Flat (`model.block`) or, through the subclass union, nested under `Parser key "model"`.
+    key = re.search(r'key "(?:\w+\.)?model\.(?:init_args\.)?(\w+)"', message)
+    if key is None and 'key "model"' in message:
+        key = re.search(r'Parser key "(\w+)":\s+Expected a typing.Literal', message)
     if key and key.group(1) in MODEL_CHOICES:
         kind = MODEL_CHOICES[key.group(1)]
         got = re.search(r"Got value: (\S+)", message)
@@ -67,16 +71,22 @@ def _one_line(message: str) -> str:
 
 
 class UditCLI(LightningCLI):
-    """LightningCLI over DiffusionPolicy and RobomimicDataModule, with EMA, rollouts and run directories."""
+    """LightningCLI over the policies and RobomimicDataModule, with EMA, rollouts and run directories.
+
+    The model is any :class:`~udit.policy.Policy`, DiffusionPolicy by default; ``--model ACTPolicy``
+    switches class and keeps every argument the new class shares with the old one.
+    """
 
     def __init__(self, args: list[str] | None = None, run: bool = True) -> None:
         super().__init__(
-            DiffusionPolicy, RobomimicDataModule, parser_class=UditParser, trainer_defaults=TRAINER_DEFAULTS,
-            save_config_kwargs={"overwrite": True}, seed_everything_default=0, auto_configure_optimizers=False,
-            args=args, run=run,
+            Policy, RobomimicDataModule, subclass_mode_model=True, parser_class=UditParser,
+            trainer_defaults=TRAINER_DEFAULTS, save_config_kwargs={"overwrite": True}, seed_everything_default=0,
+            auto_configure_optimizers=False, args=args, run=run,
         )
 
     def add_arguments_to_parser(self, parser: LightningArgumentParser) -> None:
+        # A flat `model:` section (no class_path) configures the default class.
+        parser.set_defaults({"model": {"class_path": f"{DiffusionPolicy.__module__}.{DiffusionPolicy.__name__}"}})
         parser.add_lightning_class_args(EMA, "ema")
         parser.add_lightning_class_args(RolloutCallback, "rollout")
         parser.add_lightning_class_args(ModelCheckpoint, "checkpoint")
@@ -86,10 +96,10 @@ class UditCLI(LightningCLI):
         parser.add_argument("--wandb.project", type=str, default="udit")
         parser.add_argument("--wandb.name", type=str | None, default=None)
         for key in ("horizon", "n_obs_steps", "n_action_steps"):
-            parser.link_arguments(f"model.{key}", f"data.{key}")
-        parser.link_arguments("data.action_space", "model.action_space")
+            parser.link_arguments(f"model.init_args.{key}", f"data.{key}")
+        parser.link_arguments("data.action_space", "model.init_args.action_space")
         for key in ("action_dim", "obs_shapes", "env_args"):
-            parser.link_arguments(f"data.{key}", f"model.{key}", apply_on="instantiate")
+            parser.link_arguments(f"data.{key}", f"model.init_args.{key}", apply_on="instantiate")
 
     def before_instantiate_classes(self) -> None:
         if self.subcommand != "fit":
@@ -220,16 +230,31 @@ def eval_main(argv: list[str]) -> None:
         _write_json(out, result)
 
 
-def load_policy(ckpt_path: str | Path, device: str = "cpu") -> DiffusionPolicy:
-    """A policy from a Lightning checkpoint, with a one-line error for a missing or broken file."""
+def load_policy(ckpt_path: str | Path, device: str = "cpu") -> Policy:
+    """The policy of a udit checkpoint, of whichever class trained it (a one-line error if it is not one)."""
     path = Path(ckpt_path)
     if not path.is_file():
         raise UditError(f"--ckpt_path {path}: no such checkpoint")
     try:
-        policy = DiffusionPolicy.load_from_checkpoint(path, map_location=device)
-    except (RuntimeError, KeyError, EOFError, OSError) as e:
+        policy_class = policy_class_of(path)
+        policy = policy_class.load_from_checkpoint(path, map_location=device)
+    except (RuntimeError, KeyError, EOFError, OSError, pickle.UnpicklingError) as e:
         raise UditError(f"{path}: not a udit checkpoint ({str(e).splitlines()[0]})") from None
     return policy.eval()
+
+
+def policy_class_of(path: Path) -> type[Policy]:
+    """The Policy subclass a checkpoint was saved from (DiffusionPolicy for checkpoints before ACT existed)."""
+    import importlib
+
+    import torch
+
+    name = torch.load(path, map_location="cpu", weights_only=False).get("policy_class", "")
+    module, _, cls = name.rpartition(".")
+    policy_class = getattr(importlib.import_module(module), cls) if module else DiffusionPolicy
+    if not (isinstance(policy_class, type) and issubclass(policy_class, Policy)):
+        raise UditError(f"{path}: saved from {name}, which is not a udit Policy")
+    return policy_class
 
 
 def params_main(argv: list[str]) -> None:
@@ -252,12 +277,14 @@ def params_main(argv: list[str]) -> None:
     width = max(len(k) for k in counts)
     for name, n in counts.items():
         print(f"{name:<{width}}  {n:>12,d}  ({n / 1e6:.2f}M)")
-    print(f"FLOPs, one noise prediction (batch 1): {flops['noise_net'] / 1e9:.3f} G; one action chunk "
-          f"({cli.model.hparams.num_inference_steps} steps + encoder): {flops['per_chunk'] / 1e9:.3f} G")
+    if "noise_net" in flops:
+        print(f"FLOPs, one noise prediction (batch 1): {flops['noise_net'] / 1e9:.3f} G")
+    print(f"FLOPs, one action chunk (batch 1, encoder included): {flops['per_chunk'] / 1e9:.3f} G")
 
 
-def inference_flops(policy: DiffusionPolicy) -> dict[str, int]:
-    """Forward FLOPs (multiply-add = 2) of one noise prediction and of one sampled chunk, at batch 1."""
+def inference_flops(policy: Policy) -> dict[str, int]:
+    """Forward FLOPs (a multiply-add is 2) at batch 1: one sampled action chunk, encoder included, and for
+    diffusion policies one noise prediction (the chunk costs ``num_inference_steps`` of those)."""
     import torch
     from torch.utils.flop_counter import FlopCounterMode
 
@@ -265,16 +292,19 @@ def inference_flops(policy: DiffusionPolicy) -> dict[str, int]:
     obs = {k: torch.zeros(1, hp.n_obs_steps, *s) for k, s in (hp.obs_shapes or {}).items()}
     was_training = policy.training
     policy.eval()
+    flops = {}
     with torch.no_grad():
         with FlopCounterMode(display=False) as encoder:
             cond = policy.obs_encoder(obs)
-        sample = torch.zeros(1, hp.horizon, hp.action_dim)
-        with FlopCounterMode(display=False) as net:
-            policy.noise_net(sample, torch.zeros(1, dtype=torch.long), cond)
+        with FlopCounterMode(display=False) as chunk:
+            policy.chunk(cond)
+        flops["per_chunk"] = encoder.get_total_flops() + chunk.get_total_flops()
+        if isinstance(policy, DiffusionPolicy):
+            with FlopCounterMode(display=False) as net:
+                policy.noise_net(torch.zeros(1, hp.horizon, hp.action_dim), torch.zeros(1, dtype=torch.long), cond)
+            flops["noise_net"] = net.get_total_flops()
     policy.train(was_training)
-    per_prediction = net.get_total_flops()
-    return {"noise_net": per_prediction,
-            "per_chunk": per_prediction * hp.num_inference_steps + encoder.get_total_flops()}
+    return flops
 
 
 def _write_json(path: Path, data: dict[str, Any]) -> None:

@@ -1,12 +1,19 @@
-"""DiffusionPolicy: the LightningModule that composes registered components into a policy.
+"""The policies, as LightningModules: a shared base, the diffusion policy, and ACT.
 
-Normaliser -> observation encoder -> noise network (``noise_net``), trained with DDPM's
-epsilon objective and sampled with the registered sampler. Every constructor argument is saved as
-a hyperparameter, so ``DiffusionPolicy.load_from_checkpoint(path)`` rebuilds a policy that acts.
+:class:`Policy` holds what every policy shares: the normaliser, the registered observation encoder,
+the action space, the optimiser and logging, and the acting contract ``predict_action``. A subclass
+says how it is trained (``loss``) and how it produces a normalised action chunk (``chunk``).
+
+:class:`DiffusionPolicy` composes registered components into a noise network, trained with DDPM's
+epsilon objective and sampled with the registered sampler. :class:`ACTPolicy` regresses the chunk
+directly with an encoder-decoder transformer. Every constructor argument is saved as a
+hyperparameter, so ``load_policy(path)`` (or ``<Class>.load_from_checkpoint``) rebuilds a policy
+that acts.
 """
 
 from __future__ import annotations
 
+import abc
 import math
 from typing import Any
 
@@ -20,12 +27,148 @@ from udit import registry
 from udit.data import actions as actions_lib
 from udit.data.normalizer import Normalizer
 from udit.errors import UditError
+from udit.nn.act import ACTTransformer
 from udit.nn.encoders import is_image
 
 registry.discover()
 
 
-class DiffusionPolicy(L.LightningModule):
+class Policy(L.LightningModule, abc.ABC):
+    """Shared by every policy; subclasses implement ``loss`` and ``chunk``.
+
+    Args:
+        obs_encoder, obs_feature_dim, obs_encoder_kwargs: registered observation encoder, its feature
+            size, and its own options (e.g. ``{crop: 76, weights: path/to/resnet18.pt}`` for cameras).
+        horizon, n_obs_steps, n_action_steps: predicted chunk length, observation window, and how many
+            predicted actions run before the policy predicts again (receding horizon).
+        lr, weight_decay, betas, warmup_steps: AdamW with a cosine schedule after a linear warm-up.
+        action_dim, obs_shapes, env_args, action_space: filled in from the dataset by the CLI
+            (``action_space`` says how predicted actions become env actions; :mod:`udit.data.actions`).
+    """
+
+    def __init__(
+        self,
+        obs_encoder: str = "mlp",
+        obs_feature_dim: int = 64,
+        obs_encoder_kwargs: dict[str, Any] | None = None,
+        horizon: int = 16,
+        n_obs_steps: int = 2,
+        n_action_steps: int = 8,
+        lr: float = 3e-4,
+        weight_decay: float = 1e-6,
+        betas: tuple[float, float] = (0.95, 0.999),
+        warmup_steps: int = 200,
+        action_dim: int = 7,
+        obs_shapes: dict[str, list[int]] | None = None,
+        env_args: dict[str, Any] | None = None,
+        action_space: str = "delta",
+    ) -> None:
+        super().__init__()
+        if not 0 < n_action_steps <= horizon - n_obs_steps + 1:
+            raise UditError(f"--model.n_action_steps={n_action_steps}: must be in 1..horizon-n_obs_steps+1")
+        obs_shapes = obs_shapes or {}
+        lowdim = {k: math.prod(s) for k, s in obs_shapes.items() if not is_image(s)}
+        self.normalizer = Normalizer({"action": action_dim, **lowdim})  # images are scaled by their encoder
+        self.obs_encoder = registry.build("obs_encoder", obs_encoder, obs_shapes=obs_shapes,
+                                          feature_dim=obs_feature_dim, **(obs_encoder_kwargs or {}))
+
+    # ---- what a policy defines ------------------------------------------------------------------
+
+    @abc.abstractmethod
+    def loss(self, batch: dict[str, Any], generator: torch.Generator | None = None) -> Tensor:
+        """Training objective on one batch of raw observations and actions."""
+
+    @abc.abstractmethod
+    def chunk(self, cond: Tensor, generator: torch.Generator | None = None) -> Tensor:
+        """Encoder features [B, To, D] -> a normalised action chunk [B, horizon, action_dim]."""
+
+    # ---- training -------------------------------------------------------------------------------
+
+    def setup(self, stage: str) -> None:
+        datamodule = getattr(self.trainer, "datamodule", None)
+        if stage == "fit" and datamodule is not None:
+            if datamodule.action_dim != self.hparams.action_dim:
+                raise UditError(f"{datamodule.path}: actions have width {datamodule.action_dim}, "
+                                f"the model expects {self.hparams.action_dim}")
+            if not bool(self.normalizer.fitted):
+                self.normalizer.fit(datamodule.stats())
+
+    def condition(self, obs: dict[str, Tensor]) -> Tensor:
+        """Normalised observations [B, To, ...] -> encoder features [B, To, D]."""
+        missing = [k for k in self.obs_encoder.keys if k not in obs]
+        if missing:
+            raise UditError(f"observation is missing key(s) {missing}; the policy uses {self.obs_encoder.keys}")
+        To = self.hparams.n_obs_steps
+        ranges = self.normalizer.ranges
+        return self.obs_encoder({
+            k: self.normalizer.normalize(k, obs[k][:, :To].float()) if k in ranges else obs[k][:, :To]
+            for k in self.obs_encoder.keys
+        })
+
+    def training_step(self, batch: dict[str, Any], batch_idx: int) -> Tensor:
+        loss = self.loss(batch)
+        self.log("train/loss", loss, prog_bar=True, batch_size=len(batch["action"]))
+        self.log("train/lr", self.optimizers().param_groups[0]["lr"], batch_size=len(batch["action"]))
+        return loss
+
+    def validation_step(self, batch: dict[str, Any], batch_idx: int, stage: str = "val") -> Tensor:
+        # Fixed noise per batch, so validation losses compare across epochs.
+        generator = torch.Generator(device=self.device).manual_seed(batch_idx)
+        loss = self.loss(batch, generator)
+        self.log(f"{stage}/loss", loss, prog_bar=True, sync_dist=True, batch_size=len(batch["action"]))
+        return loss
+
+    def test_step(self, batch: dict[str, Any], batch_idx: int) -> Tensor:
+        return self.validation_step(batch, batch_idx, stage="test")
+
+    def on_before_optimizer_step(self, optimizer: torch.optim.Optimizer) -> None:
+        grads = [p.grad for p in self.parameters() if p.grad is not None]
+        if grads:
+            self.log("train/grad_norm", torch.nn.utils.get_total_norm(grads))
+
+    def param_groups(self) -> list[dict[str, Any]]:
+        """AdamW parameter groups; a network with ``optim_groups(weight_decay)`` picks its own decay."""
+        groups, rest = [], []
+        for child in self.children():
+            if hasattr(child, "optim_groups"):
+                groups += child.optim_groups(self.hparams.weight_decay)
+            else:
+                rest += list(child.parameters())
+        return [g for g in [*groups, {"params": rest}] if g["params"]]
+
+    def configure_optimizers(self) -> dict[str, Any]:
+        hp = self.hparams
+        optimizer = torch.optim.AdamW(self.param_groups(), lr=hp.lr, betas=tuple(hp.betas),
+                                      weight_decay=hp.weight_decay)
+        schedule = get_cosine_schedule_with_warmup(optimizer, hp.warmup_steps, self.trainer.estimated_stepping_batches)
+        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": schedule, "interval": "step"}}
+
+    def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
+        # load_policy reads it to rebuild the right class from a checkpoint alone.
+        checkpoint["policy_class"] = f"{type(self).__module__}.{type(self).__qualname__}"
+
+    # ---- acting ---------------------------------------------------------------------------------
+
+    def reset(self) -> None:
+        """Forget per-episode state; rollouts call it before every episode."""
+
+    @torch.no_grad()
+    def predict_chunk(self, obs: dict[str, Tensor], generator: torch.Generator | None = None) -> Tensor:
+        """Raw observations [B, To, ...] -> the whole predicted chunk [B, horizon, action_dim], env units."""
+        if not bool(self.normalizer.fitted):
+            raise UditError("the policy's normaliser was never fitted: train it (udit fit) before acting")
+        obs = {k: v.to(self.device) for k, v in obs.items()}
+        return self.normalizer.unnormalize("action", self.chunk(self.condition(obs), generator))
+
+    @torch.no_grad()
+    def predict_action(self, obs: dict[str, Tensor], generator: torch.Generator | None = None) -> Tensor:
+        """Raw observations [B, To, ...] -> the next ``n_action_steps`` env actions [B, Ta, 7] (env units)."""
+        start = self.hparams.n_obs_steps - 1
+        actions = self.predict_chunk(obs, generator)[:, start : start + self.hparams.n_action_steps]
+        return actions_lib.to_env(actions, self.hparams.action_space)
+
+
+class DiffusionPolicy(Policy):
     """A diffusion policy over action chunks, conditioned on ``n_obs_steps`` observations.
 
     Args:
@@ -33,13 +176,9 @@ class DiffusionPolicy(L.LightningModule):
         backbone_kwargs: the backbone's own options, e.g. ``{down_dims: [256, 512, 1024], kernel_size: 5}``
             for ``unet``; the shared ones below go to every backbone that takes them.
         width, depth, head_dim, mlp_ratio, dropout: the backbone's size (depth: blocks per stage).
-        obs_encoder, obs_feature_dim, obs_encoder_kwargs: registered observation encoder, its feature
-            size, and its own options (e.g. ``{crop: 76, weights: path/to/resnet18.pt}`` for cameras).
-        horizon, n_obs_steps, n_action_steps: predicted chunk length, observation window, and how many
-            predicted actions run before the policy predicts again (receding horizon).
+        num_train_timesteps, beta_schedule: the DDPM noise schedule used in training.
         sampler, num_inference_steps: registered scheduler used to sample, and its step count.
-        action_dim, obs_shapes, env_args, action_space: filled in from the dataset by the CLI
-            (``action_space`` says how predicted actions become env actions; :mod:`udit.data.actions`).
+        The rest: see :class:`Policy`.
     """
 
     def __init__(
@@ -73,15 +212,9 @@ class DiffusionPolicy(L.LightningModule):
         env_args: dict[str, Any] | None = None,
         action_space: actions_lib.ActionSpace = "delta",
     ) -> None:
-        super().__init__()
+        super().__init__(obs_encoder, obs_feature_dim, obs_encoder_kwargs, horizon, n_obs_steps, n_action_steps, lr,
+                         weight_decay, betas, warmup_steps, action_dim, obs_shapes, env_args, action_space)
         self.save_hyperparameters()
-        if not 0 < n_action_steps <= horizon - n_obs_steps + 1:
-            raise UditError(f"--model.n_action_steps={n_action_steps}: must be in 1..horizon-n_obs_steps+1")
-        obs_shapes = obs_shapes or {}
-        lowdim = {k: math.prod(s) for k, s in obs_shapes.items() if not is_image(s)}
-        self.normalizer = Normalizer({"action": action_dim, **lowdim})  # images are scaled by their encoder
-        self.obs_encoder = registry.build("obs_encoder", obs_encoder, obs_shapes=obs_shapes,
-                                          feature_dim=obs_feature_dim, **(obs_encoder_kwargs or {}))
         shared = dict(action_dim=action_dim, horizon=horizon, cond_dim=self.obs_encoder.output_dim,
                       n_obs_steps=n_obs_steps, width=width, depth=depth, head_dim=head_dim, mlp_ratio=mlp_ratio,
                       dropout=dropout, block=block, mask=mask, decoder=decoder)
@@ -89,29 +222,6 @@ class DiffusionPolicy(L.LightningModule):
         schedule = dict(num_train_timesteps=num_train_timesteps, beta_schedule=beta_schedule)
         self.noise_scheduler = registry.build("scheduler", "ddpm", **schedule)
         self.sampler = registry.build("scheduler", sampler, **schedule)
-
-    # ---- training -------------------------------------------------------------------------------
-
-    def setup(self, stage: str) -> None:
-        datamodule = getattr(self.trainer, "datamodule", None)
-        if stage == "fit" and datamodule is not None:
-            if datamodule.action_dim != self.hparams.action_dim:
-                raise UditError(f"{datamodule.path}: actions have width {datamodule.action_dim}, "
-                                f"the model expects {self.hparams.action_dim}")
-            if not bool(self.normalizer.fitted):
-                self.normalizer.fit(datamodule.stats())
-
-    def condition(self, obs: dict[str, Tensor]) -> Tensor:
-        """Normalised observations [B, To, ...] -> encoder features [B, To, D]."""
-        missing = [k for k in self.obs_encoder.keys if k not in obs]
-        if missing:
-            raise UditError(f"observation is missing key(s) {missing}; the policy uses {self.obs_encoder.keys}")
-        To = self.hparams.n_obs_steps
-        ranges = self.normalizer.ranges
-        return self.obs_encoder({
-            k: self.normalizer.normalize(k, obs[k][:, :To].float()) if k in ranges else obs[k][:, :To]
-            for k in self.obs_encoder.keys
-        })
 
     def loss(self, batch: dict[str, Any], generator: torch.Generator | None = None) -> Tensor:
         """Epsilon-prediction MSE on one batch."""
@@ -122,42 +232,6 @@ class DiffusionPolicy(L.LightningModule):
                           generator=generator)
         noisy = self.noise_scheduler.add_noise(action, noise, t)
         return F.mse_loss(self.noise_net(noisy, t, cond), noise)
-
-    def training_step(self, batch: dict[str, Any], batch_idx: int) -> Tensor:
-        loss = self.loss(batch)
-        self.log("train/loss", loss, prog_bar=True, batch_size=len(batch["action"]))
-        self.log("train/lr", self.optimizers().param_groups[0]["lr"], batch_size=len(batch["action"]))
-        return loss
-
-    def validation_step(self, batch: dict[str, Any], batch_idx: int, stage: str = "val") -> Tensor:
-        # Fixed noise per batch, so validation losses compare across epochs.
-        generator = torch.Generator(device=self.device).manual_seed(batch_idx)
-        loss = self.loss(batch, generator)
-        self.log(f"{stage}/loss", loss, prog_bar=True, sync_dist=True, batch_size=len(batch["action"]))
-        return loss
-
-    def test_step(self, batch: dict[str, Any], batch_idx: int) -> Tensor:
-        return self.validation_step(batch, batch_idx, stage="test")
-
-    def on_before_optimizer_step(self, optimizer: torch.optim.Optimizer) -> None:
-        grads = [p.grad for p in self.parameters() if p.grad is not None]
-        if grads:
-            self.log("train/grad_norm", torch.nn.utils.get_total_norm(grads))
-
-    def configure_optimizers(self) -> dict[str, Any]:
-        hp = self.hparams
-        # A backbone may define its own decay groups (DP-T decays only linear and attention weights).
-        if hasattr(self.noise_net, "optim_groups"):
-            groups = self.noise_net.optim_groups(hp.weight_decay)
-        else:
-            groups = [{"params": list(self.noise_net.parameters())}]
-        groups.append({"params": [p for n, p in self.named_parameters() if not n.startswith("noise_net.")]})
-        groups = [g for g in groups if g["params"]]
-        optimizer = torch.optim.AdamW(groups, lr=hp.lr, betas=tuple(hp.betas), weight_decay=hp.weight_decay)
-        schedule = get_cosine_schedule_with_warmup(optimizer, hp.warmup_steps, self.trainer.estimated_stepping_batches)
-        return {"optimizer": optimizer, "lr_scheduler": {"scheduler": schedule, "interval": "step"}}
-
-    # ---- acting ---------------------------------------------------------------------------------
 
     @torch.no_grad()
     def sample(self, cond: Tensor, generator: torch.Generator | None = None) -> Tensor:
@@ -170,12 +244,78 @@ class DiffusionPolicy(L.LightningModule):
             x = self.sampler.step(eps, t, x, generator=generator).prev_sample
         return x
 
+    def chunk(self, cond: Tensor, generator: torch.Generator | None = None) -> Tensor:
+        return self.sample(cond, generator)
+
+
+class ACTPolicy(Policy):
+    """ACT (Zhao et al.): an encoder-decoder transformer that regresses the chunk with an L1 loss.
+
+    Observation features (one token per observation step, from the shared registered encoder) go
+    through the encoder; ``horizon`` learned action queries read them through the decoder. As the
+    paper ran it, there is no CVAE latent ("plan") token. ``temporal_ensemble`` (ACT's m, e.g. 0.01)
+    predicts at every step and averages all chunks that cover the current step with weights
+    ``exp(-m * i)``, i = 0 for the oldest; None executes ``n_action_steps`` of each chunk instead.
+
+    Args:
+        width, n_heads, ff_dim, enc_layers, dec_layers, dropout: the transformer (ACT: 512, 8, 3200,
+            4, 7, 0.1; its released code used only the first decoder layer, so 1 is the default here).
+        The rest: see :class:`Policy`.
+    """
+
+    def __init__(
+        self,
+        width: int = 256,
+        n_heads: int = 8,
+        ff_dim: int = 1024,
+        enc_layers: int = 4,
+        dec_layers: int = 1,
+        dropout: float = 0.1,
+        temporal_ensemble: float | None = None,
+        obs_encoder: registry.choice("obs_encoder") = "mlp",
+        obs_feature_dim: int = 64,
+        obs_encoder_kwargs: dict[str, Any] | None = None,
+        horizon: int = 16,
+        n_obs_steps: int = 2,
+        n_action_steps: int = 8,
+        lr: float = 1e-4,
+        weight_decay: float = 1e-4,
+        betas: tuple[float, float] = (0.9, 0.999),
+        warmup_steps: int = 200,
+        action_dim: int = 7,
+        obs_shapes: dict[str, list[int]] | None = None,
+        env_args: dict[str, Any] | None = None,
+        action_space: actions_lib.ActionSpace = "delta",
+    ) -> None:
+        super().__init__(obs_encoder, obs_feature_dim, obs_encoder_kwargs, horizon, n_obs_steps, n_action_steps, lr,
+                         weight_decay, betas, warmup_steps, action_dim, obs_shapes, env_args, action_space)
+        self.save_hyperparameters()
+        self.transformer = ACTTransformer(action_dim, horizon, self.obs_encoder.output_dim, n_obs_steps, width,
+                                          n_heads, ff_dim, enc_layers, dec_layers, dropout)
+        self._chunks: list[Tensor] = []  # temporal ensembling: every chunk predicted in this episode
+
+    def loss(self, batch: dict[str, Any], generator: torch.Generator | None = None) -> Tensor:
+        """L1 between the predicted and the demonstrated (normalised) chunk."""
+        action = self.normalizer.normalize("action", batch["action"])
+        return F.l1_loss(self.transformer(self.condition(batch["obs"])), action)
+
+    def chunk(self, cond: Tensor, generator: torch.Generator | None = None) -> Tensor:
+        return self.transformer(cond)
+
+    def reset(self) -> None:
+        self._chunks = []
+
     @torch.no_grad()
     def predict_action(self, obs: dict[str, Tensor], generator: torch.Generator | None = None) -> Tensor:
-        """Raw observations [B, To, ...] -> the next ``n_action_steps`` env actions [B, Ta, 7] (env units)."""
-        if not bool(self.normalizer.fitted):
-            raise UditError("the policy's normaliser was never fitted: train it (udit fit) before acting")
-        obs = {k: v.to(self.device) for k, v in obs.items()}
-        chunk = self.normalizer.unnormalize("action", self.sample(self.condition(obs), generator))
-        start = self.hparams.n_obs_steps - 1
-        return actions_lib.to_env(chunk[:, start : start + self.hparams.n_action_steps], self.hparams.action_space)
+        m = self.hparams.temporal_ensemble
+        if m is None:
+            return super().predict_action(obs, generator)
+        # The chunk predicted k steps ago covers this step at index k (after the observation window).
+        self._chunks.append(self.predict_chunk(obs)[:, self.hparams.n_obs_steps - 1 :])
+        self._chunks = self._chunks[-self._chunks[-1].shape[1] :]  # older chunks no longer cover this step
+        covering = [(k, c) for k, c in enumerate(reversed(self._chunks)) if k < c.shape[1]]
+        oldest_first = covering[::-1]
+        weights = torch.exp(-m * torch.arange(len(oldest_first), dtype=torch.float32, device=self.device))
+        stacked = torch.stack([c[:, k] for k, c in oldest_first])  # [n, B, Da]
+        action = (weights[:, None, None] * stacked).sum(0) / weights.sum()
+        return actions_lib.to_env(action[:, None], self.hparams.action_space)

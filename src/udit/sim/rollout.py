@@ -54,6 +54,7 @@ def run_episode(policy: Any, env: Any, seed: int, max_steps: int, video: VideoSp
     frames: list[np.ndarray] | None = [] if seed in video.seeds else None
     try:
         obs = reset(env, seed)
+        policy.reset()  # per-episode policy state (ACT's temporal ensemble)
         history = collections.deque([obs] * n_obs, maxlen=n_obs)  # pad the start with the first frame
         plan: collections.deque = collections.deque()
         while steps < max_steps and not success:
