@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import json
+from pathlib import Path
+
 import pytest
 import torch
 
@@ -124,3 +127,41 @@ def test_backbones_take_the_shared_size_knobs(backbone: str) -> None:
     assert net(torch.randn(2, 16, 7), torch.tensor([1, 2]), torch.randn(2, 2, 19)).shape == (2, 16, 7)
     with pytest.raises(UditError, match="takes no argument"):
         registry.build_with("backbone", backbone, shared, nonsense=1)
+
+
+PAPER_CONFIGS = Path(__file__).resolve().parents[1] / "configs" / "paper"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("name", ["udit", "dit", "dp_unet"])
+def test_paper_configs_have_93m_noise_networks(name: str, camera_hdf5: Path, capsys: pytest.CaptureFixture) -> None:
+    from udit.cli import main
+
+    main(["params", "--config", str(PAPER_CONFIGS / f"{name}.yaml"), "--data.path", str(camera_hdf5), "--json"])
+    count = json.loads(capsys.readouterr().out)["params"]["noise_net"]
+    assert abs(count - 93e6) / 93e6 <= 0.03, f"{name}: {count:,}"
+
+
+@pytest.mark.slow
+def test_paper_act_config_builds_the_act_policy(camera_hdf5: Path) -> None:
+    from udit.cli import UditCLI
+    from udit.policy import ACTPolicy
+
+    cli = UditCLI(["--config", str(PAPER_CONFIGS / "act.yaml"), "--data.path", str(camera_hdf5),
+                   "--trainer.precision", "32"], run=False)
+    assert isinstance(cli.model, ACTPolicy) and cli.model.hparams.temporal_ensemble == 0.01
+    assert cli.model.hparams.obs_encoder == "resnet18" and len(cli.model.obs_encoder.cameras) == 2
+
+
+CPU_CONFIGS = PAPER_CONFIGS.parent / "cpu"
+
+
+def test_cpu_configs_match_udit_within_five_percent(lift_hdf5: Path, capsys: pytest.CaptureFixture) -> None:
+    from udit.cli import main
+
+    counts = {}
+    for name in ["udit", "dit", "dp_unet", "dp_transformer", "act"]:
+        main(["params", "--config", str(CPU_CONFIGS / f"{name}.yaml"), "--data.path", str(lift_hdf5), "--json"])
+        params = json.loads(capsys.readouterr().out)["params"]
+        counts[name] = params.get("noise_net", params.get("transformer"))
+    assert all(abs(count / counts["udit"] - 1) <= 0.05 for count in counts.values()), counts
