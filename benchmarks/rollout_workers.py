@@ -1,7 +1,9 @@
-"""Wall time of seeded rollouts against the number of worker processes, and whether outcomes agree.
+"""Rollout wall time against the number of worker processes, and whether the outcomes agree.
 
-The ratio is against the first worker count, measured in the same run; pool start-up is included,
-because ``udit eval`` and the rollout callback pay it too.
+Each worker count runs as a fresh ``udit eval`` process. Two times are reported: the rollouts
+(``run_episodes``, worker start-up included: what the workers speed up) and the whole command
+(plus Python, torch and checkpoint start-up, the same for any worker count). Speed-ups are against
+the first worker count, measured in the same run.
 
     python benchmarks/rollout_workers.py --ckpt_path runs/udit_lift/version_0/checkpoints/last.ckpt
     python benchmarks/rollout_workers.py --ckpt_path last.ckpt --n_workers 1 2 4 --n_episodes 20
@@ -11,10 +13,22 @@ from __future__ import annotations
 
 import argparse
 import json
+import subprocess
+import sys
+import tempfile
 import time
+from pathlib import Path
 
-from udit.cli import load_policy
-from udit.sim.rollout import run_episodes
+
+def timed_eval(ckpt_path: str, n_workers: int, n_episodes: int, seed: int, max_steps: int) -> tuple[float, dict]:
+    with tempfile.TemporaryDirectory() as tmp:
+        out = Path(tmp) / "result.json"
+        command = [sys.executable, "-m", "udit.cli", "eval", "--ckpt_path", ckpt_path, "--n_workers", str(n_workers),
+                   "--n_episodes", str(n_episodes), "--seed", str(seed), "--max_steps", str(max_steps),
+                   "--device", "cpu", "--out", str(out)]
+        start = time.perf_counter()
+        subprocess.run(command, check=True, capture_output=True)
+        return time.perf_counter() - start, json.loads(out.read_text())
 
 
 def main() -> None:
@@ -26,19 +40,18 @@ def main() -> None:
     p.add_argument("--max_steps", type=int, default=400)
     a = p.parse_args()
 
-    policy = load_policy(a.ckpt_path)
-    seeds = [a.seed + i for i in range(a.n_episodes)]
     rows, outcomes = [], []
     for n in a.n_workers:
-        start = time.perf_counter()
-        episodes = run_episodes(policy, policy.hparams.env_args, seeds, a.max_steps, n_workers=n)
-        seconds = time.perf_counter() - start
-        outcomes.append([(e.seed, e.success, e.length, e.episode_return) for e in episodes])
-        rows.append({"n_workers": n, "seconds": seconds, "success_rate": sum(e.success for e in episodes) / len(seeds)})
+        seconds, result = timed_eval(a.ckpt_path, n, a.n_episodes, a.seed, a.max_steps)
+        outcomes.append([(e["seed"], e["success"], e["length"], e["episode_return"]) for e in result["episodes"]])
+        rows.append({"n_workers": n, "rollout_seconds": result["seconds"], "command_seconds": seconds,
+                     "success_rate": result["success_rate"]})
     for row in rows:
-        row["speedup"] = rows[0]["seconds"] / row["seconds"]
-        print(f"{row['n_workers']} workers: {row['seconds']:6.1f} s for {a.n_episodes} episodes "
-              f"({row['speedup']:.2f}x), success {row['success_rate']:.2f}")
+        row["rollout_speedup"] = rows[0]["rollout_seconds"] / row["rollout_seconds"]
+        row["command_speedup"] = rows[0]["command_seconds"] / row["command_seconds"]
+        print(f"{row['n_workers']} workers: {a.n_episodes} episodes in {row['rollout_seconds']:5.1f} s "
+              f"({row['rollout_speedup']:.2f}x); whole command {row['command_seconds']:5.1f} s "
+              f"({row['command_speedup']:.2f}x); success {row['success_rate']:.2f}")
     same = all(o == outcomes[0] for o in outcomes)
     print(f"per-episode outcomes identical across worker counts: {same}")
     print(json.dumps({"rows": rows, "identical_outcomes": same}))

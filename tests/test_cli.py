@@ -90,8 +90,7 @@ def test_fit_then_eval_end_to_end(lift_hdf5: Path, tmp_path: Path, capsys: pytes
 
 @pytest.mark.slow
 @pytest.mark.parametrize("flag", ["--model.block=cross_attn", "--model.block=film", "--model.mask=causal",
-                                  "--model.decoder=symmetric", "--model.backbone=unet",
-                                  "--model.backbone=transformer", "--model.backbone=dit"])
+                                  "--model.decoder=symmetric"])
 def test_ablation_flags_train(flag: str, lift_hdf5: Path, tmp_path: Path) -> None:
     main(tiny(lift_hdf5, tmp_path, flag, "--trainer.max_steps", "2", "--rollout.n_episodes", "0",
               "--wandb.mode", "disabled"))
@@ -181,6 +180,23 @@ def test_image_config_trains_and_rolls_out_with_cameras(camera_hdf5: Path, tmp_p
     assert cli.model.hparams.obs_shapes["agentview_image"] == [84, 84, 3]
     assert "rollout/success_rate" in cli.trainer.logged_metrics
     assert (tmp_path / "runs" / "version_0" / "checkpoints" / "last.ckpt").is_file()
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("flag, backbone", [("--model.backbone=unet", "unet"),
+                                           ("--model.backbone=transformer", "transformer"),
+                                           ("--model.backbone=dit", "dit"), ("--model=ACTPolicy", None)])
+def test_baselines_train_from_the_default_config_by_one_override(flag: str, backbone: str | None, lift_hdf5: Path,
+                                                                 tmp_path: Path) -> None:
+    cli = UditCLI(["fit", "--config", str(ROOT / "configs" / "udit.yaml"), "--data.path", str(lift_hdf5),
+                   "--trainer.default_root_dir", str(tmp_path), flag, "--trainer.max_steps", "3",
+                   "--rollout.n_episodes", "1", "--rollout.max_steps", "10", "--wandb.mode", "disabled",
+                   "--trainer.enable_progress_bar", "false"])
+    if backbone is None:
+        assert isinstance(cli.model, ACTPolicy)
+    else:
+        assert isinstance(cli.model, DiffusionPolicy) and cli.model.hparams.backbone == backbone
+    assert cli.trainer.global_step == 3 and "rollout/success_rate" in cli.trainer.logged_metrics
 
 
 @pytest.mark.slow

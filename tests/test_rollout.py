@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -59,3 +60,28 @@ def test_filmed_episodes_carry_frames_and_keep_their_outcomes(policy: DiffusionP
     assert frames.shape == (11, 48, 48, 3) and frames.dtype == np.uint8  # reset frame + one per step
     assert frames.std() > 10  # a real picture, not a blank buffer
     assert not np.array_equal(frames[0], frames[-1])  # the arm moved
+
+
+@pytest.mark.slow
+def test_every_start_method_gives_the_same_outcomes(policy: DiffusionPolicy) -> None:
+    """fork (a clean single-threaded parent), forkserver (a trainer) and spawn run the same episodes."""
+    seeds = [100003, 100004]
+    runs = {method: outcomes(run_episodes(policy, policy.hparams.env_args, seeds, max_steps=12, n_workers=2,
+                                          start_method=method))
+            for method in ("fork", "forkserver", "spawn")}
+    assert runs["fork"] == runs["forkserver"] == runs["spawn"]
+
+
+def test_fork_is_only_chosen_for_a_clean_process(monkeypatch: pytest.MonkeyPatch) -> None:
+    import udit.sim.env as env
+    from udit.sim.rollout import _context
+
+    monkeypatch.setattr(env, "RENDERER_CREATED", False)
+    monkeypatch.setattr("threading.enumerate", lambda: [threading.main_thread()])
+    assert _context().get_start_method() == "fork"
+    monkeypatch.setattr(env, "RENDERER_CREATED", True)  # a GL context must not cross a fork
+    assert _context().get_start_method() == "forkserver"
+    monkeypatch.setattr(env, "RENDERER_CREATED", False)
+    busy = [threading.main_thread(), threading.Thread(name="wandb"), threading.Thread(name="pin_memory")]
+    monkeypatch.setattr("threading.enumerate", lambda: busy)  # a trainer's logger and loader threads
+    assert _context().get_start_method() == "forkserver"

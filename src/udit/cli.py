@@ -9,6 +9,7 @@ import os
 import pickle
 import re
 import sys
+import time
 from pathlib import Path
 from typing import Any, Literal
 
@@ -211,8 +212,10 @@ def eval_main(argv: list[str]) -> None:
         raise UditError(f"{a.ckpt_path}: the checkpoint has no env_args to build its environment")
     seeds = [a.seed + i for i in range(a.n_episodes)]
     video = VideoSpec(tuple(seeds[: a.video]), a.video_camera, a.video_size)
+    start = time.perf_counter()
     episodes = run_episodes(policy, policy.hparams.env_args, seeds, a.max_steps, progress=True, n_workers=a.n_workers,
                             video=video)
+    seconds = time.perf_counter() - start  # the rollouts, worker start-up included
     ckpt = Path(a.ckpt_path)
     run_dir = ckpt.parent.parent if ckpt.parent.name == "checkpoints" else ckpt.parent
     video_dir = Path(a.video_dir) if a.video_dir else run_dir / "videos"
@@ -220,13 +223,14 @@ def eval_main(argv: list[str]) -> None:
         if e.frames is not None:
             print(f"video: {write_video(video_dir / f'eval_{ckpt.stem}_seed{e.seed}.mp4', e.frames)}")
     rate = sum(e.success for e in episodes) / max(1, len(episodes))
-    print(f"success rate {rate:.3f} over {len(episodes)} episodes ({a.ckpt_path})")
+    print(f"success rate {rate:.3f} over {len(episodes)} episodes in {seconds:.1f} s ({a.ckpt_path})")
     crashed = [e.seed for e in episodes if e.error]
     if crashed:
         print(f"{len(crashed)} episodes crashed and count as failures: seeds {crashed}")
     if out is not None:
         result = {"ckpt_path": str(a.ckpt_path), "success_rate": rate, "n_episodes": len(episodes),
-                  "seed": a.seed, "max_steps": a.max_steps, "episodes": [e.to_dict() for e in episodes]}
+                  "seed": a.seed, "max_steps": a.max_steps, "n_workers": a.n_workers, "seconds": seconds,
+                  "episodes": [e.to_dict() for e in episodes]}
         _write_json(out, result)
 
 

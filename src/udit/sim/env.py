@@ -119,7 +119,15 @@ def make_env(env_args: dict[str, Any]) -> Any:
     if missing:
         raise UditError(f"env_args lacks {', '.join(missing)}; got keys {sorted(env_args)}")
     robosuite = _robosuite()
-    return robosuite.make(env_args["env_name"], **upgrade_env_args(env_args)["env_kwargs"])
+    kwargs = upgrade_env_args(env_args)["env_kwargs"]
+    global RENDERER_CREATED
+    RENDERER_CREATED |= bool(kwargs.get("has_offscreen_renderer", True) or kwargs.get("has_renderer"))
+    return robosuite.make(env_args["env_name"], **kwargs)
+
+
+# Whether this process has built an env that renders (and so may hold a GL context, which a forked
+# child must not inherit); udit.sim.rollout reads it to choose how to start its workers.
+RENDERER_CREATED = False
 
 
 # robosuite 1.4 part-controller keys that robosuite 1.5 renamed.

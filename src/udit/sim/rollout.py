@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import collections
+import copy
 import multiprocessing as mp
+import threading
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
@@ -78,18 +80,19 @@ def run_episode(policy: Any, env: Any, seed: int, max_steps: int, video: VideoSp
 
 def run_episodes(
     policy: Any, env_args: dict[str, Any], seeds: list[int], max_steps: int = 400, progress: bool = False,
-    n_workers: int = 0, video: VideoSpec = VideoSpec(),
+    n_workers: int = 0, video: VideoSpec = VideoSpec(), start_method: str | None = None,
 ) -> list[Episode]:
     """One episode per seed, in seed order; an episode's outcome depends only on its seed.
 
     ``n_workers=0`` runs them here, in one environment. ``n_workers >= 1`` runs them in that many
     processes, each with a single-threaded copy of the policy on the CPU, so the outcomes are the
     same for any number of workers. Episodes whose seed is in ``video.seeds`` carry their frames.
+    ``start_method`` (fork, forkserver, spawn) overrides the choice made by :func:`_context`.
     """
     if video.seeds:
         env_args = with_renderer(env_args)
     if n_workers > 0:
-        return _run_in_workers(policy, env_args, seeds, max_steps, progress, n_workers, video)
+        return _run_in_workers(policy, env_args, seeds, max_steps, progress, n_workers, video, start_method)
     env = make_env(env_args)
     was_training = policy.training
     policy.eval()
@@ -133,23 +136,49 @@ def _worker_episode(seed: int) -> Episode:
     return run_episode(_worker["policy"], _worker["env"], seed, _worker["max_steps"], _worker["video"])
 
 
-def _context() -> mp.context.BaseContext:
-    """Process start method for rollout workers.
+def _context(start_method: str | None = None) -> mp.context.BaseContext:
+    """Process start method for rollout workers: ``start_method``, or the fastest safe one.
 
-    Not plain fork: the trainer may hold CUDA, GL contexts or torch threads that a forked child
-    cannot use. forkserver forks workers from a clean server that has imported torch and robosuite
-    once, so a pool starts in about a second instead of paying those imports in every worker.
+    fork starts a pool in a fraction of a second, but a child may only inherit a process with one
+    Python thread (a trainer has logger and loader threads), no CUDA context and no GL context.
+    Otherwise forkserver: workers fork from a clean server that imports torch and robosuite once per
+    process (a few seconds, paid by the first pool only). spawn where neither exists (Windows).
     """
-    if "forkserver" not in mp.get_all_start_methods():
-        return mp.get_context("spawn")  # macOS, Windows
-    context = mp.get_context("forkserver")
-    context.set_forkserver_preload(["udit.sim.rollout", "udit.policy"])
+    import udit.sim.env as env
+
+    methods = mp.get_all_start_methods()
+    if start_method is None:
+        # tqdm's monitor thread only sleeps and checks progress bars, which workers never draw.
+        threads = [t for t in threading.enumerate() if t.name != "tqdm_monitor"]
+        clean = len(threads) == 1 and not torch.cuda.is_initialized() and not env.RENDERER_CREATED
+        start_method = "fork" if clean and "fork" in methods else "forkserver" if "forkserver" in methods else "spawn"
+    context = mp.get_context(start_method)
+    if start_method == "forkserver":
+        context.set_forkserver_preload(["udit.sim.rollout", "udit.policy"])
     return context
 
 
 def _run_in_workers(policy: Any, env_args: dict[str, Any], seeds: list[int], max_steps: int, progress: bool,
-                    n_workers: int, video: VideoSpec) -> list[Episode]:
+                    n_workers: int, video: VideoSpec, start_method: str | None) -> list[Episode]:
+    context = _context(start_method)
+    n = min(n_workers, len(seeds))
+    if context.get_start_method() == "fork" and not _renders(env_args):
+        # Forked children inherit a built env and a CPU copy of the policy, so the pool starts at once.
+        _worker.update(policy=copy.deepcopy(policy).cpu().eval(), env=make_env(env_args), max_steps=max_steps,
+                       video=video)
+        try:
+            with context.Pool(n, torch.set_num_threads, (1,)) as pool:
+                return _collect(progress, seeds, pool.imap(_worker_episode, seeds))
+        finally:
+            _worker.pop("env").close()
+            _worker.clear()
     state = {k: v.detach().cpu() for k, v in policy.state_dict().items()}
     init = (type(policy), dict(policy.hparams), state, env_args, max_steps, video)
-    with _context().Pool(min(n_workers, len(seeds)), _init_worker, init) as pool:
+    with context.Pool(n, _init_worker, init) as pool:
         return _collect(progress, seeds, pool.imap(_worker_episode, seeds))
+
+
+def _renders(env_args: dict[str, Any]) -> bool:
+    """Whether the env would open a GL context (cameras or video), which is built in each worker instead."""
+    kwargs = env_args["env_kwargs"]
+    return bool(kwargs.get("has_offscreen_renderer", True) or kwargs.get("has_renderer"))
