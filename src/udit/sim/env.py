@@ -119,10 +119,15 @@ def make_env(env_args: dict[str, Any]) -> Any:
     if missing:
         raise UditError(f"env_args lacks {', '.join(missing)}; got keys {sorted(env_args)}")
     robosuite = _robosuite()
-    kwargs = upgrade_env_args(env_args)["env_kwargs"]
     global RENDERER_CREATED
-    RENDERER_CREATED |= bool(kwargs.get("has_offscreen_renderer", True) or kwargs.get("has_renderer"))
-    return robosuite.make(env_args["env_name"], **kwargs)
+    RENDERER_CREATED |= renders(env_args)
+    return robosuite.make(env_args["env_name"], **upgrade_env_args(env_args)["env_kwargs"])
+
+
+def renders(env_args: dict[str, Any]) -> bool:
+    """Whether the env opens a GL context (cameras or video); robosuite's offscreen renderer is on by default."""
+    kwargs = env_args["env_kwargs"]
+    return bool(kwargs.get("has_offscreen_renderer", True) or kwargs.get("has_renderer"))
 
 
 # Whether this process has built an env that renders (and so may hold a GL context, which a forked

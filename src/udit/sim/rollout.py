@@ -15,7 +15,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from udit.sim.env import is_success, make_env, observation, render, reset, with_renderer
+from udit.sim.env import is_success, make_env, observation, render, renders, reset, with_renderer
 
 
 @dataclass(frozen=True)
@@ -162,7 +162,7 @@ def _run_in_workers(policy: Any, env_args: dict[str, Any], seeds: list[int], max
                     n_workers: int, video: VideoSpec, start_method: str | None) -> list[Episode]:
     context = _context(start_method)
     n = min(n_workers, len(seeds))
-    if context.get_start_method() == "fork" and not _renders(env_args):
+    if context.get_start_method() == "fork" and not renders(env_args):
         # Forked children inherit a built env and a CPU copy of the policy, so the pool starts at once.
         _worker.update(policy=copy.deepcopy(policy).cpu().eval(), env=make_env(env_args), max_steps=max_steps,
                        video=video)
@@ -177,8 +177,3 @@ def _run_in_workers(policy: Any, env_args: dict[str, Any], seeds: list[int], max
     with context.Pool(n, _init_worker, init) as pool:
         return _collect(progress, seeds, pool.imap(_worker_episode, seeds))
 
-
-def _renders(env_args: dict[str, Any]) -> bool:
-    """Whether the env would open a GL context (cameras or video), which is built in each worker instead."""
-    kwargs = env_args["env_kwargs"]
-    return bool(kwargs.get("has_offscreen_renderer", True) or kwargs.get("has_renderer"))
