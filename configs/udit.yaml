@@ -1,6 +1,8 @@
 # The embedded default: U-DiT on Lift, low-dim observations, scripted demonstrations that udit
 # collects itself on first use (data/lift_scripted_100.hdf5). Sized to learn in minutes on a laptop
 # CPU; the values equal the CLI defaults, so `udit fit` with no --config trains the same run.
+# It is also the base of every other config here: each of those names it (`base:`) and holds only
+# what it changes; `udit fit --config X --print_config` shows the merged result.
 seed_everything: 0
 trainer:
   max_steps: 2000
@@ -49,7 +51,6 @@ checkpoint:
 rollout:
   every_n_epochs: 50
   n_episodes: 10
-  max_steps: 200          # in-training episodes; udit eval defaults to Diffusion Policy's 400
   n_workers: 0             # N: episodes run in N worker processes (same outcomes for any N)
   n_videos: 2              # mp4s in <run>/videos, and in the wandb run
 wandb:

@@ -1,59 +1,8 @@
-# configs/udit.yaml with absolute actions: the policy predicts the arm controller's goal pose in
-# the robot base frame (position + the first two columns of the rotation matrix, 10-D) instead of
-# per-step deltas; rollouts switch robosuite's OSC controller to input_type=absolute and turn the
-# rotation back into a rotation vector. `udit collect` records both forms, so the same scripted
-# file serves both configs. --data.action_space absolute predicts the rotation vector itself (7-D).
-seed_everything: 0
+# The default run with absolute actions: the policy predicts the OSC controller's goal pose with the
+# rotation as two matrix columns (10-D, continuous; Diffusion Policy's choice), and rollouts switch
+# the controller to absolute input.
+base: udit.yaml
 trainer:
-  max_steps: 2000
   default_root_dir: runs/udit_lift_absolute
-  check_val_every_n_epoch: 10
-  log_every_n_steps: 10
-  num_sanity_val_steps: 0
-model:
-  backbone: udit
-  block: adaln             # cross_attn | film: the paper's conditioning ablations
-  mask: bidirectional      # causal: the attention-mask ablation
-  decoder: asymmetric      # symmetric: the decoder ablation
-  width: 64                # stage widths 64 / 128 / 256
-  depth: [1, 1, 1]         # DiT blocks per stage
-  head_dim: 32
-  obs_encoder: mlp
-  obs_feature_dim: 64
-  # The paper predicts a 32-step chunk (stages 32 / 16 / 8: --model.horizon 32). The scripted Lift
-  # demos are ~34 steps long, and on a 2-core CPU a 16-step chunk (stages 16 / 8 / 4) learns in
-  # half the steps, so the CPU default uses 16, as Diffusion Policy does.
-  horizon: 16
-  n_obs_steps: 2
-  n_action_steps: 8
-  num_train_timesteps: 100
-  sampler: ddim
-  num_inference_steps: 10
-  lr: 0.0003
-  weight_decay: 1.0e-06
-  warmup_steps: 200
 data:
-  path: null               # null: scripted demos; or a robomimic HDF5 file of your own
-  obs_keys: [object, robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos]
-  n_demos: null            # the data-scaling study: e.g. 10
-  batch_size: 256
-  demo_task: Lift
-  demo_episodes: 100
   action_space: absolute_6d
-ema:
-  power: 0.75
-  max_decay: 0.9999
-checkpoint:
-  every_n_epochs: 5        # last.ckpt and the newest epochNNNN-stepNNNNNN.ckpt, every 5 epochs
-  save_top_k: 1
-  save_last: true
-  save_on_train_epoch_end: true
-rollout:
-  every_n_epochs: 50
-  n_episodes: 10
-  max_steps: 200          # in-training episodes; udit eval defaults to Diffusion Policy's 400
-  n_workers: 0             # N: episodes run in N worker processes (same outcomes for any N)
-  n_videos: 2              # mp4s in <run>/videos, and in the wandb run
-wandb:
-  mode: auto               # online when logged in and reachable, else offline
-  project: udit

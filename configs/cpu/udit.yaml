@@ -1,59 +1,9 @@
-# U-DiT on a laptop CPU: configs/udit.yaml (2,781,063 noise-network parameters).
-# The five policies in configs/cpu/ share this file's data (100 scripted Lift demos, low-dim), the
-# observation encoder (a 64-D MLP per step), chunk (16 / To 2 / Ta 8), optimiser schedule, EMA and
-# rollouts, and their noise networks (ACT: its transformer) are matched to U-DiT's 2.78M parameters
-# within 5% (`udit params --config configs/cpu/<name>.yaml`), so a CPU comparison is a fair one.
-seed_everything: 0
+# U-DiT on a laptop CPU: configs/udit.yaml in its own run folder (2,781,063 noise-network parameters).
+# The five policies in configs/cpu/ are deltas on configs/udit.yaml: they share its data (100 scripted
+# Lift demos, low-dim), observation encoder (a 64-D MLP per step), chunk (16 / To 2 / Ta 8), optimiser
+# schedule, EMA and rollouts, and their noise networks (ACT: its transformer) are matched to U-DiT's
+# 2.78M parameters within 2% (`udit params --config configs/cpu/<name>.yaml`), so a CPU comparison is
+# a fair one.
+base: ../udit.yaml
 trainer:
-  max_steps: 2000
   default_root_dir: runs/cpu_udit
-  check_val_every_n_epoch: 10
-  log_every_n_steps: 10
-  num_sanity_val_steps: 0
-model:
-  backbone: udit
-  block: adaln             # cross_attn | film: the paper's conditioning ablations
-  mask: bidirectional      # causal: the attention-mask ablation
-  decoder: asymmetric      # symmetric: the decoder ablation
-  width: 64                # stage widths 64 / 128 / 256
-  depth: [1, 1, 1]         # DiT blocks per stage
-  head_dim: 32
-  obs_encoder: mlp
-  obs_feature_dim: 64
-  # The paper predicts a 32-step chunk (stages 32 / 16 / 8: --model.horizon 32). The scripted Lift
-  # demos are ~34 steps long, and on a 2-core CPU a 16-step chunk (stages 16 / 8 / 4) learns in
-  # half the steps, so the CPU default uses 16, as Diffusion Policy does.
-  horizon: 16
-  n_obs_steps: 2
-  n_action_steps: 8
-  num_train_timesteps: 100
-  sampler: ddim
-  num_inference_steps: 10
-  lr: 0.0003
-  weight_decay: 1.0e-06
-  warmup_steps: 200
-data:
-  path: null               # null: scripted demos; or a robomimic HDF5 file of your own
-  obs_keys: [object, robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos]
-  n_demos: null            # the data-scaling study: e.g. 10
-  batch_size: 256
-  demo_task: Lift
-  demo_episodes: 100
-  action_space: delta      # absolute | absolute_6d: the controller's absolute goal pose (configs/udit_absolute.yaml)
-ema:
-  power: 0.75
-  max_decay: 0.9999
-checkpoint:
-  every_n_epochs: 5        # last.ckpt and the newest epochNNNN-stepNNNNNN.ckpt, every 5 epochs
-  save_top_k: 1
-  save_last: true
-  save_on_train_epoch_end: true
-rollout:
-  every_n_epochs: 50
-  n_episodes: 10
-  max_steps: 200          # in-training episodes; udit eval defaults to Diffusion Policy's 400
-  n_workers: 0             # N: episodes run in N worker processes (same outcomes for any N)
-  n_videos: 2              # mp4s in <run>/videos, and in the wandb run
-wandb:
-  mode: auto               # online when logged in and reachable, else offline
-  project: udit

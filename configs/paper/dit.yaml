@@ -1,59 +1,11 @@
 # The paper's DiT-policy baseline (GPU-sized): a ScaleDP-style AdaLN-Zero transformer at one
 # resolution, built from U-DiT's block, at the same ~93M parameters (width 800, 8 blocks, 16 heads:
 # 93.4M) and on the same two-camera data, encoders, chunk and schedule as configs/paper/udit.yaml.
-seed_everything: 0
+base: udit.yaml
 trainer:
-  max_epochs: 1500
-  max_steps: -1
-  precision: bf16-mixed
   default_root_dir: runs/paper_dit
-  check_val_every_n_epoch: 50
-  log_every_n_steps: 50
-  num_sanity_val_steps: 0
 model:
   backbone: dit
-  block: adaln
-  mask: bidirectional
   width: 800
   depth: [8]
   head_dim: 50
-  obs_encoder: resnet18
-  obs_feature_dim: 64
-  obs_encoder_kwargs:
-    crop: 76
-    num_keypoints: 32
-  horizon: 32
-  n_obs_steps: 2
-  n_action_steps: 8
-  num_train_timesteps: 100
-  sampler: ddim
-  num_inference_steps: 10
-  lr: 0.0001
-  weight_decay: 1.0e-06
-  warmup_steps: 500
-data:
-  path: null
-  obs_keys: [agentview_image, robot0_eye_in_hand_image, robot0_eef_pos, robot0_eef_quat, robot0_gripper_qpos]
-  batch_size: 64
-  num_workers: 8
-  demo_task: Lift
-  demo_episodes: 50
-  demo_cameras: [agentview, robot0_eye_in_hand]
-  demo_image_size: 84
-ema:
-  power: 0.75
-  max_decay: 0.9999
-checkpoint:
-  every_n_epochs: 50
-  save_top_k: 1
-  save_last: true
-  save_on_train_epoch_end: true
-rollout:
-  every_n_epochs: 50
-  n_episodes: 50
-  max_steps: 400
-  n_workers: 8
-  n_videos: 4
-wandb:
-  mode: auto
-  project: udit

@@ -1,36 +1,47 @@
 """The policies, as LightningModules: a shared base, the diffusion policy, and ACT.
 
-:class:`Policy` holds what every policy shares: the normaliser, the registered observation encoder,
-the action space, the optimiser and logging, and the acting contract ``predict_action``. A subclass
-says how it is trained (``loss``) and how it produces a normalised action chunk (``chunk``).
+:class:`Policy` holds what every policy shares: its arguments (declared once, here), the
+normaliser, the registered observation encoder, the action space, the optimiser and logging, and
+acting: ``reset`` and ``act`` keep the observation history and the receding-horizon action queue
+(LeRobot's ``select_action``), so a caller only steps the environment. A subclass says how it is
+trained (``loss``) and how it produces a normalised action chunk (``chunk``), takes its own
+arguments and passes the shared ones on as ``**kwargs``; jsonargparse follows that ``**kwargs`` to
+this class, so ``--model.<shared>`` flags and ``--help`` list them for every subclass.
 
 :class:`DiffusionPolicy` composes registered components into a noise network, trained with DDPM's
 epsilon objective and sampled with the registered sampler. :class:`ACTPolicy` regresses the chunk
 directly with an encoder-decoder transformer. Every constructor argument is saved as a
-hyperparameter, so ``load_policy(path)`` (or ``<Class>.load_from_checkpoint``) rebuilds a policy
-that acts.
+hyperparameter, so ``load_policy(path)`` rebuilds a policy that acts.
 """
 
 from __future__ import annotations
 
 import abc
-import math
+import collections
+import inspect
 from typing import Any
 
 import lightning as L
+import numpy as np
 import torch
 import torch.nn.functional as F
 from diffusers.optimization import get_cosine_schedule_with_warmup
 from torch import Tensor
 
+from udit import actions as actions_lib
 from udit import registry
-from udit.data import actions as actions_lib
-from udit.data.normalizer import Normalizer
+from udit.chunking import ChunkGeometry
 from udit.errors import UditError
 from udit.nn.act import ACTTransformer
-from udit.nn.encoders import is_image
+from udit.normalizer import Normalizer
+from udit.registry import Knob
+from udit.shapes import lowdim_dims
 
-registry.discover()
+
+def knobs(init: Any, flag: str, **values: Any) -> dict[str, Knob]:
+    """``values`` of ``init``'s arguments as shared knobs, each with its declared default and flag."""
+    params = inspect.signature(init).parameters
+    return {k: Knob(v, params[k].default, f"{flag}.{k}") for k, v in values.items()}
 
 
 class Policy(L.LightningModule, abc.ABC):
@@ -39,16 +50,15 @@ class Policy(L.LightningModule, abc.ABC):
     Args:
         obs_encoder, obs_feature_dim, obs_encoder_kwargs: registered observation encoder, its feature
             size, and its own options (e.g. ``{crop: 76, weights: path/to/resnet18.pt}`` for cameras).
-        horizon, n_obs_steps, n_action_steps: predicted chunk length, observation window, and how many
-            predicted actions run before the policy predicts again (receding horizon).
+        horizon, n_obs_steps, n_action_steps: the chunk geometry (:mod:`udit.chunking`).
         lr, weight_decay, betas, warmup_steps: AdamW with a cosine schedule after a linear warm-up.
         action_dim, obs_shapes, env_args, action_space: filled in from the dataset by the CLI
-            (``action_space`` says how predicted actions become env actions; :mod:`udit.data.actions`).
+            (``action_space`` says how predicted actions become env actions; :mod:`udit.actions`).
     """
 
     def __init__(
         self,
-        obs_encoder: str = "mlp",
+        obs_encoder: registry.choice("obs_encoder") = "mlp",
         obs_feature_dim: int = 64,
         obs_encoder_kwargs: dict[str, Any] | None = None,
         horizon: int = 16,
@@ -61,16 +71,19 @@ class Policy(L.LightningModule, abc.ABC):
         action_dim: int = 7,
         obs_shapes: dict[str, list[int]] | None = None,
         env_args: dict[str, Any] | None = None,
-        action_space: str = "delta",
+        action_space: actions_lib.ActionSpace = "delta",
     ) -> None:
         super().__init__()
-        if not 0 < n_action_steps <= horizon - n_obs_steps + 1:
-            raise UditError(f"--model.n_action_steps={n_action_steps}: must be in 1..horizon-n_obs_steps+1")
+        self.save_hyperparameters()  # collects the subclass's own arguments too
+        self.geometry = ChunkGeometry(horizon, n_obs_steps, n_action_steps)
         obs_shapes = obs_shapes or {}
-        lowdim = {k: math.prod(s) for k, s in obs_shapes.items() if not is_image(s)}
-        self.normalizer = Normalizer({"action": action_dim, **lowdim})  # images are scaled by their encoder
-        self.obs_encoder = registry.build("obs_encoder", obs_encoder, obs_shapes=obs_shapes,
-                                          feature_dim=obs_feature_dim, **(obs_encoder_kwargs or {}))
+        self.normalizer = Normalizer({"action": action_dim, **lowdim_dims(obs_shapes)})  # images: their encoder
+        self.obs_encoder = registry.build_with(
+            "obs_encoder", obs_encoder, given={"obs_shapes": obs_shapes},
+            shared={"feature_dim": knobs(Policy.__init__, "--model", obs_feature_dim=obs_feature_dim)["obs_feature_dim"]},
+            own=obs_encoder_kwargs or {}, own_flag="--model.obs_encoder_kwargs",
+        )
+        self.reset()
 
     # ---- what a policy defines ------------------------------------------------------------------
 
@@ -94,11 +107,11 @@ class Policy(L.LightningModule, abc.ABC):
                 self.normalizer.fit(datamodule.stats())
 
     def condition(self, obs: dict[str, Tensor]) -> Tensor:
-        """Normalised observations [B, To, ...] -> encoder features [B, To, D]."""
+        """Raw observations [B, To, ...] -> encoder features [B, To, D] (low-dim keys normalised here)."""
         missing = [k for k in self.obs_encoder.keys if k not in obs]
         if missing:
             raise UditError(f"observation is missing key(s) {missing}; the policy uses {self.obs_encoder.keys}")
-        To = self.hparams.n_obs_steps
+        To = self.geometry.n_obs_steps
         ranges = self.normalizer.ranges
         return self.obs_encoder({
             k: self.normalizer.normalize(k, obs[k][:, :To].float()) if k in ranges else obs[k][:, :To]
@@ -147,14 +160,11 @@ class Policy(L.LightningModule, abc.ABC):
         # load_policy reads it to rebuild the right class from a checkpoint alone.
         checkpoint["policy_class"] = f"{type(self).__module__}.{type(self).__qualname__}"
 
-    # ---- acting ---------------------------------------------------------------------------------
-
-    def reset(self) -> None:
-        """Forget per-episode state; rollouts call it before every episode."""
+    # ---- predicting -----------------------------------------------------------------------------
 
     @torch.no_grad()
     def predict_chunk(self, obs: dict[str, Tensor], generator: torch.Generator | None = None) -> Tensor:
-        """Raw observations [B, To, ...] -> the whole predicted chunk [B, horizon, action_dim], env units."""
+        """Raw observations [B, To, ...] -> the whole predicted chunk [B, horizon, action_dim] in env units."""
         if not bool(self.normalizer.fitted):
             raise UditError("the policy's normaliser was never fitted: train it (udit fit) before acting")
         obs = {k: v.to(self.device) for k, v in obs.items()}
@@ -162,10 +172,48 @@ class Policy(L.LightningModule, abc.ABC):
 
     @torch.no_grad()
     def predict_action(self, obs: dict[str, Tensor], generator: torch.Generator | None = None) -> Tensor:
-        """Raw observations [B, To, ...] -> the next ``n_action_steps`` env actions [B, Ta, 7] (env units)."""
-        start = self.hparams.n_obs_steps - 1
-        actions = self.predict_chunk(obs, generator)[:, start : start + self.hparams.n_action_steps]
-        return actions_lib.to_env(actions, self.hparams.action_space)
+        """Raw observations [B, To, ...] -> the env actions to execute [B, n_action_steps, 7] (env units;
+        ``absolute_6d`` chunks are 10 wide and come back as the controller's 7)."""
+        chunk = self.predict_chunk(obs, generator)[:, self.geometry.executed]
+        return actions_lib.to_env(chunk, self.hparams.action_space)
+
+    # ---- acting: the agent contract (reset, act) that udit.sim's episode loop drives ---------------
+
+    def reset(self, env: Any = None, seed: int | None = None) -> None:
+        """Start an episode: forget the observation history and queued actions; ``seed`` fixes the
+        sampling noise of the whole episode. ``env`` is unused: a learned policy sees observations only."""
+        self._history: collections.deque = collections.deque(maxlen=self.geometry.n_obs_steps)
+        self._queue: collections.deque = collections.deque()
+        self._generator = None if seed is None else torch.Generator(device=self.device).manual_seed(seed)
+
+    def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
+        """One environment's observation (per-step arrays, env units) -> the env action to take now [7].
+
+        Predicts a chunk when the queue of ``n_action_steps`` actions runs out (receding horizon). The
+        first observation of an episode fills the whole observation window.
+        """
+        if self._history:
+            self._history.append(obs)
+        else:
+            self._history.extend([obs] * self._history.maxlen)
+        if not self._queue:
+            window = {k: torch.from_numpy(np.stack([o[k] for o in self._history]))[None] for k in self.obs_encoder.keys}
+            self._queue.extend(self.predict_action(window, self._generator)[0].cpu().numpy())
+        return self._queue.popleft()
+
+    # ---- cost -----------------------------------------------------------------------------------
+
+    def inference_flops(self) -> dict[str, int]:
+        """Forward FLOPs (a multiply-add is 2) at batch 1 of one sampled action chunk, encoder included."""
+        from torch.utils.flop_counter import FlopCounterMode
+
+        obs = {k: torch.zeros(1, self.geometry.n_obs_steps, *s) for k, s in (self.hparams.obs_shapes or {}).items()}
+        was_training = self.training
+        self.eval()
+        with torch.no_grad(), FlopCounterMode(display=False) as counter:
+            self.chunk(self.obs_encoder(obs))
+        self.train(was_training)
+        return {"per_chunk": counter.get_total_flops()}
 
 
 class DiffusionPolicy(Policy):
@@ -173,12 +221,13 @@ class DiffusionPolicy(Policy):
 
     Args:
         backbone, block, mask, decoder: registered components of the noise network.
-        backbone_kwargs: the backbone's own options, e.g. ``{down_dims: [256, 512, 1024], kernel_size: 5}``
-            for ``unet``; the shared ones below go to every backbone that takes them.
+        backbone_kwargs: the backbone's own options, e.g. ``{kernel_size: 5, step_dim: 256}`` for ``unet``.
         width, depth, head_dim, mlp_ratio, dropout: the backbone's size (depth: blocks per stage).
+            These and block, mask and decoder are shared knobs: a backbone that does not take one
+            refuses it unless it is left at its default here.
         num_train_timesteps, beta_schedule: the DDPM noise schedule used in training.
         sampler, num_inference_steps: registered scheduler used to sample, and its step count.
-        The rest: see :class:`Policy`.
+        **kwargs: the arguments every policy shares (:class:`Policy`).
     """
 
     def __init__(
@@ -193,32 +242,20 @@ class DiffusionPolicy(Policy):
         head_dim: int = 32,
         mlp_ratio: float = 4.0,
         dropout: float = 0.0,
-        obs_encoder: registry.choice("obs_encoder") = "mlp",
-        obs_feature_dim: int = 64,
-        obs_encoder_kwargs: dict[str, Any] | None = None,
-        horizon: int = 16,
-        n_obs_steps: int = 2,
-        n_action_steps: int = 8,
         num_train_timesteps: int = 100,
         beta_schedule: str = "squaredcos_cap_v2",
         sampler: registry.choice("scheduler") = "ddim",
         num_inference_steps: int = 10,
-        lr: float = 3e-4,
-        weight_decay: float = 1e-6,
-        betas: tuple[float, float] = (0.95, 0.999),
-        warmup_steps: int = 200,
-        action_dim: int = 7,
-        obs_shapes: dict[str, list[int]] | None = None,
-        env_args: dict[str, Any] | None = None,
-        action_space: actions_lib.ActionSpace = "delta",
+        **kwargs: Any,
     ) -> None:
-        super().__init__(obs_encoder, obs_feature_dim, obs_encoder_kwargs, horizon, n_obs_steps, n_action_steps, lr,
-                         weight_decay, betas, warmup_steps, action_dim, obs_shapes, env_args, action_space)
-        self.save_hyperparameters()
-        shared = dict(action_dim=action_dim, horizon=horizon, cond_dim=self.obs_encoder.output_dim,
-                      n_obs_steps=n_obs_steps, width=width, depth=depth, head_dim=head_dim, mlp_ratio=mlp_ratio,
-                      dropout=dropout, block=block, mask=mask, decoder=decoder)
-        self.noise_net = registry.build_with("backbone", backbone, shared, **(backbone_kwargs or {}))
+        super().__init__(**kwargs)
+        hp = self.hparams
+        shared = knobs(DiffusionPolicy.__init__, "--model", width=width, depth=list(depth), head_dim=head_dim,
+                       mlp_ratio=mlp_ratio, dropout=dropout, block=block, mask=mask, decoder=decoder)
+        given = dict(action_dim=hp.action_dim, horizon=hp.horizon, cond_dim=self.obs_encoder.output_dim,
+                     n_obs_steps=hp.n_obs_steps)
+        self.noise_net = registry.build_with("backbone", backbone, given, shared, own=backbone_kwargs or {},
+                                             own_flag="--model.backbone_kwargs")
         schedule = dict(num_train_timesteps=num_train_timesteps, beta_schedule=beta_schedule)
         self.noise_scheduler = registry.build("scheduler", "ddpm", **schedule)
         self.sampler = registry.build("scheduler", sampler, **schedule)
@@ -234,7 +271,7 @@ class DiffusionPolicy(Policy):
         return F.mse_loss(self.noise_net(noisy, t, cond), noise)
 
     @torch.no_grad()
-    def sample(self, cond: Tensor, generator: torch.Generator | None = None) -> Tensor:
+    def chunk(self, cond: Tensor, generator: torch.Generator | None = None) -> Tensor:
         """Denoise a whole chunk [B, horizon, Da] (normalised units) from Gaussian noise."""
         hp = self.hparams
         x = torch.randn((len(cond), hp.horizon, hp.action_dim), device=cond.device, generator=generator)
@@ -244,8 +281,16 @@ class DiffusionPolicy(Policy):
             x = self.sampler.step(eps, t, x, generator=generator).prev_sample
         return x
 
-    def chunk(self, cond: Tensor, generator: torch.Generator | None = None) -> Tensor:
-        return self.sample(cond, generator)
+    def inference_flops(self) -> dict[str, int]:
+        """Also one noise prediction's FLOPs: a chunk costs ``num_inference_steps`` of them."""
+        from torch.utils.flop_counter import FlopCounterMode
+
+        flops = super().inference_flops()
+        hp = self.hparams
+        cond = torch.zeros(1, hp.n_obs_steps, self.obs_encoder.output_dim)
+        with torch.no_grad(), FlopCounterMode(display=False) as counter:
+            self.noise_net(torch.zeros(1, hp.horizon, hp.action_dim), torch.zeros(1, dtype=torch.long), cond)
+        return {**flops, "noise_net": counter.get_total_flops()}
 
 
 class ACTPolicy(Policy):
@@ -255,12 +300,13 @@ class ACTPolicy(Policy):
     through the encoder; ``horizon`` learned action queries read them through the decoder. As the
     paper ran it, there is no CVAE latent ("plan") token. ``temporal_ensemble`` (ACT's m, e.g. 0.01)
     predicts at every step and averages all chunks that cover the current step with weights
-    ``exp(-m * i)``, i = 0 for the oldest; None executes ``n_action_steps`` of each chunk instead.
+    ``exp(-m * i)``, i = 0 for the oldest; it needs ``n_action_steps`` 1. None executes
+    ``n_action_steps`` of each chunk instead.
 
     Args:
         width, n_heads, ff_dim, enc_layers, dec_layers, dropout: the transformer (ACT: 512, 8, 3200,
             4, 7, 0.1; its released code used only the first decoder layer, so 1 is the default here).
-        The rest: see :class:`Policy`.
+        **kwargs: the arguments every policy shares (:class:`Policy`; ACT's paper: lr 1e-5, weight decay 1e-4).
     """
 
     def __init__(
@@ -272,27 +318,15 @@ class ACTPolicy(Policy):
         dec_layers: int = 1,
         dropout: float = 0.1,
         temporal_ensemble: float | None = None,
-        obs_encoder: registry.choice("obs_encoder") = "mlp",
-        obs_feature_dim: int = 64,
-        obs_encoder_kwargs: dict[str, Any] | None = None,
-        horizon: int = 16,
-        n_obs_steps: int = 2,
-        n_action_steps: int = 8,
-        lr: float = 1e-4,
-        weight_decay: float = 1e-4,
-        betas: tuple[float, float] = (0.9, 0.999),
-        warmup_steps: int = 200,
-        action_dim: int = 7,
-        obs_shapes: dict[str, list[int]] | None = None,
-        env_args: dict[str, Any] | None = None,
-        action_space: actions_lib.ActionSpace = "delta",
+        **kwargs: Any,
     ) -> None:
-        super().__init__(obs_encoder, obs_feature_dim, obs_encoder_kwargs, horizon, n_obs_steps, n_action_steps, lr,
-                         weight_decay, betas, warmup_steps, action_dim, obs_shapes, env_args, action_space)
-        self.save_hyperparameters()
-        self.transformer = ACTTransformer(action_dim, horizon, self.obs_encoder.output_dim, n_obs_steps, width,
-                                          n_heads, ff_dim, enc_layers, dec_layers, dropout)
-        self._chunks: list[Tensor] = []  # temporal ensembling: every chunk predicted in this episode
+        super().__init__(**kwargs)
+        hp = self.hparams
+        if temporal_ensemble is not None and hp.n_action_steps != 1:
+            raise UditError(f"--model.n_action_steps={hp.n_action_steps} does not apply with "
+                            "--model.temporal_ensemble, which predicts at every step: set --model.n_action_steps 1")
+        self.transformer = ACTTransformer(hp.action_dim, hp.horizon, self.obs_encoder.output_dim, hp.n_obs_steps,
+                                          width, n_heads, ff_dim, enc_layers, dec_layers, dropout)
 
     def loss(self, batch: dict[str, Any], generator: torch.Generator | None = None) -> Tensor:
         """L1 between the predicted and the demonstrated (normalised) chunk."""
@@ -302,16 +336,19 @@ class ACTPolicy(Policy):
     def chunk(self, cond: Tensor, generator: torch.Generator | None = None) -> Tensor:
         return self.transformer(cond)
 
-    def reset(self) -> None:
-        self._chunks = []
+    def reset(self, env: Any = None, seed: int | None = None) -> None:
+        super().reset(env, seed)
+        self._chunks: list[Tensor] = []  # temporal ensembling: the chunks that may still cover a step
 
     @torch.no_grad()
     def predict_action(self, obs: dict[str, Tensor], generator: torch.Generator | None = None) -> Tensor:
+        """With ``temporal_ensemble``, the ensembled action for this step [B, 1, 7]; it remembers the
+        chunk, so it is called once per step of an episode (``act`` does)."""
         m = self.hparams.temporal_ensemble
         if m is None:
             return super().predict_action(obs, generator)
-        # The chunk predicted k steps ago covers this step at index k (after the observation window).
-        self._chunks.append(self.predict_chunk(obs)[:, self.hparams.n_obs_steps - 1 :])
+        # The chunk predicted k steps ago covers this step at index k from its present step.
+        self._chunks.append(self.predict_chunk(obs)[:, self.geometry.now :])
         self._chunks = self._chunks[-self._chunks[-1].shape[1] :]  # older chunks no longer cover this step
         covering = [(k, c) for k, c in enumerate(reversed(self._chunks)) if k < c.shape[1]]
         oldest_first = covering[::-1]

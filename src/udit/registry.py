@@ -1,22 +1,22 @@
 """The one place where component names map to classes.
 
-A component registers itself with ``@register(kind, name)``. Every module under ``udit.nn`` is
-imported by :func:`discover`, as is every entry point in the ``udit.components`` group, so a new
-file in ``udit/nn/`` (or an installed plugin package) is usable from the CLI with no other edit.
+A component registers itself with ``@register(kind, name)`` in a module that an entry point of the
+``udit.components`` group names. udit's own components are registered exactly like a plugin's: its
+``pyproject.toml`` lists its component modules in that group, so this module names no module of the
+package, and :func:`discover` loads every entry point once, on the first lookup.
 """
 
 from __future__ import annotations
 
-import importlib
 import inspect
-import pkgutil
 from collections.abc import Callable
 from importlib.metadata import entry_points
-from typing import Any, Literal, TypeVar
+from typing import Any, Literal, NamedTuple, TypeVar
 
 from udit.errors import UditError
 
 KINDS = ("backbone", "block", "mask", "decoder", "obs_encoder", "scheduler")
+ENTRY_POINT_GROUP = "udit.components"
 _COMPONENTS: dict[str, dict[str, Callable[..., Any]]] = {kind: {} for kind in KINDS}
 _discovered = False
 
@@ -39,18 +39,16 @@ def register(kind: str, name: str) -> Callable[[T], T]:
 
 
 def discover() -> None:
-    """Import the built-in component modules and installed plugins once."""
+    """Import every module named in the ``udit.components`` entry-point group (built-ins and plugins), once."""
     global _discovered
     if _discovered:
         return
     _discovered = True
-    import udit.nn
-
-    for module in pkgutil.iter_modules(udit.nn.__path__, "udit.nn."):
-        importlib.import_module(module.name)
-    importlib.import_module("udit.diffusion")
-    for ep in entry_points(group="udit.components"):
+    for ep in entry_points(group=ENTRY_POINT_GROUP):
         ep.load()
+    if not _COMPONENTS["backbone"]:
+        raise UditError("no udit components are registered: install udit (pip install -e .) so that its "
+                        f"{ENTRY_POINT_GROUP} entry points exist")
 
 
 def names(kind: str) -> list[str]:
@@ -74,21 +72,43 @@ def build(kind: str, name: str, **kwargs: Any) -> Any:
     return get(kind, name)(**kwargs)
 
 
-def build_with(kind: str, name: str, shared: dict[str, Any], **own: Any) -> Any:
-    """Instantiate ``name`` with the ``shared`` arguments its signature accepts, plus its ``own``.
+def parameters(kind: str, name: str) -> dict[str, inspect.Parameter]:
+    """The constructor parameters of a registered component."""
+    return dict(inspect.signature(get(kind, name)).parameters)
 
-    Components of one kind share a few knobs (every backbone gets ``action_dim``, ``width``, ...), but
-    not all of them: a U-Net has no attention ``mask``. Unknown ``own`` arguments still raise.
+
+class Knob(NamedTuple):
+    """A knob shared by components of one kind: its value, its default, and the flag that sets it."""
+
+    value: Any
+    default: Any
+    flag: str
+
+
+def build_with(kind: str, name: str, given: dict[str, Any], shared: dict[str, Knob], own: dict[str, Any],
+               own_flag: str) -> Any:
+    """Instantiate ``name`` from the kind's contract arguments, shared knobs and its own options.
+
+    ``given`` are the contract arguments every component of the kind takes (a backbone's
+    ``action_dim``, ``horizon``, ...). ``shared`` knobs are taken by only some components (a U-Net
+    has no attention ``mask``): one that ``name`` does not take is refused when it is set away from
+    its default, since the run would otherwise record an ablation that never happened, and left out
+    when it is at its default. Every ``own`` option (set with ``own_flag``) must be one ``name`` takes.
     """
-    cls = get(kind, name)
-    params = inspect.signature(cls).parameters
-    if any(p.kind is inspect.Parameter.VAR_KEYWORD for p in params.values()):
-        return cls(**{**shared, **own})
-    unknown = sorted(set(own) - set(params))
+    params = parameters(kind, name)
+    for key, knob in shared.items():
+        if key not in params and knob.value != knob.default:
+            raise UditError(f"{knob.flag}={knob.value!r} does not apply to {kind} {name!r}, which takes no {key}; "
+                            f"leave it at its default {knob.default!r}")
+    options = [p for p in params if p not in given and p not in shared]
+    unknown = sorted(k for k in own if k not in options)
     if unknown:
-        raise UditError(f"{kind} {name!r} takes no argument(s) {', '.join(unknown)}; "
-                        f"its own arguments: {', '.join(p for p in params if p not in shared)}")
-    return cls(**{**{k: v for k, v in shared.items() if k in params}, **own})
+        shared_flag = {k: shared[k].flag for k in unknown if k in shared}
+        hint = f" (set {', '.join(shared_flag.values())} instead)" if shared_flag else ""
+        raise UditError(f"{own_flag}: {kind} {name!r} takes no option(s) {', '.join(unknown)}{hint}; "
+                        f"its own options: {', '.join(options) or 'none'}")
+    kwargs = {**given, **{k: knob.value for k, knob in shared.items() if k in params}, **own}
+    return get(kind, name)(**kwargs)
 
 
 def choice(kind: str) -> Any:

@@ -1,34 +1,33 @@
-"""Robomimic-style HDF5 demonstrations as a Lightning datamodule.
+"""Robomimic-style HDF5 demonstrations: reading them into training windows, and writing them.
 
 A sample is a window of ``horizon`` steps of one demonstration: the first ``n_obs_steps``
-observations and all ``horizon`` actions. Windows start up to ``n_obs_steps - 1`` steps before the
-episode and end up to ``n_action_steps - 1`` steps after it; missing steps repeat the edge frame.
+observations and all ``horizon`` actions, placed by :class:`udit.chunking.ChunkGeometry`; missing
+steps before and after the demonstration repeat its edge frame.
 """
 
 from __future__ import annotations
 
-import json
 import os
 import re
-import time
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
 import h5py
-import lightning as L
 import numpy as np
 import torch
-from lightning.pytorch.utilities.rank_zero import rank_zero_only
-from torch.utils.data import DataLoader, Dataset
+from torch.utils.data import Dataset
 
-from udit.data import actions as actions_lib
+from udit import actions as actions_lib
+from udit.chunking import ChunkGeometry
 from udit.errors import UditError
-from udit.nn.encoders import is_image
+from udit.shapes import is_image
 
 LOWDIM_KEYS = ["object", "robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos"]
 
 
-def _demo_index(name: str) -> int:
+def demo_index(name: str) -> int:
+    """The i of ``demo_<i>``, or -1 for any other group name."""
     match = re.fullmatch(r"demo_(\d+)", name)
     return int(match.group(1)) if match else -1
 
@@ -54,11 +53,11 @@ class Demos:
             actions, obs = [], {k: [] for k in obs_keys}
             for name in demos:
                 group = f["data"][name]
-                actions.append(_read(self.path, group, key))
+                actions.append(read_dataset(self.path, group, key))
                 for k in obs_keys:
-                    dataset = _dataset(self.path, group, f"obs/{k}")
+                    dataset = get_dataset(self.path, group, f"obs/{k}")
                     lazy = not images_in_memory and is_image(list(dataset.shape[1:]))
-                    obs[k].append(dataset.shape if lazy else _read(self.path, group, f"obs/{k}"))
+                    obs[k].append(dataset.shape if lazy else read_dataset(self.path, group, f"obs/{k}"))
         _check_actions(self.path, demos, actions, action_dim, key)
         for k in obs_keys:
             for name, a, o in zip(demos, actions, obs[k]):
@@ -135,13 +134,14 @@ def open_robomimic(path: Path) -> h5py.File:
         f = h5py.File(path, "r")
     except OSError as e:
         raise UditError(f"{path}: not a readable HDF5 file ({str(e).splitlines()[0]})") from None
-    if "data" not in f or not any(_demo_index(n) >= 0 for n in f["data"]):
+    if "data" not in f or not any(demo_index(n) >= 0 for n in f["data"]):
         f.close()
         raise UditError(f"{path}: not a robomimic dataset (expected groups data/demo_<i>)")
     return f
 
 
-def _dataset(path: Path, group: h5py.Group, key: str) -> h5py.Dataset:
+def get_dataset(path: Path, group: h5py.Group, key: str) -> h5py.Dataset:
+    """``group[key]``, or a one-line error naming the file, the group and the keys it has."""
     if key not in group:
         available = ", ".join(sorted(group["obs"])) if key.startswith("obs/") and "obs" in group else ""
         hint = f" (available: {available})" if available else ""
@@ -151,8 +151,9 @@ def _dataset(path: Path, group: h5py.Group, key: str) -> h5py.Dataset:
     return group[key]
 
 
-def _read(path: Path, group: h5py.Group, key: str) -> np.ndarray:
-    dataset = _dataset(path, group, key)
+def read_dataset(path: Path, group: h5py.Group, key: str) -> np.ndarray:
+    """The whole of ``group[key]``, or a one-line error for a missing or unreadable key."""
+    dataset = get_dataset(path, group, key)
     try:
         return dataset[()]
     except OSError as e:
@@ -174,11 +175,10 @@ def _check_actions(path: Path, demos: list[str], actions: list[np.ndarray], widt
 class WindowDataset(Dataset):
     """Fixed-length windows over the demonstrations, with edge padding."""
 
-    def __init__(self, demos: Demos, horizon: int, n_obs_steps: int, n_action_steps: int) -> None:
-        self.demos, self.horizon, self.n_obs_steps = demos, horizon, n_obs_steps
-        first, last = -(n_obs_steps - 1), n_action_steps - 1 - horizon
+    def __init__(self, demos: Demos, geometry: ChunkGeometry) -> None:
+        self.demos, self.horizon, self.n_obs_steps = demos, geometry.horizon, geometry.n_obs_steps
         self.windows = np.array(
-            [(e, s) for e, length in enumerate(demos.lengths) for s in range(first, length + last + 1)]
+            [(e, s) for e, length in enumerate(demos.lengths) for s in geometry.window_starts(int(length))]
         )
 
     def __len__(self) -> int:
@@ -200,163 +200,78 @@ class WindowDataset(Dataset):
         return {"obs": {k: v[0] for k, v in batch["obs"].items()}, "action": batch["action"][0]}
 
 
-def _wait_for(path: Path, timeout_s: float = 1800.0) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not path.exists():
-        if time.monotonic() > deadline:
-            raise UditError(f"{path}: rank 0 did not finish collecting it in {timeout_s:.0f} s (is the disk shared?)")
-        time.sleep(2.0)
+# ---- writing ------------------------------------------------------------------------------------
+
+VALID_FRACTION = 0.1
 
 
-def _identity_collate(batch: dict[str, Any]) -> dict[str, Any]:
-    return batch
+@dataclass
+class Demo:
+    """One demonstration as robomimic stores it: per-step arrays, each with one row per action.
 
-
-class RobomimicDataModule(L.LightningDataModule):
-    """Robomimic HDF5 demonstrations; with no ``path``, scripted demonstrations udit makes itself.
-
-    Args:
-        path: a robomimic HDF5 file. None: ``{demo_dir}/{demo_task}_scripted_{demo_episodes}.hdf5``
-            (``..._{image_size}px.hdf5`` with cameras), collected with udit's scripted expert the
-            first time it is needed, recording ``demo_cameras`` if given.
-        obs_keys: low-dim observation keys under ``data/demo_<i>/obs``.
-        n_demos: use only the first N training demonstrations (the data-scaling study).
-        train_filter, valid_filter: ``mask/<name>`` filter keys; without ``mask/<train_filter>`` every
-            demo trains, and without ``mask/<valid_filter>`` there is no validation set.
-        action_space: ``delta`` (the file's ``actions``), ``absolute`` or ``absolute_6d`` (its
-            ``actions_abs``); see :mod:`udit.data.actions`. Rollouts get env_args whose controller
-            takes that space's actions.
-        images_in_memory_gb: camera data up to this size (decoded) is loaded into memory once;
-            larger datasets are read from the file a batch at a time, in each loader worker.
+    ``actions_abs`` holds the same steps as absolute controller goals (:mod:`udit.actions`);
+    ``model_file`` is the MJCF of the episode's model, taken after reset, since some tasks (Door)
+    move bodies in the model itself, which the flattened sim state does not record.
     """
 
-    def __init__(
-        self,
-        path: str | None = None,
-        obs_keys: list[str] = LOWDIM_KEYS,
-        horizon: int = 16,
-        n_obs_steps: int = 2,
-        n_action_steps: int = 8,
-        n_demos: int | None = None,
-        batch_size: int = 256,
-        num_workers: int = 0,
-        train_filter: str = "train",
-        valid_filter: str | None = "valid",
-        demo_task: str = "Lift",
-        demo_episodes: int = 100,
-        demo_dir: str = "data",
-        demo_seed: int = 0,
-        demo_cameras: list[str] | None = None,
-        demo_image_size: int = 84,
-        action_space: actions_lib.ActionSpace = "delta",
-        images_in_memory_gb: float = 8.0,
-    ) -> None:
-        super().__init__()
-        name = f"{demo_task.lower()}_scripted_{demo_episodes}" + (f"_{demo_image_size}px" if demo_cameras else "")
-        self.path = Path(path) if path else Path(demo_dir) / f"{name}.hdf5"
-        self.demo_cameras, self.demo_image_size = demo_cameras, demo_image_size
-        self.scripted = path is None
-        self.obs_keys = list(obs_keys)
-        self.horizon, self.n_obs_steps, self.n_action_steps = horizon, n_obs_steps, n_action_steps
-        self.n_demos, self.batch_size, self.num_workers = n_demos, batch_size, num_workers
-        self.train_filter, self.valid_filter = train_filter, valid_filter
-        self.demo_task, self.demo_episodes, self.demo_seed = demo_task, demo_episodes, demo_seed
-        self.action_space, self.images_in_memory_gb = action_space, images_in_memory_gb
-        self._meta: dict[str, Any] | None = None
-        self.train_demos: Demos | None = None
-        self.valid_demos: Demos | None = None
+    states: np.ndarray
+    actions: np.ndarray
+    actions_abs: np.ndarray
+    rewards: np.ndarray
+    obs: dict[str, np.ndarray]
+    next_obs: dict[str, np.ndarray]
+    model_file: str
+    seed: int
 
-    def prepare_data(self) -> None:
-        """Collect the default scripted dataset when it is missing (a user's path must exist)."""
-        if not self.scripted or self.path.exists():
-            return
-        if rank_zero_only.rank != 0:
-            _wait_for(self.path)  # another process of this run is collecting it
-            return
-        from udit.data.collect import collect
+    def __len__(self) -> int:
+        return len(self.actions)
 
-        collect(self.demo_task, self.demo_episodes, self.path, seed=self.demo_seed, cameras=self.demo_cameras,
-                image_size=self.demo_image_size)
 
-    def _read_meta(self) -> dict[str, Any]:
-        if self._meta is None:
-            self.prepare_data()
-            with open_robomimic(self.path) as f:
-                demos = sorted((n for n in f["data"] if _demo_index(n) >= 0), key=_demo_index)
-                first = f["data"][demos[0]]
-                obs_shapes = {k: list(_dataset(self.path, first, f"obs/{k}").shape[1:]) for k in self.obs_keys}
-                action = _read(self.path, first, actions_lib.dataset_key(self.action_space))
-                env_args = f["data"].attrs.get("env_args")
-                image_bytes = sum(
-                    np.prod(f["data"][name]["obs"][k].shape, dtype=np.int64)
-                    for name in demos for k in self.obs_keys if is_image(obs_shapes[k])
-                )
-                train, valid = demos, []
-                if "mask" in f and self.train_filter in f["mask"]:
-                    train = sorted((n.decode() for n in f["mask"][self.train_filter][()]), key=_demo_index)
-                if self.valid_filter and "mask" in f and self.valid_filter in f["mask"]:
-                    valid = sorted((n.decode() for n in f["mask"][self.valid_filter][()]), key=_demo_index)
-            if self.n_demos is not None:
-                if not 0 < self.n_demos <= len(train):
-                    raise UditError(f"--data.n_demos={self.n_demos}: {self.path} has {len(train)} training demos")
-                train = train[: self.n_demos]
-            if env_args is not None:
-                env_args = actions_lib.with_input_type(json.loads(env_args), self.action_space)
-            stored_dim = int(action.shape[-1]) if action.ndim == 2 else 0
-            self._meta = {
-                "obs_shapes": obs_shapes,
-                "stored_action_dim": stored_dim,
-                "action_dim": actions_lib.action_dim(self.action_space, stored_dim),
-                # One rotation-vector reference for every split, so train and valid targets agree.
-                "reference": action[0, 3:6].astype(np.float64) if stored_dim >= 6 else None,
-                "env_args": env_args,
-                "images_in_memory": image_bytes <= self.images_in_memory_gb * 2**30,
-                "train": train,
-                "valid": valid,
-            }
-        return self._meta
+def _create_obs_dataset(group: h5py.Group, key: str, value: np.ndarray) -> None:
+    """Store one observation key; images are gzip-compressed (they dominate the file size)."""
+    if value.dtype == np.uint8 and value.ndim == 4:
+        # One chunk per frame keeps random access to single frames cheap for data loaders.
+        chunks = (1, *value.shape[1:])
+        group.create_dataset(key, data=value, chunks=chunks, compression="gzip", compression_opts=4)
+    else:
+        group.create_dataset(key, data=value)
 
-    # Read when the CLI links data shapes into the model, so they never have to be typed twice.
-    @property
-    def obs_shapes(self) -> dict[str, list[int]]:
-        return self._read_meta()["obs_shapes"]
 
-    @property
-    def action_dim(self) -> int:
-        return self._read_meta()["action_dim"]
+def write_demo(data: h5py.Group, name: str, demo: Demo) -> None:
+    """Write one demonstration as data/<name> in the robomimic layout."""
+    group = data.create_group(name)
+    n = len(demo)
+    group.attrs["num_samples"] = n
+    group.attrs["model_file"] = demo.model_file
+    # Not part of robomimic's layout (readers ignore it): reset(env, seed) rebuilds the
+    # episode's initial scene, model-side placements included.
+    group.attrs["seed"] = demo.seed
+    group.create_dataset("states", data=demo.states)
+    group.create_dataset("actions", data=demo.actions.astype(np.float32))
+    group.create_dataset("actions_abs", data=demo.actions_abs.astype(np.float32))
+    group.create_dataset("rewards", data=demo.rewards.astype(np.float64))
+    dones = np.zeros(n, dtype=np.int64)
+    dones[-1] = 1
+    group.create_dataset("dones", data=dones)
+    for group_name, frames in (("obs", demo.obs), ("next_obs", demo.next_obs)):
+        obs_group = group.create_group(group_name)
+        for key, value in frames.items():
+            _create_obs_dataset(obs_group, key, value)
 
-    @property
-    def env_args(self) -> dict[str, Any] | None:
-        return self._read_meta()["env_args"]
 
-    def setup(self, stage: str) -> None:
-        meta = self._read_meta()
-        kwargs = {"action_dim": meta["stored_action_dim"], "action_space": self.action_space,
-                  "reference": meta["reference"], "images_in_memory": meta["images_in_memory"]}
-        if self.train_demos is None:
-            self.train_demos = Demos(self.path, self.obs_keys, meta["train"], **kwargs)
-        if self.valid_demos is None and meta["valid"]:
-            self.valid_demos = Demos(self.path, self.obs_keys, meta["valid"], **kwargs)
+def split_masks(names: list[str], seed: int) -> dict[str, list[str]]:
+    """90/10 train/valid split of demo names, with a valid demo whenever there are two."""
+    n_valid = max(1, round(VALID_FRACTION * len(names))) if len(names) >= 2 else 0
+    order = np.random.default_rng(seed).permutation(len(names))
+    valid = {names[i] for i in order[:n_valid]}
+    return {
+        "train": [name for name in names if name not in valid],
+        "valid": [name for name in names if name in valid],
+    }
 
-    def stats(self) -> dict[str, dict[str, torch.Tensor]]:
-        """Normalisation statistics of the training set."""
-        self.setup("fit")
-        return self.train_demos.stats()
 
-    def _loader(self, demos: Demos, shuffle: bool) -> DataLoader:
-        dataset = WindowDataset(demos, self.horizon, self.n_obs_steps, self.n_action_steps)
-        return DataLoader(
-            dataset, batch_size=self.batch_size, shuffle=shuffle, num_workers=self.num_workers,
-            collate_fn=_identity_collate, persistent_workers=self.num_workers > 0, drop_last=False,
-            pin_memory=torch.cuda.is_available(),
-        )
-
-    def train_dataloader(self) -> DataLoader:
-        return self._loader(self.train_demos, shuffle=True)
-
-    def val_dataloader(self) -> DataLoader | list:
-        return self._loader(self.valid_demos, shuffle=False) if self.valid_demos else []
-
-    def test_dataloader(self) -> DataLoader | list:
-        """The validation demos: ``udit test`` reports their loss, and rollouts if enabled."""
-        return self.val_dataloader()
+def write_masks(file: h5py.File, masks: dict[str, list[str]]) -> None:
+    """Store each mask as a bytes-string array under mask/<name>."""
+    group = file.create_group("mask")
+    for key, names in masks.items():
+        group.create_dataset(key, data=np.array(names, dtype="S"))

@@ -1,5 +1,5 @@
 """Network components: embeddings, conditioning blocks, masks, encoders and backbones.
 
-Every module in this package is imported by ``udit.registry.discover()``, so components defined
-here register themselves.
+Pure ``torch.nn`` modules that import only udit's ground modules. The modules that register
+components are listed in the ``udit.components`` entry-point group of ``pyproject.toml``.
 """

@@ -1,6 +1,8 @@
 """Observation encoders: a dict of normalised observations [B, To, ...] -> features [B, To, D].
 
-Every encoder exposes ``output_dim`` so the noise network can be sized from it.
+The encoder contract: the constructor takes ``obs_shapes`` (key -> per-step shape) and, if the
+encoder has a feature size, ``feature_dim``; the module exposes ``keys`` (the observation keys it
+reads) and ``output_dim`` (D, so the noise network can be sized from it).
 """
 
 from __future__ import annotations
@@ -11,11 +13,6 @@ import torch
 from torch import Tensor, nn
 
 from udit.registry import register
-
-
-def is_image(shape: list[int]) -> bool:
-    """Camera observations are stored as [H, W, 3] per step (robomimic's layout)."""
-    return len(shape) == 3 and shape[-1] == 3
 
 
 def _flat_dim(obs_shapes: dict[str, list[int]]) -> int:
@@ -31,7 +28,7 @@ def concat_obs(obs: dict[str, Tensor], keys: list[str]) -> Tensor:
 class LowDimConcat(nn.Module):
     """Raw low-dim observations, concatenated (Diffusion Policy's low-dim conditioning)."""
 
-    def __init__(self, obs_shapes: dict[str, list[int]], feature_dim: int | None = None) -> None:
+    def __init__(self, obs_shapes: dict[str, list[int]]) -> None:
         super().__init__()
         self.keys = list(obs_shapes)
         self.output_dim = _flat_dim(obs_shapes)

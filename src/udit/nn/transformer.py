@@ -28,9 +28,9 @@ class TransformerForDiffusion(nn.Module):
     """Noise network ``forward(sample[B,T,Da], timestep[B], cond[B,To,Dc]) -> [B,T,Da]``.
 
     Args:
-        width: token width (Diffusion Policy's n_emb, 256).
-        n_layer: decoder layers; default ``sum(depth)``. n_head: default ``width // head_dim``.
-        p_drop_emb, p_drop_attn: dropout on the embeddings and inside the layers (reference: 0.0, 0.3).
+        width: token width (Diffusion Policy's n_emb, 256); ``sum(depth)`` decoder layers (reference 8)
+            with ``width // head_dim`` heads (reference 4).
+        dropout, p_drop_emb: dropout inside the layers and on the embeddings (reference: 0.3, 0.0).
         causal_attn: the reference's causal self- and memory masks; False attends everywhere.
     """
 
@@ -43,15 +43,12 @@ class TransformerForDiffusion(nn.Module):
         width: int = 256,
         depth: list[int] = (8,),
         head_dim: int = 64,
-        n_layer: int | None = None,
-        n_head: int | None = None,
+        dropout: float = 0.3,
         p_drop_emb: float = 0.0,
-        p_drop_attn: float = 0.3,
         causal_attn: bool = True,
     ) -> None:
         super().__init__()
-        n_layer = n_layer or sum(depth)
-        n_head = n_head or max(1, width // head_dim)
+        n_layer, n_head = sum(depth), max(1, width // head_dim)
         self.width = width
         self.input = nn.Linear(action_dim, width)
         self.position = nn.Parameter(torch.zeros(1, horizon, width))
@@ -59,7 +56,7 @@ class TransformerForDiffusion(nn.Module):
         self.cond_position = nn.Parameter(torch.zeros(1, 1 + n_obs_steps, width))
         self.drop = nn.Dropout(p_drop_emb)
         self.cond_mlp = nn.Sequential(nn.Linear(width, 4 * width), nn.Mish(), nn.Linear(4 * width, width))
-        layer = nn.TransformerDecoderLayer(width, n_head, 4 * width, p_drop_attn, activation="gelu",
+        layer = nn.TransformerDecoderLayer(width, n_head, 4 * width, dropout, activation="gelu",
                                            batch_first=True, norm_first=True)
         self.decoder = nn.TransformerDecoder(layer, n_layer)
         self.norm = nn.LayerNorm(width)

@@ -65,9 +65,11 @@ class StepEncoder(nn.Module):
 class ConditionalUNet1D(nn.Module):
     """Noise network ``forward(sample[B,T,Da], timestep[B], cond[B,To,Dc]) -> [B,T,Da]``.
 
+    Level i has ``width * 2**i`` channels and ``depth[i]`` residual blocks on the way down and on the
+    way up (Diffusion Policy: widths 256/512/1024 low-dim or 512/1024/2048 image, 2 blocks each).
+
     Args:
-        down_dims: channels per level; default ``width * 2**i`` for ``len(depth)`` levels.
-        step_dim: step-embedding size (Diffusion Policy: 256 low-dim, 128 image); default down_dims[0].
+        step_dim: step-embedding size (Diffusion Policy: 256 low-dim, 128 image); default ``width``.
         kernel_size, n_groups: conv kernel and GroupNorm groups (Diffusion Policy: 5 and 8).
     """
 
@@ -79,36 +81,35 @@ class ConditionalUNet1D(nn.Module):
         n_obs_steps: int,
         width: int = 256,
         depth: list[int] = (2, 2, 2),
-        down_dims: list[int] | None = None,
         step_dim: int | None = None,
         kernel_size: int = 5,
         n_groups: int = 8,
         predict_scale: bool = True,
     ) -> None:
         super().__init__()
-        dims = list(down_dims) if down_dims else [width * 2**i for i in range(len(depth))]
+        depth = list(depth)
+        dims = [width * 2**i for i in range(len(depth))]
         if horizon % 2 ** (len(dims) - 1):
             raise ValueError(f"horizon {horizon} must be divisible by {2 ** (len(dims) - 1)} for {len(dims)} levels")
-        step_dim = step_dim or dims[0]
+        step_dim = step_dim or width
         global_dim = step_dim + cond_dim * n_obs_steps
         block = dict(cond_dim=global_dim, kernel_size=kernel_size, n_groups=n_groups, predict_scale=predict_scale)
+
+        def blocks(c_in: int, c_out: int, n: int) -> list[nn.Module]:
+            return [FiLMResidualBlock(c_in if i == 0 else c_out, c_out, **block) for i in range(n)]
 
         self.step_encoder = StepEncoder(step_dim)
         self.down = nn.ModuleList()
         for i, (c_in, c_out) in enumerate(zip([action_dim, *dims[:-1]], dims)):
             last = i == len(dims) - 1
-            self.down.append(nn.ModuleList([
-                FiLMResidualBlock(c_in, c_out, **block),
-                FiLMResidualBlock(c_out, c_out, **block),
-                nn.Identity() if last else nn.Conv1d(c_out, c_out, 3, stride=2, padding=1),
-            ]))
+            sample = nn.Identity() if last else nn.Conv1d(c_out, c_out, 3, stride=2, padding=1)
+            self.down.append(nn.ModuleList([nn.ModuleList(blocks(c_in, c_out, depth[i])), sample]))
         self.mid = nn.ModuleList([FiLMResidualBlock(dims[-1], dims[-1], **block) for _ in range(2)])
         self.up = nn.ModuleList()
-        for c_out, c_in in zip(dims[-2::-1], dims[:0:-1]):
+        for level, (c_out, c_in) in enumerate(zip(dims[-2::-1], dims[:0:-1])):
+            n = depth[len(dims) - 2 - level]
             self.up.append(nn.ModuleList([
-                FiLMResidualBlock(2 * c_in, c_out, **block),
-                FiLMResidualBlock(c_out, c_out, **block),
-                nn.ConvTranspose1d(c_out, c_out, 4, stride=2, padding=1),
+                nn.ModuleList(blocks(2 * c_in, c_out, n)), nn.ConvTranspose1d(c_out, c_out, 4, stride=2, padding=1),
             ]))
         self.head = nn.Sequential(
             ConvNormMish(dims[0], dims[0], kernel_size, n_groups), nn.Conv1d(dims[0], action_dim, 1)
@@ -116,16 +117,20 @@ class ConditionalUNet1D(nn.Module):
 
     def forward(self, sample: Tensor, timestep: Tensor, cond: Tensor) -> Tensor:
         g = torch.cat([self.step_encoder(timestep), cond.flatten(1)], dim=-1)
-        x = sample.transpose(1, 2)
+        x = sample.transpose(1, 2)  # [B, Da, T]: time is the conv axis
         skips = []
-        for block1, block2, downsample in self.down:
-            x = block2(block1(x, g), g)
+        for blocks, downsample in self.down:
+            for block in blocks:
+                x = block(x, g)
             skips.append(x)
             x = downsample(x)
         for block in self.mid:
             x = block(x, g)
         # As in Diffusion Policy, the up path has one level fewer than the down path: it takes the
         # deepest and middle skips, and the finest level's skip goes unused.
-        for block1, block2, upsample in self.up:
-            x = upsample(block2(block1(torch.cat([x, skips.pop()], dim=1), g), g))
+        for blocks, upsample in self.up:
+            x = torch.cat([x, skips.pop()], dim=1)
+            for block in blocks:
+                x = block(x, g)
+            x = upsample(x)
         return self.head(x).transpose(1, 2)

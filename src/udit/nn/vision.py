@@ -13,8 +13,9 @@ import torch
 from torch import Tensor, nn
 
 from udit.errors import UditError
-from udit.nn.encoders import concat_obs, is_image
+from udit.nn.encoders import concat_obs
 from udit.registry import register
+from udit.shapes import is_image
 
 
 class SpatialSoftmax(nn.Module):
@@ -36,28 +37,51 @@ def group_norm(channels: int) -> nn.GroupNorm:
     return nn.GroupNorm(max(1, channels // 16), channels)
 
 
+def load_weights(net: nn.Module, weights: str, strict: bool = True) -> None:
+    """Load a local state dict into a trunk (nothing is ever downloaded, and nothing is unpickled).
+
+    Not strict, the keys GroupNorm has no place for are dropped: BatchNorm's running statistics and
+    a classifier head.
+    """
+    path = Path(weights)
+    if not path.is_file():
+        raise UditError(f"--model.obs_encoder_kwargs.weights {path}: no such file")
+    state = torch.load(path, map_location="cpu", weights_only=True)
+    if not strict:
+        state = {k: v for k, v in state.items() if "running_" not in k and "num_batches" not in k and "fc." not in k}
+    try:
+        net.load_state_dict(state, strict=strict)
+    except RuntimeError as e:
+        raise UditError(f"--model.obs_encoder_kwargs.weights {path}: does not fit the trunk "
+                        f"({str(e).splitlines()[0]})") from None
+
+
 def resnet18_trunk(weights: str | None = None) -> nn.Module:
-    """torchvision's ResNet-18 up to its last conv stage, GroupNorm instead of BatchNorm, never downloaded."""
+    """torchvision's ResNet-18 up to its last conv stage, GroupNorm instead of BatchNorm.
+
+    ``weights``: a torchvision ResNet-18 state dict; BatchNorm statistics and the classifier are dropped.
+    """
     from torchvision.models import resnet18
 
     net = resnet18(weights=None, norm_layer=group_norm)
     if weights:
-        path = Path(weights)
-        if not path.is_file():
-            raise UditError(f"--model.obs_encoder_kwargs.weights {path}: no such file")
-        state = torch.load(path, map_location="cpu", weights_only=True)
-        state = {k: v for k, v in state.items() if "running_" not in k and "num_batches" not in k and "fc." not in k}
-        net.load_state_dict(state, strict=False)
+        load_weights(net, weights, strict=False)
     return nn.Sequential(*list(net.children())[:-2])
 
 
 def small_cnn_trunk(weights: str | None = None) -> nn.Module:
-    """Four stride-2 conv layers with GroupNorm: a CPU-sized stand-in for ResNet-18."""
+    """Four stride-2 conv layers with GroupNorm: a CPU-sized stand-in for ResNet-18.
+
+    ``weights``: a state dict of this trunk (e.g. from a trained policy's encoder), loaded strictly.
+    """
     layers, channels = [], 3
     for out in (32, 64, 128, 128):
         layers += [nn.Conv2d(channels, out, 3, stride=2, padding=1), group_norm(out), nn.Mish()]
         channels = out
-    return nn.Sequential(*layers)
+    net = nn.Sequential(*layers)
+    if weights:
+        load_weights(net, weights)
+    return net
 
 
 class Crop(nn.Module):

@@ -1,7 +1,8 @@
-"""robosuite environment factory shared by the demo collector and the policy rollouts."""
+"""robosuite environments from robomimic-style env_args: building, seeding, observing, rendering."""
 
 from __future__ import annotations
 
+import copy
 import json
 import logging
 import os
@@ -12,21 +13,12 @@ from typing import Any
 import numpy as np
 
 from udit.errors import UditError
+from udit.sim.tasks import get_task
 
 # Headless offscreen rendering; must be set before mujoco is first imported (robosuite
 # imports it), and setdefault leaves a user's own choice (osmesa, glx) alone.
 os.environ.setdefault("MUJOCO_GL", "egl")
 
-# Per-task control-step budget: enough for the scripted expert, and robomimic's 400 for
-# Lift/Can/Square so that rollouts are judged like published numbers.
-TASK_HORIZONS = {
-    "Lift": 400,
-    "PickPlaceCan": 400,
-    "NutAssemblySquare": 400,
-    "Stack": 400,
-    "Door": 400,
-}
-SUPPORTED_TASKS = tuple(TASK_HORIZONS)
 DEFAULT_IMAGE_SIZE = 84
 
 # robosuite logs through this logger name (robosuite/utils/log_utils.py), not "robosuite".
@@ -51,12 +43,6 @@ def _robosuite() -> ModuleType:
     return robosuite
 
 
-def _check_task(task: str) -> None:
-    """Raise UditError for a task udit has no expert and settings for."""
-    if task not in SUPPORTED_TASKS:
-        raise UditError(f"unknown task {task!r}; supported tasks: {', '.join(SUPPORTED_TASKS)}")
-
-
 def _camera_kwargs(cameras: Sequence[str] | None, image_size: int) -> dict[str, Any]:
     """env_kwargs that switch rendered camera observations on (or off when cameras is empty)."""
     if not cameras:
@@ -74,16 +60,14 @@ def _camera_kwargs(cameras: Sequence[str] | None, image_size: int) -> dict[str, 
 
 def default_env_args(
     task: str = "Lift",
-    horizon: int | None = None,
     cameras: Sequence[str] | None = None,
     image_size: int = DEFAULT_IMAGE_SIZE,
 ) -> dict[str, Any]:
     """robomimic-style env_args (JSON-serialisable) for a Panda task with delta OSC_POSE.
 
-    horizon defaults to the task's TASK_HORIZONS entry; cameras (e.g. ["agentview",
-    "robot0_eye_in_hand"]) adds image_size x image_size RGB observations.
+    cameras (e.g. ["agentview", "robot0_eye_in_hand"]) adds image_size x image_size RGB observations.
     """
-    _check_task(task)
+    budget = get_task(task).max_steps
     robosuite = _robosuite()
     from robosuite.controllers import load_composite_controller_config
 
@@ -97,7 +81,9 @@ def default_env_args(
         "use_object_obs": True,
         "reward_shaping": False,
         "control_freq": 20,
-        "horizon": TASK_HORIZONS[task] if horizon is None else horizon,
+        # Episode loops stop at the task's step budget themselves; robosuite's own horizon is set
+        # to the same number for readers of the file, and ignored (stepping past it would raise).
+        "horizon": budget,
         "ignore_done": True,
         "hard_reset": False,
         # Some sizes (Lift's cube) are drawn from env.rng once, when the model is built; a
@@ -238,6 +224,11 @@ def absolute_action(env: Any, action: np.ndarray) -> np.ndarray:
     return np.concatenate([arm.goal_pos, rotvec, action[6:]]).astype(np.float32)
 
 
-def is_success(env: Any) -> bool:
-    """Whether the task is solved in the env's current state."""
-    return bool(env._check_success())
+def with_input_type(env_args: dict[str, Any], space: str) -> dict[str, Any]:
+    """env_args whose arm controller takes ``space``'s actions (robosuite 1.5's ``input_type``)."""
+    env_args = copy.deepcopy(upgrade_env_args(env_args))
+    parts = env_args["env_kwargs"].get("controller_configs", {}).get("body_parts", {})
+    for part in parts.values():
+        if str(part.get("type", "")).startswith("OSC"):
+            part["input_type"] = "delta" if space == "delta" else "absolute"
+    return env_args

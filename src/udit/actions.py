@@ -10,8 +10,7 @@
 
 from __future__ import annotations
 
-import copy
-from typing import Any, Literal
+from typing import Literal
 
 import numpy as np
 import torch
@@ -73,21 +72,9 @@ def from_dataset(actions: np.ndarray, space: str, reference: np.ndarray | None =
 
 
 def to_env(actions: torch.Tensor, space: str) -> torch.Tensor:
-    """Policy actions [..., action_dim] -> actions the env's controller takes [..., 7]."""
+    """Policy actions [..., action_dim] (env units) -> what the env's controller takes [..., 7]."""
     if space != "absolute_6d":
         return actions
     flat = actions.detach().cpu().double().numpy()
     rotvec = torch.from_numpy(rot6d_to_rotvec(flat[..., 3:9])).to(actions)
     return torch.cat([actions[..., :3], rotvec, actions[..., 9:]], dim=-1)
-
-
-def with_input_type(env_args: dict[str, Any], space: str) -> dict[str, Any]:
-    """env_args whose arm controller takes ``space``'s actions (robosuite 1.5's ``input_type``)."""
-    from udit.sim.env import upgrade_env_args
-
-    env_args = copy.deepcopy(upgrade_env_args(env_args))
-    parts = env_args["env_kwargs"].get("controller_configs", {}).get("body_parts", {})
-    for part in parts.values():
-        if str(part.get("type", "")).startswith("OSC"):
-            part["input_type"] = "delta" if space == "delta" else "absolute"
-    return env_args

@@ -30,5 +30,10 @@ class EMA(WeightAveraging):
         return step_idx is not None and step_idx >= self.update_after_step
 
     def averaged_module(self) -> torch.nn.Module | None:
-        """The averaged copy of the LightningModule while fitting, else None."""
-        return self._average_model.module if self._average_model is not None else None
+        """The averaged copy of the LightningModule while fitting, else None.
+
+        WeightAveraging keeps that copy in the private ``_average_model`` (a torch AveragedModel) and
+        has no public accessor; this is the one place udit reads it.
+        """
+        averaged = getattr(self, "_average_model", None)
+        return averaged.module if averaged is not None else None

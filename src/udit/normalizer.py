@@ -7,13 +7,12 @@ from torch import Tensor, nn
 
 from udit.errors import UditError
 
-# Unit quaternions and 6-D rotations are already bounded; rescaling them would distort the rotation.
-_ROTATION_MARKERS = ("quat", "rot6d")
-
 
 def is_rotation(key: str) -> bool:
-    """Whether ``key`` holds a rotation that is left unnormalised."""
-    return any(marker in key for marker in _ROTATION_MARKERS)
+    """Whether ``key`` is an observed unit quaternion, which is left as it is (already in [-1, 1], and
+    rescaling would distort the rotation). The 6-D rotation inside ``absolute_6d`` actions is not
+    exempt: it is min/max-scaled like every other action dimension."""
+    return "quat" in key
 
 
 class _Range(nn.Module):

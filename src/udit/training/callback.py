@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import logging
-import math
 import time
 from pathlib import Path
 from typing import Any
@@ -14,8 +14,9 @@ import torch
 from lightning.pytorch.loggers import WandbLogger
 from lightning.pytorch.utilities import rank_zero_info, rank_zero_warn
 
-from udit.ema import EMA
-from udit.sim.rollout import Episode, VideoSpec, run_episodes, write_video
+from udit.sim.episode import EpisodeResult, VideoSpec
+from udit.sim.evaluate import Evaluation, evaluate, write_video
+from udit.training.ema import EMA
 
 log = logging.getLogger(__name__)
 
@@ -23,17 +24,19 @@ log = logging.getLogger(__name__)
 class RolloutCallback(L.Callback):
     """Runs ``n_episodes`` seeded episodes every ``every_n_epochs`` epochs and at the end of training.
 
-    Episodes use the EMA weights when an :class:`~udit.ema.EMA` callback is present, seeds
+    Episodes use the EMA weights when an :class:`~udit.training.ema.EMA` callback is present, seeds
     ``seed, seed + 1, ...`` (fixed, so checkpoints compare), and are split over DDP ranks; the logged
     ``rollout/success_rate``, ``rollout/<task>/success_rate`` and ``rollout/mean_return`` count every
-    episode of every rank once. Each evaluation, with its per-episode outcomes, is appended to
-    ``rollouts.jsonl`` in the run directory. The first ``n_videos`` episodes are filmed from
-    ``video_camera``: mp4 files in ``<run>/videos`` and, with a wandb logger, ``rollout/video`` there.
-    ``n_episodes=0`` turns rollouts off; ``n_workers >= 1`` runs the episodes in that many processes.
+    episode of every rank once. Each evaluation is appended to ``rollouts.jsonl`` in the run
+    directory, in the schema of ``udit eval``'s result file, with step, epoch and minutes added. The
+    first ``n_videos`` episodes are filmed from ``video_camera``: mp4 files in ``<run>/videos`` and,
+    with a wandb logger, ``rollout/video`` there. ``n_episodes=0`` turns rollouts off;
+    ``n_workers >= 1`` runs the episodes in that many processes; ``max_steps`` None is the task's
+    step budget.
     """
 
     def __init__(
-        self, every_n_epochs: int = 50, n_episodes: int = 10, seed: int = 100000, max_steps: int = 200,
+        self, every_n_epochs: int = 50, n_episodes: int = 10, seed: int = 100000, max_steps: int | None = None,
         n_workers: int = 0, n_videos: int = 2, video_camera: str = "agentview", video_size: int = 128,
     ) -> None:
         self.every_n_epochs, self.n_episodes, self.seed, self.max_steps = every_n_epochs, n_episodes, seed, max_steps
@@ -58,7 +61,7 @@ class RolloutCallback(L.Callback):
             self.evaluate(trainer, pl_module)
 
     def evaluate(self, trainer: L.Trainer, pl_module: L.LightningModule) -> dict[str, Any] | None:
-        """Roll out, log and record one evaluation; returns the summary on every rank."""
+        """Roll out, log and record one evaluation; returns the record on every rank."""
         if trainer.global_step == self._last_step:
             return None
         self._last_step = trainer.global_step
@@ -71,37 +74,33 @@ class RolloutCallback(L.Callback):
         # Only rank 0 films, so the videos land in the one process that holds the logger.
         video = VideoSpec(tuple(seeds[: self.n_videos]) if trainer.is_global_zero else (), self.video_camera,
                           self.video_size)
-        episodes = run_episodes(policy, env_args, seeds, self.max_steps, n_workers=self.n_workers, video=video)
-        outcomes = _gather(trainer, pl_module, episodes, self.n_episodes)
-        for e in episodes:  # on the rank that ran it, with the simulator's message
-            if e.error:
-                log.warning(f"rollout seed {e.seed} crashed in the simulator and counts as a failure: {e.error}")
-        task = env_args.get("env_name", "env")
-        success = sum(e["success"] for e in outcomes) / len(outcomes)
-        summary = {
-            "step": trainer.global_step,
-            "epoch": trainer.current_epoch,
-            "minutes": (time.perf_counter() - self._fit_start) / 60,
-            "task": task,
-            "success_rate": success,
-            "mean_return": sum(e["return"] for e in outcomes) / len(outcomes),
-            "n_episodes": len(outcomes),
-            "n_errors": sum(e["error"] for e in outcomes),
-            "episodes": outcomes,
-        }
+        was_training = policy.training
+        policy.eval()
+        try:
+            mine = evaluate(policy, env_args, seeds, self.max_steps, n_workers=self.n_workers, video=video)
+        finally:
+            policy.train(was_training)
+        for e in mine.errors:  # on the rank that ran it
+            log.warning(f"rollout seed {e.seed} crashed and counts as a failure: {e.error}")
+        filmed = [e for e in mine.episodes if e.frames is not None]
+        result = Evaluation.merge(_all_gather(trainer, mine))
+        record = {"step": trainer.global_step, "epoch": trainer.current_epoch,
+                  "minutes": (time.perf_counter() - self._fit_start) / 60, **result.to_dict()}
         # Every rank holds the same gathered numbers, so logging them needs no further reduction.
-        pl_module.log_dict({"rollout/success_rate": success, f"rollout/{task}/success_rate": success,
-                            "rollout/mean_return": summary["mean_return"]}, on_epoch=True)
-        rank_zero_info(f"rollout at step {summary['step']}: {task} success {success:.2f} over {len(outcomes)} episodes")
+        pl_module.log_dict({"rollout/success_rate": result.success_rate,
+                            f"rollout/{result.task}/success_rate": result.success_rate,
+                            "rollout/mean_return": result.mean_return}, on_epoch=True)
+        rank_zero_info(f"rollout at step {trainer.global_step}: {result.task} success {result.success_rate:.2f} "
+                       f"over {len(result.episodes)} episodes")
         log_dir = trainer.log_dir  # on every rank: it is a collective broadcast under DDP
         if trainer.is_global_zero and log_dir:
-            self._save_videos(trainer, Path(log_dir) / "videos", [e for e in episodes if e.frames is not None])
+            self._save_videos(trainer, Path(log_dir) / "videos", filmed)
             if trainer.state.fn == "fit":
                 with open(Path(log_dir) / "rollouts.jsonl", "a") as f:
-                    f.write(json.dumps(summary) + "\n")
-        return summary
+                    f.write(json.dumps(record) + "\n")
+        return record
 
-    def _save_videos(self, trainer: L.Trainer, folder: Path, episodes: list[Episode]) -> None:
+    def _save_videos(self, trainer: L.Trainer, folder: Path, episodes: list[EpisodeResult]) -> None:
         if not episodes:
             return
         paths = [write_video(folder / f"step{trainer.global_step:07d}_seed{e.seed}.mp4", e.frames) for e in episodes]
@@ -112,15 +111,14 @@ class RolloutCallback(L.Callback):
                                  caption=captions, format=["mp4"] * len(paths))
 
 
-def _gather(trainer: L.Trainer, pl_module: L.LightningModule, episodes: list[Episode], n: int) -> list[dict]:
-    """Every rank's outcomes, in seed order, on every rank (rows padded to one size for all_gather)."""
-    rows = torch.full((math.ceil(n / trainer.world_size), 4), -1.0, dtype=torch.float64)
-    for i, e in enumerate(episodes):
-        rows[i] = torch.tensor([e.seed, e.success, e.episode_return, e.error is not None], dtype=torch.float64)
-    if trainer.world_size > 1:
-        rows = trainer.strategy.all_gather(rows.to(pl_module.device)).reshape(-1, 4).cpu()
-    rows = sorted(r for r in rows.tolist() if r[0] >= 0)
-    return [{"seed": int(s), "success": bool(ok), "return": ret, "error": bool(err)} for s, ok, ret, err in rows]
+def _all_gather(trainer: L.Trainer, mine: Evaluation) -> list[Evaluation]:
+    """Every rank's evaluation, on every rank (frames stay on the rank that filmed them)."""
+    if trainer.world_size == 1 or not torch.distributed.is_initialized():
+        return [mine]
+    light = dataclasses.replace(mine, episodes=[dataclasses.replace(e, frames=None) for e in mine.episodes])
+    parts: list[Any] = [None] * trainer.world_size
+    torch.distributed.all_gather_object(parts, light)
+    return parts
 
 
 def _averaged_policy(trainer: L.Trainer) -> torch.nn.Module | None:

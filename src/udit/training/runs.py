@@ -87,3 +87,14 @@ def wandb_logger(run_dir: Path, project: str, name: str | None, mode: str, resum
     kwargs = {"mode": "disabled"} if mode == "disabled" else {}
     return WandbLogger(project=project, name=name or run_dir.parent.name, save_dir=str(run_dir),
                        offline=mode == "offline", id=run_id, resume="allow", **kwargs)
+
+
+def finish_wandb(trainer: Any) -> None:
+    """Finish the wandb run of every WandbLogger that started one, so a later fit in the same process
+    (a notebook) starts its own. WandbLogger has no public "has started" check: ``experiment`` would
+    start a run, so its private ``_experiment`` is read here, and only here."""
+    from lightning.pytorch.loggers import WandbLogger
+
+    for logger in trainer.loggers:
+        if isinstance(logger, WandbLogger) and getattr(logger, "_experiment", None) is not None:
+            logger.experiment.finish()

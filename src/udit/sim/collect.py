@@ -1,0 +1,107 @@
+"""Collect scripted-expert demonstrations into a robomimic-layout HDF5 file."""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+import uuid
+from collections.abc import Sequence
+from pathlib import Path
+from typing import Any
+
+import h5py
+import numpy as np
+from tqdm import tqdm
+
+from udit.data.robomimic import split_masks, write_demo, write_masks
+from udit.errors import UditError
+from udit.sim.env import DEFAULT_IMAGE_SIZE, default_env_args, make_env
+from udit.sim.episode import run_episode
+from udit.sim.tasks import get_task, step_budget
+
+# Steps recorded after the first success, so the last frames show the solved scene.
+STEPS_AFTER_SUCCESS = 8
+
+
+def _check_out(out: Path, overwrite: bool) -> None:
+    """Refuse to replace an existing output file unless asked to."""
+    if out.exists() and not overwrite:
+        raise UditError(f"{out} already exists; pass --overwrite (overwrite=True) to replace it")
+
+
+def _record(
+    file: h5py.File,
+    env: Any,
+    task: str,
+    seeds: range,
+    max_steps: int,
+    progress: bool,
+) -> list[int]:
+    """Run the expert on every seed, writing the kept demos; return their lengths."""
+    expert = get_task(task).expert()
+    data = file["data"]
+    lengths: list[int] = []
+    with tqdm(seeds, desc=f"collect {task}", unit="ep", disable=not progress) as bar:
+        for attempted, seed in enumerate(bar, start=1):
+            episode = run_episode(expert, env, task, seed, max_steps, record=True,
+                                  steps_after_success=STEPS_AFTER_SUCCESS)
+            if episode.success:
+                write_demo(data, f"demo_{len(lengths)}", episode.demo)
+                lengths.append(episode.length)
+            bar.set_postfix(success=f"{len(lengths) / attempted:.2f}")
+    return lengths
+
+
+def collect(
+    task: str,
+    n_episodes: int,
+    out: str | Path,
+    seed: int = 0,
+    max_steps: int | None = None,
+    progress: bool = True,
+    overwrite: bool = False,
+    cameras: Sequence[str] | None = None,
+    image_size: int = DEFAULT_IMAGE_SIZE,
+) -> dict[str, Any]:
+    """Run the task's expert on seeds seed.. seed+n_episodes-1 and save the successes to out.
+
+    cameras (e.g. ["agentview", "robot0_eye_in_hand"]) also records upright uint8
+    obs/<camera>_image frames of image_size x image_size pixels. max_steps None is the task's budget.
+    """
+    start = time.perf_counter()
+    out = Path(out)
+    _check_out(out, overwrite)
+    max_steps = step_budget(get_task(task).name, max_steps)
+    if n_episodes < 1:
+        raise UditError(f"n_episodes must be at least 1, got {n_episodes}")
+    env_args = default_env_args(task, cameras=cameras, image_size=image_size)
+    out.parent.mkdir(parents=True, exist_ok=True)
+    env = make_env(env_args)
+    # Beside out, so the final os.replace is a same-filesystem rename; not mkstemp, whose
+    # 0600 mode the finished file would keep.
+    tmp = out.with_name(f".{out.name}.{uuid.uuid4().hex}.tmp")
+    try:
+        with h5py.File(tmp, "w") as file:
+            data = file.create_group("data")
+            data.attrs["env_args"] = json.dumps(env_args)
+            seeds = range(seed, seed + n_episodes)
+            lengths = _record(file, env, task, seeds, max_steps, progress)
+            if not lengths:
+                raise UditError(f"the {task} expert succeeded in none of {n_episodes} episodes")
+            data.attrs["total"] = int(sum(lengths))
+            write_masks(file, split_masks([f"demo_{i}" for i in range(len(lengths))], seed))
+        # Checked again: the file may have appeared while we were collecting.
+        _check_out(out, overwrite)
+        os.replace(tmp, out)
+    finally:
+        tmp.unlink(missing_ok=True)
+        env.close()
+    return {
+        "path": str(out),
+        "n_attempted": n_episodes,
+        "n_kept": len(lengths),
+        "success_rate": len(lengths) / n_episodes,
+        "mean_length": float(np.mean(lengths)),
+        "seconds": time.perf_counter() - start,
+    }

@@ -1,0 +1,167 @@
+"""Evaluation: one agent over seeded episodes, in this process or in worker processes.
+
+:func:`evaluate` is the one evaluation path: the rollout callback, ``udit eval`` (and next the grid
+runner, robustness conditions and the policy server) call it and get an :class:`Evaluation`, whose
+``to_dict`` is the one result schema they all write.
+"""
+
+from __future__ import annotations
+
+import copy
+import multiprocessing as mp
+import threading
+import time
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+import udit.sim.env as sim_env
+from udit.sim.env import make_env, renders, with_renderer
+from udit.sim.episode import Agent, EpisodeResult, VideoSpec, run_episode
+from udit.sim.tasks import step_budget
+
+
+@dataclass
+class Evaluation:
+    """Every episode of one evaluation, in seed order."""
+
+    task: str
+    max_steps: int
+    episodes: list[EpisodeResult]
+    seconds: float  # wall-clock of the rollouts, worker start-up included
+    n_workers: int = 0
+
+    @property
+    def success_rate(self) -> float:
+        return sum(e.success for e in self.episodes) / max(1, len(self.episodes))
+
+    @property
+    def mean_return(self) -> float:
+        return sum(e.total_reward for e in self.episodes) / max(1, len(self.episodes))
+
+    @property
+    def errors(self) -> list[EpisodeResult]:
+        return [e for e in self.episodes if e.error]
+
+    def to_dict(self) -> dict[str, Any]:
+        """The summary and every episode's outcome, JSON-ready (frames left out)."""
+        return {"task": self.task, "success_rate": self.success_rate, "mean_return": self.mean_return,
+                "n_episodes": len(self.episodes), "n_errors": len(self.errors), "max_steps": self.max_steps,
+                "n_workers": self.n_workers, "seconds": self.seconds,
+                "episodes": [e.to_dict() for e in self.episodes]}
+
+    @classmethod
+    def merge(cls, parts: list[Evaluation]) -> Evaluation:
+        """Evaluations of disjoint seed sets (DDP ranks) as one; the slowest part's seconds."""
+        episodes = sorted((e for p in parts for e in p.episodes), key=lambda e: e.seed)
+        return cls(parts[0].task, parts[0].max_steps, episodes, max(p.seconds for p in parts), parts[0].n_workers)
+
+
+def evaluate(
+    agent: Agent, env_args: dict[str, Any], seeds: list[int], max_steps: int | None = None, n_workers: int = 0,
+    video: VideoSpec = VideoSpec(), progress: bool = False, start_method: str | None = None,
+) -> Evaluation:
+    """One episode per seed; an episode's outcome depends only on its seed.
+
+    ``max_steps`` None is the task's step budget (:mod:`udit.sim.tasks`). ``n_workers=0`` runs the
+    episodes here, in one environment. ``n_workers >= 1`` runs them in that many processes, each with
+    a single-threaded CPU copy of the agent (a ``udit.Policy``), so the outcomes are the same for any
+    number of workers. Episodes whose seed is in ``video.seeds`` carry their frames.
+    ``start_method`` (fork, forkserver, spawn) overrides the choice made by :func:`_context`.
+    """
+    task = env_args.get("env_name", "env")
+    max_steps = step_budget(task, max_steps)
+    if video.seeds:
+        env_args = with_renderer(env_args)
+    start = time.perf_counter()
+    if n_workers > 0:
+        episodes = _run_in_workers(agent, env_args, seeds, max_steps, progress, n_workers, video, start_method)
+    else:
+        env = make_env(env_args)
+        try:
+            episodes = _progress(progress, seeds, (run_episode(agent, env, task, s, max_steps, video) for s in seeds))
+        finally:
+            env.close()
+    return Evaluation(task, max_steps, episodes, time.perf_counter() - start, n_workers)
+
+
+def write_video(path: Path, frames: np.ndarray, fps: int = 20) -> Path:
+    """Frames uint8 [T, H, W, 3] -> an H.264 mp4 that browsers and wandb play."""
+    import imageio.v3 as iio
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    iio.imwrite(path, frames, fps=fps, codec="libx264", macro_block_size=1)
+    return path
+
+
+def _progress(progress: bool, seeds: list[int], episodes: Any) -> list[EpisodeResult]:
+    done: list[EpisodeResult] = []
+    with tqdm(episodes, total=len(seeds), desc="rollout", unit="episode", disable=not progress) as bar:
+        for episode in bar:
+            done.append(episode)
+            bar.set_postfix(success=f"{sum(e.success for e in done) / len(done):.2f}")
+    return done
+
+
+# ---- worker processes ------------------------------------------------------------------------------
+
+_worker: dict[str, Any] = {}
+
+
+def _init_worker(policy_class: type, hparams: dict[str, Any], state: dict[str, torch.Tensor],
+                 env_args: dict[str, Any], max_steps: int, video: VideoSpec) -> None:
+    torch.set_num_threads(1)  # one core per worker, and the same arithmetic in every worker
+    policy = policy_class(**{k: v for k, v in hparams.items() if not k.startswith("_")})
+    policy.load_state_dict(state)
+    _worker.update(agent=policy.eval(), env=make_env(env_args), task=env_args.get("env_name", "env"),
+                   max_steps=max_steps, video=video)
+
+
+def _worker_episode(seed: int) -> EpisodeResult:
+    w = _worker
+    return run_episode(w["agent"], w["env"], w["task"], seed, w["max_steps"], w["video"])
+
+
+def _context(start_method: str | None = None) -> mp.context.BaseContext:
+    """Process start method for workers: ``start_method``, or the fastest safe one.
+
+    fork starts a pool in a fraction of a second, but a child may only inherit a process with one
+    Python thread (a trainer has logger and loader threads), no CUDA context and no GL context.
+    Otherwise forkserver: workers fork from a clean server that imports torch and robosuite once per
+    process (a few seconds, paid by the first pool only). spawn where neither exists (Windows).
+    """
+    methods = mp.get_all_start_methods()
+    if start_method is None:
+        # tqdm's monitor thread only sleeps and checks progress bars, which workers never draw.
+        threads = [t for t in threading.enumerate() if t.name != "tqdm_monitor"]
+        clean = len(threads) == 1 and not torch.cuda.is_initialized() and not sim_env.RENDERER_CREATED
+        start_method = "fork" if clean and "fork" in methods else "forkserver" if "forkserver" in methods else "spawn"
+    context = mp.get_context(start_method)
+    if start_method == "forkserver":
+        context.set_forkserver_preload(["udit.sim.evaluate", "udit.policy"])
+    return context
+
+
+def _run_in_workers(agent: Any, env_args: dict[str, Any], seeds: list[int], max_steps: int, progress: bool,
+                    n_workers: int, video: VideoSpec, start_method: str | None) -> list[EpisodeResult]:
+    context = _context(start_method)
+    n = min(n_workers, len(seeds))
+    task = env_args.get("env_name", "env")
+    if context.get_start_method() == "fork" and not renders(env_args):
+        # Forked children inherit a built env and a CPU copy of the agent, so the pool starts at once.
+        _worker.update(agent=copy.deepcopy(agent).cpu().eval(), env=make_env(env_args), task=task,
+                       max_steps=max_steps, video=video)
+        try:
+            with context.Pool(n, torch.set_num_threads, (1,)) as pool:
+                return _progress(progress, seeds, pool.imap(_worker_episode, seeds))
+        finally:
+            _worker.pop("env").close()
+            _worker.clear()
+    state = {k: v.detach().cpu() for k, v in agent.state_dict().items()}
+    init = (type(agent), dict(agent.hparams), state, env_args, max_steps, video)
+    with context.Pool(n, _init_worker, init) as pool:
+        return _progress(progress, seeds, pool.imap(_worker_episode, seeds))

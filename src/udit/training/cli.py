@@ -1,0 +1,205 @@
+"""LightningCLI for udit: the policies and the datamodule, EMA, rollouts, checkpoints and run directories."""
+
+from __future__ import annotations
+
+import os
+import re
+import sys
+from pathlib import Path
+from typing import Any, Literal
+
+from lightning.pytorch.callbacks import ModelCheckpoint
+from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
+from lightning.pytorch.plugins.io import CheckpointIO
+from lightning.pytorch.utilities import rank_zero_warn
+
+from udit import registry
+from udit.errors import UditError
+from udit.policy import DiffusionPolicy, Policy
+from udit.training.callback import RolloutCallback
+from udit.training.datamodule import RobomimicDataModule
+from udit.training.ema import EMA
+from udit.training.runs import AtomicCheckpointIO, finish_wandb, latest_run_dir, new_run_dir, wandb_logger, wandb_mode
+
+TRAINER_DEFAULTS = {
+    "max_steps": 2000,
+    "default_root_dir": "runs/udit_lift",
+    "check_val_every_n_epoch": 10,
+    "log_every_n_steps": 10,
+    "num_sanity_val_steps": 0,
+}
+CHECKPOINT_DEFAULTS = {
+    "checkpoint.filename": "epoch{epoch:04d}-step{step:06d}",
+    "checkpoint.auto_insert_metric_name": False,
+    "checkpoint.every_n_epochs": 5,
+    "checkpoint.save_on_train_epoch_end": True,  # on schedule, whether or not validation ran
+    "checkpoint.save_top_k": 1,
+    "checkpoint.save_last": True,  # a copy, not a link: a link dangles while its target is replaced
+}
+# Which registry kind each model flag chooses from, for one-line errors that list the choices.
+MODEL_CHOICES = {"backbone": "backbone", "block": "block", "mask": "mask", "decoder": "decoder",
+                 "obs_encoder": "obs_encoder", "sampler": "scheduler"}
+
+
+class UditParser(LightningArgumentParser):
+    """LightningCLI's parser, but a bad flag is reported in one line, without usage or traceback."""
+
+    def error(self, message: str, ex: Exception | None = None) -> None:
+        if not self.exit_on_error:
+            super().error(message, ex)
+        sys.stderr.write(f"udit: error: {_one_line(message)}\n")
+        raise SystemExit(2)
+
+
+def _one_line(message: str) -> str:
+    # Flat (`model.block`) or, through the subclass union, nested under `Parser key "model"`.
+    key = re.search(r'key "(?:\w+\.)?model\.(?:init_args\.)?(\w+)"', message)
+    if key is None and 'key "model"' in message:
+        key = re.search(r'Parser key "(\w+)":\s+Expected a typing.Literal', message)
+    if key and key.group(1) in MODEL_CHOICES:
+        kind = MODEL_CHOICES[key.group(1)]
+        got = re.search(r"Got value: (\S+)", message)
+        value = f" {got.group(1)!r}" if got else ""
+        choices = ", ".join(registry.names(kind))
+        return f"--model.{key.group(1)}:{value} is not a registered {kind}; choose from {choices}"
+    return " ".join(message.split())
+
+
+class UditCLI(LightningCLI):
+    """LightningCLI over the policies and RobomimicDataModule, with EMA, rollouts and run directories.
+
+    The model is any :class:`~udit.policy.Policy`, DiffusionPolicy by default; ``--model ACTPolicy``
+    switches class and keeps every argument the new class shares with the old one.
+    """
+
+    def __init__(self, args: list[str] | None = None, run: bool = True) -> None:
+        super().__init__(
+            Policy, RobomimicDataModule, subclass_mode_model=True, parser_class=UditParser,
+            trainer_defaults=TRAINER_DEFAULTS, save_config_kwargs={"overwrite": True}, seed_everything_default=0,
+            auto_configure_optimizers=False, args=args, run=run,
+        )
+
+    def add_arguments_to_parser(self, parser: LightningArgumentParser) -> None:
+        # A flat `model:` section (no class_path) configures the default class.
+        parser.set_defaults({"model": {"class_path": f"{DiffusionPolicy.__module__}.{DiffusionPolicy.__name__}"}})
+        parser.add_lightning_class_args(EMA, "ema")
+        parser.add_lightning_class_args(RolloutCallback, "rollout")
+        parser.add_lightning_class_args(ModelCheckpoint, "checkpoint")
+        parser.set_defaults(CHECKPOINT_DEFAULTS)
+        parser.add_argument("--wandb.mode", type=Literal["auto", "online", "offline", "disabled"], default="auto",
+                            help="auto: online when logged in and reachable, else offline")
+        parser.add_argument("--wandb.project", type=str, default="udit")
+        parser.add_argument("--wandb.name", type=str | None, default=None)
+        for key in ("horizon", "n_obs_steps", "n_action_steps"):
+            parser.link_arguments(f"model.init_args.{key}", f"data.{key}")
+        parser.link_arguments("data.action_space", "model.init_args.action_space")
+        for key in ("action_dim", "obs_shapes", "env_args"):
+            parser.link_arguments(f"data.{key}", f"model.init_args.{key}", apply_on="instantiate")
+
+    def before_instantiate_classes(self) -> None:
+        if self.subcommand != "fit":
+            return
+        config = self.config.fit
+        self.run_dir = self._resolve_run_dir(config)
+        config.trainer.default_root_dir = str(self.run_dir)
+        config.checkpoint.dirpath = str(self.run_dir / "checkpoints")
+
+    def _resolve_run_dir(self, config: Any) -> Path:
+        root = Path(config.trainer.default_root_dir)
+        # A DDP worker process joins the run that its launcher made.
+        joined = os.environ.get("UDIT_RUN_DIR") if os.environ.get("LOCAL_RANK", "0") != "0" else None
+        ckpt = config.ckpt_path
+        if ckpt == "last":
+            run = Path(joined) if joined else latest_run_dir(root)
+            last = run / "checkpoints" / "last.ckpt" if run is not None else None
+            if last is None or not last.is_file():
+                rank_zero_warn(f"--ckpt_path last: no {root}/*/checkpoints/last.ckpt yet, training from scratch")
+                config.ckpt_path = None
+            else:
+                config.ckpt_path = str(last)
+        elif ckpt and not Path(ckpt).is_file():
+            raise UditError(f"--ckpt_path {ckpt}: no such checkpoint")
+        if joined:
+            return Path(joined)
+        ckpt = config.ckpt_path
+        if ckpt and Path(ckpt).parent.name == "checkpoints":
+            run = Path(ckpt).parent.parent
+        else:
+            run = new_run_dir(root)
+        os.environ["UDIT_RUN_DIR"] = str(run)
+        return run
+
+    def after_fit(self) -> None:
+        # Close the wandb run, so a later fit in the same process (a notebook) starts its own.
+        finish_wandb(self.trainer)
+
+    def section(self, config: Any, key: str, default: Any = None) -> Any:
+        """``config[key]`` of the running subcommand (LightningCLI's own helper for this is private)."""
+        config = config[self.subcommand] if self.subcommand else config
+        return config.get(key, default)
+
+    def instantiate_trainer(self, **kwargs: Any) -> Any:
+        config = self.section(self.config_init, "trainer", default={})
+        plugins = config.get("plugins") or []
+        plugins = list(plugins) if isinstance(plugins, list) else [plugins]
+        if not any(isinstance(p, CheckpointIO) for p in plugins):
+            plugins.append(AtomicCheckpointIO())
+        kwargs["plugins"] = plugins
+        if config.get("logger") in (None, True):
+            if self.subcommand == "fit":
+                wandb = self.section(self.config, "wandb")
+                mode = wandb_mode(wandb.mode)
+                kwargs["logger"] = wandb_logger(self.run_dir, wandb.project, wandb.name, mode,
+                                                resume=bool(self.config.fit.ckpt_path))
+            else:
+                kwargs["logger"] = False
+        return super().instantiate_trainer(**kwargs)
+
+
+
+
+def expand_configs(argv: list[str]) -> list[str]:
+    """``--config delta.yaml`` -> ``--config base.yaml --config <delta without its base key>``.
+
+    A config may name the configs it is a delta of (``base: ../udit.yaml``, or a list), relative to
+    its own folder; they are given to LightningCLI first, which merges repeated ``--config`` in
+    order, so each experiment file holds only what it changes. The files are read as YAML data.
+    """
+    out: list[str] = []
+    i = 0
+    while i < len(argv):
+        arg = argv[i]
+        if arg in ("--config", "-c") and i + 1 < len(argv):
+            out += _expand(Path(argv[i + 1]), set())
+            i += 2
+            continue
+        if arg.startswith("--config="):
+            out += _expand(Path(arg.split("=", 1)[1]), set())
+        else:
+            out.append(arg)
+        i += 1
+    return out
+
+
+def _expand(path: Path, seen: set[Path]) -> list[str]:
+    import yaml
+
+    if not path.is_file():
+        return ["--config", str(path)]  # LightningCLI reports it
+    resolved = path.resolve()
+    if resolved in seen:
+        raise UditError(f"{path}: its base configs include itself")
+    try:
+        content = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as e:
+        raise UditError(f"{path}: not valid YAML ({' '.join(str(e).split())})") from None
+    if not isinstance(content, dict) or "base" not in content:
+        return ["--config", str(path)]
+    bases = content.pop("base")
+    bases = [bases] if isinstance(bases, str) else bases
+    if not (isinstance(bases, list) and all(isinstance(b, str) for b in bases)):
+        raise UditError(f"{path}: 'base' must be a config path or a list of them, got {bases!r}")
+    out: list[str] = []
+    for base in bases:
+        out += _expand(path.parent / base, seen | {resolved})
+    return out + ["--config", yaml.safe_dump(content, sort_keys=False)] if content else out

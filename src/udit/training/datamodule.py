@@ -1,0 +1,184 @@
+"""Robomimic HDF5 demonstrations as a Lightning datamodule; scripted demonstrations made on first use."""
+
+from __future__ import annotations
+
+import json
+import time
+from pathlib import Path
+from typing import Any
+
+import lightning as L
+import numpy as np
+import torch
+from lightning.pytorch.utilities.rank_zero import rank_zero_only
+from torch.utils.data import DataLoader
+
+from udit import actions as actions_lib
+from udit.chunking import ChunkGeometry
+from udit.data.robomimic import LOWDIM_KEYS, Demos, WindowDataset, demo_index, get_dataset, open_robomimic, read_dataset
+from udit.errors import UditError
+from udit.shapes import is_image
+from udit.sim.env import with_input_type
+from udit.sim.tasks import TaskName
+
+
+def _wait_for(path: Path, timeout_s: float = 1800.0) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not path.exists():
+        if time.monotonic() > deadline:
+            raise UditError(f"{path}: rank 0 did not finish collecting it in {timeout_s:.0f} s (is the disk shared?)")
+        time.sleep(2.0)
+
+
+def _identity_collate(batch: dict[str, Any]) -> dict[str, Any]:
+    return batch
+
+
+class RobomimicDataModule(L.LightningDataModule):
+    """Robomimic HDF5 demonstrations; with no ``path``, scripted demonstrations udit makes itself.
+
+    Args:
+        path: a robomimic HDF5 file. None: ``{demo_dir}/{demo_task}_scripted_{demo_episodes}.hdf5``
+            (``..._{image_size}px.hdf5`` with cameras), collected with udit's scripted expert the
+            first time it is needed, recording ``demo_cameras`` if given.
+        obs_keys: low-dim observation keys under ``data/demo_<i>/obs``.
+        n_demos: use only the first N training demonstrations (the data-scaling study).
+        train_filter, valid_filter: ``mask/<name>`` filter keys; without ``mask/<train_filter>`` every
+            demo trains, and without ``mask/<valid_filter>`` there is no validation set.
+        action_space: ``delta`` (the file's ``actions``), ``absolute`` or ``absolute_6d`` (its
+            ``actions_abs``); see :mod:`udit.actions`. Rollouts get env_args whose controller
+            takes that space's actions.
+        images_in_memory_gb: camera data up to this size (decoded) is loaded into memory once;
+            larger datasets are read from the file a batch at a time, in each loader worker.
+    """
+
+    def __init__(
+        self,
+        path: str | None = None,
+        obs_keys: list[str] = LOWDIM_KEYS,
+        horizon: int = 16,
+        n_obs_steps: int = 2,
+        n_action_steps: int = 8,
+        n_demos: int | None = None,
+        batch_size: int = 256,
+        num_workers: int = 0,
+        train_filter: str = "train",
+        valid_filter: str | None = "valid",
+        demo_task: TaskName = "Lift",
+        demo_episodes: int = 100,
+        demo_dir: str = "data",
+        demo_seed: int = 0,
+        demo_cameras: list[str] | None = None,
+        demo_image_size: int = 84,
+        action_space: actions_lib.ActionSpace = "delta",
+        images_in_memory_gb: float = 8.0,
+    ) -> None:
+        super().__init__()
+        name = f"{demo_task.lower()}_scripted_{demo_episodes}" + (f"_{demo_image_size}px" if demo_cameras else "")
+        self.path = Path(path) if path else Path(demo_dir) / f"{name}.hdf5"
+        self.demo_cameras, self.demo_image_size = demo_cameras, demo_image_size
+        self.scripted = path is None
+        self.obs_keys = list(obs_keys)
+        self.horizon, self.n_obs_steps, self.n_action_steps = horizon, n_obs_steps, n_action_steps
+        self.n_demos, self.batch_size, self.num_workers = n_demos, batch_size, num_workers
+        self.train_filter, self.valid_filter = train_filter, valid_filter
+        self.demo_task, self.demo_episodes, self.demo_seed = demo_task, demo_episodes, demo_seed
+        self.action_space, self.images_in_memory_gb = action_space, images_in_memory_gb
+        self._meta: dict[str, Any] | None = None
+        self.train_demos: Demos | None = None
+        self.valid_demos: Demos | None = None
+
+    def prepare_data(self) -> None:
+        """Collect the default scripted dataset when it is missing (a user's path must exist)."""
+        if not self.scripted or self.path.exists():
+            return
+        if rank_zero_only.rank != 0:
+            _wait_for(self.path)  # another process of this run is collecting it
+            return
+        from udit.sim.collect import collect
+
+        collect(self.demo_task, self.demo_episodes, self.path, seed=self.demo_seed, cameras=self.demo_cameras,
+                image_size=self.demo_image_size)
+
+    def _read_meta(self) -> dict[str, Any]:
+        if self._meta is None:
+            self.prepare_data()
+            with open_robomimic(self.path) as f:
+                demos = sorted((n for n in f["data"] if demo_index(n) >= 0), key=demo_index)
+                first = f["data"][demos[0]]
+                obs_shapes = {k: list(get_dataset(self.path, first, f"obs/{k}").shape[1:]) for k in self.obs_keys}
+                action = read_dataset(self.path, first, actions_lib.dataset_key(self.action_space))
+                env_args = f["data"].attrs.get("env_args")
+                image_bytes = sum(
+                    np.prod(f["data"][name]["obs"][k].shape, dtype=np.int64)
+                    for name in demos for k in self.obs_keys if is_image(obs_shapes[k])
+                )
+                train, valid = demos, []
+                if "mask" in f and self.train_filter in f["mask"]:
+                    train = sorted((n.decode() for n in f["mask"][self.train_filter][()]), key=demo_index)
+                if self.valid_filter and "mask" in f and self.valid_filter in f["mask"]:
+                    valid = sorted((n.decode() for n in f["mask"][self.valid_filter][()]), key=demo_index)
+            if self.n_demos is not None:
+                if not 0 < self.n_demos <= len(train):
+                    raise UditError(f"--data.n_demos={self.n_demos}: {self.path} has {len(train)} training demos")
+                train = train[: self.n_demos]
+            if env_args is not None:
+                env_args = with_input_type(json.loads(env_args), self.action_space)
+            stored_dim = int(action.shape[-1]) if action.ndim == 2 else 0
+            self._meta = {
+                "obs_shapes": obs_shapes,
+                "stored_action_dim": stored_dim,
+                "action_dim": actions_lib.action_dim(self.action_space, stored_dim),
+                # One rotation-vector reference for every split, so train and valid targets agree.
+                "reference": action[0, 3:6].astype(np.float64) if stored_dim >= 6 else None,
+                "env_args": env_args,
+                "images_in_memory": image_bytes <= self.images_in_memory_gb * 2**30,
+                "train": train,
+                "valid": valid,
+            }
+        return self._meta
+
+    # Read when the CLI links data shapes into the model, so they never have to be typed twice.
+    @property
+    def obs_shapes(self) -> dict[str, list[int]]:
+        return self._read_meta()["obs_shapes"]
+
+    @property
+    def action_dim(self) -> int:
+        return self._read_meta()["action_dim"]
+
+    @property
+    def env_args(self) -> dict[str, Any] | None:
+        return self._read_meta()["env_args"]
+
+    def setup(self, stage: str) -> None:
+        meta = self._read_meta()
+        kwargs = {"action_dim": meta["stored_action_dim"], "action_space": self.action_space,
+                  "reference": meta["reference"], "images_in_memory": meta["images_in_memory"]}
+        if self.train_demos is None:
+            self.train_demos = Demos(self.path, self.obs_keys, meta["train"], **kwargs)
+        if self.valid_demos is None and meta["valid"]:
+            self.valid_demos = Demos(self.path, self.obs_keys, meta["valid"], **kwargs)
+
+    def stats(self) -> dict[str, dict[str, torch.Tensor]]:
+        """Normalisation statistics of the training set."""
+        self.setup("fit")
+        return self.train_demos.stats()
+
+    def _loader(self, demos: Demos, shuffle: bool) -> DataLoader:
+        windows = WindowDataset(demos, ChunkGeometry(self.horizon, self.n_obs_steps, self.n_action_steps))
+        return DataLoader(
+            windows, batch_size=self.batch_size, shuffle=shuffle, num_workers=self.num_workers,
+            collate_fn=_identity_collate, persistent_workers=self.num_workers > 0, drop_last=False,
+            pin_memory=torch.cuda.is_available(),
+        )
+
+    def train_dataloader(self) -> DataLoader:
+        return self._loader(self.train_demos, shuffle=True)
+
+    def val_dataloader(self) -> DataLoader | list:
+        return self._loader(self.valid_demos, shuffle=False) if self.valid_demos else []
+
+    def test_dataloader(self) -> DataLoader | list:
+        """The validation demos: ``udit test`` reports their loss, and rollouts if enabled."""
+        return self.val_dataloader()
