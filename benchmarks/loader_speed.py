@@ -14,7 +14,7 @@ import itertools
 import json
 import time
 
-from udit.data.robomimic import RobomimicDataModule
+from udit.training.datamodule import RobomimicDataModule
 
 CAMERA_KEYS = ["agentview_image", "robot0_eye_in_hand_image", "robot0_eef_pos", "robot0_eef_quat",
                "robot0_gripper_qpos"]

@@ -1,7 +1,7 @@
 """Rollout wall time against the number of worker processes, and whether the outcomes agree.
 
 Each worker count runs as a fresh ``udit eval`` process. Two times are reported: the rollouts
-(``run_episodes``, worker start-up included: what the workers speed up) and the whole command
+(``udit.sim.evaluate.evaluate``, worker start-up included: what the workers speed up) and the whole command
 (plus Python, torch and checkpoint start-up, the same for any worker count). Speed-ups are against
 the first worker count, measured in the same run.
 
@@ -43,7 +43,7 @@ def main() -> None:
     rows, outcomes = [], []
     for n in a.n_workers:
         seconds, result = timed_eval(a.ckpt_path, n, a.n_episodes, a.seed, a.max_steps)
-        outcomes.append([(e["seed"], e["success"], e["length"], e["episode_return"]) for e in result["episodes"]])
+        outcomes.append([(e["seed"], e["success"], e["length"], e["return"]) for e in result["episodes"]])
         rows.append({"n_workers": n, "rollout_seconds": result["seconds"], "command_seconds": seconds,
                      "success_rate": result["success_rate"]})
     for row in rows:

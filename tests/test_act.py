@@ -9,8 +9,8 @@ import pytest
 import torch
 import torch.nn.functional as F
 
-from udit.data.robomimic import RobomimicDataModule
 from udit.policy import ACTPolicy
+from udit.training.datamodule import RobomimicDataModule
 
 
 @pytest.fixture(scope="module")
@@ -58,7 +58,7 @@ def test_chunk_is_deterministic_and_in_env_units(dm: RobomimicDataModule) -> Non
 
 def test_temporal_ensemble_weights_older_chunks_more(dm: RobomimicDataModule, monkeypatch) -> None:
     m = 0.5
-    policy = small_act(dm, temporal_ensemble=m).eval()
+    policy = small_act(dm, temporal_ensemble=m, n_action_steps=1).eval()
     calls = iter(range(100))
     # Chunk number n predicts the value n for every step, so the ensemble's output shows its weights.
     monkeypatch.setattr(policy, "predict_chunk", lambda obs, generator=None: torch.full((1, 16, 7), float(next(calls))))
@@ -73,9 +73,19 @@ def test_temporal_ensemble_weights_older_chunks_more(dm: RobomimicDataModule, mo
 
 
 def test_only_chunks_that_cover_the_step_are_averaged(dm: RobomimicDataModule, monkeypatch) -> None:
-    policy = small_act(dm, temporal_ensemble=0.0).eval()  # equal weights: a plain mean
+    policy = small_act(dm, temporal_ensemble=0.0, n_action_steps=1).eval()  # equal weights: a plain mean
     calls = iter(range(100))
     monkeypatch.setattr(policy, "predict_chunk", lambda obs, generator=None: torch.full((1, 16, 7), float(next(calls))))
     # After the observation window (To = 2) a chunk covers 15 steps, so call 20 averages calls 6..20.
     outputs = [policy.predict_action({})[0, 0, 0].item() for _ in range(21)]
     assert outputs[-1] == pytest.approx(sum(range(6, 21)) / 15)
+
+
+def test_act_predicts_at_every_step_with_the_ensemble(dm: RobomimicDataModule, monkeypatch) -> None:
+    policy = small_act(dm, temporal_ensemble=0.0, n_action_steps=1).eval()
+    calls = iter(range(100))
+    monkeypatch.setattr(policy, "predict_chunk", lambda obs, generator=None: torch.full((1, 16, 7), float(next(calls))))
+    obs = {k: v[0] for k, v in dm.train_demos.obs.items()}
+    policy.reset(None, seed=0)
+    actions = [policy.act(obs)[0] for _ in range(3)]
+    assert actions == [0.0, 0.5, 1.0]  # a new chunk each step, averaged with the ones before

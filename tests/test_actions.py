@@ -11,8 +11,9 @@ import pytest
 import torch
 from scipy.spatial.transform import Rotation
 
-from udit.data import actions
-from udit.data.robomimic import RobomimicDataModule
+from udit import actions
+from udit.sim.env import with_input_type
+from udit.training.datamodule import RobomimicDataModule
 
 
 def random_rotvecs(n: int, seed: int = 0) -> np.ndarray:
@@ -60,10 +61,10 @@ def test_with_input_type_switches_the_arm_controller() -> None:
     from udit.sim.env import default_env_args
 
     env_args = default_env_args("Lift")
-    absolute = actions.with_input_type(env_args, "absolute_6d")
+    absolute = with_input_type(env_args, "absolute_6d")
     assert absolute["env_kwargs"]["controller_configs"]["body_parts"]["right"]["input_type"] == "absolute"
     assert env_args["env_kwargs"]["controller_configs"]["body_parts"]["right"]["input_type"] == "delta"  # not mutated
-    delta = actions.with_input_type(absolute, "delta")
+    delta = with_input_type(absolute, "delta")
     assert delta["env_kwargs"]["controller_configs"]["body_parts"]["right"]["input_type"] == "delta"
 
 
@@ -76,7 +77,7 @@ def test_absolute_actions_replay_the_delta_demonstration(lift_hdf5: Path) -> Non
         env_args = json.loads(f["data"].attrs["env_args"])
         demo = f["data/demo_0"]
         seed, states, absolute = int(demo.attrs["seed"]), demo["states"][()], demo["actions_abs"][()]
-    env = make_env(actions.with_input_type(env_args, "absolute"))
+    env = make_env(with_input_type(env_args, "absolute"))
     try:
         reset(env, seed)
         errors = []

@@ -23,11 +23,11 @@ def n_params(module: torch.nn.Module) -> int:
 
 
 def reference_unet() -> ConditionalUNet1D:
-    return ConditionalUNet1D(7, 16, 19, 2, down_dims=[256, 512, 1024], step_dim=256, kernel_size=5, n_groups=8)
+    return ConditionalUNet1D(7, 16, 19, 2, width=256, depth=[2, 2, 2], step_dim=256, kernel_size=5, n_groups=8)
 
 
 def reference_transformer() -> TransformerForDiffusion:
-    return TransformerForDiffusion(7, 10, 19, 2, width=256, n_layer=8, n_head=4, p_drop_emb=0.0, p_drop_attn=0.3)
+    return TransformerForDiffusion(7, 10, 19, 2, width=256, depth=[8], head_dim=64, dropout=0.3, p_drop_emb=0.0)
 
 
 def test_unet_has_the_reference_parameter_count() -> None:
@@ -42,7 +42,7 @@ def test_transformer_has_the_reference_parameter_count() -> None:
 def test_unet_film_reaches_every_residual_block() -> None:
     """Changing only the observation changes the output of every residual block (scale and bias)."""
     torch.manual_seed(0)
-    net = ConditionalUNet1D(7, 16, 5, 2, width=16, depth=[1, 1, 1], n_groups=4).eval()
+    net = ConditionalUNet1D(7, 16, 5, 2, width=16, depth=[2, 2, 2], n_groups=4).eval()
     blocks = [m for m in net.modules() if isinstance(m, FiLMResidualBlock)]
     assert len(blocks) == 3 * 2 + 2 + 2 * 2  # two per down level, two in the middle, two per up level
     outputs: dict[int, list[torch.Tensor]] = {i: [] for i in range(len(blocks))}
@@ -60,7 +60,7 @@ def test_unet_film_reaches_every_residual_block() -> None:
 
 def test_transformer_self_attention_is_causal() -> None:
     torch.manual_seed(0)
-    net = TransformerForDiffusion(7, 10, 5, 2, width=32, n_layer=2, n_head=2, p_drop_attn=0.0).eval()
+    net = TransformerForDiffusion(7, 10, 5, 2, width=32, depth=[2], head_dim=16, dropout=0.0).eval()
     sample, t, cond = torch.randn(1, 10, 7), torch.tensor([10]), torch.randn(1, 2, 5)
     changed = sample.clone()
     changed[:, 6] += 1.0
@@ -72,7 +72,7 @@ def test_transformer_self_attention_is_causal() -> None:
 def test_transformer_memory_mask_hides_later_observations_from_the_first_action() -> None:
     """Action t reads the step token and observations up to t + 1 (mask t >= s - 1)."""
     torch.manual_seed(0)
-    net = TransformerForDiffusion(7, 10, 5, 3, width=32, n_layer=2, n_head=2, p_drop_attn=0.0).eval()
+    net = TransformerForDiffusion(7, 10, 5, 3, width=32, depth=[2], head_dim=16, dropout=0.0).eval()
     sample, t, cond = torch.randn(1, 10, 7), torch.tensor([10]), torch.randn(1, 3, 5)
     changed = cond.clone()
     changed[:, 2] += 1.0  # the third observation: condition token s = 3
@@ -116,17 +116,19 @@ def test_dit_reuses_the_udit_block_and_is_bidirectional() -> None:
     assert not torch.allclose(net(sample, t, cond)[:, 0], net(changed, t, cond)[:, 0])
 
 
-@pytest.mark.parametrize("backbone", ["unet", "transformer", "dit"])
+@pytest.mark.parametrize("backbone", ["udit", "unet", "transformer", "dit"])
 def test_backbones_take_the_shared_size_knobs(backbone: str) -> None:
-    """One config serves every backbone: unknown shared knobs are dropped, unknown own options raise."""
+    """One config serves every backbone: a shared knob it lacks is refused unless at its default."""
     from udit.errors import UditError
+    from udit.registry import Knob
 
-    shared = dict(action_dim=7, horizon=16, cond_dim=19, n_obs_steps=2, width=32, depth=[1, 1, 1], head_dim=16,
-                  mlp_ratio=4.0, dropout=0.0, block="adaln", mask="bidirectional", decoder="asymmetric")
-    net = registry.build_with("backbone", backbone, shared)
+    given = dict(action_dim=7, horizon=16, cond_dim=19, n_obs_steps=2)
+    knobs = {"width": Knob(32, 64, "--model.width"), "depth": Knob([2, 2], [1, 1, 1], "--model.depth"),
+             "mask": Knob("bidirectional", "bidirectional", "--model.mask")}
+    net = registry.build_with("backbone", backbone, given, knobs, own={}, own_flag="--model.backbone_kwargs")
     assert net(torch.randn(2, 16, 7), torch.tensor([1, 2]), torch.randn(2, 2, 19)).shape == (2, 16, 7)
-    with pytest.raises(UditError, match="takes no argument"):
-        registry.build_with("backbone", backbone, shared, nonsense=1)
+    with pytest.raises(UditError, match="takes no option"):
+        registry.build_with("backbone", backbone, given, knobs, own={"nonsense": 1}, own_flag="--model.backbone_kwargs")
 
 
 PAPER_CONFIGS = Path(__file__).resolve().parents[1] / "configs" / "paper"
@@ -144,8 +146,8 @@ def test_paper_configs_have_93m_noise_networks(name: str, camera_hdf5: Path, cap
 
 @pytest.mark.slow
 def test_paper_act_config_builds_the_act_policy(camera_hdf5: Path) -> None:
-    from udit.cli import UditCLI
     from udit.policy import ACTPolicy
+    from udit.training.cli import UditCLI
 
     cli = UditCLI(["--config", str(PAPER_CONFIGS / "act.yaml"), "--data.path", str(camera_hdf5),
                    "--trainer.precision", "32"], run=False)
@@ -156,7 +158,7 @@ def test_paper_act_config_builds_the_act_policy(camera_hdf5: Path) -> None:
 CPU_CONFIGS = PAPER_CONFIGS.parent / "cpu"
 
 
-def test_cpu_configs_match_udit_within_five_percent(lift_hdf5: Path, capsys: pytest.CaptureFixture) -> None:
+def test_cpu_configs_match_udit_within_two_percent(lift_hdf5: Path, capsys: pytest.CaptureFixture) -> None:
     from udit.cli import main
 
     counts = {}
@@ -164,4 +166,11 @@ def test_cpu_configs_match_udit_within_five_percent(lift_hdf5: Path, capsys: pyt
         main(["params", "--config", str(CPU_CONFIGS / f"{name}.yaml"), "--data.path", str(lift_hdf5), "--json"])
         params = json.loads(capsys.readouterr().out)["params"]
         counts[name] = params.get("noise_net", params.get("transformer"))
-    assert all(abs(count / counts["udit"] - 1) <= 0.05 for count in counts.values()), counts
+    assert all(abs(count / counts["udit"] - 1) <= 0.02 for count in counts.values()), counts
+
+
+def test_unet_depth_sets_residual_blocks_per_level_down_and_up() -> None:
+    net = ConditionalUNet1D(7, 16, 5, 2, width=16, depth=[3, 1, 2], n_groups=4)
+    assert [len(blocks) for blocks, _ in net.down] == [3, 1, 2]
+    assert [len(blocks) for blocks, _ in net.up] == [1, 3]  # the up path mirrors levels 1 and 0
+    assert net(torch.randn(2, 16, 7), torch.tensor([1, 2]), torch.randn(2, 2, 5)).shape == (2, 16, 7)

@@ -14,8 +14,9 @@ import pytest
 import torch
 import yaml
 
-from udit.cli import UditCLI, load_policy, main
+from udit.cli import load_policy, main
 from udit.policy import ACTPolicy, DiffusionPolicy
+from udit.training.cli import UditCLI
 
 ROOT = Path(__file__).resolve().parents[1]
 UDIT = [sys.executable, "-m", "udit.cli"]
@@ -61,7 +62,8 @@ def test_fit_then_eval_end_to_end(lift_hdf5: Path, tmp_path: Path, capsys: pytes
     assert list((offline[0] / "files" / "media" / "videos").rglob("*.mp4")), "video logged to wandb"
 
     # The checkpoint alone rebuilds a policy that acts (EMA weights, fitted normaliser, env_args).
-    policy = DiffusionPolicy.load_from_checkpoint(run / "checkpoints" / "last.ckpt", map_location="cpu")
+    policy = load_policy(run / "checkpoints" / "last.ckpt")
+    assert isinstance(policy, DiffusionPolicy) and not policy.training
     assert bool(policy.normalizer.fitted) and policy.hparams.env_args["env_name"] == "Lift"
     obs = {k: torch.zeros(1, 2, *s) for k, s in policy.hparams.obs_shapes.items()}
     assert policy.predict_action(obs).shape == (1, 8, 7)
@@ -74,7 +76,12 @@ def test_fit_then_eval_end_to_end(lift_hdf5: Path, tmp_path: Path, capsys: pytes
     result = json.loads(out.read_text())
     assert result["n_episodes"] == 2 and 0.0 <= result["success_rate"] <= 1.0
     assert [e["seed"] for e in result["episodes"]] == [100000, 100001]
-    assert all(set(e) >= {"success", "episode_return", "length"} for e in result["episodes"])
+    # One schema: the eval file and the training rollouts carry the same per-episode fields.
+    fields = {"seed", "success", "return", "length", "seconds", "error"}
+    assert all(set(e) == fields for e in result["episodes"] + record["episodes"])
+    assert set(record) - set(result) == {"step", "epoch", "minutes"}
+    assert set(result) - set(record) == {"ckpt_path", "seed"}
+    assert all(e["length"] == 10 or e["success"] for e in result["episodes"])
 
     main(["eval", "--ckpt_path", str(run / "checkpoints" / "last.ckpt"), "--n_episodes", "2", "--max_steps", "10",
           "--video", "1", "--n_workers", "2"])

@@ -11,9 +11,9 @@ import h5py
 import numpy as np
 import pytest
 
-from udit.data import collect as collect_module
-from udit.data.collect import collect
+import udit.sim.collect as collect_module
 from udit.errors import UditError
+from udit.sim.collect import collect
 from udit.sim.env import default_env_args, make_env, observation, reset
 
 N_EPISODES = 4

@@ -11,9 +11,11 @@ import numpy as np
 import pytest
 import torch
 
-from udit.data.normalizer import Normalizer
-from udit.data.robomimic import Demos, LazyFrames, RobomimicDataModule, WindowDataset
+from udit.chunking import ChunkGeometry
+from udit.data.robomimic import Demos, LazyFrames, WindowDataset
 from udit.errors import UditError
+from udit.normalizer import Normalizer
+from udit.training.datamodule import RobomimicDataModule
 
 
 def digest(path: Path) -> str:
@@ -29,7 +31,7 @@ def datamodule(path: Path, **kwargs) -> RobomimicDataModule:
 def test_windows_pad_with_edge_frames(lift_hdf5: Path) -> None:
     dm = datamodule(lift_hdf5)
     demos = dm.train_demos
-    dataset = WindowDataset(demos, horizon=16, n_obs_steps=2, n_action_steps=8)
+    dataset = WindowDataset(demos, ChunkGeometry(16, 2, 8))
     first = dataset[0]
     length = int(demos.lengths[0])
     actions = demos.actions[:length]
@@ -45,7 +47,7 @@ def test_windows_pad_with_edge_frames(lift_hdf5: Path) -> None:
 def test_batches_gather_the_same_windows_as_items(lift_hdf5: Path) -> None:
     dm = datamodule(lift_hdf5, batch_size=4)
     batch = next(iter(dm.val_dataloader()))
-    items = [WindowDataset(dm.valid_demos, 16, 2, 8)[i] for i in range(4)]
+    items = [WindowDataset(dm.valid_demos, ChunkGeometry(16, 2, 8))[i] for i in range(4)]
     assert torch.equal(batch["action"], torch.stack([i["action"] for i in items]))
     assert batch["obs"]["object"].shape == (4, 2, 10)
 
@@ -169,8 +171,8 @@ IMAGE_KEYS = ["agentview_image", "robot0_eye_in_hand_image", "robot0_eef_pos"]
 
 def test_lazy_images_give_the_same_batches_as_in_memory(camera_hdf5: Path) -> None:
     names = ["demo_0", "demo_1"]
-    eager = WindowDataset(Demos(camera_hdf5, IMAGE_KEYS, names), 16, 2, 8)
-    lazy = WindowDataset(Demos(camera_hdf5, IMAGE_KEYS, names, images_in_memory=False), 16, 2, 8)
+    eager = WindowDataset(Demos(camera_hdf5, IMAGE_KEYS, names), ChunkGeometry(16, 2, 8))
+    lazy = WindowDataset(Demos(camera_hdf5, IMAGE_KEYS, names, images_in_memory=False), ChunkGeometry(16, 2, 8))
     assert isinstance(lazy.demos.obs["agentview_image"], LazyFrames)
     assert isinstance(lazy.demos.obs["robot0_eef_pos"], np.ndarray)  # low-dim keys are always in memory
     indices = list(np.random.default_rng(0).permutation(len(eager))[:40])

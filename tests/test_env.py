@@ -10,10 +10,10 @@ import h5py
 import numpy as np
 import pytest
 
-from udit.data.robomimic import RobomimicDataModule
 from udit.policy import DiffusionPolicy
 from udit.sim.env import make_env, reset, upgrade_env_args
-from udit.sim.rollout import run_episodes
+from udit.sim.evaluate import evaluate
+from udit.training.datamodule import RobomimicDataModule
 
 
 def robosuite_14_env_args(control_delta: bool) -> dict:
@@ -57,5 +57,5 @@ def test_dataset_with_robosuite_14_env_args_rolls_out(lift_hdf5: Path, tmp_path:
     policy = DiffusionPolicy(width=16, head_dim=8, action_dim=dm.action_dim, obs_shapes=dm.obs_shapes,
                              env_args=dm.env_args)
     policy.normalizer.fit(dm.stats())
-    episodes = run_episodes(policy, policy.hparams.env_args, [100000], max_steps=8)
+    episodes = evaluate(policy.eval(), policy.hparams.env_args, [100000], max_steps=8).episodes
     assert episodes[0].error is None and episodes[0].length == 8

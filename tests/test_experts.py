@@ -11,10 +11,13 @@ import mujoco
 import numpy as np
 import pytest
 
-from udit.data.actions import with_input_type
-from udit.data.collect import collect
-from udit.data.experts import EXPERTS
-from udit.sim.env import SUPPORTED_TASKS, default_env_args, is_success, make_env, reset
+from udit.sim.collect import collect
+from udit.sim.env import default_env_args, make_env, reset, with_input_type
+from udit.sim.experts import Expert
+from udit.sim.tasks import TASKS, robosuite_success
+
+SUPPORTED_TASKS = tuple(TASKS)
+is_success = robosuite_success
 
 N_EPISODES = 3
 LOW_DIM_KEYS = {"object", "robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos"}
@@ -52,14 +55,10 @@ def _check_demo(demo: h5py.Group) -> None:
         np.testing.assert_array_equal(demo["next_obs"][key][:-1], demo["obs"][key][1:])
 
 
-def test_every_tried_task_has_an_expert() -> None:
-    assert set(EXPERTS) == set(SUPPORTED_TASKS)
-
-
-def test_privileged_expert_needs_bind() -> None:
-    obs = {"robot0_eef_pos": np.zeros(3), "robot0_eef_quat_site": np.array([0.0, 0.0, 0.0, 1.0])}
-    with pytest.raises(RuntimeError, match="bind"):
-        EXPERTS["Stack"]().act(obs)
+def test_every_task_has_an_agent_expert_and_a_budget() -> None:
+    for task in TASKS.values():
+        assert issubclass(task.expert, Expert), task.name
+        assert default_env_args(task.name)["env_kwargs"]["horizon"] == task.max_steps
 
 
 def test_expert_keeps_every_episode(collected: tuple[str, Path, dict[str, Any]]) -> None:

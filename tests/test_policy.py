@@ -4,12 +4,13 @@ from __future__ import annotations
 
 from pathlib import Path
 
+import numpy as np
 import pytest
 import torch
 
-from udit.data.robomimic import RobomimicDataModule
-from udit.ema import EMA, ema_decay
 from udit.policy import DiffusionPolicy
+from udit.training.datamodule import RobomimicDataModule
+from udit.training.ema import EMA, ema_decay
 
 
 def small_policy(dm: RobomimicDataModule, **kwargs) -> DiffusionPolicy:
@@ -101,3 +102,43 @@ def test_ema_averages_weights_but_copies_buffers(dm: RobomimicDataModule) -> Non
     assert torch.allclose(a0, p0 - decay * 1.0, atol=1e-6)
     assert bool(averaged.normalizer.fitted)  # buffers follow the live model exactly
     assert torch.equal(averaged.normalizer.ranges["action"].scale, policy.normalizer.ranges["action"].scale)
+
+
+def test_act_executes_each_chunk_for_n_action_steps_then_predicts_again(dm: RobomimicDataModule,
+                                                                        monkeypatch: pytest.MonkeyPatch) -> None:
+    """The policy owns receding-horizon acting: its window of observations and its action queue."""
+    policy = small_policy(dm, n_action_steps=3).eval()
+    policy.normalizer.fit(dm.stats())
+    windows: list[dict] = []
+
+    def predict(window: dict, generator: torch.Generator | None = None) -> torch.Tensor:
+        windows.append(window)
+        return torch.arange(3.0)[None, :, None].expand(1, 3, 7) + 10 * len(windows)
+
+    monkeypatch.setattr(policy, "predict_action", predict)
+    frames = [{k: v[i] for k, v in dm.train_demos.obs.items()} for i in range(7)]
+    policy.reset(None, seed=0)
+    actions = [policy.act(obs)[0] for obs in frames]
+    assert actions == [10, 11, 12, 20, 21, 22, 30]  # a new chunk every third step
+    assert len(windows) == 3 and windows[0]["object"].shape == (1, 2, *dm.obs_shapes["object"])
+    first = frames[0]["object"]
+    assert torch.equal(windows[0]["object"][0], torch.from_numpy(np.stack([first, first])))  # the start is padded
+    # The window at step 3 holds steps 2 and 3: the last observation is the current one.
+    assert torch.equal(windows[1]["object"][0], torch.from_numpy(np.stack([frames[2]["object"], frames[3]["object"]])))
+    policy.reset(None, seed=0)
+    assert policy.act(frames[5])[0] == 40 and len(windows) == 4  # a new episode starts with an empty queue
+
+
+def test_acting_is_reproducible_per_seed(dm: RobomimicDataModule) -> None:
+    torch.manual_seed(0)
+    policy = small_policy(dm).eval()
+    policy.normalizer.fit(dm.stats())
+    for p in policy.noise_net.parameters():
+        torch.nn.init.normal_(p, std=0.05)
+    obs = {k: v[0] for k, v in dm.train_demos.obs.items()}
+
+    def episode(seed: int) -> list:
+        policy.reset(None, seed=seed)
+        return [policy.act(obs).tolist() for _ in range(9)]
+
+    assert episode(3) == episode(3) and episode(3) != episode(4)

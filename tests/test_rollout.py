@@ -1,4 +1,4 @@
-"""Rollouts: seeded episodes, receding-horizon execution, worker processes."""
+"""Evaluation: seeded episodes of a policy, receding-horizon acting, worker processes."""
 
 from __future__ import annotations
 
@@ -9,9 +9,10 @@ import numpy as np
 import pytest
 import torch
 
-from udit.data.robomimic import RobomimicDataModule
 from udit.policy import DiffusionPolicy
-from udit.sim.rollout import VideoSpec, run_episodes
+from udit.sim.episode import VideoSpec
+from udit.sim.evaluate import evaluate
+from udit.training.datamodule import RobomimicDataModule
 
 
 @pytest.fixture(scope="module")
@@ -26,34 +27,37 @@ def policy(lift_hdf5: Path) -> DiffusionPolicy:
     return policy
 
 
+def run(policy: DiffusionPolicy, seeds: list[int], **kwargs) -> list:
+    return evaluate(policy.eval(), policy.hparams.env_args, seeds, **kwargs).episodes
+
+
 def test_episodes_follow_their_seeds(policy: DiffusionPolicy) -> None:
-    first = run_episodes(policy, policy.hparams.env_args, [5, 6], max_steps=12)
-    again = run_episodes(policy, policy.hparams.env_args, [6], max_steps=12)
+    first = run(policy, [5, 6], max_steps=12)
+    again = run(policy, [6], max_steps=12)
     assert [e.seed for e in first] == [5, 6]
-    assert first[1].episode_return == again[0].episode_return and first[1].length == again[0].length == 12
+    assert first[1].total_reward == again[0].total_reward and first[1].length == again[0].length == 12
     assert all(e.error is None for e in first)
 
 
 @pytest.mark.slow
 def test_outcomes_do_not_depend_on_the_number_of_workers(policy: DiffusionPolicy) -> None:
     seeds = [100000, 100001, 100002]
-    one = run_episodes(policy, policy.hparams.env_args, seeds, max_steps=16, n_workers=1)
-    two = run_episodes(policy, policy.hparams.env_args, seeds, max_steps=16, n_workers=2)
+    one = run(policy, seeds, max_steps=16, n_workers=1)
+    two = run(policy, seeds, max_steps=16, n_workers=2)
     assert outcomes(one) == outcomes(two)
     assert [e.seed for e in two] == seeds
 
 
 def outcomes(episodes: list) -> list[tuple]:
-    return [(e.seed, e.success, e.episode_return, e.length, e.error) for e in episodes]
+    return [(e.seed, e.success, e.total_reward, e.length, e.error) for e in episodes]
 
 
 @pytest.mark.slow
 @pytest.mark.parametrize("n_workers", [0, 2])
 def test_filmed_episodes_carry_frames_and_keep_their_outcomes(policy: DiffusionPolicy, n_workers: int) -> None:
     seeds = [7, 8]
-    plain = run_episodes(policy, policy.hparams.env_args, seeds, max_steps=10)
-    filmed = run_episodes(policy, policy.hparams.env_args, seeds, max_steps=10, n_workers=n_workers,
-                          video=VideoSpec(seeds=(8,), size=48))
+    plain = run(policy, seeds, max_steps=10)
+    filmed = run(policy, seeds, max_steps=10, n_workers=n_workers, video=VideoSpec(seeds=(8,), size=48))
     assert outcomes(filmed) == outcomes(plain)
     assert filmed[0].frames is None
     frames = filmed[1].frames
@@ -66,15 +70,14 @@ def test_filmed_episodes_carry_frames_and_keep_their_outcomes(policy: DiffusionP
 def test_every_start_method_gives_the_same_outcomes(policy: DiffusionPolicy) -> None:
     """fork (a clean single-threaded parent), forkserver (a trainer) and spawn run the same episodes."""
     seeds = [100003, 100004]
-    runs = {method: outcomes(run_episodes(policy, policy.hparams.env_args, seeds, max_steps=12, n_workers=2,
-                                          start_method=method))
+    runs = {method: outcomes(run(policy, seeds, max_steps=12, n_workers=2, start_method=method))
             for method in ("fork", "forkserver", "spawn")}
     assert runs["fork"] == runs["forkserver"] == runs["spawn"]
 
 
 def test_fork_is_only_chosen_for_a_clean_process(monkeypatch: pytest.MonkeyPatch) -> None:
     import udit.sim.env as env
-    from udit.sim.rollout import _context
+    from udit.sim.evaluate import _context
 
     monkeypatch.setattr(env, "RENDERER_CREATED", False)
     monkeypatch.setattr("threading.enumerate", lambda: [threading.main_thread()])

@@ -8,7 +8,6 @@ import argparse
 import json
 import logging
 import sys
-import warnings
 
 from udit.errors import UditError
 from udit.training.checkpoints import load_policy  # noqa: F401 - udit.cli.load_policy, as README showed
@@ -63,14 +62,11 @@ def eval_main(argv: list[str]) -> None:
 
 def params_main(argv: list[str]) -> None:
     """udit params: parameter counts per component and inference FLOPs for a config (same flags as udit fit)."""
-    from udit.training.cli import UditCLI, expand_configs
+    from udit.training.cli import UditCLI
 
     as_json = "--json" in argv
-    argv = expand_configs([a for a in argv if a != "--json"])
-    with warnings.catch_warnings():
-        warnings.filterwarnings("ignore", message="LightningCLI's args parameter")
-        logging.getLogger("lightning.pytorch").setLevel(logging.WARNING)  # the Trainer's device banner
-        cli = UditCLI(args=argv, run=False)
+    logging.getLogger("lightning.pytorch").setLevel(logging.WARNING)  # the Trainer's device banner
+    cli = UditCLI(args=[a for a in argv if a != "--json"], run=False)
     counts = {name: sum(p.numel() for p in module.parameters()) for name, module in cli.model.named_children()}
     counts = {k: v for k, v in counts.items() if v}
     counts["total"] = sum(p.numel() for p in cli.model.parameters())
@@ -88,12 +84,9 @@ def params_main(argv: list[str]) -> None:
 
 def fit_main(argv: list[str] | None) -> None:
     """fit / validate / test, through LightningCLI (``argv`` None: the process's own arguments)."""
-    from udit.training.cli import UditCLI, expand_configs
+    from udit.training.cli import UditCLI
 
-    with warnings.catch_warnings():
-        # LightningCLI warns when it is given args while sys.argv has some: here they are the same.
-        warnings.filterwarnings("ignore", message="LightningCLI's args parameter")
-        UditCLI(args=expand_configs(sys.argv[1:] if argv is None else argv))
+    UditCLI(args=argv)
 
 
 TOOLS = {"collect": collect_main, "eval": eval_main, "params": params_main}

@@ -38,10 +38,16 @@ from udit.registry import Knob
 from udit.shapes import lowdim_dims
 
 
-def knobs(init: Any, flag: str, **values: Any) -> dict[str, Knob]:
-    """``values`` of ``init``'s arguments as shared knobs, each with its declared default and flag."""
+def knobs(init: Any, args: dict[str, Any], names: dict[str, str]) -> dict[str, Knob]:
+    """Shared knobs ``{component parameter: Knob}`` from ``init``'s arguments ``{component parameter: argument}``,
+    each with the value in ``args``, the default ``init`` declares, and its flag."""
     params = inspect.signature(init).parameters
-    return {k: Knob(v, params[k].default, f"{flag}.{k}") for k, v in values.items()}
+    return {key: Knob(args[arg], params[arg].default, f"--model.{arg}") for key, arg in names.items()}
+
+
+# The contract arguments every component of a kind takes (README: "how to add a component").
+ENCODER_CONTRACT = {"obs_shapes"}
+BACKBONE_CONTRACT = {"action_dim", "horizon", "cond_dim", "n_obs_steps"}
 
 
 class Policy(L.LightningModule, abc.ABC):
@@ -75,15 +81,26 @@ class Policy(L.LightningModule, abc.ABC):
     ) -> None:
         super().__init__()
         self.save_hyperparameters()  # collects the subclass's own arguments too
+        self.check_arguments(dict(self.hparams))
         self.geometry = ChunkGeometry(horizon, n_obs_steps, n_action_steps)
         obs_shapes = obs_shapes or {}
         self.normalizer = Normalizer({"action": action_dim, **lowdim_dims(obs_shapes)})  # images: their encoder
-        self.obs_encoder = registry.build_with(
-            "obs_encoder", obs_encoder, given={"obs_shapes": obs_shapes},
-            shared={"feature_dim": knobs(Policy.__init__, "--model", obs_feature_dim=obs_feature_dim)["obs_feature_dim"]},
-            own=obs_encoder_kwargs or {}, own_flag="--model.obs_encoder_kwargs",
-        )
+        self.obs_encoder = registry.build_with("obs_encoder", obs_encoder, {"obs_shapes": obs_shapes},
+                                               self.encoder_knobs(self.hparams), obs_encoder_kwargs or {},
+                                               own_flag="--model.obs_encoder_kwargs")
         self.reset()
+
+    @classmethod
+    def check_arguments(cls, args: dict[str, Any]) -> None:
+        """Refuse arguments that would not take effect. The CLI calls it on the parsed config, before
+        it reads or collects any data; ``args`` holds every constructor argument."""
+        ChunkGeometry(args["horizon"], args["n_obs_steps"], args["n_action_steps"])
+        registry.check_with("obs_encoder", args["obs_encoder"], ENCODER_CONTRACT, cls.encoder_knobs(args),
+                            args["obs_encoder_kwargs"] or {}, own_flag="--model.obs_encoder_kwargs")
+
+    @staticmethod
+    def encoder_knobs(args: dict[str, Any]) -> dict[str, Knob]:
+        return knobs(Policy.__init__, args, {"feature_dim": "obs_feature_dim"})
 
     # ---- what a policy defines ------------------------------------------------------------------
 
@@ -250,15 +267,25 @@ class DiffusionPolicy(Policy):
     ) -> None:
         super().__init__(**kwargs)
         hp = self.hparams
-        shared = knobs(DiffusionPolicy.__init__, "--model", width=width, depth=list(depth), head_dim=head_dim,
-                       mlp_ratio=mlp_ratio, dropout=dropout, block=block, mask=mask, decoder=decoder)
         given = dict(action_dim=hp.action_dim, horizon=hp.horizon, cond_dim=self.obs_encoder.output_dim,
                      n_obs_steps=hp.n_obs_steps)
-        self.noise_net = registry.build_with("backbone", backbone, given, shared, own=backbone_kwargs or {},
-                                             own_flag="--model.backbone_kwargs")
+        self.noise_net = registry.build_with("backbone", backbone, given, self.backbone_knobs(hp),
+                                             backbone_kwargs or {}, own_flag="--model.backbone_kwargs")
         schedule = dict(num_train_timesteps=num_train_timesteps, beta_schedule=beta_schedule)
         self.noise_scheduler = registry.build("scheduler", "ddpm", **schedule)
         self.sampler = registry.build("scheduler", sampler, **schedule)
+
+    @classmethod
+    def check_arguments(cls, args: dict[str, Any]) -> None:
+        super().check_arguments(args)
+        registry.check_with("backbone", args["backbone"], BACKBONE_CONTRACT, cls.backbone_knobs(args),
+                            args["backbone_kwargs"] or {}, own_flag="--model.backbone_kwargs")
+
+    @staticmethod
+    def backbone_knobs(args: dict[str, Any]) -> dict[str, Knob]:
+        """The knobs shared by backbones; one a backbone does not take must stay at its default."""
+        names = ("width", "depth", "head_dim", "mlp_ratio", "dropout", "block", "mask", "decoder")
+        return knobs(DiffusionPolicy.__init__, {**args, "depth": list(args["depth"])}, {k: k for k in names})
 
     def loss(self, batch: dict[str, Any], generator: torch.Generator | None = None) -> Tensor:
         """Epsilon-prediction MSE on one batch."""
@@ -322,11 +349,15 @@ class ACTPolicy(Policy):
     ) -> None:
         super().__init__(**kwargs)
         hp = self.hparams
-        if temporal_ensemble is not None and hp.n_action_steps != 1:
-            raise UditError(f"--model.n_action_steps={hp.n_action_steps} does not apply with "
-                            "--model.temporal_ensemble, which predicts at every step: set --model.n_action_steps 1")
         self.transformer = ACTTransformer(hp.action_dim, hp.horizon, self.obs_encoder.output_dim, hp.n_obs_steps,
                                           width, n_heads, ff_dim, enc_layers, dec_layers, dropout)
+
+    @classmethod
+    def check_arguments(cls, args: dict[str, Any]) -> None:
+        super().check_arguments(args)
+        if args["temporal_ensemble"] is not None and args["n_action_steps"] != 1:
+            raise UditError(f"--model.n_action_steps={args['n_action_steps']} does not apply with "
+                            "--model.temporal_ensemble, which predicts at every step: set --model.n_action_steps 1")
 
     def loss(self, batch: dict[str, Any], generator: torch.Generator | None = None) -> Tensor:
         """L1 between the predicted and the demonstrated (normalised) chunk."""

@@ -85,11 +85,11 @@ class Knob(NamedTuple):
     flag: str
 
 
-def build_with(kind: str, name: str, given: dict[str, Any], shared: dict[str, Knob], own: dict[str, Any],
-               own_flag: str) -> Any:
-    """Instantiate ``name`` from the kind's contract arguments, shared knobs and its own options.
+def check_with(kind: str, name: str, given: set[str], shared: dict[str, Knob], own: dict[str, Any],
+               own_flag: str) -> None:
+    """Refuse what ``name`` would not take: a shared knob set away from its default, or an unknown option.
 
-    ``given`` are the contract arguments every component of the kind takes (a backbone's
+    ``given`` names the contract arguments every component of the kind takes (a backbone's
     ``action_dim``, ``horizon``, ...). ``shared`` knobs are taken by only some components (a U-Net
     has no attention ``mask``): one that ``name`` does not take is refused when it is set away from
     its default, since the run would otherwise record an ablation that never happened, and left out
@@ -107,8 +107,15 @@ def build_with(kind: str, name: str, given: dict[str, Any], shared: dict[str, Kn
         hint = f" (set {', '.join(shared_flag.values())} instead)" if shared_flag else ""
         raise UditError(f"{own_flag}: {kind} {name!r} takes no option(s) {', '.join(unknown)}{hint}; "
                         f"its own options: {', '.join(options) or 'none'}")
-    kwargs = {**given, **{k: knob.value for k, knob in shared.items() if k in params}, **own}
-    return get(kind, name)(**kwargs)
+
+
+def build_with(kind: str, name: str, given: dict[str, Any], shared: dict[str, Knob], own: dict[str, Any],
+               own_flag: str) -> Any:
+    """Instantiate ``name`` from the contract arguments, the shared knobs it takes and its own options,
+    after :func:`check_with`; what it is built with is exactly what the run records."""
+    check_with(kind, name, set(given), shared, own, own_flag)
+    params = parameters(kind, name)
+    return get(kind, name)(**given, **{k: knob.value for k, knob in shared.items() if k in params}, **own)
 
 
 def choice(kind: str) -> Any:

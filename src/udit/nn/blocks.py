@@ -54,24 +54,33 @@ class Mlp(nn.Module):
         return self.net(x)
 
 
-@register("block", "adaln")
-class AdaLNBlock(nn.Module):
-    """DiT block with adaLN-Zero: the condition sets shift, scale and gate of both sublayers."""
+class ModulatedBlock(nn.Module):
+    """Attention and MLP sublayers whose condition vector predicts ``n_modulations`` per-channel
+    modulations; a subclass says where they apply. ``zero_init`` zeroes the modulation, so the
+    block starts as the identity (its gates, or its FiLM scale and shift, are zero)."""
 
     cond_tokens = False
+    n_modulations: int
+    affine_norm: bool  # adaLN's norms have no parameters of their own: the modulation scales and shifts
 
     def __init__(self, width: int, heads: int, mlp_ratio: float = 4.0, dropout: float = 0.0) -> None:
         super().__init__()
-        self.norm1 = nn.LayerNorm(width, elementwise_affine=False, eps=1e-6)
+        eps = 1e-5 if self.affine_norm else 1e-6
+        self.norm1, self.norm2 = (nn.LayerNorm(width, elementwise_affine=self.affine_norm, eps=eps) for _ in range(2))
         self.attn = Attention(width, heads, dropout)
-        self.norm2 = nn.LayerNorm(width, elementwise_affine=False, eps=1e-6)
         self.mlp = Mlp(width, mlp_ratio, dropout)
-        self.modulation = nn.Sequential(nn.SiLU(), nn.Linear(width, 6 * width))
+        self.modulation = nn.Sequential(nn.SiLU(), nn.Linear(width, self.n_modulations * width))
 
     def zero_init(self) -> None:
-        """Zero gates: the block starts as the identity (DiT's adaLN-Zero)."""
         nn.init.zeros_(self.modulation[-1].weight)
         nn.init.zeros_(self.modulation[-1].bias)
+
+
+@register("block", "adaln")
+class AdaLNBlock(ModulatedBlock):
+    """DiT block with adaLN-Zero: the condition sets shift, scale and gate of both sublayers."""
+
+    n_modulations, affine_norm = 6, False
 
     def forward(self, x: Tensor, cond: Tensor, mask: Tensor | None = None) -> Tensor:
         shift1, scale1, gate1, shift2, scale2, gate2 = self.modulation(cond).chunk(6, dim=-1)
@@ -87,11 +96,8 @@ class CrossAttentionBlock(nn.Module):
 
     def __init__(self, width: int, heads: int, mlp_ratio: float = 4.0, dropout: float = 0.0) -> None:
         super().__init__()
-        self.norm1 = nn.LayerNorm(width)
-        self.attn = Attention(width, heads, dropout)
-        self.norm2 = nn.LayerNorm(width)
-        self.cross = Attention(width, heads, dropout)
-        self.norm3 = nn.LayerNorm(width)
+        self.norm1, self.norm2, self.norm3 = (nn.LayerNorm(width) for _ in range(3))
+        self.attn, self.cross = Attention(width, heads, dropout), Attention(width, heads, dropout)
         self.mlp = Mlp(width, mlp_ratio, dropout)
 
     def zero_init(self) -> None:
@@ -104,25 +110,12 @@ class CrossAttentionBlock(nn.Module):
 
 
 @register("block", "film")
-class FiLMBlock(nn.Module):
+class FiLMBlock(ModulatedBlock):
     """Pre-norm transformer block whose sublayer outputs are scaled and shifted by the condition."""
 
-    cond_tokens = False
-
-    def __init__(self, width: int, heads: int, mlp_ratio: float = 4.0, dropout: float = 0.0) -> None:
-        super().__init__()
-        self.norm1 = nn.LayerNorm(width)
-        self.attn = Attention(width, heads, dropout)
-        self.norm2 = nn.LayerNorm(width)
-        self.mlp = Mlp(width, mlp_ratio, dropout)
-        self.film = nn.Sequential(nn.SiLU(), nn.Linear(width, 4 * width))
-
-    def zero_init(self) -> None:
-        """Zero FiLM: the modulation starts as the identity."""
-        nn.init.zeros_(self.film[-1].weight)
-        nn.init.zeros_(self.film[-1].bias)
+    n_modulations, affine_norm = 4, True
 
     def forward(self, x: Tensor, cond: Tensor, mask: Tensor | None = None) -> Tensor:
-        scale1, shift1, scale2, shift2 = self.film(cond).chunk(4, dim=-1)
+        scale1, shift1, scale2, shift2 = self.modulation(cond).chunk(4, dim=-1)
         x = x + modulate(self.attn(self.norm1(x), mask), shift1, scale1)
         return x + modulate(self.mlp(self.norm2(x)), shift2, scale2)

@@ -117,7 +117,7 @@ def renders(env_args: dict[str, Any]) -> bool:
 
 
 # Whether this process has built an env that renders (and so may hold a GL context, which a forked
-# child must not inherit); udit.sim.rollout reads it to choose how to start its workers.
+# child must not inherit); udit.sim.evaluate reads it to choose how to start its workers.
 RENDERER_CREATED = False
 
 

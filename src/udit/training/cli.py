@@ -5,6 +5,7 @@ from __future__ import annotations
 import os
 import re
 import sys
+import warnings
 from pathlib import Path
 from typing import Any, Literal
 
@@ -73,11 +74,15 @@ class UditCLI(LightningCLI):
     """
 
     def __init__(self, args: list[str] | None = None, run: bool = True) -> None:
-        super().__init__(
-            Policy, RobomimicDataModule, subclass_mode_model=True, parser_class=UditParser,
-            trainer_defaults=TRAINER_DEFAULTS, save_config_kwargs={"overwrite": True}, seed_everything_default=0,
-            auto_configure_optimizers=False, args=args, run=run,
-        )
+        args = expand_configs(sys.argv[1:] if args is None else list(args))
+        with warnings.catch_warnings():
+            # LightningCLI warns when given args while sys.argv has some: here they are the process's own.
+            warnings.filterwarnings("ignore", message="LightningCLI's args parameter")
+            super().__init__(
+                Policy, RobomimicDataModule, subclass_mode_model=True, parser_class=UditParser,
+                trainer_defaults=TRAINER_DEFAULTS, save_config_kwargs={"overwrite": True}, seed_everything_default=0,
+                auto_configure_optimizers=False, args=args, run=run,
+            )
 
     def add_arguments_to_parser(self, parser: LightningArgumentParser) -> None:
         # A flat `model:` section (no class_path) configures the default class.
@@ -97,6 +102,10 @@ class UditCLI(LightningCLI):
             parser.link_arguments(f"data.{key}", f"model.init_args.{key}", apply_on="instantiate")
 
     def before_instantiate_classes(self) -> None:
+        # Refuse knobs that would not take effect now, before the datamodule reads or collects data.
+        model = self.section(self.config, "model")
+        policy_class = import_class(model.class_path)
+        policy_class.check_arguments(model.init_args.as_dict())
         if self.subcommand != "fit":
             return
         config = self.config.fit
@@ -156,6 +165,14 @@ class UditCLI(LightningCLI):
         return super().instantiate_trainer(**kwargs)
 
 
+
+
+def import_class(class_path: str) -> type[Policy]:
+    """The Policy subclass that jsonargparse resolved ``--model`` to."""
+    import importlib
+
+    module, _, name = class_path.rpartition(".")
+    return getattr(importlib.import_module(module), name)
 
 
 def expand_configs(argv: list[str]) -> list[str]:

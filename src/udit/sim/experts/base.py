@@ -110,6 +110,27 @@ class Expert(ABC):
     ) -> tuple[np.ndarray, Rotation, float]:
         """Advance the phase machine; return position/rotation targets and gripper command."""
 
+    def _hover_then_descend(
+        self, grasp: np.ndarray, grasp_rotation: Rotation, eef_pos: np.ndarray, rotation: Rotation,
+        settled: bool = True,
+    ) -> tuple[np.ndarray, Rotation, float] | None:
+        """The hover and descend phases: above the grasp point until aligned, then onto it until
+        there and ``settled``. None once the phase machine has moved on to "close".
+
+        Uses the class's hover_height, hover_tolerance, rotation_tolerance and grasp_tolerance.
+        """
+        if self.phase == "hover":
+            hover = grasp + np.array([0.0, 0.0, self.hover_height])
+            aligned = _angle_error(grasp_rotation, rotation) < self.rotation_tolerance
+            if not (_near(hover[:2], eef_pos[:2], self.hover_tolerance) and aligned):
+                return hover, grasp_rotation, GRIPPER_OPEN
+            self._goto("descend")
+        if self.phase == "descend":
+            if not (_near(grasp, eef_pos, self.grasp_tolerance) and settled):
+                return grasp, grasp_rotation, GRIPPER_OPEN
+            self._goto("close")
+        return None
+
     def _goto(self, phase: str) -> None:
         """Enter phase, restarting its step counter."""
         self.phase = phase

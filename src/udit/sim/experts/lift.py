@@ -8,10 +8,7 @@ from scipy.spatial.transform import Rotation
 from udit.sim.experts.base import (
     _DOWN,
     GRIPPER_CLOSED,
-    GRIPPER_OPEN,
     Expert,
-    _angle_error,
-    _near,
     _quarter_turn_residual,
     _yaw,
 )
@@ -25,7 +22,7 @@ class LiftExpert(Expert):
     lift_height = 0.10  # how far to raise the cube
     close_steps = 6  # steps the gripper needs to squeeze the cube
     hover_tolerance = 0.012  # metres, xy error before descending
-    yaw_tolerance = 0.08  # radians
+    rotation_tolerance = 0.08  # radians
     grasp_tolerance = 0.006  # metres, before closing
 
     def __init__(self, align_yaw: bool = False) -> None:
@@ -52,16 +49,9 @@ class LiftExpert(Expert):
             memo["grasp_rotation"] = self._grasp_rotation(np.asarray(obs["object"][3:7]))
         grasp_rotation: Rotation = memo["grasp_rotation"]
         grasp = cube_pos + np.array([0.0, 0.0, self.grasp_depth])
-        if self.phase == "hover":
-            hover = cube_pos + np.array([0.0, 0.0, self.hover_height])
-            aligned = _angle_error(grasp_rotation, rotation) < self.yaw_tolerance
-            if not (_near(hover[:2], eef_pos[:2], self.hover_tolerance) and aligned):
-                return hover, grasp_rotation, GRIPPER_OPEN
-            self._goto("descend")
-        if self.phase == "descend":
-            if not _near(grasp, eef_pos, self.grasp_tolerance):
-                return grasp, grasp_rotation, GRIPPER_OPEN
-            self._goto("close")
+        approach = self._hover_then_descend(grasp, grasp_rotation, eef_pos, rotation)
+        if approach is not None:
+            return approach
         if self.phase == "close":
             # The step that reaches the grasp already closes: close_steps steps in all.
             if self._phase_steps < self.close_steps:

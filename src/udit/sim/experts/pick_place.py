@@ -85,18 +85,11 @@ class _PickAndPlace(Expert):
         self, eef_pos: np.ndarray, rotation: Rotation, grasp_rotation: Rotation
     ) -> tuple[np.ndarray, Rotation, float]:
         """Hover, descend, close and lift phases."""
-        grasp = self._grasp_point()
-        if self.phase == "hover":
-            hover = grasp + np.array([0.0, 0.0, self.hover_height])
-            aligned = _angle_error(grasp_rotation, rotation) < self.rotation_tolerance
-            if not (_near(hover[:2], eef_pos[:2], self.hover_tolerance) and aligned):
-                return hover, grasp_rotation, GRIPPER_OPEN
-            self._goto("descend")
-        if self.phase == "descend":
-            settled = self._memo["speed"] < self.settle_speed
-            if not (_near(grasp, eef_pos, self.grasp_tolerance) and settled):
-                return grasp, grasp_rotation, GRIPPER_OPEN
-            self._goto("close")
+        settled = self._memo["speed"] < self.settle_speed
+        approach = self._hover_then_descend(self._grasp_point(), grasp_rotation, eef_pos, rotation, settled)
+        if approach is not None:
+            return approach
+        if self.phase == "close" and self._phase_steps == 0:  # the step that reached the grasp point
             self._memo["grip_pos"] = eef_pos.copy()
         if self.phase == "close":
             if self._phase_steps < self.close_steps:
