@@ -7,10 +7,8 @@ trainer:
   max_epochs: 3000
   default_root_dir: runs/paper_dp_transformer
 model:
-  backbone: transformer
-  width: 256
+  backbone: transformer   # width 256 and head_dim 64 (4 heads) from configs/paper/udit.yaml
   depth: [8]
-  head_dim: 64
   dropout: 0.3
   weight_decay: 0.001
   betas: [0.9, 0.95]

@@ -34,7 +34,6 @@ data:
 checkpoint:
   every_n_epochs: 50
 rollout:
-  every_n_epochs: 50
   n_episodes: 50
   n_workers: 8
   n_videos: 4

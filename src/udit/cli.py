@@ -13,12 +13,20 @@ from udit.errors import UditError
 from udit.training.checkpoints import load_policy  # noqa: F401 - udit.cli.load_policy, as README showed
 
 
+class ToolParser(argparse.ArgumentParser):
+    """argparse for the tools, with a bad flag reported in one line (no usage block), exit 2."""
+
+    def error(self, message: str) -> None:
+        sys.stderr.write(f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+        raise SystemExit(2)
+
+
 def collect_main(argv: list[str]) -> None:
     """udit collect: scripted demonstrations in robosuite, written in the robomimic layout."""
     from udit.sim.collect import collect
     from udit.sim.tasks import TASKS
 
-    p = argparse.ArgumentParser(prog="udit collect", description=collect_main.__doc__)
+    p = ToolParser(prog="udit collect", description=collect_main.__doc__)
     p.add_argument("--task", default="Lift", choices=list(TASKS), help="a task of udit's task table")
     p.add_argument("--n_episodes", type=int, default=100)
     p.add_argument("--out", required=True, help="output .hdf5 (never overwritten unless --overwrite)")
@@ -41,7 +49,7 @@ def eval_main(argv: list[str]) -> None:
 
     from udit.training.checkpoints import evaluate_checkpoint
 
-    p = argparse.ArgumentParser(prog="udit eval", description=eval_main.__doc__)
+    p = ToolParser(prog="udit eval", description=eval_main.__doc__)
     p.add_argument("--ckpt_path", required=True)
     p.add_argument("--n_episodes", type=int, default=50)
     p.add_argument("--seed", type=int, default=100000, help="episode i starts from seed + i")
@@ -67,10 +75,7 @@ def params_main(argv: list[str]) -> None:
     as_json = "--json" in argv
     logging.getLogger("lightning.pytorch").setLevel(logging.WARNING)  # the Trainer's device banner
     cli = UditCLI(args=[a for a in argv if a != "--json"], run=False)
-    counts = {name: sum(p.numel() for p in module.parameters()) for name, module in cli.model.named_children()}
-    counts = {k: v for k, v in counts.items() if v}
-    counts["total"] = sum(p.numel() for p in cli.model.parameters())
-    flops = cli.model.inference_flops()
+    counts, flops = cli.model.parameter_counts(), cli.model.inference_flops()
     if as_json:
         print(json.dumps({"params": counts, "flops": flops}))
         return

@@ -4,9 +4,9 @@
 normaliser, the registered observation encoder, the action space, the optimiser and logging, and
 acting: ``reset`` and ``act`` keep the observation history and the receding-horizon action queue
 (LeRobot's ``select_action``), so a caller only steps the environment. A subclass says how it is
-trained (``loss``) and how it produces a normalised action chunk (``chunk``), takes its own
-arguments and passes the shared ones on as ``**kwargs``; jsonargparse follows that ``**kwargs`` to
-this class, so ``--model.<shared>`` flags and ``--help`` list them for every subclass.
+trained (``loss``) and how it produces an action chunk in normalised units (``normalized_chunk``),
+takes its own arguments and passes the shared ones on as ``**kwargs``; jsonargparse follows that
+``**kwargs`` to this class, so ``--model.<shared>`` flags and ``--help`` list them for every subclass.
 
 :class:`DiffusionPolicy` composes registered components into a noise network, trained with DDPM's
 epsilon objective and sampled with the registered sampler. :class:`ACTPolicy` regresses the chunk
@@ -51,7 +51,7 @@ BACKBONE_CONTRACT = {"action_dim", "horizon", "cond_dim", "n_obs_steps"}
 
 
 class Policy(L.LightningModule, abc.ABC):
-    """Shared by every policy; subclasses implement ``loss`` and ``chunk``.
+    """Shared by every policy; subclasses implement ``loss`` and ``normalized_chunk``.
 
     Args:
         obs_encoder, obs_feature_dim, obs_encoder_kwargs: registered observation encoder, its feature
@@ -109,7 +109,7 @@ class Policy(L.LightningModule, abc.ABC):
         """Training objective on one batch of raw observations and actions."""
 
     @abc.abstractmethod
-    def chunk(self, cond: Tensor, generator: torch.Generator | None = None) -> Tensor:
+    def normalized_chunk(self, cond: Tensor, generator: torch.Generator | None = None) -> Tensor:
         """Encoder features [B, To, D] -> a normalised action chunk [B, horizon, action_dim]."""
 
     # ---- training -------------------------------------------------------------------------------
@@ -180,19 +180,20 @@ class Policy(L.LightningModule, abc.ABC):
     # ---- predicting -----------------------------------------------------------------------------
 
     @torch.no_grad()
-    def predict_chunk(self, obs: dict[str, Tensor], generator: torch.Generator | None = None) -> Tensor:
-        """Raw observations [B, To, ...] -> the whole predicted chunk [B, horizon, action_dim] in env units."""
+    def env_chunk(self, obs: dict[str, Tensor], generator: torch.Generator | None = None) -> Tensor:
+        """Raw observations [B, To, ...] -> the whole predicted chunk [B, horizon, action_dim], unnormalised
+        (in env units, still in the policy's action space: ``absolute_6d`` keeps its 6-D rotation)."""
         if not bool(self.normalizer.fitted):
             raise UditError("the policy's normaliser was never fitted: train it (udit fit) before acting")
         obs = {k: v.to(self.device) for k, v in obs.items()}
-        return self.normalizer.unnormalize("action", self.chunk(self.condition(obs), generator))
+        return self.normalizer.unnormalize("action", self.normalized_chunk(self.condition(obs), generator))
 
     @torch.no_grad()
     def predict_action(self, obs: dict[str, Tensor], generator: torch.Generator | None = None) -> Tensor:
         """Raw observations [B, To, ...] -> the env actions to execute [B, n_action_steps, 7] (env units;
         ``absolute_6d`` chunks are 10 wide and come back as the controller's 7)."""
-        chunk = self.predict_chunk(obs, generator)[:, self.geometry.executed]
-        return actions_lib.to_env(chunk, self.hparams.action_space)
+        executed = self.env_chunk(obs, generator)[:, self.geometry.executed]
+        return actions_lib.to_env(executed, self.hparams.action_space)
 
     # ---- acting: the agent contract (reset, act) that udit.sim's episode loop drives ---------------
 
@@ -220,6 +221,11 @@ class Policy(L.LightningModule, abc.ABC):
 
     # ---- cost -----------------------------------------------------------------------------------
 
+    def parameter_counts(self) -> dict[str, int]:
+        """Parameters of each component that has any (``obs_encoder``, ``noise_net``, ...), and the total."""
+        counts = {name: sum(p.numel() for p in module.parameters()) for name, module in self.named_children()}
+        return {**{k: v for k, v in counts.items() if v}, "total": sum(p.numel() for p in self.parameters())}
+
     def inference_flops(self) -> dict[str, int]:
         """Forward FLOPs (a multiply-add is 2) at batch 1 of one sampled action chunk, encoder included."""
         from torch.utils.flop_counter import FlopCounterMode
@@ -228,7 +234,7 @@ class Policy(L.LightningModule, abc.ABC):
         was_training = self.training
         self.eval()
         with torch.no_grad(), FlopCounterMode(display=False) as counter:
-            self.chunk(self.obs_encoder(obs))
+            self.normalized_chunk(self.obs_encoder(obs))
         self.train(was_training)
         return {"per_chunk": counter.get_total_flops()}
 
@@ -298,7 +304,7 @@ class DiffusionPolicy(Policy):
         return F.mse_loss(self.noise_net(noisy, t, cond), noise)
 
     @torch.no_grad()
-    def chunk(self, cond: Tensor, generator: torch.Generator | None = None) -> Tensor:
+    def normalized_chunk(self, cond: Tensor, generator: torch.Generator | None = None) -> Tensor:
         """Denoise a whole chunk [B, horizon, Da] (normalised units) from Gaussian noise."""
         hp = self.hparams
         x = torch.randn((len(cond), hp.horizon, hp.action_dim), device=cond.device, generator=generator)
@@ -364,7 +370,7 @@ class ACTPolicy(Policy):
         action = self.normalizer.normalize("action", batch["action"])
         return F.l1_loss(self.transformer(self.condition(batch["obs"])), action)
 
-    def chunk(self, cond: Tensor, generator: torch.Generator | None = None) -> Tensor:
+    def normalized_chunk(self, cond: Tensor, generator: torch.Generator | None = None) -> Tensor:
         return self.transformer(cond)
 
     def reset(self, env: Any = None, seed: int | None = None) -> None:
@@ -379,7 +385,7 @@ class ACTPolicy(Policy):
         if m is None:
             return super().predict_action(obs, generator)
         # The chunk predicted k steps ago covers this step at index k from its present step.
-        self._chunks.append(self.predict_chunk(obs)[:, self.geometry.now :])
+        self._chunks.append(self.env_chunk(obs)[:, self.geometry.now :])
         self._chunks = self._chunks[-self._chunks[-1].shape[1] :]  # older chunks no longer cover this step
         covering = [(k, c) for k, c in enumerate(reversed(self._chunks)) if k < c.shape[1]]
         oldest_first = covering[::-1]

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import os
 import re
 import sys
 import warnings
@@ -12,7 +11,6 @@ from typing import Any, Literal
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 from lightning.pytorch.plugins.io import CheckpointIO
-from lightning.pytorch.utilities import rank_zero_warn
 
 from udit import registry
 from udit.errors import UditError
@@ -20,7 +18,7 @@ from udit.policy import DiffusionPolicy, Policy
 from udit.training.callback import RolloutCallback
 from udit.training.datamodule import RobomimicDataModule
 from udit.training.ema import EMA
-from udit.training.runs import AtomicCheckpointIO, finish_wandb, latest_run_dir, new_run_dir, wandb_logger, wandb_mode
+from udit.training.runs import AtomicCheckpointIO, finish_wandb, resolve_run_dir, wandb_logger, wandb_mode
 
 TRAINER_DEFAULTS = {
     "max_steps": 2000,
@@ -109,34 +107,9 @@ class UditCLI(LightningCLI):
         if self.subcommand != "fit":
             return
         config = self.config.fit
-        self.run_dir = self._resolve_run_dir(config)
+        self.run_dir, config.ckpt_path = resolve_run_dir(Path(config.trainer.default_root_dir), config.ckpt_path)
         config.trainer.default_root_dir = str(self.run_dir)
         config.checkpoint.dirpath = str(self.run_dir / "checkpoints")
-
-    def _resolve_run_dir(self, config: Any) -> Path:
-        root = Path(config.trainer.default_root_dir)
-        # A DDP worker process joins the run that its launcher made.
-        joined = os.environ.get("UDIT_RUN_DIR") if os.environ.get("LOCAL_RANK", "0") != "0" else None
-        ckpt = config.ckpt_path
-        if ckpt == "last":
-            run = Path(joined) if joined else latest_run_dir(root)
-            last = run / "checkpoints" / "last.ckpt" if run is not None else None
-            if last is None or not last.is_file():
-                rank_zero_warn(f"--ckpt_path last: no {root}/*/checkpoints/last.ckpt yet, training from scratch")
-                config.ckpt_path = None
-            else:
-                config.ckpt_path = str(last)
-        elif ckpt and not Path(ckpt).is_file():
-            raise UditError(f"--ckpt_path {ckpt}: no such checkpoint")
-        if joined:
-            return Path(joined)
-        ckpt = config.ckpt_path
-        if ckpt and Path(ckpt).parent.name == "checkpoints":
-            run = Path(ckpt).parent.parent
-        else:
-            run = new_run_dir(root)
-        os.environ["UDIT_RUN_DIR"] = str(run)
-        return run
 
     def after_fit(self) -> None:
         # Close the wandb run, so a later fit in the same process (a notebook) starts its own.
@@ -163,8 +136,6 @@ class UditCLI(LightningCLI):
             else:
                 kwargs["logger"] = False
         return super().instantiate_trainer(**kwargs)
-
-
 
 
 def import_class(class_path: str) -> type[Policy]:

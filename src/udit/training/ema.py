@@ -24,6 +24,8 @@ class EMA(WeightAveraging):
 
     def _update(self, averaged: list[torch.Tensor], current: list[torch.Tensor], n_averaged: torch.Tensor) -> None:
         decay = ema_decay(int(n_averaged), self.power, self.max_decay)
+        # torch's fused multi-tensor lerp (private by name; what torch.optim's foreach paths use): one
+        # kernel for all parameters instead of one per tensor, the only place udit calls it.
         torch._foreach_lerp_(averaged, current, 1.0 - decay)
 
     def should_update(self, step_idx: int | None = None, epoch_idx: int | None = None) -> bool:

@@ -12,7 +12,9 @@ from typing import Any
 from urllib.parse import urlparse
 
 from lightning.pytorch.plugins.io import TorchCheckpointIO
-from lightning.pytorch.utilities.rank_zero import rank_zero_only
+from lightning.pytorch.utilities.rank_zero import rank_zero_only, rank_zero_warn
+
+from udit.errors import UditError
 
 WANDB_ID_FILE = "wandb_run_id"
 
@@ -48,6 +50,33 @@ def latest_run_dir(root: str | Path) -> Path | None:
     """The most recently written run under ``root`` that has a ``checkpoints/last.ckpt``."""
     runs = [p.parent.parent for p in Path(root).glob("*/checkpoints/last.ckpt")]
     return max(runs, key=lambda p: (p / "checkpoints" / "last.ckpt").stat().st_mtime, default=None)
+
+
+def resolve_run_dir(root: Path, ckpt_path: str | None) -> tuple[Path, str | None]:
+    """The run directory of a fit, and the checkpoint it resumes from (``last``: the newest run's).
+
+    A resumed run continues in its own directory; a DDP worker process joins the run its launcher
+    made (``UDIT_RUN_DIR``); anything else gets a new one.
+    """
+    joined = os.environ.get("UDIT_RUN_DIR") if os.environ.get("LOCAL_RANK", "0") != "0" else None
+    if ckpt_path == "last":
+        run = Path(joined) if joined else latest_run_dir(root)
+        last = run / "checkpoints" / "last.ckpt" if run is not None else None
+        if last is None or not last.is_file():
+            rank_zero_warn(f"--ckpt_path last: no {root}/*/checkpoints/last.ckpt yet, training from scratch")
+            ckpt_path = None
+        else:
+            ckpt_path = str(last)
+    elif ckpt_path and not Path(ckpt_path).is_file():
+        raise UditError(f"--ckpt_path {ckpt_path}: no such checkpoint")
+    if joined:
+        return Path(joined), ckpt_path
+    if ckpt_path and Path(ckpt_path).parent.name == "checkpoints":
+        run = Path(ckpt_path).parent.parent
+    else:
+        run = new_run_dir(root)
+    os.environ["UDIT_RUN_DIR"] = str(run)
+    return run, ckpt_path
 
 
 def wandb_mode(requested: str = "auto") -> str:
