@@ -71,7 +71,8 @@ def test_with_input_type_switches_the_arm_controller() -> None:
 @pytest.mark.slow
 def test_absolute_actions_replay_the_delta_demonstration(lift_hdf5: Path) -> None:
     """Stepping an absolute-input env with actions_abs retraces the recorded states and succeeds."""
-    from udit.sim.env import is_success, make_env, reset
+    from udit.sim.env import make_env, reset
+    from udit.sim.tasks import robosuite_success as is_success
 
     with h5py.File(lift_hdf5) as f:
         env_args = json.loads(f["data"].attrs["env_args"])

@@ -14,10 +14,11 @@ import pytest
 from udit.sim.collect import collect
 from udit.sim.env import default_env_args, make_env, reset, with_input_type
 from udit.sim.experts import Expert
-from udit.sim.tasks import TASKS, robosuite_success
+from udit.sim.tasks import TASKS
+from udit.sim.tasks import robosuite_success as is_success
 
 SUPPORTED_TASKS = tuple(TASKS)
-is_success = robosuite_success
+
 
 N_EPISODES = 3
 LOW_DIM_KEYS = {"object", "robot0_eef_pos", "robot0_eef_quat", "robot0_gripper_qpos"}

@@ -49,6 +49,8 @@ print(json.dumps({"blocks": registry.names("block"), "built": blocks, "gates": g
 @pytest.fixture()
 def plugin_path(tmp_path: Path) -> Path:
     """A plugin module and the installed-distribution metadata that names it in the entry-point group."""
+    tmp_path = tmp_path / "plugin"
+    tmp_path.mkdir()
     (tmp_path / "udit_gated.py").write_text(textwrap.dedent(PLUGIN))
     info = tmp_path / "udit_gated-0.1.dist-info"
     info.mkdir()
@@ -77,7 +79,9 @@ def test_the_plugin_block_is_a_cli_choice(plugin_path: Path, lift_hdf5: Path, tm
                plugin_path, tmp_path)
     assert done.returncode == 0, done.stderr
     assert json.loads(done.stdout.strip().splitlines()[-1])["params"]["noise_net"] > 0
-    without = subprocess.run([sys.executable, "-m", "udit.cli", "params", "--model.block=gated"], cwd=tmp_path,
+    elsewhere = tmp_path / "elsewhere"  # not the plugin's folder, which python -m would put on sys.path
+    elsewhere.mkdir()
+    without = subprocess.run([sys.executable, "-m", "udit.cli", "params", "--model.block=gated"], cwd=elsewhere,
                              capture_output=True, text=True, timeout=300)
     assert without.returncode == 2
     assert "is not a registered block; choose from adaln, cross_attn, film" in without.stderr
