@@ -1,0 +1,1 @@
+"""Robomimic-style HDF5 demonstrations: read into training windows, and written by collection."""

@@ -1,0 +1,1 @@
+"""Lightning glue: the CLI class, the datamodule, EMA, the rollout callback, run directories and checkpoints."""
