@@ -1,1 +1,2 @@
-"""Simulation: robosuite environments, the task table, scripted experts, the episode loop, evaluation and collection. Nothing here knows of training."""
+"""Simulation: robosuite environments, the task table, scripted experts, the episode loop,
+evaluation and collection. Nothing here knows of training."""
