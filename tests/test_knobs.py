@@ -126,3 +126,29 @@ def test_fit_refuses_a_silent_knob_in_one_line_before_reading_data(flags: list[s
                                                 f"{flags[1].split('=')[0].split('.')[-1]}; leave it at its default "
                                                 f"{DEFAULTS[flags[1].split('=')[0].split('.')[-1]]!r}"]
     assert list(tmp_path.iterdir()) == []  # no data collected, no run directory
+
+
+@pytest.mark.parametrize("flags, message", [
+    # Before the class switch, jsonargparse would drop it without a word.
+    (["--model.block=cross_attn", "--model", "ACTPolicy"],
+     "--model.block does not apply to ACTPolicy, which takes no block"),
+    (["--model", "ACTPolicy", "--model.num_inference_steps", "10"],
+     "--model.num_inference_steps does not apply to ACTPolicy, which takes no num_inference_steps"),
+    (["--config", "configs/cpu/act.yaml", "--model.backbone_kwargs.kernel_size", "3"],
+     "--model.backbone_kwargs does not apply to ACTPolicy, which takes no backbone_kwargs"),
+])
+def test_switching_policy_class_refuses_the_arguments_it_would_drop(flags: list[str], message: str) -> None:
+    root = Path(__file__).resolve().parents[1]
+    done = subprocess.run([sys.executable, "-m", "udit.cli", "fit", *flags, "--print_config"], cwd=root,
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2 and done.stderr.strip().splitlines() == [f"udit: error: {message}"]
+
+
+def test_the_act_config_keeps_the_diffusion_knobs_of_its_base_at_their_defaults() -> None:
+    """configs/cpu/act.yaml inherits block, sampler, ... from configs/udit.yaml: at their defaults, so not refused."""
+    root = Path(__file__).resolve().parents[1]
+    args = ["fit", "--config", "configs/cpu/act.yaml", "--print_config"]
+    done = subprocess.run([sys.executable, "-m", "udit.cli", *args], cwd=root, capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 0, done.stderr
+    assert "class_path: udit.ACTPolicy" in done.stdout and "block:" not in done.stdout

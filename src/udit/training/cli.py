@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import re
 import sys
 import warnings
@@ -73,6 +74,7 @@ class UditCLI(LightningCLI):
 
     def __init__(self, args: list[str] | None = None, run: bool = True) -> None:
         args = expand_configs(sys.argv[1:] if args is None else list(args))
+        refuse_dropped_model_args(args)
         with warnings.catch_warnings():
             # LightningCLI warns when given args while sys.argv has some: here they are the process's own.
             warnings.filterwarnings("ignore", message="LightningCLI's args parameter")
@@ -144,6 +146,66 @@ def import_class(class_path: str) -> type[Policy]:
 
     module, _, name = class_path.rpartition(".")
     return getattr(importlib.import_module(module), name)
+
+
+def policy_classes() -> dict[str, type[Policy]]:
+    """Every Policy subclass by its name and its import paths (``ACTPolicy``, ``udit.ACTPolicy``, ...)."""
+    found, todo = {}, [Policy]
+    while todo:
+        cls = todo.pop()
+        todo += cls.__subclasses__()
+        for name in (cls.__name__, f"{cls.__module__}.{cls.__name__}", f"udit.{cls.__name__}"):
+            found.setdefault(name, cls)
+    return found
+
+
+def refuse_dropped_model_args(args: list[str]) -> None:
+    """Refuse a ``--model.<key>`` (or a config's model key) that the chosen policy class does not take.
+
+    When ``--model ACTPolicy`` switches class, jsonargparse keeps the arguments the two classes share
+    and drops the others: a ``--model.block cross_attn`` before the switch would vanish. A flag for a
+    key the class does not take is refused; a config's key is refused unless it is at its default (the
+    base config sets the diffusion knobs to theirs), as a shared knob a backbone does not take is.
+    """
+    import yaml
+
+    classes, chosen, given, typed = policy_classes(), DiffusionPolicy, {}, set()
+    for flag, value in _model_flags(args):
+        if flag == "--config":
+            path = Path(value)
+            content = yaml.safe_load(path.read_text() if path.is_file() else value)
+            model = content.get("model") if isinstance(content, dict) else None
+            if isinstance(model, dict):
+                chosen = classes.get(str(model.get("class_path")), chosen)
+                given.update(model.get("init_args", {}) if "class_path" in model else model)
+        elif flag in ("--model", "--model.class_path"):
+            chosen = classes.get(value, chosen)
+        else:
+            key, _, sub = flag[len("--model."):].removeprefix("init_args.").partition(".")
+            given[key] = {sub: yaml.safe_load(value)} if sub else yaml.safe_load(value)
+            typed.add(key)
+    takes = set(inspect.signature(chosen.__init__).parameters) | set(inspect.signature(Policy.__init__).parameters)
+    defaults = {k: p.default for cls in set(classes.values())
+                for k, p in inspect.signature(cls.__init__).parameters.items() if k not in takes}
+    for key, value in given.items():
+        if key not in takes and key in typed:
+            raise UditError(f"--model.{key} does not apply to {chosen.__name__}, which takes no {key}")
+        if key not in takes and key in defaults and value != defaults[key]:
+            raise UditError(f"--model.{key}={value!r} does not apply to {chosen.__name__}, which takes no {key}; "
+                            f"leave it at its default {defaults[key]!r}")
+
+
+def _model_flags(args: list[str]) -> list[tuple[str, str]]:
+    """``(flag, value)`` of every ``--config`` and ``--model[.<key>]`` in ``args``, in order."""
+    out, i = [], 0
+    while i < len(args):
+        flag, _, value = args[i].partition("=")
+        if flag in ("--config", "-c", "--model") or (flag.startswith("--model.") and flag != "--model.help"):
+            if not _ and i + 1 < len(args):
+                value, i = args[i + 1], i + 1
+            out.append(("--config" if flag == "-c" else flag, value))
+        i += 1
+    return out
 
 
 def expand_configs(argv: list[str]) -> list[str]:
