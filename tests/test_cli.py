@@ -229,8 +229,10 @@ def test_ddp_on_two_cpu_processes_counts_every_rollout_episode_once(lift_hdf5: P
 def test_act_trains_rolls_out_and_evaluates_from_the_same_config(lift_hdf5: Path, tmp_path: Path,
                                                                  capsys: pytest.CaptureFixture) -> None:
     runs = tmp_path / "runs"
-    cli = UditCLI(tiny(lift_hdf5, runs, "--model", "ACTPolicy", "--model.n_heads", "2", "--trainer.max_steps", "4",
-                       "--rollout.n_episodes", "1", "--rollout.max_steps", "8", "--wandb.mode", "disabled"))
+    flags = tiny(lift_hdf5, runs, "--model", "ACTPolicy", "--model.n_heads", "2", "--trainer.max_steps", "4",
+                 "--rollout.n_episodes", "1", "--rollout.max_steps", "8", "--wandb.mode", "disabled")
+    i = flags.index("--model.head_dim")  # a diffusion knob: ACT refuses it
+    cli = UditCLI(flags[:i] + flags[i + 2 :])
     assert isinstance(cli.model, ACTPolicy) and cli.model.hparams.width == 16  # shared flags carry over
     assert "rollout/success_rate" in cli.trainer.logged_metrics
     ckpt = runs / "version_0" / "checkpoints" / "last.ckpt"

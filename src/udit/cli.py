@@ -8,13 +8,18 @@ import argparse
 import json
 import logging
 import sys
+from typing import Any
 
 from udit.errors import UditError
 from udit.training.checkpoints import load_policy  # noqa: F401 - udit.cli.load_policy, as README showed
 
 
 class ToolParser(argparse.ArgumentParser):
-    """argparse for the tools, with a bad flag reported in one line (no usage block), exit 2."""
+    """argparse for the tools: a bad flag is one line (no usage block), exit 2, and no flag is taken
+    for a longer one it abbreviates."""
+
+    def __init__(self, **kwargs: Any) -> None:
+        super().__init__(allow_abbrev=False, **kwargs)
 
     def error(self, message: str) -> None:
         sys.stderr.write(f"{self.prog}: error: {message} (see {self.prog} --help)\n")

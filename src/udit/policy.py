@@ -284,6 +284,14 @@ class DiffusionPolicy(Policy):
     @classmethod
     def check_arguments(cls, args: dict[str, Any]) -> None:
         super().check_arguments(args)
+        for key in ("width", "head_dim", "num_train_timesteps"):
+            if args[key] < 1:
+                raise UditError(f"--model.{key}={args[key]}: must be at least 1")
+        if not args["depth"] or min(args["depth"]) < 1:
+            raise UditError(f"--model.depth={list(args['depth'])}: must list at least one stage of at least 1 block")
+        if not 1 <= args["num_inference_steps"] <= args["num_train_timesteps"]:
+            raise UditError(f"--model.num_inference_steps={args['num_inference_steps']}: must be in "
+                            f"1..num_train_timesteps ({args['num_train_timesteps']})")
         registry.check_with("backbone", args["backbone"], BACKBONE_CONTRACT, cls.backbone_knobs(args),
                             args["backbone_kwargs"] or {}, own_flag="--model.backbone_kwargs")
 
@@ -393,3 +401,17 @@ class ACTPolicy(Policy):
         stacked = torch.stack([c[:, k] for k, c in oldest_first])  # [n, B, Da]
         action = (weights[:, None, None] * stacked).sum(0) / weights.sum()
         return actions_lib.to_env(action[:, None], self.hparams.action_space)
+
+
+def policy_classes() -> dict[str, type[Policy]]:
+    """Every concrete Policy subclass this process defines (udit's and any a plugin imported), by its
+    name and its import paths (``ACTPolicy``, ``udit.ACTPolicy``, ``udit.policy.ACTPolicy``)."""
+    found, todo = {}, [Policy]
+    while todo:
+        cls = todo.pop()
+        todo += cls.__subclasses__()
+        if inspect.isabstract(cls):
+            continue
+        for name in (cls.__name__, f"{cls.__module__}.{cls.__name__}", f"udit.{cls.__name__}"):
+            found.setdefault(name, cls)
+    return found

@@ -14,6 +14,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from udit.data.robomimic import Demo
+from udit.errors import UditError
 from udit.sim.env import absolute_action, observation, render, reset
 from udit.sim.tasks import success_check
 
@@ -76,15 +77,43 @@ class _Recorder:
                     np.asarray(self.rewards), stacked(self.obs), stacked(self.next_obs), self.model_file, self.seed)
 
 
+class _SimulatorFailure(Exception):
+    """An exception raised by the simulator: the episode fails, and the evaluation goes on."""
+
+
+def _simulate(call: Any, *args: Any) -> Any:
+    try:
+        return call(*args)
+    except Exception as e:  # noqa: BLE001 - an unstable simulation must not stop training or a study
+        raise _SimulatorFailure(f"{type(e).__name__}: {e}") from e
+
+
+def _act(agent: Agent, obs: dict[str, np.ndarray], seed: int, step: int) -> np.ndarray:
+    """The agent's action; its exceptions and non-finite actions stop the evaluation with one line,
+    since a broken policy must not look like bad luck in the simulator."""
+    try:
+        action = np.asarray(agent.act(obs))
+    except UditError:
+        raise
+    except Exception as e:
+        raise UditError(f"{type(agent).__name__} failed at step {step} of seed {seed}: "
+                        f"{type(e).__name__}: {' '.join(str(e).split())}") from e
+    if not np.isfinite(action).all():
+        raise UditError(f"{type(agent).__name__} returned a non-finite action at step {step} of seed {seed}: "
+                        f"{action.tolist()}")
+    return action
+
+
 def run_episode(agent: Agent, env: Any, env_name: str, seed: int, max_steps: int, video: VideoSpec = VideoSpec(),
                 record: bool = False, steps_after_success: int = 0) -> EpisodeResult:
     """Run ``agent`` from the initial state of ``seed`` for at most ``max_steps`` control steps.
 
     The episode ends ``steps_after_success`` steps after the task first succeeds (collection keeps a
     few, so a demonstration's last frames show the solved scene) and succeeds if the task is solved
-    at its end, so a demonstration that drops the cube again is not kept. A simulator or agent
-    failure ends the episode as a failure, with its message. Seeds in ``video.seeds`` are filmed;
-    rendering does not touch the physics, so the outcome is the same.
+    at its end, so a demonstration that drops the cube again is not kept. An exception from the
+    simulator ends the episode as a failure, with its message; one from the agent is an error
+    (:func:`_act`). Seeds in ``video.seeds`` are filmed; rendering does not touch the physics, so
+    the outcome is the same.
     """
     start, total, steps, error = time.perf_counter(), 0.0, 0, None
     success, first_success = False, None
@@ -92,27 +121,27 @@ def run_episode(agent: Agent, env: Any, env_name: str, seed: int, max_steps: int
     frames: list[np.ndarray] | None = [] if seed in video.seeds else None
     recorder = None
     try:
-        obs = reset(env, seed)
+        obs = _simulate(reset, env, seed)
         recorder = _Recorder(env, seed) if record else None
         agent.reset(env, seed)
         while steps < max_steps:
             if frames is not None:
-                frames.append(render(env, video.camera, video.size))
+                frames.append(_simulate(render, env, video.camera, video.size))
             # The state is taken before the action, so states[i] pairs with obs[i].
             state = np.array(env.sim.get_state().flatten()) if recorder else None
-            action = agent.act(obs)
-            raw, reward, _, _ = env.step(action)
+            action = _act(agent, obs, seed, steps)
+            raw, reward, _, _ = _simulate(env.step, action)
             next_obs = observation(raw)
             if recorder:
                 recorder.step(env, state, obs, action, float(reward), next_obs)
             obs, total, steps = next_obs, total + float(reward), steps + 1
-            if first_success is None and solved(env):
+            if first_success is None and _simulate(solved, env):
                 first_success = steps
             if first_success is not None and steps - first_success >= steps_after_success:
                 break
-        success = solved(env)
-    except Exception as e:  # noqa: BLE001 - an unstable simulation must not stop training or a study
-        success, error = False, f"{type(e).__name__}: {e}"
+        success = _simulate(solved, env)
+    except _SimulatorFailure as e:
+        success, error = False, str(e)
     if frames is not None and error is None:
         frames.append(render(env, video.camera, video.size))
     return EpisodeResult(seed, success, total, steps, time.perf_counter() - start, error,

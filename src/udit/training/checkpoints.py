@@ -2,46 +2,63 @@
 
 from __future__ import annotations
 
-import importlib
 import json
 import os
 import pickle
+import warnings
 from pathlib import Path
 from typing import Any
 
 import torch
 
 from udit.errors import UditError
-from udit.policy import DiffusionPolicy, Policy
+from udit.policy import DiffusionPolicy, Policy, policy_classes
 from udit.sim.episode import VideoSpec
 from udit.sim.evaluate import Evaluation, evaluate, write_video
 
 
 def load_policy(ckpt_path: str | Path, device: str = "cpu") -> Policy:
-    """The policy of a udit checkpoint, of whichever class trained it, in eval mode with its EMA weights."""
+    """The policy of a udit checkpoint, of whichever class trained it, in eval mode with its EMA weights.
+
+    The file is read with ``weights_only=True`` (tensors and plain data only: a pickled payload is
+    refused, never run), and its policy class is looked up among udit's policies, never imported by name.
+    """
     path = Path(ckpt_path)
     if not path.is_file():
         raise UditError(f"--ckpt_path {path}: no such checkpoint")
     try:
-        checkpoint = torch.load(path, map_location=device, weights_only=False)
-        policy_class = policy_class_of(path, checkpoint)
-        # The state dict holds the EMA weights: Lightning's WeightAveraging swaps them in when saving.
-        hparams = {k: v for k, v in checkpoint["hyper_parameters"].items() if not k.startswith("_")}
+        with warnings.catch_warnings():
+            # torch warns about pickle protocols it did not write; the refusal below says what matters.
+            warnings.filterwarnings("ignore", message="Detected pickle protocol")
+            checkpoint = torch.load(path, map_location=device, weights_only=True)
+    except pickle.UnpicklingError:
+        raise UditError(f"{path}: not a udit checkpoint (it holds objects other than tensors and plain data, "
+                        "which udit does not load; nothing in it was run)") from None
+    except (RuntimeError, EOFError, OSError) as e:
+        raise UditError(f"{path}: not a readable checkpoint ({str(e).splitlines()[0]})") from None
+    if not isinstance(checkpoint, dict) or not {"state_dict", "hyper_parameters"} <= set(checkpoint):
+        raise UditError(f"{path}: not a udit checkpoint (no state_dict and hyper_parameters)")
+    policy_class = policy_class_of(path, checkpoint)
+    # The state dict holds the EMA weights: Lightning's WeightAveraging swaps them in when saving.
+    hparams = {k: v for k, v in checkpoint["hyper_parameters"].items() if not k.startswith("_")}
+    try:
         policy = policy_class(**hparams)
         policy.load_state_dict(checkpoint["state_dict"])
-    except (RuntimeError, KeyError, EOFError, OSError, pickle.UnpicklingError, AttributeError) as e:
-        raise UditError(f"{path}: not a udit checkpoint ({str(e).splitlines()[0]})") from None
+    except (RuntimeError, TypeError, KeyError) as e:
+        raise UditError(f"{path}: its weights do not fit a {policy_class.__name__} built from its own "
+                        f"hyperparameters ({str(e).splitlines()[0]})") from None
     return policy.to(device).eval()
 
 
 def policy_class_of(path: Path, checkpoint: dict[str, Any]) -> type[Policy]:
-    """The Policy subclass a checkpoint was saved from (DiffusionPolicy for checkpoints before ACT existed)."""
-    name = checkpoint.get("policy_class", "")
-    module, _, cls = name.rpartition(".")
-    policy_class = getattr(importlib.import_module(module), cls) if module else DiffusionPolicy
-    if not (isinstance(policy_class, type) and issubclass(policy_class, Policy)):
-        raise UditError(f"{path}: saved from {name}, which is not a udit Policy")
-    return policy_class
+    """The Policy subclass a checkpoint was saved from, among those this process knows (udit's own and
+    any a plugin defined); DiffusionPolicy for checkpoints from before ACT existed."""
+    name = checkpoint.get("policy_class") or f"{DiffusionPolicy.__module__}.{DiffusionPolicy.__name__}"
+    known = policy_classes()
+    if name not in known:
+        raise UditError(f"{path}: saved from {name!r}, which is not one of udit's policies "
+                        f"({', '.join(sorted(c for c in known if c.count('.') > 1))})")
+    return known[name]
 
 
 def evaluate_checkpoint(
@@ -50,9 +67,13 @@ def evaluate_checkpoint(
 ) -> Evaluation:
     """``udit eval``: the checkpoint's policy over seeds ``seed .. seed + n_episodes - 1``; prints the
     result and writes it to ``out`` (never over an existing file) in the rollout callback's schema."""
+    if n_episodes < 1:
+        raise UditError(f"--n_episodes {n_episodes}: must be at least 1")
+    if n_workers < 0:
+        raise UditError(f"--n_workers {n_workers}: must be 0 (this process) or more")
     out_path = Path(out) if out else None
-    if out_path is not None and out_path.exists():
-        raise UditError(f"--out {out_path}: file exists; choose another path")
+    if out_path is not None:
+        check_writable(out_path, "--out")
     policy = load_policy(ckpt_path, device)
     env_args = policy.hparams.get("env_args")
     if not env_args:
@@ -71,8 +92,32 @@ def evaluate_checkpoint(
     if result.errors:
         print(f"{len(result.errors)} episodes crashed and count as failures: seeds {[e.seed for e in result.errors]}")
     if out_path is not None:
-        write_json(out_path, {"ckpt_path": str(ckpt_path), "seed": seed, **result.to_dict()})
+        record = {"ckpt_path": str(ckpt_path), "seed": seed, **result.to_dict()}
+        try:
+            write_json(out_path, record)
+        except OSError as e:
+            # The episodes are done: keep their results beside the checkpoint rather than lose them.
+            rescue = ckpt.with_name(f"{ckpt.stem}_eval_seed{seed}_n{n_episodes}.json")
+            write_json(rescue, record)
+            raise UditError(f"--out {out_path}: cannot be written ({e.strerror or e}); "
+                            f"the results were saved to {rescue}") from None
     return result
+
+
+def check_writable(path: Path, flag: str) -> None:
+    """Refuse, before any work, an output path that exists or whose folder cannot hold a new file."""
+    if path.exists():
+        raise UditError(f"{flag} {path}: file exists; choose another path")
+    existing = next(p for p in [path.parent, *path.parent.parents] if p.exists())
+    if not existing.is_dir():
+        raise UditError(f"{flag} {path}: {existing} is a file, not a folder")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        probe = path.with_name(f".{path.name}.probe")
+        probe.touch()
+        probe.unlink()
+    except OSError as e:
+        raise UditError(f"{flag} {path}: cannot be written ({e.strerror or e})") from None
 
 
 def write_json(path: Path, data: dict[str, Any]) -> None:

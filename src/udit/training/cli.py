@@ -15,7 +15,7 @@ from lightning.pytorch.plugins.io import CheckpointIO
 
 from udit import registry
 from udit.errors import UditError
-from udit.policy import DiffusionPolicy, Policy
+from udit.policy import DiffusionPolicy, Policy, policy_classes
 from udit.training.callback import RolloutCallback
 from udit.training.datamodule import RobomimicDataModule
 from udit.training.ema import EMA
@@ -42,13 +42,30 @@ MODEL_CHOICES = {"backbone": "backbone", "block": "block", "mask": "mask", "deco
 
 
 class UditParser(LightningArgumentParser):
-    """LightningCLI's parser, but a bad flag is reported in one line, without usage or traceback."""
+    """LightningCLI's parser, but a bad flag is reported in one line, without usage or traceback, and
+    a flag is never taken for a longer one it abbreviates (``--trainer.max_step`` is an error)."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        kwargs.setdefault("allow_abbrev", False)
+        super().__init__(*args, **kwargs)
 
     def error(self, message: str, ex: Exception | None = None) -> None:
         if not self.exit_on_error:
             super().error(message, ex)
-        sys.stderr.write(f"udit: error: {_one_line(message)}\n")
+        sys.stderr.write(f"udit: error: {_one_line(message)}{self.suggestion(message)}\n")
         raise SystemExit(2)
+
+    def suggestion(self, message: str) -> str:
+        """"; did you mean --x?" for an unrecognised flag close to a real one."""
+        import difflib
+
+        unknown = re.search(r"nrecognized arguments: (--[\w.]+)", message)
+        if unknown is None:
+            return ""
+        # argparse keeps its flags only in this private index; this is the one place udit reads it.
+        flags = list(getattr(self, "_option_string_actions", {}))
+        close = difflib.get_close_matches(unknown.group(1), flags, n=1, cutoff=0.75)
+        return f"; did you mean {close[0]}?" if close else ""
 
 
 def _one_line(message: str) -> str:
@@ -104,7 +121,7 @@ class UditCLI(LightningCLI):
     def before_instantiate_classes(self) -> None:
         # Refuse knobs that would not take effect now, before the datamodule reads or collects data.
         model = self.section(self.config, "model")
-        policy_class = import_class(model.class_path)
+        policy_class = policy_classes()[model.class_path]
         policy_class.check_arguments(model.init_args.as_dict())
         if self.subcommand != "fit":
             return
@@ -140,33 +157,17 @@ class UditCLI(LightningCLI):
         return super().instantiate_trainer(**kwargs)
 
 
-def import_class(class_path: str) -> type[Policy]:
-    """The Policy subclass that jsonargparse resolved ``--model`` to."""
-    import importlib
-
-    module, _, name = class_path.rpartition(".")
-    return getattr(importlib.import_module(module), name)
-
-
-def policy_classes() -> dict[str, type[Policy]]:
-    """Every Policy subclass by its name and its import paths (``ACTPolicy``, ``udit.ACTPolicy``, ...)."""
-    found, todo = {}, [Policy]
-    while todo:
-        cls = todo.pop()
-        todo += cls.__subclasses__()
-        for name in (cls.__name__, f"{cls.__module__}.{cls.__name__}", f"udit.{cls.__name__}"):
-            found.setdefault(name, cls)
-    return found
-
-
 def refuse_dropped_model_args(args: list[str]) -> None:
     """Refuse a ``--model.<key>`` (or a config's model key) that the chosen policy class does not take.
 
     When ``--model ACTPolicy`` switches class, jsonargparse keeps the arguments the two classes share
     and drops the others: a ``--model.block cross_attn`` before the switch would vanish. A flag for a
-    key the class does not take is refused; a config's key is refused unless it is at its default (the
-    base config sets the diffusion knobs to theirs), as a shared knob a backbone does not take is.
+    key the class does not take is refused; so is a config's key unless it is at its default (the base
+    config sets the diffusion knobs to theirs), as a shared knob a backbone does not take is. A config
+    that names the class itself replaces what the configs before it set.
     """
+    import difflib
+
     import yaml
 
     classes, chosen, given, typed = policy_classes(), DiffusionPolicy, {}, set()
@@ -176,7 +177,11 @@ def refuse_dropped_model_args(args: list[str]) -> None:
             content = yaml.safe_load(path.read_text() if path.is_file() else value)
             model = content.get("model") if isinstance(content, dict) else None
             if isinstance(model, dict):
-                chosen = classes.get(str(model.get("class_path")), chosen)
+                if "class_path" in model:
+                    # A config that names the class starts the model section afresh: what the
+                    # configs before it set (its base's diffusion knobs) is theirs, not this class's.
+                    chosen = classes.get(str(model["class_path"]), chosen)
+                    given = {k: v for k, v in given.items() if k in typed}
                 given.update(model.get("init_args", {}) if "class_path" in model else model)
         elif flag in ("--model", "--model.class_path"):
             chosen = classes.get(value, chosen)
@@ -189,7 +194,9 @@ def refuse_dropped_model_args(args: list[str]) -> None:
                 for k, p in inspect.signature(cls.__init__).parameters.items() if k not in takes}
     for key, value in given.items():
         if key not in takes and key in typed:
-            raise UditError(f"--model.{key} does not apply to {chosen.__name__}, which takes no {key}")
+            close = difflib.get_close_matches(key, sorted(takes - {"self", "kwargs"}), n=1, cutoff=0.75)
+            hint = f"; did you mean --model.{close[0]}?" if close else ""
+            raise UditError(f"--model.{key} does not apply to {chosen.__name__}, which takes no {key}{hint}")
         if key not in takes and key in defaults and value != defaults[key]:
             raise UditError(f"--model.{key}={value!r} does not apply to {chosen.__name__}, which takes no {key}; "
                             f"leave it at its default {defaults[key]!r}")

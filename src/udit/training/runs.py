@@ -20,7 +20,11 @@ WANDB_ID_FILE = "wandb_run_id"
 
 
 class AtomicCheckpointIO(TorchCheckpointIO):
-    """Writes each checkpoint to a temporary file and renames it, so a kill never leaves a torn one."""
+    """Writes each checkpoint to a temporary file and renames it, so a kill never leaves a torn one;
+    reads them with ``weights_only=True``, so resuming from a checkpoint never runs code from it."""
+
+    def load_checkpoint(self, path: str | Path, map_location: Any = None, weights_only: bool | None = None) -> Any:
+        return super().load_checkpoint(path, map_location=map_location, weights_only=True)
 
     def save_checkpoint(self, checkpoint: dict[str, Any], path: str | Path, storage_options: Any = None) -> None:
         path = Path(path)

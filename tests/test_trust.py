@@ -1,0 +1,173 @@
+"""Trust: nothing from a checkpoint runs as code, and a broken policy is an error, not bad luck."""
+
+from __future__ import annotations
+
+import pickle
+import subprocess
+import sys
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pytest
+import torch
+
+from udit.errors import UditError
+from udit.policy import DiffusionPolicy
+from udit.sim.env import default_env_args
+from udit.sim.episode import run_episode
+from udit.sim.evaluate import evaluate
+from udit.training.checkpoints import load_policy
+
+
+class Payload:
+    """Unpickling this object would create ``marker``: the proof that a checkpoint ran code."""
+
+    def __init__(self, marker: Path) -> None:
+        self.marker = marker
+
+    def __reduce__(self) -> tuple:
+        return (Path.touch, (self.marker,))
+
+
+def small_checkpoint(path: Path, **extra: Any) -> Path:
+    policy = DiffusionPolicy(obs_shapes={"object": [10]}, width=16, head_dim=8)
+    torch.save({"state_dict": policy.state_dict(), "hyper_parameters": dict(policy.hparams), **extra}, path)
+    return path
+
+
+def test_a_pickled_payload_in_a_checkpoint_is_refused_and_never_runs(tmp_path: Path) -> None:
+    marker = tmp_path / "ran"
+    evil = tmp_path / "evil.ckpt"
+    with open(evil, "wb") as f:
+        pickle.dump({"state_dict": {}, "hyper_parameters": {}, "policy_class": Payload(marker)}, f)
+    before = evil.read_bytes()
+    done = subprocess.run([sys.executable, "-m", "udit.cli", "eval", "--ckpt_path", str(evil)], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2
+    assert done.stderr.strip().splitlines() == [
+        f"udit: error: {evil}: not a udit checkpoint (it holds objects other than tensors and plain data, "
+        "which udit does not load; nothing in it was run)"]
+    assert not marker.exists() and evil.read_bytes() == before
+
+
+@pytest.mark.parametrize("name", ["os.system", "subprocess.Popen", "udit.training.cli.UditCLI", "Policy"])
+def test_the_policy_class_is_looked_up_among_udit_policies_never_imported(name: str, tmp_path: Path) -> None:
+    path = small_checkpoint(tmp_path / "p.ckpt", policy_class=name)
+    with pytest.raises(UditError, match=rf"saved from '{name}', which is not one of udit's policies"):
+        load_policy(path)
+
+
+def test_a_udit_checkpoint_loads_with_weights_only(tmp_path: Path) -> None:
+    path = small_checkpoint(tmp_path / "p.ckpt", policy_class="udit.policy.DiffusionPolicy")
+    policy = load_policy(path)
+    assert isinstance(policy, DiffusionPolicy) and not policy.training
+
+
+class Broken:
+    """An agent whose ``act`` raises, as a policy with a bug would."""
+
+    def reset(self, env: Any, seed: int) -> None:
+        pass
+
+    def act(self, obs: dict) -> np.ndarray:
+        raise IndexError("tensor index out of range")
+
+
+class NaNs(Broken):
+    def act(self, obs: dict) -> np.ndarray:
+        return np.full(7, np.nan, dtype=np.float32)
+
+
+class Still(Broken):
+    def act(self, obs: dict) -> np.ndarray:
+        return np.zeros(7, dtype=np.float32)
+
+
+@pytest.fixture(scope="module")
+def env() -> Any:
+    from udit.sim.env import make_env
+
+    env = make_env(default_env_args("Lift"))
+    yield env
+    env.close()
+
+
+def test_an_exception_in_the_agent_stops_the_evaluation_in_one_line(env: Any) -> None:
+    with pytest.raises(UditError, match=r"^Broken failed at step 0 of seed 3: IndexError: tensor index out of range$"):
+        run_episode(Broken(), env, "Lift", 3, max_steps=5)
+    with pytest.raises(UditError, match=r"^NaNs returned a non-finite action at step 0 of seed 3"):
+        run_episode(NaNs(), env, "Lift", 3, max_steps=5)
+
+
+def test_an_exception_in_the_simulator_is_a_failed_episode(env: Any, monkeypatch: pytest.MonkeyPatch) -> None:
+    calls = []
+
+    def unstable(action: np.ndarray) -> None:
+        calls.append(1)
+        raise ValueError("MuJoCo warning: Nan, Inf or huge value in QACC")
+
+    monkeypatch.setattr(env, "step", unstable)
+    episode = run_episode(Still(), env, "Lift", 3, max_steps=5)
+    assert not episode.success and episode.length == 0 and calls == [1]
+    assert episode.error == "ValueError: MuJoCo warning: Nan, Inf or huge value in QACC"
+
+
+def test_evaluate_runs_any_agent_and_reports_each_episode() -> None:
+    result = evaluate(Still(), default_env_args("Lift"), [1, 2], max_steps=4)
+    assert [e.to_dict()["length"] for e in result.episodes] == [4, 4] and result.success_rate == 0.0
+    assert result.to_dict()["max_steps"] == 4 and result.errors == []
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--n_episodes", "0"], "--n_episodes 0: must be at least 1"),
+    (["--n_workers", "-1"], "--n_workers -1: must be 0 (this process) or more"),
+    (["--out", "afile/r.json"], "--out afile/r.json: afile is a file, not a folder"),
+    (["--out", "afile"], "--out afile: file exists; choose another path"),
+])
+def test_eval_refuses_bad_flags_before_running_an_episode(flags: list[str], message: str, tmp_path: Path) -> None:
+    ckpt = small_checkpoint(tmp_path / "p.ckpt", policy_class="udit.policy.DiffusionPolicy")
+    (tmp_path / "afile").write_text("precious")
+    done = subprocess.run([sys.executable, "-m", "udit.cli", "eval", "--ckpt_path", str(ckpt), *flags],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2 and done.stderr.strip().splitlines() == [f"udit: error: {message}"]
+    assert (tmp_path / "afile").read_text() == "precious"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["afile", "p.ckpt"]
+
+
+@pytest.mark.parametrize("flag, message", [
+    ("--model.num_inference_steps=0", "--model.num_inference_steps=0: must be in 1..num_train_timesteps (100)"),
+    ("--model.width=-8", "--model.width=-8: must be at least 1"),
+    ("--model.depth=[]", "--model.depth=[]: must list at least one stage of at least 1 block"),
+    ("--model.n_obs_steps=0", "--model.n_obs_steps=0: must be in 1..horizon (16)"),
+    ("--model.n_action_steps=20", "--model.n_action_steps=20: must be in 1..horizon-n_obs_steps+1 (15)"),
+])
+def test_fit_refuses_nonsense_model_values_in_one_line_before_any_work(flag: str, message: str,
+                                                                       tmp_path: Path) -> None:
+    done = subprocess.run([sys.executable, "-m", "udit.cli", "fit", flag], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=300)
+    assert done.returncode == 2 and done.stderr.strip().splitlines() == [f"udit: error: {message}"]
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("args, message", [
+    (["fit", "--rollout.n_episode", "2"], "unrecognized arguments: --rollout.n_episode 2; did you mean "
+                                          "--rollout.n_episodes?"),
+    (["fit", "--trainer.max_step", "60"], "unrecognized arguments: --trainer.max_step 60; did you mean "
+                                          "--trainer.max_steps?"),
+    (["fit", "--model.blok", "film"], "--model.blok does not apply to DiffusionPolicy, which takes no blok; "
+                                      "did you mean --model.block?"),
+])
+def test_an_abbreviated_or_mistyped_flag_is_an_error_with_a_suggestion(args: list[str], message: str,
+                                                                       tmp_path: Path) -> None:
+    done = subprocess.run([sys.executable, "-m", "udit.cli", *args], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=300)
+    assert done.returncode == 2 and done.stderr.strip().splitlines() == [f"udit: error: {message}"]
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_the_tools_take_no_abbreviations(tmp_path: Path) -> None:
+    done = subprocess.run([sys.executable, "-m", "udit.cli", "collect", "--n_ep", "2", "--out", "x.hdf5"],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2 and len(done.stderr.strip().splitlines()) == 1 and "--n_ep" in done.stderr
+    assert list(tmp_path.iterdir()) == []
