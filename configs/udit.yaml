@@ -44,7 +44,7 @@ ema:
   power: 0.75
   max_decay: 0.9999
 checkpoint:
-  every_n_epochs: 5        # last.ckpt and the newest epochNNNN-stepNNNNNN.ckpt, every 5 epochs
+  every_n_epochs: 5        # last.ckpt and the newest epochNNNN-stepNNNNNN.ckpt, every 5 epochs and at the end
   save_top_k: 1
   save_last: true
   save_on_train_epoch_end: true

@@ -171,3 +171,19 @@ def test_the_tools_take_no_abbreviations(tmp_path: Path) -> None:
                           cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert done.returncode == 2 and len(done.stderr.strip().splitlines()) == 1 and "--n_ep" in done.stderr
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("max_steps", [7, 13])
+def test_last_checkpoint_is_the_final_model_off_the_checkpoint_interval(max_steps: int, lift_hdf5: Path,
+                                                                       tmp_path: Path) -> None:
+    from udit.cli import main
+
+    main(["fit", "--data.path", str(lift_hdf5), "--trainer.default_root_dir", str(tmp_path), "--model.width", "16",
+          "--model.head_dim", "8", "--data.batch_size", "32", "--trainer.max_steps", str(max_steps),
+          "--checkpoint.every_n_epochs", "2", "--rollout.n_episodes", "0", "--wandb.mode", "disabled",
+          "--trainer.enable_progress_bar", "false"])
+    folder = tmp_path / "version_0" / "checkpoints"
+    assert torch.load(folder / "last.ckpt", weights_only=True)["global_step"] == max_steps
+    epochs = [p.name for p in folder.glob("epoch*.ckpt")]
+    assert len(epochs) == 1 and epochs[0].endswith(f"-step{max_steps:06d}.ckpt")  # save_top_k 1 keeps the newest

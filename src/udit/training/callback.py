@@ -17,6 +17,7 @@ from lightning.pytorch.utilities import rank_zero_info, rank_zero_warn
 from udit.sim.episode import EpisodeResult, VideoSpec
 from udit.sim.evaluate import Evaluation, evaluate, write_video
 from udit.training.ema import EMA
+from udit.training.runs import final_epoch
 
 log = logging.getLogger(__name__)
 
@@ -51,9 +52,7 @@ class RolloutCallback(L.Callback):
     def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if self.n_episodes <= 0 or trainer.sanity_checking:
             return
-        last = trainer.max_steps > 0 and trainer.global_step >= trainer.max_steps
-        last |= (trainer.max_epochs or -1) > 0 and trainer.current_epoch + 1 >= trainer.max_epochs
-        if last or (self.every_n_epochs > 0 and (trainer.current_epoch + 1) % self.every_n_epochs == 0):
+        if final_epoch(trainer) or (self.every_n_epochs > 0 and (trainer.current_epoch + 1) % self.every_n_epochs == 0):
             self.evaluate(trainer, pl_module)
 
     def on_test_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:

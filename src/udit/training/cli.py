@@ -9,7 +9,6 @@ import warnings
 from pathlib import Path
 from typing import Any, Literal
 
-from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 from lightning.pytorch.plugins.io import CheckpointIO
 
@@ -19,7 +18,7 @@ from udit.policy import DiffusionPolicy, Policy, policy_classes
 from udit.training.callback import RolloutCallback
 from udit.training.datamodule import RobomimicDataModule
 from udit.training.ema import EMA
-from udit.training.runs import AtomicCheckpointIO, finish_wandb, resolve_run_dir, wandb_logger, wandb_mode
+from udit.training.runs import AtomicCheckpointIO, Checkpoints, finish_wandb, resolve_run_dir, wandb_logger, wandb_mode
 
 TRAINER_DEFAULTS = {
     "max_steps": 2000,
@@ -106,7 +105,7 @@ class UditCLI(LightningCLI):
         parser.set_defaults({"model": {"class_path": f"{DiffusionPolicy.__module__}.{DiffusionPolicy.__name__}"}})
         parser.add_lightning_class_args(EMA, "ema")
         parser.add_lightning_class_args(RolloutCallback, "rollout")
-        parser.add_lightning_class_args(ModelCheckpoint, "checkpoint")
+        parser.add_lightning_class_args(Checkpoints, "checkpoint")
         parser.set_defaults(CHECKPOINT_DEFAULTS)
         parser.add_argument("--wandb.mode", type=Literal["auto", "online", "offline", "disabled"], default="auto",
                             help="auto: online when logged in and reachable, else offline")

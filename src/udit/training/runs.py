@@ -11,6 +11,7 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import urlparse
 
+from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 from lightning.pytorch.utilities.rank_zero import rank_zero_only, rank_zero_warn
 
@@ -31,6 +32,27 @@ class AtomicCheckpointIO(TorchCheckpointIO):
         tmp = path.with_name(f".{path.name}.tmp")
         super().save_checkpoint(checkpoint, tmp, storage_options)
         os.replace(tmp, path)
+
+
+def final_epoch(trainer: Any) -> bool:
+    """Whether training stops after the epoch now ending (``max_steps`` or ``max_epochs`` reached)."""
+    last = trainer.max_steps > 0 and trainer.global_step >= trainer.max_steps
+    return last or ((trainer.max_epochs or -1) > 0 and trainer.current_epoch + 1 >= trainer.max_epochs)
+
+
+class Checkpoints(ModelCheckpoint):
+    """ModelCheckpoint whose schedule ends with the end of training: the final epoch is saved too, so
+    ``last.ckpt`` is the final model whether or not ``max_steps`` falls on a checkpoint interval."""
+
+    def on_train_epoch_end(self, trainer: Any, pl_module: Any) -> None:
+        super().on_train_epoch_end(trainer, pl_module)
+        # ModelCheckpoint has no public "save now" nor "saved at this step": its own private steps and
+        # record are used here, and only here.
+        if final_epoch(trainer) and self._last_global_step_saved != trainer.global_step:
+            candidates = self._monitor_candidates(trainer)
+            self._save_topk_checkpoint(trainer, candidates)
+            if self.save_last:
+                self._save_last_checkpoint(trainer, candidates)
 
 
 def _version(path: Path) -> int:
