@@ -152,6 +152,26 @@ def test_nan_actions(lift_hdf5: Path, tmp_path: Path) -> None:
     expect_error(path, r"data/demo_2/actions contains NaN")
 
 
+@pytest.mark.parametrize("demo, key, value", [("demo_1", "object", np.nan), ("demo_4", "robot0_eef_pos", np.inf),
+                                               ("demo_2", "robot0_gripper_qpos", -np.inf)])
+def test_non_finite_observations_are_named_with_their_step(demo: str, key: str, value: float, lift_hdf5: Path,
+                                                           tmp_path: Path) -> None:
+    """A single NaN would otherwise train a NaN model that exits 0 (one of them is in the valid split)."""
+    path = copy(lift_hdf5, tmp_path)
+    with h5py.File(path, "a") as f:
+        f[f"data/{demo}/obs/{key}"][4, 0] = value
+    expect_error(path, rf"data/{demo}/obs/{key} contains NaN or inf \(first at step 4 of \d+\)")
+
+
+def test_observations_stored_as_strings_are_refused(lift_hdf5: Path, tmp_path: Path) -> None:
+    path = copy(lift_hdf5, tmp_path)
+    with h5py.File(path, "a") as f:
+        n = len(f["data/demo_0/obs/object"])
+        del f["data/demo_0/obs/object"]
+        f["data/demo_0/obs/object"] = np.array([b"cube"] * n)
+    expect_error(path, r"data/demo_0/obs/object holds \|S4 values, expected numbers")
+
+
 def test_wrong_action_width(lift_hdf5: Path, tmp_path: Path) -> None:
     path = copy(lift_hdf5, tmp_path)
     with h5py.File(path, "a") as f:

@@ -187,3 +187,42 @@ def test_last_checkpoint_is_the_final_model_off_the_checkpoint_interval(max_step
     assert torch.load(folder / "last.ckpt", weights_only=True)["global_step"] == max_steps
     epochs = [p.name for p in folder.glob("epoch*.ckpt")]
     assert len(epochs) == 1 and epochs[0].endswith(f"-step{max_steps:06d}.ckpt")  # save_top_k 1 keeps the newest
+
+
+def test_a_non_finite_loss_or_gradient_stops_training_in_one_line() -> None:
+    policy = DiffusionPolicy(obs_shapes={"object": [10]}, width=16, head_dim=8)
+    policy.loss = lambda batch, generator=None: torch.tensor(float("nan"))
+    with pytest.raises(UditError, match=r"^the training loss is nan at step 0: training stopped before a non-finite"):
+        policy.training_step({"action": torch.zeros(2, 16, 7)}, 0)
+
+    class Trainer:
+        precision, global_step = "32-true", 5
+
+    policy._trainer = Trainer()  # the two attributes the hook reads
+    next(policy.parameters()).grad = torch.full_like(next(policy.parameters()), float("inf"))
+    with pytest.raises(UditError, match=r"^the gradient norm is inf at step 5: training stopped"):
+        policy.on_before_optimizer_step(None)
+
+
+def test_a_fit_that_fails_on_its_data_leaves_no_run_directory(lift_hdf5: Path, tmp_path: Path) -> None:
+    import shutil
+
+    import h5py
+
+    data = tmp_path / "nan.hdf5"
+    shutil.copy(lift_hdf5, data)
+    with h5py.File(data, "a") as f:
+        f["data/demo_0/obs/object"][2, 0] = np.nan
+    before = data.read_bytes()
+    (tmp_path / "kept" / "version_0" / "checkpoints").mkdir(parents=True)
+    (tmp_path / "kept" / "version_0" / "checkpoints" / "last.ckpt").write_bytes(b"an earlier run")
+    for root in ("runs/new", "kept"):
+        done = subprocess.run([sys.executable, "-m", "udit.cli", "fit", "--data.path", str(data),
+                               "--trainer.default_root_dir", root, "--wandb.mode", "disabled"], cwd=tmp_path,
+                              capture_output=True, text=True, timeout=300)
+        assert done.returncode == 2 and "Traceback" not in done.stderr  # above it: Lightning's device banner
+        assert done.stderr.strip().splitlines()[-1] == (
+            f"udit: error: {data}: data/demo_0/obs/object contains NaN or inf (first at step 2 of 34)")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["kept", "nan.hdf5"]  # no runs/ left behind
+    assert [p.name for p in (tmp_path / "kept").iterdir()] == ["version_0"]  # the earlier run is untouched
+    assert data.read_bytes() == before

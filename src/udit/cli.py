@@ -95,8 +95,13 @@ def params_main(argv: list[str]) -> None:
 def fit_main(argv: list[str] | None) -> None:
     """fit / validate / test, through LightningCLI (``argv`` None: the process's own arguments)."""
     from udit.training.cli import UditCLI
+    from udit.training.runs import discard_unused_runs
 
-    UditCLI(args=argv)
+    try:
+        UditCLI(args=argv)
+    except BaseException:
+        discard_unused_runs()
+        raise
 
 
 TOOLS = {"collect": collect_main, "eval": eval_main, "params": params_main}

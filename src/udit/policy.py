@@ -137,6 +137,9 @@ class Policy(L.LightningModule, abc.ABC):
 
     def training_step(self, batch: dict[str, Any], batch_idx: int) -> Tensor:
         loss = self.loss(batch)
+        if not torch.isfinite(loss):
+            raise UditError(f"the training loss is {loss.item()} at step {self.global_step}: training stopped "
+                            "before a non-finite model was saved (check the data, or lower --model.lr)")
         self.log("train/loss", loss, prog_bar=True, batch_size=len(batch["action"]))
         self.log("train/lr", self.optimizers().param_groups[0]["lr"], batch_size=len(batch["action"]))
         return loss
@@ -154,7 +157,12 @@ class Policy(L.LightningModule, abc.ABC):
     def on_before_optimizer_step(self, optimizer: torch.optim.Optimizer) -> None:
         grads = [p.grad for p in self.parameters() if p.grad is not None]
         if grads:
-            self.log("train/grad_norm", torch.nn.utils.get_total_norm(grads))
+            norm = torch.nn.utils.get_total_norm(grads)
+            # fp16's loss scaler expects the odd inf gradient and skips that step itself.
+            if not torch.isfinite(norm) and "16-mixed" != str(self.trainer.precision):
+                raise UditError(f"the gradient norm is {norm.item()} at step {self.global_step}: training stopped "
+                                "before a non-finite model was saved (check the data, or lower --model.lr)")
+            self.log("train/grad_norm", norm)
 
     def param_groups(self) -> list[dict[str, Any]]:
         """AdamW parameter groups; a network with ``optim_groups(weight_decay)`` picks its own decay."""

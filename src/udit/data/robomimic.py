@@ -64,6 +64,8 @@ class Demos:
                 steps = o[0] if isinstance(o, tuple) else len(o)
                 if steps != len(a):
                     raise UditError(f"{self.path}: data/{name}/obs/{k} has {steps} steps, {key} have {len(a)}")
+                if not isinstance(o, tuple):
+                    check_values(self.path, f"data/{name}/obs/{k}", o)
         self.lengths = np.array([len(a) for a in actions])
         self.starts = np.concatenate([[0], np.cumsum(self.lengths)[:-1]])
         self.actions = actions_lib.from_dataset(np.concatenate(actions), action_space, reference)
@@ -121,6 +123,17 @@ class LazyFrames:
         return out.reshape(*rows.shape, *self.shape[1:])
 
 
+def check_values(path: Path, key: str, values: np.ndarray) -> None:
+    """Stored actions or observations are numeric and finite; the error names the first bad step."""
+    if not (np.issubdtype(values.dtype, np.number) or values.dtype == np.bool_):
+        raise UditError(f"{path}: {key} holds {values.dtype} values, expected numbers")
+    if np.issubdtype(values.dtype, np.floating):
+        bad = ~np.isfinite(values.reshape(len(values), -1)).all(axis=1)
+        if bad.any():
+            first = int(np.argmax(bad))
+            raise UditError(f"{path}: {key} contains NaN or inf (first at step {first} of {len(values)})")
+
+
 def _obs_array(x: np.ndarray) -> np.ndarray:
     """Images stay uint8 [N, H, W, 3]; low-dim keys become float32 [N, D]."""
     return x if is_image(list(x.shape[1:])) else x.astype(np.float32).reshape(len(x), -1)
@@ -168,8 +181,7 @@ def _check_actions(path: Path, demos: list[str], actions: list[np.ndarray], widt
         if a.ndim != 2 or a.shape[1] != width:
             got = a.shape[1] if a.ndim == 2 else f"shape {a.shape}"
             raise UditError(f"{path}: data/{name}/{key} has width {got}, expected {width} like the other demos")
-        if not np.isfinite(a).all():
-            raise UditError(f"{path}: data/{name}/{key} contains NaN or inf")
+        check_values(path, f"data/{name}/{key}", a)
 
 
 class WindowDataset(Dataset):

@@ -68,8 +68,24 @@ def new_run_dir(root: str | Path) -> Path:
     else:
         taken = [_version(p) for p in root.glob("version_*")] if root.is_dir() else []
         run = root / f"version_{max(taken, default=-1) + 1}"
+    # Outermost first, so discarding removes a root folder this run brought into being too.
+    _created.extend(p for p in reversed([run, *run.parents]) if not p.exists())
     run.mkdir(parents=True, exist_ok=True)
     return run
+
+
+_created: list[Path] = []  # run directories this process made, for discard_unused_runs
+
+
+def discard_unused_runs() -> None:
+    """Remove the run directories this process made that hold no checkpoint and no rollout results,
+    so a fit that failed before producing either leaves nothing behind."""
+    import shutil
+
+    while _created:
+        folder = _created.pop()
+        if folder.is_dir() and not any(folder.rglob("*.ckpt")) and not any(folder.rglob("rollouts.jsonl")):
+            shutil.rmtree(folder, ignore_errors=True)
 
 
 def latest_run_dir(root: str | Path) -> Path | None:
