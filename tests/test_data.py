@@ -220,3 +220,41 @@ def test_image_datasets_above_the_memory_limit_stay_on_disk(camera_hdf5: Path) -
     assert isinstance(datamodule(camera_hdf5, obs_keys=keys).train_demos.obs["agentview_image"], np.ndarray)
     small_limit = datamodule(camera_hdf5, obs_keys=keys, images_in_memory_gb=1e-6)
     assert isinstance(small_limit.train_demos.obs["agentview_image"], LazyFrames)
+
+
+def test_a_folder_as_the_dataset_path(tmp_path: Path) -> None:
+    with pytest.raises(UditError, match=rf"^{tmp_path}: is a folder, expected a robomimic HDF5 file$"):
+        datamodule(tmp_path)
+
+
+def test_one_dimensional_and_empty_actions(lift_hdf5: Path, tmp_path: Path) -> None:
+    path = copy(lift_hdf5, tmp_path)
+    with h5py.File(path, "a") as f:
+        actions = f["data/demo_1/actions"][()]
+        del f["data/demo_1/actions"]
+        f["data/demo_1/actions"] = actions[:, 0]
+    expect_error(path, r"data/demo_1/actions has shape \(\d+,\), expected \[steps >= 1, action width\]")
+    (tmp_path / "b").mkdir()
+    path = copy(lift_hdf5, tmp_path / "b")
+    with h5py.File(path, "a") as f:
+        del f["data/demo_0/actions"]
+        f["data/demo_0/actions"] = np.zeros((0, 7), dtype=np.float32)
+    expect_error(path, r"data/demo_0/actions has shape \(0, 7\), expected \[steps >= 1, action width\]")
+
+
+@pytest.mark.parametrize("names, message", [([], "mask/train names no demo to train on"),
+                                            (["demo_0", "demo_99"], "mask/train names demos that are not in "
+                                                                    "data/: demo_99")])
+def test_bad_train_masks(names: list[str], message: str, lift_hdf5: Path, tmp_path: Path) -> None:
+    path = copy(lift_hdf5, tmp_path)
+    with h5py.File(path, "a") as f:
+        del f["mask/train"]
+        f["mask/train"] = np.array(names, dtype="S")
+    expect_error(path, message)
+
+
+def test_demos_too_short_for_one_window(lift_hdf5: Path) -> None:
+    dm = RobomimicDataModule(path=str(lift_hdf5), horizon=64, n_obs_steps=2, n_action_steps=8)
+    dm.setup("fit")
+    with pytest.raises(UditError, match=r"is long enough for one window: a window of horizon 64 needs 56 steps"):
+        dm.train_dataloader()

@@ -141,6 +141,8 @@ def _obs_array(x: np.ndarray) -> np.ndarray:
 
 def open_robomimic(path: Path) -> h5py.File:
     """Open ``path`` read-only, with a one-line error for a missing, unreadable or non-robomimic file."""
+    if path.is_dir():
+        raise UditError(f"{path}: is a folder, expected a robomimic HDF5 file")
     if not path.is_file():
         raise UditError(f"{path}: no such file (expected a robomimic HDF5 dataset)")
     try:
@@ -173,10 +175,18 @@ def read_dataset(path: Path, group: h5py.Group, key: str) -> np.ndarray:
         raise UditError(f"{path}: {group.name.lstrip('/')}/{key} cannot be read ({str(e).splitlines()[0]})") from None
 
 
+def check_action_shape(path: Path, key: str, actions: np.ndarray) -> None:
+    """Actions are a [steps, width] array with at least one step."""
+    if actions.ndim != 2 or len(actions) == 0:
+        raise UditError(f"{path}: {key} has shape {actions.shape}, expected [steps >= 1, action width]")
+
+
 def _check_actions(path: Path, demos: list[str], actions: list[np.ndarray], width: int | None,
                    key: str = "actions") -> None:
     """Every demo's actions are finite and ``width`` wide (default: as wide as the first demo's)."""
-    width = width or (actions[0].shape[-1] if actions[0].ndim == 2 else None)
+    for name, a in zip(demos, actions):
+        check_action_shape(path, f"data/{name}/{key}", a)
+    width = width or actions[0].shape[-1]
     for name, a in zip(demos, actions):
         if a.ndim != 2 or a.shape[1] != width:
             got = a.shape[1] if a.ndim == 2 else f"shape {a.shape}"

@@ -15,7 +15,16 @@ from torch.utils.data import DataLoader
 
 from udit import actions as actions_lib
 from udit.chunking import ChunkGeometry
-from udit.data.robomimic import LOWDIM_KEYS, Demos, WindowDataset, demo_index, get_dataset, open_robomimic, read_dataset
+from udit.data.robomimic import (
+    LOWDIM_KEYS,
+    Demos,
+    WindowDataset,
+    check_action_shape,
+    demo_index,
+    get_dataset,
+    open_robomimic,
+    read_dataset,
+)
 from udit.errors import UditError
 from udit.shapes import is_image
 from udit.sim.env import with_input_type
@@ -107,7 +116,9 @@ class RobomimicDataModule(L.LightningDataModule):
                 demos = sorted((n for n in f["data"] if demo_index(n) >= 0), key=demo_index)
                 first = f["data"][demos[0]]
                 obs_shapes = {k: list(get_dataset(self.path, first, f"obs/{k}").shape[1:]) for k in self.obs_keys}
-                action = read_dataset(self.path, first, actions_lib.dataset_key(self.action_space))
+                key = actions_lib.dataset_key(self.action_space)
+                action = read_dataset(self.path, first, key)
+                check_action_shape(self.path, f"data/{demos[0]}/{key}", action)
                 env_args = f["data"].attrs.get("env_args")
                 image_bytes = sum(
                     np.prod(f["data"][name]["obs"][k].shape, dtype=np.int64)
@@ -115,9 +126,11 @@ class RobomimicDataModule(L.LightningDataModule):
                 )
                 train, valid = demos, []
                 if "mask" in f and self.train_filter in f["mask"]:
-                    train = sorted((n.decode() for n in f["mask"][self.train_filter][()]), key=demo_index)
+                    train = self._filter(f, self.train_filter, demos)
+                    if not train:
+                        raise UditError(f"{self.path}: mask/{self.train_filter} names no demo to train on")
                 if self.valid_filter and "mask" in f and self.valid_filter in f["mask"]:
-                    valid = sorted((n.decode() for n in f["mask"][self.valid_filter][()]), key=demo_index)
+                    valid = self._filter(f, self.valid_filter, demos)
             if self.n_demos is not None:
                 if not 0 < self.n_demos <= len(train):
                     raise UditError(f"--data.n_demos={self.n_demos}: {self.path} has {len(train)} training demos")
@@ -137,6 +150,14 @@ class RobomimicDataModule(L.LightningDataModule):
                 "valid": valid,
             }
         return self._meta
+
+    def _filter(self, f: Any, name: str, demos: list[str]) -> list[str]:
+        """The demos a ``mask/<name>`` filter key lists; each must exist in the file."""
+        listed = sorted((n.decode() if isinstance(n, bytes) else str(n) for n in f["mask"][name][()]), key=demo_index)
+        missing = [n for n in listed if n not in demos]
+        if missing:
+            raise UditError(f"{self.path}: mask/{name} names demos that are not in data/: {', '.join(missing[:5])}")
+        return listed
 
     # Read when the CLI links data shapes into the model, so they never have to be typed twice.
     @property
@@ -166,7 +187,14 @@ class RobomimicDataModule(L.LightningDataModule):
         return self.train_demos.stats()
 
     def _loader(self, demos: Demos, shuffle: bool) -> DataLoader:
-        windows = WindowDataset(demos, ChunkGeometry(self.horizon, self.n_obs_steps, self.n_action_steps))
+        geometry = ChunkGeometry(self.horizon, self.n_obs_steps, self.n_action_steps)
+        windows = WindowDataset(demos, geometry)
+        if len(windows) == 0:
+            shortest = geometry.horizon - geometry.n_action_steps - geometry.now + 1
+            names = ", ".join(demos.names[:3]) + ("..." if len(demos.names) > 3 else "")
+            raise UditError(f"{self.path}: no demo of {names} is long enough for one window: a window of "
+                            f"horizon {geometry.horizon} needs "
+                            f"{shortest} steps (the longest has {int(demos.lengths.max())})")
         return DataLoader(
             windows, batch_size=self.batch_size, shuffle=shuffle, num_workers=self.num_workers,
             collate_fn=_identity_collate, persistent_workers=self.num_workers > 0, drop_last=False,
