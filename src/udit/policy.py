@@ -181,6 +181,14 @@ class Policy(L.LightningModule, abc.ABC):
         schedule = get_cosine_schedule_with_warmup(optimizer, hp.warmup_steps, self.trainer.estimated_stepping_batches)
         return {"optimizer": optimizer, "lr_scheduler": {"scheduler": schedule, "interval": "step"}}
 
+    @classmethod
+    def rebuild(cls, hparams: dict[str, Any], state: dict[str, Tensor]) -> Policy:
+        """The policy saved as ``hparams`` and ``state`` (a checkpoint, or a copy for a worker process);
+        the ``_class_path``-style keys LightningCLI adds to the hyperparameters are not arguments."""
+        policy = cls(**{k: v for k, v in hparams.items() if not k.startswith("_")})
+        policy.load_state_dict(state)
+        return policy
+
     def on_save_checkpoint(self, checkpoint: dict[str, Any]) -> None:
         # load_policy reads it to rebuild the right class from a checkpoint alone.
         checkpoint["policy_class"] = f"{type(self).__module__}.{type(self).__qualname__}"

@@ -115,10 +115,8 @@ _worker: dict[str, Any] = {}
 def _init_worker(policy_class: type, hparams: dict[str, Any], state: dict[str, torch.Tensor],
                  env_args: dict[str, Any], max_steps: int, video: VideoSpec) -> None:
     torch.set_num_threads(1)  # one core per worker, and the same arithmetic in every worker
-    policy = policy_class(**{k: v for k, v in hparams.items() if not k.startswith("_")})
-    policy.load_state_dict(state)
-    _worker.update(agent=policy.eval(), env=make_env(env_args), task=env_args.get("env_name", "env"),
-                   max_steps=max_steps, video=video)
+    _worker.update(agent=policy_class.rebuild(hparams, state).eval(), env=make_env(env_args),
+                   task=env_args.get("env_name", "env"), max_steps=max_steps, video=video)
 
 
 def _worker_episode(seed: int) -> EpisodeResult:

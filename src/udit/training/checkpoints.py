@@ -39,11 +39,9 @@ def load_policy(ckpt_path: str | Path, device: str = "cpu") -> Policy:
     if not isinstance(checkpoint, dict) or not {"state_dict", "hyper_parameters"} <= set(checkpoint):
         raise UditError(f"{path}: not a udit checkpoint (no state_dict and hyper_parameters)")
     policy_class = policy_class_of(path, checkpoint)
-    # The state dict holds the EMA weights: Lightning's WeightAveraging swaps them in when saving.
-    hparams = {k: v for k, v in checkpoint["hyper_parameters"].items() if not k.startswith("_")}
     try:
-        policy = policy_class(**hparams)
-        policy.load_state_dict(checkpoint["state_dict"])
+        # The state dict holds the EMA weights: Lightning's WeightAveraging swaps them in when saving.
+        policy = policy_class.rebuild(checkpoint["hyper_parameters"], checkpoint["state_dict"])
     except (RuntimeError, TypeError, KeyError) as e:
         raise UditError(f"{path}: its weights do not fit a {policy_class.__name__} built from its own "
                         f"hyperparameters ({str(e).splitlines()[0]})") from None
