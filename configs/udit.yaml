@@ -48,6 +48,8 @@ checkpoint:
   save_top_k: 1
   save_last: true
   save_on_train_epoch_end: true
+best_checkpoints:
+  save_top_k: 3            # best-...-successX.XX.ckpt: the 3 highest rollout/success_rate, kept beside last.ckpt
 rollout:
   every_n_epochs: 50
   n_episodes: 10

@@ -179,6 +179,64 @@ def test_sigkill_then_resume_from_last(lift_hdf5: Path, tmp_path: Path) -> None:
 
 
 @pytest.mark.slow
+def test_sigterm_in_a_rollout_stops_within_one_episode_and_the_run_resumes_to_its_final_step(
+        lift_hdf5: Path, tmp_path: Path) -> None:
+    runs = tmp_path / "runs"
+    args = tiny(lift_hdf5, runs, "--trainer.max_steps", "30", "--checkpoint.every_n_epochs", "1",
+                "--rollout.every_n_epochs", "2", "--rollout.n_videos", "0", "--wandb.mode", "disabled")
+    # 20 full-length episodes of an untrained policy: minutes of rollout, of which one episode is seconds.
+    proc = subprocess.Popen([*UDIT, *args, "--rollout.n_episodes", "20"], cwd=ROOT, stdout=subprocess.DEVNULL,
+                            stderr=subprocess.PIPE, text=True, env=fresh_env())
+    assert proc.stderr is not None
+    for line in proc.stderr:
+        if line.startswith("rollout at step 10: 20 episodes of Lift"):
+            break
+    time.sleep(2)  # into the first episode
+    signalled = time.time()
+    proc.send_signal(signal.SIGTERM)
+    rest = proc.stderr.read()
+    assert proc.wait() == 143 and time.time() - signalled < 30
+    run = runs / "version_0"
+    assert rest.strip().splitlines()[-1] == (f"SIGTERM at step 10: saved {run}/checkpoints/last.ckpt; the same "
+                                             f"command with --ckpt_path last continues the run")
+    assert not (run / "rollouts.jsonl").exists()  # the cut-short rollout is not reported as a result
+    assert torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] == 10
+
+    result = run_udit(*args, "--rollout.n_episodes", "0", "--ckpt_path", "last", timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] == 30
+    assert sorted(p.name for p in runs.iterdir()) == ["version_0"]
+
+
+@pytest.mark.slow
+def test_the_best_checkpoints_by_rollout_success_are_kept_beside_last(
+        lift_hdf5: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    import udit.training.callback as callback
+    from udit.sim.episode import EpisodeResult
+    from udit.sim.evaluate import Evaluation
+
+    rates = iter([0.2, 0.9, 0.5, 1.0, 0.1, 0.9])  # one per rollout, at steps 5, 10, ... 30
+
+    def scored(policy, env_args, seeds, max_steps, **kwargs):
+        successes = round(next(rates) * 10)
+        return Evaluation("Lift", 5, [EpisodeResult(s, i < successes, 0.0, 5, 0.0) for i, s in enumerate(range(10))],
+                          0.0)
+
+    monkeypatch.setattr(callback, "evaluate", scored)
+    main(tiny(lift_hdf5, tmp_path, "--trainer.max_steps", "30", "--rollout.every_n_epochs", "1",
+              "--best_checkpoints.save_top_k", "2", "--wandb.mode", "disabled"))
+    folder = tmp_path / "version_0" / "checkpoints"
+    best = sorted(p.name for p in folder.glob("best-*.ckpt"))
+    # The two highest; the later 0.9 ties the kept one and does not displace it.
+    assert best == ["best-epoch0001-step000010-success0.90.ckpt", "best-epoch0003-step000020-success1.00.ckpt"]
+    for name, step in zip(best, [10, 20]):
+        assert torch.load(folder / name, weights_only=True)["global_step"] == step
+    assert torch.load(folder / "last.ckpt", weights_only=True)["global_step"] == 30
+    assert [json.loads(r)["success_rate"] for r in (tmp_path / "version_0" / "rollouts.jsonl").open()] == [
+        0.2, 0.9, 0.5, 1.0, 0.1, 0.9]
+
+
+@pytest.mark.slow
 def test_image_config_trains_and_rolls_out_with_cameras(camera_hdf5: Path, tmp_path: Path) -> None:
     cli = UditCLI(["fit", "--config", str(ROOT / "configs" / "udit_image.yaml"), "--data.path", str(camera_hdf5),
                    "--trainer.default_root_dir", str(tmp_path / "runs"), "--trainer.max_steps", "2",

@@ -119,6 +119,26 @@ def test_evaluate_runs_any_agent_and_reports_each_episode() -> None:
     assert result.to_dict()["max_steps"] == 4 and result.errors == []
 
 
+@pytest.mark.parametrize("n_workers", [0, 2])
+def test_a_stop_ends_an_evaluation_within_one_episode_and_leaves_no_worker(n_workers: int) -> None:
+    import multiprocessing
+    import time
+
+    from udit.sim.evaluate import EvaluationStopped
+
+    policy = DiffusionPolicy(obs_shapes={"object": [10]}, width=16, head_dim=8, num_inference_steps=2)
+    policy.normalizer.fit({"action": {"min": -torch.ones(7), "max": torch.ones(7)},
+                           "object": {"min": -torch.ones(10), "max": torch.ones(10)}})
+    asked = []
+    start = time.perf_counter()
+    with pytest.raises(EvaluationStopped):
+        evaluate(policy, default_env_args("Lift"), list(range(40)), max_steps=100, n_workers=n_workers,
+                 stop=lambda: asked.append(1) or len(asked) > 1)
+    assert len(asked) == 2 and multiprocessing.active_children() == []
+    # Far less than 40 episodes: the stop came after at most the first one.
+    assert time.perf_counter() - start < 15
+
+
 @pytest.mark.parametrize("flags, message", [
     (["--n_episodes", "0"], "--n_episodes 0: must be at least 1"),
     (["--n_workers", "-1"], "--n_workers -1: must be 0 (this process) or more"),

@@ -94,13 +94,17 @@ def params_main(argv: list[str]) -> None:
 
 def fit_main(argv: list[str] | None) -> None:
     """fit / validate / test, through LightningCLI (``argv`` None: the process's own arguments)."""
+    from lightning.pytorch.utilities.exceptions import SIGTERMException
+
     from udit.training.cli import UditCLI
     from udit.training.runs import discard_unused_runs
 
     try:
         UditCLI(args=argv)
-    except BaseException:
+    except BaseException as e:
         discard_unused_runs()
+        if isinstance(e, SIGTERMException):
+            raise SystemExit(128 + 15) from None  # as if ended by the signal, after saving last.ckpt
         raise
 
 

@@ -9,8 +9,10 @@ from __future__ import annotations
 
 import copy
 import multiprocessing as mp
+import signal
 import threading
 import time
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -23,6 +25,10 @@ import udit.sim.env as sim_env
 from udit.sim.env import make_env, renders, with_renderer
 from udit.sim.episode import Agent, EpisodeResult, VideoSpec, run_episode
 from udit.sim.tasks import step_budget
+
+
+class EvaluationStopped(Exception):
+    """The ``stop`` check of :func:`evaluate` said stop (a SIGTERM): the episodes run so far are dropped."""
 
 
 @dataclass
@@ -64,6 +70,7 @@ class Evaluation:
 def evaluate(
     agent: Agent, env_args: dict[str, Any], seeds: list[int], max_steps: int | None = None, n_workers: int = 0,
     video: VideoSpec = VideoSpec(), progress: bool = False, start_method: str | None = None,
+    stop: Callable[[], bool] | None = None,
 ) -> Evaluation:
     """One episode per seed; an episode's outcome depends only on its seed.
 
@@ -72,18 +79,22 @@ def evaluate(
     a single-threaded CPU copy of the agent (a ``udit.Policy``), so the outcomes are the same for any
     number of workers. Episodes whose seed is in ``video.seeds`` carry their frames.
     ``start_method`` (fork, forkserver, spawn) overrides the choice made by :func:`_context`.
+    ``stop`` is asked before each episode, and twice a second while workers run: when it says True,
+    the evaluation ends at once (workers are terminated) with :class:`EvaluationStopped`.
     """
     task = env_args.get("env_name", "env")
     max_steps = step_budget(task, max_steps)
     if video.seeds:
         env_args = with_renderer(env_args)
+    stop = stop or (lambda: False)
     start = time.perf_counter()
     if n_workers > 0:
-        episodes = _run_in_workers(agent, env_args, seeds, max_steps, progress, n_workers, video, start_method)
+        episodes = _run_in_workers(agent, env_args, seeds, max_steps, progress, n_workers, video, start_method, stop)
     else:
         env = make_env(env_args)
         try:
-            episodes = _progress(progress, seeds, (run_episode(agent, env, task, s, max_steps, video) for s in seeds))
+            episodes = _progress(progress, seeds, (run_episode(agent, env, task, s, max_steps, video)
+                                                   for s in _until(stop, seeds)))
         finally:
             env.close()
     return Evaluation(task, max_steps, episodes, time.perf_counter() - start, n_workers)
@@ -96,6 +107,13 @@ def write_video(path: Path, frames: np.ndarray, fps: int = 20) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     iio.imwrite(path, frames, fps=fps, codec="libx264", macro_block_size=1)
     return path
+
+
+def _until(stop: Callable[[], bool], seeds: list[int]) -> Iterator[int]:
+    for seed in seeds:
+        if stop():
+            raise EvaluationStopped
+        yield seed
 
 
 def _progress(progress: bool, seeds: list[int], episodes: Any) -> list[EpisodeResult]:
@@ -112,9 +130,16 @@ def _progress(progress: bool, seeds: list[int], episodes: Any) -> list[EpisodeRe
 _worker: dict[str, Any] = {}
 
 
+def _single_threaded() -> None:
+    torch.set_num_threads(1)  # one core per worker, and the same arithmetic in every worker
+    # A forked worker inherits the trainer's SIGTERM handler, which only sets a flag: the pool's
+    # terminate() (a SIGTERM) must end it, and a SIGTERM to every process (SLURM) must not hang it.
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
 def _init_worker(policy_class: type, hparams: dict[str, Any], state: dict[str, torch.Tensor],
                  env_args: dict[str, Any], max_steps: int, video: VideoSpec) -> None:
-    torch.set_num_threads(1)  # one core per worker, and the same arithmetic in every worker
+    _single_threaded()
     _worker.update(agent=policy_class.rebuild(hparams, state).eval(), env=make_env(env_args),
                    task=env_args.get("env_name", "env"), max_steps=max_steps, video=video)
 
@@ -144,8 +169,24 @@ def _context(start_method: str | None = None) -> mp.context.BaseContext:
     return context
 
 
+def _results(pool: Any, seeds: list[int], stop: Callable[[], bool]) -> Iterator[EpisodeResult]:
+    """The workers' episodes in seed order, asking ``stop`` while waiting, so a stop never waits for a
+    long episode nor hangs on a worker that died (a dead worker's episode never arrives)."""
+    results = pool.imap(_worker_episode, seeds)
+    for _ in seeds:
+        while True:
+            if stop():
+                raise EvaluationStopped
+            try:
+                yield results.next(timeout=0.5)
+                break
+            except mp.TimeoutError:
+                continue
+
+
 def _run_in_workers(agent: Any, env_args: dict[str, Any], seeds: list[int], max_steps: int, progress: bool,
-                    n_workers: int, video: VideoSpec, start_method: str | None) -> list[EpisodeResult]:
+                    n_workers: int, video: VideoSpec, start_method: str | None,
+                    stop: Callable[[], bool]) -> list[EpisodeResult]:
     context = _context(start_method)
     n = min(n_workers, len(seeds))
     task = env_args.get("env_name", "env")
@@ -154,12 +195,12 @@ def _run_in_workers(agent: Any, env_args: dict[str, Any], seeds: list[int], max_
         _worker.update(agent=copy.deepcopy(agent).cpu().eval(), env=make_env(env_args), task=task,
                        max_steps=max_steps, video=video)
         try:
-            with context.Pool(n, torch.set_num_threads, (1,)) as pool:
-                return _progress(progress, seeds, pool.imap(_worker_episode, seeds))
+            with context.Pool(n, _single_threaded) as pool:
+                return _progress(progress, seeds, _results(pool, seeds, stop))
         finally:
             _worker.pop("env").close()
             _worker.clear()
     state = {k: v.detach().cpu() for k, v in agent.state_dict().items()}
     init = (type(agent), dict(agent.hparams), state, env_args, max_steps, video)
     with context.Pool(n, _init_worker, init) as pool:
-        return _progress(progress, seeds, pool.imap(_worker_episode, seeds))
+        return _progress(progress, seeds, _results(pool, seeds, stop))

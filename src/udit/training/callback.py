@@ -11,13 +11,15 @@ from typing import Any
 
 import lightning as L
 import torch
+from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.loggers import WandbLogger
 from lightning.pytorch.utilities import rank_zero_info, rank_zero_warn
+from lightning.pytorch.utilities.exceptions import SIGTERMException
 
 from udit.sim.episode import EpisodeResult, VideoSpec
-from udit.sim.evaluate import Evaluation, evaluate, write_video
+from udit.sim.evaluate import Evaluation, EvaluationStopped, evaluate, write_video
 from udit.training.ema import EMA
-from udit.training.runs import final_epoch
+from udit.training.runs import Checkpoints, final_epoch
 
 log = logging.getLogger(__name__)
 
@@ -33,7 +35,8 @@ class RolloutCallback(L.Callback):
     first ``n_videos`` episodes are filmed from ``video_camera``: mp4 files in ``<run>/videos`` and,
     with a wandb logger, ``rollout/video`` there. ``n_episodes=0`` turns rollouts off;
     ``n_workers >= 1`` runs the episodes in that many processes; ``max_steps`` None is the task's
-    step budget.
+    step budget. A SIGTERM stops a rollout within one episode and ends the run (the checkpoint
+    callback saves ``last.ckpt``); the rollout it cut short is not re-run on resume.
     """
 
     def __init__(
@@ -45,6 +48,7 @@ class RolloutCallback(L.Callback):
         self.n_videos, self.video_camera, self.video_size = n_videos, video_camera, video_size
         self._fit_start = time.perf_counter()
         self._last_step = -1
+        self.evaluated_step = -1  # the global step of the last finished rollout, for BestCheckpoints
 
     def on_fit_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self._fit_start = time.perf_counter()
@@ -73,12 +77,20 @@ class RolloutCallback(L.Callback):
         # Only rank 0 films, so the videos land in the one process that holds the logger.
         video = VideoSpec(tuple(seeds[: self.n_videos]) if trainer.is_global_zero else (), self.video_camera,
                           self.video_size)
+        rank_zero_info(f"rollout at step {trainer.global_step}: {self.n_episodes} episodes of "
+                       f"{env_args.get('env_name', 'env')}")
         was_training = policy.training
         policy.eval()
         try:
-            mine = evaluate(policy, env_args, seeds, self.max_steps, n_workers=self.n_workers, video=video)
+            mine = evaluate(policy, env_args, seeds, self.max_steps, n_workers=self.n_workers, video=video,
+                            stop=lambda: trainer.received_sigterm)
+        except EvaluationStopped:
+            mine = None
         finally:
             policy.train(was_training)
+        # Every rank stops if any was told to, before the gather that would wait for the stopped one.
+        if trainer.strategy.reduce_boolean_decision(mine is None or trainer.received_sigterm, all=False) or not mine:
+            raise SIGTERMException
         for e in mine.errors:  # on the rank that ran it
             log.warning(f"rollout seed {e.seed} crashed and counts as a failure: {e.error}")
         filmed = [e for e in mine.episodes if e.frames is not None]
@@ -91,6 +103,7 @@ class RolloutCallback(L.Callback):
                             "rollout/mean_return": result.mean_return}, on_epoch=True)
         rank_zero_info(f"rollout at step {trainer.global_step}: {result.task} success {result.success_rate:.2f} "
                        f"over {len(result.episodes)} episodes")
+        self.evaluated_step = trainer.global_step
         log_dir = trainer.log_dir  # on every rank: it is a collective broadcast under DDP
         if trainer.is_global_zero and log_dir:
             self._save_videos(trainer, Path(log_dir) / "videos", filmed)
@@ -108,6 +121,34 @@ class RolloutCallback(L.Callback):
             if isinstance(logger, WandbLogger):
                 logger.log_video("rollout/video", [str(p) for p in paths], step=trainer.global_step,
                                  caption=captions, format=["mp4"] * len(paths))
+
+
+class BestCheckpoints(ModelCheckpoint):
+    """The ``save_top_k`` checkpoints with the highest ``rollout/success_rate``, saved after each
+    rollout beside the Checkpoints ones (``best-...-success0.90.ckpt``; on a tie the earlier one is
+    kept). ``save_top_k=0`` keeps none; without rollouts there are none."""
+
+    def __init__(self, save_top_k: int = 3) -> None:
+        super().__init__(filename="best-epoch{epoch:04d}-step{step:06d}-success{rollout/success_rate:.2f}",
+                         monitor="rollout/success_rate", mode="max", save_top_k=save_top_k,
+                         auto_insert_metric_name=False, save_on_train_epoch_end=True)
+
+    def setup(self, trainer: Any, pl_module: Any, stage: str) -> None:
+        # The run's checkpoints folder, wherever the Checkpoints callback was told to write.
+        self.dirpath = next((c.dirpath for c in trainer.callbacks if isinstance(c, Checkpoints)), self.dirpath)
+        super().setup(trainer, pl_module, stage)
+
+    def on_train_batch_end(self, *args: Any, **kwargs: Any) -> None:
+        pass  # saved only when a rollout has just measured success
+
+    def on_validation_end(self, *args: Any, **kwargs: Any) -> None:
+        pass
+
+    def on_train_epoch_end(self, trainer: Any, pl_module: Any) -> None:
+        rollouts = [c for c in trainer.callbacks if isinstance(c, RolloutCallback)]
+        fresh = any(c.evaluated_step == trainer.global_step for c in rollouts)
+        if fresh and self.save_top_k != 0 and not self._should_skip_saving_checkpoint(trainer):
+            self._save_topk_checkpoint(trainer, self._monitor_candidates(trainer))
 
 
 def _all_gather(trainer: L.Trainer, mine: Evaluation) -> list[Evaluation]:

@@ -15,7 +15,7 @@ from lightning.pytorch.plugins.io import CheckpointIO
 from udit import registry
 from udit.errors import UditError
 from udit.policy import DiffusionPolicy, Policy, policy_classes
-from udit.training.callback import RolloutCallback
+from udit.training.callback import BestCheckpoints, RolloutCallback
 from udit.training.datamodule import RobomimicDataModule
 from udit.training.ema import EMA
 from udit.training.runs import AtomicCheckpointIO, Checkpoints, finish_wandb, resolve_run_dir, wandb_logger, wandb_mode
@@ -107,6 +107,7 @@ class UditCLI(LightningCLI):
         parser.add_lightning_class_args(RolloutCallback, "rollout")
         parser.add_lightning_class_args(Checkpoints, "checkpoint")
         parser.set_defaults(CHECKPOINT_DEFAULTS)
+        parser.add_lightning_class_args(BestCheckpoints, "best_checkpoints")
         parser.add_argument("--wandb.mode", type=Literal["auto", "online", "offline", "disabled"], default="auto",
                             help="auto: online when logged in and reachable, else offline")
         parser.add_argument("--wandb.project", type=str, default="udit")

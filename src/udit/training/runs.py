@@ -13,7 +13,8 @@ from urllib.parse import urlparse
 
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.plugins.io import TorchCheckpointIO
-from lightning.pytorch.utilities.rank_zero import rank_zero_only, rank_zero_warn
+from lightning.pytorch.utilities.exceptions import SIGTERMException
+from lightning.pytorch.utilities.rank_zero import rank_zero_info, rank_zero_only, rank_zero_warn
 
 from udit.errors import UditError
 
@@ -42,7 +43,9 @@ def final_epoch(trainer: Any) -> bool:
 
 class Checkpoints(ModelCheckpoint):
     """ModelCheckpoint whose schedule ends with the end of training: the final epoch is saved too, so
-    ``last.ckpt`` is the final model whether or not ``max_steps`` falls on a checkpoint interval."""
+    ``last.ckpt`` is the final model whether or not ``max_steps`` falls on a checkpoint interval.
+    A SIGTERM (SLURM preemption, ``timeout``) saves ``last.ckpt`` at the step reached, which
+    ``--ckpt_path last`` continues."""
 
     def on_train_epoch_end(self, trainer: Any, pl_module: Any) -> None:
         super().on_train_epoch_end(trainer, pl_module)
@@ -53,6 +56,16 @@ class Checkpoints(ModelCheckpoint):
             self._save_topk_checkpoint(trainer, candidates)
             if self.save_last:
                 self._save_last_checkpoint(trainer, candidates)
+
+    def on_exception(self, trainer: Any, pl_module: Any, exception: BaseException) -> None:
+        # Only a SIGTERM: after any other exception the state may be what went wrong (a NaN loss).
+        if not isinstance(exception, SIGTERMException) or trainer.sanity_checking or self.dirpath is None:
+            return
+        path = Path(self.dirpath) / f"{self.CHECKPOINT_NAME_LAST}{self.FILE_EXTENSION}"
+        if self._last_global_step_saved != trainer.global_step or not path.is_file():
+            trainer.save_checkpoint(path, weights_only=False)  # all of it: optimizer and loops too
+        rank_zero_info(f"SIGTERM at step {trainer.global_step}: saved {path}; the same command with "
+                       f"--ckpt_path last continues the run")
 
 
 def _version(path: Path) -> int:
