@@ -209,6 +209,35 @@ def test_sigterm_in_a_rollout_stops_within_one_episode_and_the_run_resumes_to_it
 
 
 @pytest.mark.slow
+def test_a_resume_with_other_model_arguments_changes_nothing_and_names_them(lift_hdf5: Path, tmp_path: Path) -> None:
+    runs = tmp_path / "runs"
+    args = tiny(lift_hdf5, runs, "--trainer.max_steps", "5", "--rollout.n_episodes", "0", "--wandb.mode", "offline")
+    assert run_udit(*args, timeout=300).returncode == 0
+    run = runs / "version_0"
+
+    def files() -> dict[str, tuple[int, bytes]]:
+        return {str(p.relative_to(run)): (p.stat().st_mtime_ns, p.read_bytes()) for p in run.rglob("*") if p.is_file()}
+
+    before = files()
+    last = run / "checkpoints" / "last.ckpt"
+    for flags, message in [
+        (["--model.width", "32", "--model.lr", "0.001"], "it was trained with other model arguments (model.lr 0.0003 "
+         "there, 0.001 here; model.width 16 there, 32 here); resume with the same ones, or start a new run "
+         "without --ckpt_path"),
+        (["--model", "ACTPolicy", "--model.horizon", "16"], "it holds a DiffusionPolicy, this config builds an "
+         "ACTPolicy; resume with the checkpoint's config or start a new run"),
+    ]:
+        # tiny() sets diffusion knobs that ACT refuses: the ACT resume is given only what it takes.
+        base = args if flags[0] != "--model" else [a for a in args if a not in (
+            "--model.head_dim", "8")]
+        result = run_udit(*base, *flags, "--ckpt_path", "last", timeout=300)
+        assert result.returncode == 2
+        assert result.stderr.strip().splitlines() == [f"udit: error: --ckpt_path {last}: {message}"]
+        assert files() == before  # config.yaml, checkpoints and wandb files untouched
+    assert sorted(p.name for p in runs.iterdir()) == ["version_0"]
+
+
+@pytest.mark.slow
 def test_the_best_checkpoints_by_rollout_success_are_kept_beside_last(
         lift_hdf5: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     import udit.training.callback as callback

@@ -170,6 +170,31 @@ def test_fit_refuses_nonsense_model_values_in_one_line_before_any_work(flag: str
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.parametrize("flags, message", [
+    (["--model.horizon", "10"], "backbone 'udit': horizon 10 must be divisible by 4 for 3 stages"),
+    (["--model.head_dim", "24"], "backbone 'udit': stage width 64 is not a multiple of head_dim 24"),
+    (["--model.backbone", "transformer", "--model.head_dim", "48"],
+     "backbone 'transformer': width 64 is not a multiple of head_dim 48"),
+    (["--data.batch_size", "0"], "--data.batch_size 0: expected a positive integer"),
+    (["--data.n_demos", "0"], "--data.n_demos: expected a positive integer (or null)"),
+    (["--rollout.n_workers", "-1"], "--rollout.n_workers -1: expected an integer >= 0"),
+    (["--ema.max_decay", "1.5"], "--ema.max_decay 1.5: expected a number from 0 to 1"),
+    (["--trainer.max_steps", "-5"], "--trainer.max_steps: `max_steps` must be a non-negative integer or -1 "
+                                    "(infinite steps). You passed in -5."),
+    (["--checkpoint.every_n_epochs", "-2"], "--checkpoint.every_n_epochs: Invalid value for every_n_epochs=-2. "
+                                            "Must be >= 0"),
+    (["--best_checkpoints.save_top_k", "-3"], "--best_checkpoints.save_top_k: Invalid value for save_top_k=-3. "
+                                              "Must be >= -1"),
+])
+def test_fit_refuses_bad_component_data_and_trainer_values_in_one_line(flags: list[str], message: str,
+                                                                       lift_hdf5: Path, tmp_path: Path) -> None:
+    before = lift_hdf5.read_bytes()
+    done = subprocess.run([sys.executable, "-m", "udit.cli", "fit", "--data.path", str(lift_hdf5), *flags],
+                          cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2 and done.stderr.strip().splitlines() == [f"udit: error: {message}"]
+    assert list(tmp_path.iterdir()) == [] and lift_hdf5.read_bytes() == before
+
+
 @pytest.mark.parametrize("args, message", [
     (["fit", "--rollout.n_episode", "2"], "unrecognized arguments: --rollout.n_episode 2; did you mean "
                                           "--rollout.n_episodes?"),

@@ -112,10 +112,15 @@ def check_with(kind: str, name: str, given: set[str], shared: dict[str, Knob], o
 def build_with(kind: str, name: str, given: dict[str, Any], shared: dict[str, Knob], own: dict[str, Any],
                own_flag: str) -> Any:
     """Instantiate ``name`` from the contract arguments, the shared knobs it takes and its own options,
-    after :func:`check_with`; what it is built with is exactly what the run records."""
+    after :func:`check_with`; what it is built with is exactly what the run records. A component
+    refuses values it cannot take (a horizon its stages do not divide) with ValueError: that is
+    reported as a one-line UditError naming the component."""
     check_with(kind, name, set(given), shared, own, own_flag)
     params = parameters(kind, name)
-    return get(kind, name)(**given, **{k: knob.value for k, knob in shared.items() if k in params}, **own)
+    try:
+        return get(kind, name)(**given, **{k: knob.value for k, knob in shared.items() if k in params}, **own)
+    except ValueError as e:
+        raise UditError(f"{kind} {name!r}: {e}") from None
 
 
 def choice(kind: str) -> Any:

@@ -48,7 +48,9 @@ class TransformerForDiffusion(nn.Module):
         causal_attn: bool = True,
     ) -> None:
         super().__init__()
-        n_layer, n_head = sum(depth), max(1, width // head_dim)
+        if width % head_dim:
+            raise ValueError(f"width {width} is not a multiple of head_dim {head_dim}")
+        n_layer, n_head = sum(depth), width // head_dim
         self.width = width
         self.input = nn.Linear(action_dim, width)
         self.position = nn.Parameter(torch.zeros(1, horizon, width))

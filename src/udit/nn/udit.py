@@ -47,7 +47,9 @@ class Stage(nn.Module):
     ) -> None:
         super().__init__()
         block_cls = registry.get("block", block)
-        heads = max(1, width // head_dim)
+        if width % head_dim:
+            raise ValueError(f"stage width {width} is not a multiple of head_dim {head_dim}")
+        heads = width // head_dim
         self.condition = ConditionEmbedder(width, cond_dim, n_obs_steps, tokens=block_cls.cond_tokens)
         self.blocks = nn.ModuleList(block_cls(width, heads, mlp_ratio, dropout) for _ in range(depth))
         self.mask = registry.get("mask", mask)

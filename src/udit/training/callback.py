@@ -11,6 +11,7 @@ from typing import Any
 
 import lightning as L
 import torch
+from jsonargparse.typing import NonNegativeInt, PositiveInt
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.loggers import WandbLogger
 from lightning.pytorch.utilities import rank_zero_info, rank_zero_warn
@@ -40,8 +41,9 @@ class RolloutCallback(L.Callback):
     """
 
     def __init__(
-        self, every_n_epochs: int = 50, n_episodes: int = 10, seed: int = 100000, max_steps: int | None = None,
-        n_workers: int = 0, n_videos: int = 2, video_camera: str = "agentview", video_size: int = 128,
+        self, every_n_epochs: NonNegativeInt = 50, n_episodes: NonNegativeInt = 10, seed: NonNegativeInt = 100000,
+        max_steps: PositiveInt | None = None, n_workers: NonNegativeInt = 0, n_videos: NonNegativeInt = 2,
+        video_camera: str = "agentview", video_size: PositiveInt = 128,
     ) -> None:
         self.every_n_epochs, self.n_episodes, self.seed, self.max_steps = every_n_epochs, n_episodes, seed, max_steps
         self.n_workers = n_workers

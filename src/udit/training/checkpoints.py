@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import inspect
 import json
 import os
 import pickle
@@ -24,20 +25,7 @@ def load_policy(ckpt_path: str | Path, device: str = "cpu") -> Policy:
     refused, never run), and its policy class is looked up among udit's policies, never imported by name.
     """
     path = Path(ckpt_path)
-    if not path.is_file():
-        raise UditError(f"--ckpt_path {path}: no such checkpoint")
-    try:
-        with warnings.catch_warnings():
-            # torch warns about pickle protocols it did not write; the refusal below says what matters.
-            warnings.filterwarnings("ignore", message="Detected pickle protocol")
-            checkpoint = torch.load(path, map_location=device, weights_only=True)
-    except pickle.UnpicklingError:
-        raise UditError(f"{path}: not a udit checkpoint (it holds objects other than tensors and plain data, "
-                        "which udit does not load; nothing in it was run)") from None
-    except (RuntimeError, EOFError, OSError) as e:
-        raise UditError(f"{path}: not a readable checkpoint ({str(e).splitlines()[0]})") from None
-    if not isinstance(checkpoint, dict) or not {"state_dict", "hyper_parameters"} <= set(checkpoint):
-        raise UditError(f"{path}: not a udit checkpoint (no state_dict and hyper_parameters)")
+    checkpoint = read_checkpoint(path, device)
     policy_class = policy_class_of(path, checkpoint)
     try:
         # The state dict holds the EMA weights: Lightning's WeightAveraging swaps them in when saving.
@@ -46,6 +34,61 @@ def load_policy(ckpt_path: str | Path, device: str = "cpu") -> Policy:
         raise UditError(f"{path}: its weights do not fit a {policy_class.__name__} built from its own "
                         f"hyperparameters ({str(e).splitlines()[0]})") from None
     return policy.to(device).eval()
+
+
+def read_checkpoint(path: Path, device: str = "cpu", mmap: bool = False) -> dict[str, Any]:
+    """A udit checkpoint's contents, read with ``weights_only=True``; anything else is a one-line error."""
+    if not path.is_file():
+        raise UditError(f"--ckpt_path {path}: no such checkpoint")
+    try:
+        with warnings.catch_warnings():
+            # torch warns about pickle protocols it did not write; the refusal below says what matters.
+            warnings.filterwarnings("ignore", message="Detected pickle protocol")
+            checkpoint = torch.load(path, map_location=device, weights_only=True, mmap=mmap)
+    except pickle.UnpicklingError:
+        raise UditError(f"{path}: not a udit checkpoint (it holds objects other than tensors and plain data, "
+                        "which udit does not load; nothing in it was run)") from None
+    except (RuntimeError, EOFError, OSError, ValueError) as e:
+        raise UditError(f"{path}: not a readable checkpoint ({str(e).splitlines()[0]})") from None
+    if not isinstance(checkpoint, dict) or not {"state_dict", "hyper_parameters"} <= set(checkpoint):
+        raise UditError(f"{path}: not a udit checkpoint (no state_dict and hyper_parameters)")
+    return checkpoint
+
+
+def check_resume(ckpt_path: str | Path, policy: Policy) -> None:
+    """Refuse to resume from a checkpoint whose policy class or model arguments differ from ``policy``'s.
+
+    Called before anything of the run is written: a resume that would fail (a size mismatch) or
+    silently keep the checkpoint's values (its optimizer state holds the old ``lr``) changes nothing.
+    """
+    path = Path(ckpt_path)
+    checkpoint = read_checkpoint(path, mmap=True)
+    saved_class = policy_class_of(path, checkpoint)
+    if saved_class is not type(policy):
+        built = type(policy).__name__
+        raise UditError(f"--ckpt_path {path}: it holds a {saved_class.__name__}, this config builds "
+                        f"{'an' if built[0] in 'AEIOU' else 'a'} {built}; resume with the checkpoint's config or "
+                        "start a new run")
+    defaults = {k: p.default for cls in reversed(type(policy).__mro__) if issubclass(cls, Policy)
+                for k, p in inspect.signature(cls.__init__).parameters.items()}
+    saved, given = checkpoint["hyper_parameters"], dict(policy.hparams)
+    differ = [k for k in sorted(set(saved) | set(given))
+              if _plain(saved.get(k, defaults.get(k))) != _plain(given.get(k, defaults.get(k)))]
+    if differ:
+        shown = "; ".join(f"model.{k} {_plain(saved.get(k, defaults.get(k)))!r} there, "
+                          f"{_plain(given.get(k, defaults.get(k)))!r} here" for k in differ[:4])
+        more = f" and {len(differ) - 4} more" if len(differ) > 4 else ""
+        raise UditError(f"--ckpt_path {path}: it was trained with other model arguments ({shown}{more}); resume "
+                        "with the same ones, or start a new run without --ckpt_path")
+
+
+def _plain(value: Any) -> Any:
+    """Tuples as lists, so values compare as the YAML they were written as."""
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    if isinstance(value, dict):
+        return {k: _plain(v) for k, v in value.items()}
+    return value
 
 
 def policy_class_of(path: Path, checkpoint: dict[str, Any]) -> type[Policy]:

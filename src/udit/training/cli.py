@@ -11,11 +11,13 @@ from typing import Any, Literal
 
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
 from lightning.pytorch.plugins.io import CheckpointIO
+from lightning.pytorch.utilities.exceptions import MisconfigurationException
 
 from udit import registry
 from udit.errors import UditError
 from udit.policy import DiffusionPolicy, Policy, policy_classes
 from udit.training.callback import BestCheckpoints, RolloutCallback
+from udit.training.checkpoints import check_resume
 from udit.training.datamodule import RobomimicDataModule
 from udit.training.ema import EMA
 from udit.training.runs import AtomicCheckpointIO, Checkpoints, finish_wandb, resolve_run_dir, wandb_logger, wandb_mode
@@ -67,7 +69,18 @@ class UditParser(LightningArgumentParser):
         return f"; did you mean {close[0]}?" if close else ""
 
 
+# jsonargparse's restricted number types, as a user would say them.
+RESTRICTED = {"PositiveInt": "a positive integer", "NonNegativeInt": "an integer >= 0", "PositiveFloat": "a number > 0",
+              "NonNegativeFloat": "a number >= 0", "ClosedUnitInterval": "a number from 0 to 1"}
+
+
 def _one_line(message: str) -> str:
+    restricted = re.search(r'key "([\w.]+)":.*?Not of type (\w+):\s*(\S*)\s*does not conform', message, re.S)
+    if restricted and restricted.group(2) in RESTRICTED:
+        key, kind, value = restricted.groups()
+        flag = f"--{key.replace('.init_args.', '.')}" + (f" {value}" if value else "")
+        optional = " (or null)" if "NoneType" in message else ""
+        return f"{flag}: expected {RESTRICTED[kind]}{optional}"
     # Flat (`model.block`) or, through the subclass union, nested under `Parser key "model"`.
     key = re.search(r'key "(?:\w+\.)?model\.(?:init_args\.)?(\w+)"', message)
     if key is None and 'key "model"' in message:
@@ -94,11 +107,33 @@ class UditCLI(LightningCLI):
         with warnings.catch_warnings():
             # LightningCLI warns when given args while sys.argv has some: here they are the process's own.
             warnings.filterwarnings("ignore", message="LightningCLI's args parameter")
-            super().__init__(
-                Policy, RobomimicDataModule, subclass_mode_model=True, parser_class=UditParser,
-                trainer_defaults=TRAINER_DEFAULTS, save_config_kwargs={"overwrite": True}, seed_everything_default=0,
-                auto_configure_optimizers=False, args=args, run=run,
-            )
+            try:
+                super().__init__(
+                    Policy, RobomimicDataModule, subclass_mode_model=True, parser_class=UditParser,
+                    trainer_defaults=TRAINER_DEFAULTS, save_config_kwargs={"overwrite": True},
+                    seed_everything_default=0, auto_configure_optimizers=False, args=args, run=run,
+                )
+            except MisconfigurationException as e:  # Lightning's word for a bad value, at any point of the run
+                raise UditError(self.name_flag(" ".join(str(e).split()))) from None
+            except ValueError as e:
+                # jsonargparse reports a constructor's UditError inside its own ValueError: the UditError is the news.
+                cause = _udit_cause(e)
+                if cause is None:
+                    raise
+                raise cause from None
+
+    def name_flag(self, message: str) -> str:
+        """Lightning's message about a value, led by the flag that set it where one section has that key."""
+        config = getattr(self, "config", None)
+        names = re.findall(r"`(\w+)`|(\w+)=", message)
+        if config is None or not names:
+            return message
+        key = next(a or b for a, b in names)
+        sections = ("trainer", "checkpoint", "best_checkpoints", "rollout", "ema", "data")
+        values = {s: self.section(config, s)[key] for s in sections if key in (self.section(config, s) or {})}
+        if len(values) > 1:  # --checkpoint.every_n_epochs or --rollout.every_n_epochs: the one holding the value
+            values = {s: v for s, v in values.items() if re.search(rf"(?<![\w.-]){re.escape(str(v))}(?!\w|\.\d)", message)}
+        return f"--{next(iter(values))}.{key}: {message}" if len(values) == 1 else message
 
     def add_arguments_to_parser(self, parser: LightningArgumentParser) -> None:
         # A flat `model:` section (no class_path) configures the default class.
@@ -140,6 +175,9 @@ class UditCLI(LightningCLI):
         return config.get(key, default)
 
     def instantiate_trainer(self, **kwargs: Any) -> Any:
+        if self.subcommand == "fit" and self.config.fit.ckpt_path:
+            # Before the Trainer, its logger and config.yaml: a resume that cannot work changes nothing.
+            check_resume(self.config.fit.ckpt_path, self.model)
         config = self.section(self.config_init, "trainer", default={})
         plugins = config.get("plugins") or []
         plugins = list(plugins) if isinstance(plugins, list) else [plugins]
@@ -155,6 +193,12 @@ class UditCLI(LightningCLI):
             else:
                 kwargs["logger"] = False
         return super().instantiate_trainer(**kwargs)
+
+
+def _udit_cause(e: BaseException | None) -> UditError | None:
+    while e is not None and not isinstance(e, UditError):
+        e = e.__cause__ or e.__context__
+    return e
 
 
 def refuse_dropped_model_args(args: list[str]) -> None:

@@ -10,6 +10,7 @@ from typing import Any
 import lightning as L
 import numpy as np
 import torch
+from jsonargparse.typing import NonNegativeFloat, NonNegativeInt, PositiveInt
 from lightning.pytorch.utilities.rank_zero import rank_zero_only
 from torch.utils.data import DataLoader
 
@@ -68,19 +69,19 @@ class RobomimicDataModule(L.LightningDataModule):
         horizon: int = 16,
         n_obs_steps: int = 2,
         n_action_steps: int = 8,
-        n_demos: int | None = None,
-        batch_size: int = 256,
-        num_workers: int = 0,
+        n_demos: PositiveInt | None = None,
+        batch_size: PositiveInt = 256,
+        num_workers: NonNegativeInt = 0,
         train_filter: str = "train",
         valid_filter: str | None = "valid",
         demo_task: TaskName = "Lift",
-        demo_episodes: int = 100,
+        demo_episodes: PositiveInt = 100,
         demo_dir: str = "data",
-        demo_seed: int = 0,
+        demo_seed: NonNegativeInt = 0,
         demo_cameras: list[str] | None = None,
-        demo_image_size: int = 84,
+        demo_image_size: PositiveInt = 84,
         action_space: actions_lib.ActionSpace = "delta",
-        images_in_memory_gb: float = 8.0,
+        images_in_memory_gb: NonNegativeFloat = 8.0,
     ) -> None:
         super().__init__()
         name = f"{demo_task.lower()}_scripted_{demo_episodes}" + (f"_{demo_image_size}px" if demo_cameras else "")

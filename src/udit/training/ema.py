@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import torch
+from jsonargparse.typing import ClosedUnitInterval, NonNegativeInt, PositiveFloat
 from lightning.pytorch.callbacks import WeightAveraging
 
 
@@ -18,7 +19,8 @@ class EMA(WeightAveraging):
     normalises exactly like the one being trained.
     """
 
-    def __init__(self, power: float = 0.75, max_decay: float = 0.9999, update_after_step: int = 0) -> None:
+    def __init__(self, power: PositiveFloat = 0.75, max_decay: ClosedUnitInterval = 0.9999,
+                 update_after_step: NonNegativeInt = 0) -> None:
         self.power, self.max_decay, self.update_after_step = power, max_decay, update_after_step
         super().__init__(use_buffers=False, multi_avg_fn=self._update)
 
