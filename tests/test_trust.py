@@ -195,6 +195,62 @@ def test_fit_refuses_bad_component_data_and_trainer_values_in_one_line(flags: li
     assert list(tmp_path.iterdir()) == [] and lift_hdf5.read_bytes() == before
 
 
+def _with_env_args(lift_hdf5: Path, folder: Path, change: Any) -> Path:
+    """A copy of the Lift file whose data.attrs['env_args'] is ``change`` (a string) or ``change(env_args)``."""
+    import json
+    import shutil
+
+    import h5py
+
+    data = folder / "env.hdf5"
+    shutil.copy(lift_hdf5, data)
+    with h5py.File(data, "a") as f:
+        env_args = json.loads(f["data"].attrs["env_args"])
+        f["data"].attrs["env_args"] = change if isinstance(change, str) else json.dumps(change(env_args))
+    return data
+
+
+def _controller(env_args: dict, kind: str) -> dict:
+    env_args["env_kwargs"]["controller_configs"]["body_parts"]["right"]["type"] = kind
+    return env_args
+
+
+@pytest.mark.parametrize("change, message", [
+    ("{not json", "is not valid JSON (Expecting property name enclosed in double quotes: line 1 column 2 (char 1))"),
+    ("[1, 2]", "must be a JSON object with env_name and env_kwargs, got a list"),
+    ('{"env_name": "Lift"}', "must hold env_name (a string) and env_kwargs (an object); got keys ['env_name']"),
+])
+def test_env_args_that_are_not_an_env_description_are_refused_when_the_dataset_is_read(
+        change: str, message: str, lift_hdf5: Path, tmp_path: Path) -> None:
+    from udit.training.datamodule import RobomimicDataModule
+
+    data = _with_env_args(lift_hdf5, tmp_path, change)
+    with pytest.raises(UditError) as e:
+        RobomimicDataModule(str(data)).env_args
+    assert str(e.value) == f"{data}: data.attrs['env_args'] {message}"
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("change, cause", [
+    (lambda a: {**a, "env_name": "Lfit"}, "Exception: Environment Lfit not found."),
+    (lambda a: _controller(a, "OSC_NOPE"), "ValueError: Unknown controller name: OSC_NOPE"),
+    (lambda a: {**a, "env_kwargs": {**a["env_kwargs"], "robots": "Pandaa"}}, "KeyError: 'Pandaa'"),
+])
+def test_env_args_that_build_no_environment_stop_fit_before_training_when_rollouts_are_on(
+        change: Any, cause: str, lift_hdf5: Path, tmp_path: Path) -> None:
+    data = _with_env_args(lift_hdf5, tmp_path, change)
+    before = data.read_bytes()
+    done = subprocess.run([sys.executable, "-m", "udit.cli", "fit", "--data.path", str(data), "--model.width", "16",
+                           "--model.head_dim", "8", "--wandb.mode", "disabled"], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=300)
+    last = done.stderr.strip().splitlines()[-1]
+    assert done.returncode == 2 and "Traceback" not in done.stderr and "Epoch 0" not in done.stderr
+    assert last.startswith(f"udit: error: {data}: data.attrs['env_args'] does not build a robosuite environment "
+                           f"({cause}")
+    assert last.endswith("; rollouts need it: fix it, or train without them (--rollout.n_episodes 0)")
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["env.hdf5"] and data.read_bytes() == before
+
+
 @pytest.mark.parametrize("args, message", [
     (["fit", "--rollout.n_episode", "2"], "unrecognized arguments: --rollout.n_episode 2; did you mean "
                                           "--rollout.n_episodes?"),

@@ -110,6 +110,35 @@ def make_env(env_args: dict[str, Any]) -> Any:
     return robosuite.make(env_args["env_name"], **upgrade_env_args(env_args)["env_kwargs"])
 
 
+def parse_env_args(text: str | bytes, where: str) -> dict[str, Any]:
+    """robomimic's JSON ``env_args``, refused in one line unless it names an env and its kwargs."""
+    try:
+        env_args = json.loads(text)
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise UditError(f"{where} is not valid JSON ({e})") from None
+    if not isinstance(env_args, dict):
+        raise UditError(f"{where} must be a JSON object with env_name and env_kwargs, got a {type(env_args).__name__}")
+    if not isinstance(env_args.get("env_name"), str) or not isinstance(env_args.get("env_kwargs"), dict):
+        raise UditError(f"{where} must hold env_name (a string) and env_kwargs (an object); got keys "
+                        f"{sorted(env_args)}")
+    return env_args
+
+
+def check_env(env_args: dict[str, Any], where: str) -> None:
+    """Build the environment once, without cameras, so an unknown env_name, robot or controller is a
+    one-line error before training rather than a crash at its first rollout."""
+    quiet = copy.deepcopy(env_args)
+    quiet["env_kwargs"].update(has_renderer=False, has_offscreen_renderer=False, use_camera_obs=False)
+    try:
+        make_env(quiet).close()
+    except UditError:
+        raise
+    except Exception as e:  # robosuite raises whatever its parts raise for a bad name or config
+        message = " ".join(str(e).split())
+        message = message if len(message) <= 160 else message[:160] + "..."
+        raise UditError(f"{where} does not build a robosuite environment ({type(e).__name__}: {message})") from None
+
+
 def renders(env_args: dict[str, Any]) -> bool:
     """Whether the env opens a GL context (cameras or video); robosuite's offscreen renderer is on by default."""
     kwargs = env_args["env_kwargs"]

@@ -17,6 +17,8 @@ from lightning.pytorch.loggers import WandbLogger
 from lightning.pytorch.utilities import rank_zero_info, rank_zero_warn
 from lightning.pytorch.utilities.exceptions import SIGTERMException
 
+from udit.errors import UditError
+from udit.sim.env import check_env
 from udit.sim.episode import EpisodeResult, VideoSpec
 from udit.sim.evaluate import Evaluation, EvaluationStopped, evaluate, write_video
 from udit.training.ema import EMA
@@ -54,6 +56,13 @@ class RolloutCallback(L.Callback):
 
     def on_fit_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self._fit_start = time.perf_counter()
+        env_args = pl_module.hparams.get("env_args")
+        if self.n_episodes > 0 and env_args:
+            where = f"{getattr(trainer.datamodule, 'path', 'the dataset')}: data.attrs['env_args']"
+            try:
+                check_env(env_args, where)
+            except UditError as e:
+                raise UditError(f"{e}; rollouts need it: fix it, or train without them (--rollout.n_episodes 0)") from None
 
     def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if self.n_episodes <= 0 or trainer.sanity_checking:

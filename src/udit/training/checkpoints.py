@@ -14,6 +14,7 @@ import torch
 
 from udit.errors import UditError
 from udit.policy import DiffusionPolicy, Policy, policy_classes
+from udit.sim.env import check_env
 from udit.sim.episode import VideoSpec
 from udit.sim.evaluate import Evaluation, evaluate, write_video
 
@@ -119,6 +120,7 @@ def evaluate_checkpoint(
     env_args = policy.hparams.get("env_args")
     if not env_args:
         raise UditError(f"{ckpt_path}: the checkpoint has no env_args to build its environment")
+    check_env(env_args, f"{ckpt_path}: its env_args")
     seeds = [seed + i for i in range(n_episodes)]
     video = VideoSpec(tuple(seeds[:n_videos]), video_camera, video_size)
     result = evaluate(policy, env_args, seeds, max_steps, n_workers=n_workers, video=video, progress=True)

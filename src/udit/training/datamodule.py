@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import time
 from pathlib import Path
 from typing import Any
@@ -28,7 +27,7 @@ from udit.data.robomimic import (
 )
 from udit.errors import UditError
 from udit.shapes import is_image
-from udit.sim.env import with_input_type
+from udit.sim.env import parse_env_args, with_input_type
 from udit.sim.tasks import TaskName
 
 
@@ -137,7 +136,8 @@ class RobomimicDataModule(L.LightningDataModule):
                     raise UditError(f"--data.n_demos={self.n_demos}: {self.path} has {len(train)} training demos")
                 train = train[: self.n_demos]
             if env_args is not None:
-                env_args = with_input_type(json.loads(env_args), self.action_space)
+                env_args = with_input_type(parse_env_args(env_args, f"{self.path}: data.attrs['env_args']"),
+                                           self.action_space)
             stored_dim = int(action.shape[-1]) if action.ndim == 2 else 0
             self._meta = {
                 "obs_shapes": obs_shapes,
