@@ -202,9 +202,12 @@ def test_sigterm_in_a_rollout_stops_within_one_episode_and_the_run_resumes_to_it
     assert not (run / "rollouts.jsonl").exists()  # the cut-short rollout is not reported as a result
     assert torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] == 10
 
+    stale = run / "checkpoints" / ".epoch0001-step000010.ckpt.tmp"  # what a kill during a save leaves
+    stale.write_bytes(b"half a checkpoint")
     result = run_udit(*args, "--rollout.n_episodes", "0", "--ckpt_path", "last", timeout=300)
     assert result.returncode == 0, result.stderr[-2000:]
     assert torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] == 30
+    assert not stale.exists()
     assert sorted(p.name for p in runs.iterdir()) == ["version_0"]
 
 

@@ -327,3 +327,48 @@ def test_a_fit_that_fails_on_its_data_leaves_no_run_directory(lift_hdf5: Path, t
     assert sorted(p.name for p in tmp_path.iterdir()) == ["kept", "nan.hdf5"]  # no runs/ left behind
     assert [p.name for p in (tmp_path / "kept").iterdir()] == ["version_0"]  # the earlier run is untouched
     assert data.read_bytes() == before
+
+
+def test_a_full_disk_in_collect_is_one_line_and_leaves_no_file(tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+                                                                 capsys: pytest.CaptureFixture) -> None:
+    import shutil
+
+    import udit.sim.collect as collect
+    from udit.cli import main
+
+    usage = shutil.disk_usage(tmp_path)
+    monkeypatch.setattr(collect.shutil, "disk_usage", lambda path: usage._replace(free=5 * 2**20))
+    with pytest.raises(SystemExit) as e:
+        main(["collect", "--n_episodes", "2", "--out", str(tmp_path / "lift.hdf5")])
+    assert e.value.code == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        f"udit: error: {tmp_path}: no room for demo 0 (5.0 MiB free, about 16.1 MiB needed); free some space and "
+        "collect again (nothing was kept)")
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.slow
+def test_a_full_disk_in_fit_is_one_line_and_leaves_no_torn_checkpoint(lift_hdf5: Path, tmp_path: Path,
+                                                                        monkeypatch: pytest.MonkeyPatch,
+                                                                        capsys: pytest.CaptureFixture) -> None:
+    import errno
+
+    from lightning.pytorch.plugins.io import TorchCheckpointIO
+
+    from udit.cli import main
+
+    def full(self: Any, checkpoint: dict, path: Path, storage_options: Any = None) -> None:
+        Path(path).parent.mkdir(parents=True, exist_ok=True)
+        Path(path).write_bytes(b"half a checkpoint")
+        raise OSError(errno.ENOSPC, "No space left on device")
+
+    monkeypatch.setattr(TorchCheckpointIO, "save_checkpoint", full)
+    with pytest.raises(SystemExit) as e:
+        main(["fit", "--data.path", str(lift_hdf5), "--trainer.default_root_dir", str(tmp_path / "runs"),
+              "--model.width", "16", "--model.head_dim", "8", "--data.batch_size", "32", "--trainer.max_steps", "5",
+              "--rollout.n_episodes", "0", "--wandb.mode", "disabled", "--trainer.enable_progress_bar", "false"])
+    assert e.value.code == 2
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        f"udit: error: {tmp_path}/runs/version_0/checkpoints/epoch0000-step000005.ckpt: cannot be written (No space "
+        "left on device) at step 5; training stopped and no checkpoint was saved")
+    assert list(tmp_path.iterdir()) == []  # neither the torn temporary file nor the run directory is left

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+import shutil
 import time
 import uuid
 from collections.abc import Sequence
@@ -47,10 +48,27 @@ def _record(
             episode = run_episode(expert, env, task, seed, max_steps, record=True,
                                   steps_after_success=STEPS_AFTER_SUCCESS)
             if episode.success:
+                _check_space(Path(file.filename), episode.demo, len(lengths))
                 write_demo(data, f"demo_{len(lengths)}", episode.demo)
+                # On disk now: a full disk met later, inside HDF5's own cache flushes, crashes h5py.
+                file.flush()
                 lengths.append(episode.length)
             bar.set_postfix(success=f"{len(lengths) / attempted:.2f}")
     return lengths
+
+
+# Room kept free beyond a demo's own bytes, for HDF5's metadata and the masks written at the end.
+SPACE_MARGIN = 16 * 2**20
+
+
+def _check_space(path: Path, demo: Any, n_written: int) -> None:
+    """Refuse to write a demo the disk cannot hold: HDF5 meets a full disk with a segmentation fault."""
+    arrays = [demo.states, demo.actions, demo.actions_abs, demo.rewards, *demo.obs.values(), *demo.next_obs.values()]
+    needed = sum(a.nbytes for a in arrays) + len(demo.model_file) + SPACE_MARGIN
+    free = shutil.disk_usage(path.parent).free
+    if free < needed:
+        raise UditError(f"{path.parent}: no room for demo {n_written} ({free / 2**20:.1f} MiB free, about "
+                        f"{needed / 2**20:.1f} MiB needed); free some space and collect again (nothing was kept)")
 
 
 def collect(
@@ -94,6 +112,8 @@ def collect(
         # Checked again: the file may have appeared while we were collecting.
         _check_out(out, overwrite)
         os.replace(tmp, out)
+    except OSError as e:
+        raise UditError(f"{out}: cannot be written ({e.strerror or ' '.join(str(e).split())}); nothing was kept") from None
     finally:
         tmp.unlink(missing_ok=True)
         env.close()

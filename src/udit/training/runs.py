@@ -31,8 +31,15 @@ class AtomicCheckpointIO(TorchCheckpointIO):
     def save_checkpoint(self, checkpoint: dict[str, Any], path: str | Path, storage_options: Any = None) -> None:
         path = Path(path)
         tmp = path.with_name(f".{path.name}.tmp")
-        super().save_checkpoint(checkpoint, tmp, storage_options)
-        os.replace(tmp, path)
+        try:
+            super().save_checkpoint(checkpoint, tmp, storage_options)
+            os.replace(tmp, path)
+        except (OSError, RuntimeError) as e:  # torch reports a failed zip write as RuntimeError
+            tmp.unlink(missing_ok=True)
+            reason = e.strerror if isinstance(e, OSError) and e.strerror else " ".join(str(e).split())[:200]
+            kept = "the checkpoints saved before it are intact" if any(path.parent.glob("*.ckpt")) else "no checkpoint was saved"
+            raise UditError(f"{path}: cannot be written ({reason}) at step {checkpoint.get('global_step')}; "
+                            f"training stopped and {kept}") from None
 
 
 def final_epoch(trainer: Any) -> bool:
@@ -56,6 +63,13 @@ class Checkpoints(ModelCheckpoint):
             self._save_topk_checkpoint(trainer, candidates)
             if self.save_last:
                 self._save_last_checkpoint(trainer, candidates)
+
+    def setup(self, trainer: Any, pl_module: Any, stage: str) -> None:
+        super().setup(trainer, pl_module, stage)
+        # A kill during a save leaves its temporary file: remove those of earlier runs of this folder.
+        if trainer.is_global_zero and self.dirpath is not None and Path(self.dirpath).is_dir():
+            for stale in Path(self.dirpath).glob(".*.ckpt.tmp"):
+                stale.unlink(missing_ok=True)
 
     def on_exception(self, trainer: Any, pl_module: Any, exception: BaseException) -> None:
         # Only a SIGTERM: after any other exception the state may be what went wrong (a NaN loss).
