@@ -192,6 +192,24 @@ def test_interrupted_run_leaves_existing_file(tmp_path: Path, monkeypatch: pytes
     assert list(tmp_path.iterdir()) == [out]
 
 
+def test_leftovers_of_killed_collects_are_removed_and_live_ones_kept(tmp_path: Path) -> None:
+    import os
+    import socket
+    import subprocess
+
+    out = tmp_path / "lift.hdf5"
+    gone = subprocess.Popen(["true"])
+    gone.wait()  # a process id that no longer runs
+    host = socket.gethostname()
+    killed = tmp_path / f".lift.hdf5.{host}.{gone.pid}.0badc0de.tmp"
+    live = tmp_path / f".lift.hdf5.{host}.{os.getppid()}.0badc0de.tmp"
+    elsewhere = tmp_path / f".lift.hdf5.another-host.{gone.pid}.0badc0de.tmp"  # not ours to judge
+    for f in (killed, live, elsewhere):
+        f.write_bytes(b"half a dataset")
+    collect("Lift", 1, out, progress=False)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([out.name, live.name, elsewhere.name])
+
+
 def test_unknown_task_is_a_one_line_error() -> None:
     with pytest.raises(UditError, match="Lift") as info:
         default_env_args("Wipe")

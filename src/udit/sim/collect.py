@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import os
 import shutil
+import socket
 import time
 import uuid
 from collections.abc import Sequence
@@ -29,6 +30,25 @@ def _check_out(out: Path, overwrite: bool) -> None:
     """Refuse to replace an existing output file unless asked to."""
     if out.exists() and not overwrite:
         raise UditError(f"{out} already exists; pass --overwrite (overwrite=True) to replace it")
+
+
+def _remove_stale_tmps(out: Path) -> None:
+    """Remove temporary files of ``out`` left by collects on this host whose process is gone (killed)."""
+    host = socket.gethostname()
+    for tmp in out.parent.glob(f".{out.name}.*.tmp"):
+        parts = tmp.name[len(out.name) + 2:].removesuffix(".tmp").rsplit(".", 2)  # host (may hold dots), pid, id
+        if len(parts) == 3 and parts[0] == host and parts[1].isdigit() and not _alive(int(parts[1])):
+            tmp.unlink(missing_ok=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True  # someone else's live process
+    return True
 
 
 def _record(
@@ -97,8 +117,10 @@ def collect(
     out.parent.mkdir(parents=True, exist_ok=True)
     env = make_env(env_args)
     # Beside out, so the final os.replace is a same-filesystem rename; not mkstemp, whose
-    # 0600 mode the finished file would keep.
-    tmp = out.with_name(f".{out.name}.{uuid.uuid4().hex}.tmp")
+    # 0600 mode the finished file would keep. Named by host and process, so a later collect can
+    # tell the leftovers of killed ones from a file another live process is writing.
+    _remove_stale_tmps(out)
+    tmp = out.with_name(f".{out.name}.{socket.gethostname()}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
     try:
         with h5py.File(tmp, "w") as file:
             data = file.create_group("data")
