@@ -12,7 +12,7 @@ trainer:
   num_sanity_val_steps: 0
 model:
   backbone: udit
-  block: adaln             # cross_attn | film: the paper's conditioning ablations
+  block: adaln             # cross_attn: the paper's conditioning ablation; film: an extra (DP-U's conditioning)
   mask: bidirectional      # causal: the attention-mask ablation
   decoder: asymmetric      # symmetric: the decoder ablation
   width: 64                # stage widths 64 / 128 / 256

@@ -125,6 +125,8 @@ def test_backbones_take_the_shared_size_knobs(backbone: str) -> None:
     given = dict(action_dim=7, horizon=16, cond_dim=19, n_obs_steps=2)
     knobs = {"width": Knob(32, 64, "--model.width"), "depth": Knob([2, 2], [1, 1, 1], "--model.depth"),
              "mask": Knob("bidirectional", "bidirectional", "--model.mask")}
+    if backbone != "unet":  # heads that divide the width (unet has no attention, and refuses the knob)
+        knobs["head_dim"] = Knob(16, 32, "--model.head_dim")
     net = registry.build_with("backbone", backbone, given, knobs, own={}, own_flag="--model.backbone_kwargs")
     assert net(torch.randn(2, 16, 7), torch.tensor([1, 2]), torch.randn(2, 2, 19)).shape == (2, 16, 7)
     with pytest.raises(UditError, match="takes no option"):

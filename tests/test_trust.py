@@ -226,7 +226,7 @@ def test_env_args_that_are_not_an_env_description_are_refused_when_the_dataset_i
 
     data = _with_env_args(lift_hdf5, tmp_path, change)
     with pytest.raises(UditError) as e:
-        RobomimicDataModule(str(data)).env_args
+        _ = RobomimicDataModule(str(data)).env_args
     assert str(e.value) == f"{data}: data.attrs['env_args'] {message}"
 
 

@@ -38,15 +38,47 @@ def test_bidirectional_first_step_sees_last_input(block: str) -> None:
     assert not torch.allclose(model(x, t, c)[:, 0], model(x2, t, c)[:, 0], atol=1e-5)
 
 
+def leaks(model: nn.Module, horizon: int) -> list[tuple[int, int]]:
+    """Every (input step t, output step s < t) where perturbing input t changes output s."""
+    torch.manual_seed(1)
+    x, timestep, c = torch.randn(2, horizon, DA), torch.randint(0, 100, (2,)), torch.randn(2, TO, DC)
+    with torch.no_grad():
+        y = model(x, timestep, c)
+        found = []
+        for t in range(horizon):
+            x2 = x.clone()
+            x2[:, t] += 1.0
+            changed = (model(x2, timestep, c) - y).abs().amax(dim=(0, 2)) > 1e-6
+            found += [(t, s) for s in range(t) if changed[s]]
+            assert changed[t], f"output step {t} ignores its own input"  # the test can see a change
+    return found
+
+
+def causal_net(backbone: str, horizon: int, block: str, mask: str = "causal") -> nn.Module:
+    args = dict(action_dim=DA, horizon=horizon, cond_dim=DC, n_obs_steps=TO, width=W, head_dim=8, block=block,
+                mask=mask, depth=[1, 1, 1] if backbone == "udit" else [2])
+    return randomise(registry.build("backbone", backbone, **args)).eval()
+
+
+@pytest.mark.parametrize("backbone", ["udit", "dit"])
+@pytest.mark.parametrize("horizon", [16, 32])
 @pytest.mark.parametrize("block", ["adaln", "cross_attn", "film"])
-def test_causal_first_step_ignores_later_inputs(block: str) -> None:
-    model = randomise(build(block=block, mask="causal")).eval()
-    x, t, c = inputs()
-    x2 = x.clone()
-    x2[:, -1] += 1.0
-    y, y2 = model(x, t, c), model(x2, t, c)
-    assert torch.allclose(y[:, 0], y2[:, 0], atol=1e-6)
-    assert not torch.allclose(y[:, -1], y2[:, -1], atol=1e-5)
+def test_causal_mask_no_output_step_depends_on_a_later_input(backbone: str, horizon: int, block: str) -> None:
+    """The causal ablation is causal end to end, through U-DiT's down- and upsampling too."""
+    assert leaks(causal_net(backbone, horizon, block), horizon) == []
+
+
+def test_the_causality_test_catches_a_leak(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A mask that lets each step see the next one, and a bidirectional U-DiT, both fail it."""
+    def leaky(length: int, device: torch.device | None = None) -> torch.Tensor:
+        return torch.ones(length, length, dtype=torch.bool, device=device).tril(diagonal=1)
+
+    leaky.causal = True  # claims to be causal, as a buggy mask would
+    registry.discover()
+    monkeypatch.setitem(registry._COMPONENTS["mask"], "leaky", leaky)  # registered for this test only
+    assert (1, 0) in leaks(causal_net("dit", 16, "adaln", mask="leaky"), 16)
+    assert (3, 2) in leaks(causal_net("udit", 16, "adaln", mask="leaky"), 16)
+    assert leaks(causal_net("udit", 16, "adaln", mask="bidirectional"), 16) != []
 
 
 def stage_shapes(model: nn.Module) -> tuple[list, list]:

@@ -9,9 +9,11 @@ from __future__ import annotations
 
 import torch
 from torch import Tensor, nn
+from torch.nn import functional as F
 
 from udit import registry
 from udit.nn.embeddings import ConditionEmbedder
+from udit.nn.masks import is_causal
 from udit.registry import register
 
 
@@ -36,6 +38,25 @@ class SymmetricDecoder:
 
     def __repr__(self) -> str:
         return "symmetric"
+
+
+class Downsample(nn.Conv1d):
+    """Stride-2 merge of step pairs, ``[B, T, w] -> [B, T/2, 2w]``: steps (2j, 2j+1) become coarse step j.
+
+    Causal: steps (2j-1, 2j) instead (one step of left padding), so coarse step j holds nothing later
+    than fine step 2j, the first of the two fine steps it is upsampled back to. The last fine step
+    then reaches the output through its skip connection only, which is all causality allows it.
+    """
+
+    def __init__(self, width: int, causal: bool) -> None:
+        super().__init__(width, 2 * width, kernel_size=2, stride=2)
+        self.causal = causal
+
+    def forward(self, x: Tensor) -> Tensor:
+        x = x.transpose(1, 2)
+        if self.causal:
+            x = F.pad(x, (1, 0))
+        return super().forward(x).transpose(1, 2)
 
 
 class Stage(nn.Module):
@@ -116,9 +137,7 @@ class UDiT(nn.Module):
         self.input = nn.Linear(action_dim, width)
         self.position = nn.Parameter(torch.zeros(1, horizon, width))
         self.encoder = nn.ModuleList(Stage(w, d, **stage) for w, d in zip(self.encoder_widths, depth))
-        self.down = nn.ModuleList(
-            nn.Conv1d(w, 2 * w, kernel_size=2, stride=2) for w in self.encoder_widths[:-1]
-        )
+        self.down = nn.ModuleList(Downsample(w, is_causal(mask)) for w in self.encoder_widths[:-1])
         self.up, self.fuse, self.decoder = nn.ModuleList(), nn.ModuleList(), nn.ModuleList()
         previous = self.encoder_widths[-1]
         for level, w in zip(range(n - 2, -1, -1), self.decoder_widths):
@@ -140,7 +159,7 @@ class UDiT(nn.Module):
             x = stage(x, timestep, cond)
             if i < len(self.down):
                 skips.append(x)
-                x = self.down[i](x.transpose(1, 2)).transpose(1, 2)
+                x = self.down[i](x)
         for up, fuse, stage in zip(self.up, self.fuse, self.decoder):
             x = up(x.transpose(1, 2)).transpose(1, 2)
             x = fuse(torch.cat([x, skips.pop()], dim=-1))

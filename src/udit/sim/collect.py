@@ -135,7 +135,8 @@ def collect(
         _check_out(out, overwrite)
         os.replace(tmp, out)
     except OSError as e:
-        raise UditError(f"{out}: cannot be written ({e.strerror or ' '.join(str(e).split())}); nothing was kept") from None
+        reason = e.strerror or " ".join(str(e).split())
+        raise UditError(f"{out}: cannot be written ({reason}); nothing was kept") from None
     finally:
         tmp.unlink(missing_ok=True)
         env.close()

@@ -62,7 +62,8 @@ class RolloutCallback(L.Callback):
             try:
                 check_env(env_args, where)
             except UditError as e:
-                raise UditError(f"{e}; rollouts need it: fix it, or train without them (--rollout.n_episodes 0)") from None
+                raise UditError(f"{e}; rollouts need it: fix it, or train without them "
+                                "(--rollout.n_episodes 0)") from None
 
     def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if self.n_episodes <= 0 or trainer.sanity_checking:
@@ -100,7 +101,8 @@ class RolloutCallback(L.Callback):
         finally:
             policy.train(was_training)
         # Every rank stops if any was told to, before the gather that would wait for the stopped one.
-        if trainer.strategy.reduce_boolean_decision(mine is None or trainer.received_sigterm, all=False) or not mine:
+        stopped = mine is None or trainer.received_sigterm
+        if trainer.strategy.reduce_boolean_decision(stopped, all=False) or mine is None:
             raise SIGTERMException
         for e in mine.errors:  # on the rank that ran it
             log.warning(f"rollout seed {e.seed} crashed and counts as a failure: {e.error}")

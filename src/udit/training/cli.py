@@ -132,7 +132,8 @@ class UditCLI(LightningCLI):
         sections = ("trainer", "checkpoint", "best_checkpoints", "rollout", "ema", "data")
         values = {s: self.section(config, s)[key] for s in sections if key in (self.section(config, s) or {})}
         if len(values) > 1:  # --checkpoint.every_n_epochs or --rollout.every_n_epochs: the one holding the value
-            values = {s: v for s, v in values.items() if re.search(rf"(?<![\w.-]){re.escape(str(v))}(?!\w|\.\d)", message)}
+            values = {s: v for s, v in values.items()
+                      if re.search(rf"(?<![\w.-]){re.escape(str(v))}(?!\w|\.\d)", message)}
         return f"--{next(iter(values))}.{key}: {message}" if len(values) == 1 else message
 
     def add_arguments_to_parser(self, parser: LightningArgumentParser) -> None:

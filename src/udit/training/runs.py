@@ -37,7 +37,8 @@ class AtomicCheckpointIO(TorchCheckpointIO):
         except (OSError, RuntimeError) as e:  # torch reports a failed zip write as RuntimeError
             tmp.unlink(missing_ok=True)
             reason = e.strerror if isinstance(e, OSError) and e.strerror else " ".join(str(e).split())[:200]
-            kept = "the checkpoints saved before it are intact" if any(path.parent.glob("*.ckpt")) else "no checkpoint was saved"
+            saved = any(path.parent.glob("*.ckpt"))
+            kept = "the checkpoints saved before it are intact" if saved else "no checkpoint was saved"
             raise UditError(f"{path}: cannot be written ({reason}) at step {checkpoint.get('global_step')}; "
                             f"training stopped and {kept}") from None
 
