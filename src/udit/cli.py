@@ -92,6 +92,34 @@ def params_main(argv: list[str]) -> None:
     print(f"FLOPs, one action chunk (batch 1, encoder included): {flops['per_chunk'] / 1e9:.3f} G")
 
 
+def grid_main(argv: list[str]) -> None:
+    """udit grid: run a grid file's cells x seeds as udit fit runs, resumably (see udit.training.grid)."""
+    from udit.training.grid import Slurm, load_grid, run_grid, status_table
+
+    p = ToolParser(prog="udit grid", description=grid_main.__doc__)
+    p.add_argument("grid", help="a grid file, e.g. configs/grid/ablations_cpu.yaml")
+    p.add_argument("--status", action="store_true", help="show done / running / queued / failed / pending and exit")
+    p.add_argument("--jobs", type=int, default=1, help="runs at a time (local executors); torch threads are split")
+    p.add_argument("--executor", choices=["local", "submitit-local", "slurm"], default="local")
+    p.add_argument("--dry_run", action="store_true", help="print what would run or be submitted, run nothing")
+    p.add_argument("--root", help="where the runs go (default: the grid file's root, else runs/grid/<name>)")
+    p.add_argument("--partition", help="SLURM partition")
+    p.add_argument("--timeout_min", type=int, default=24 * 60, help="time limit per run, minutes")
+    p.add_argument("--gpus", type=int, default=1, help="GPUs per SLURM job")
+    p.add_argument("--cpus", type=int, default=8, help="CPUs per SLURM job")
+    p.add_argument("--mem_gb", type=float, default=None, help="memory per SLURM job")
+    a = p.parse_args(argv)
+    if a.jobs < 1:
+        raise UditError(f"--jobs {a.jobs}: must be at least 1")
+    grid = load_grid(a.grid, a.root)
+    if a.status:
+        print(status_table(grid))
+        return
+    run_grid(grid, a.executor, a.jobs, a.dry_run, Slurm(a.partition, a.timeout_min, a.gpus, a.cpus, a.mem_gb))
+    if not a.dry_run:
+        print(status_table(grid))
+
+
 def fit_main(argv: list[str] | None) -> None:
     """fit / validate / test, through LightningCLI (``argv`` None: the process's own arguments)."""
     from lightning.pytorch.utilities.exceptions import SIGTERMException
@@ -108,7 +136,7 @@ def fit_main(argv: list[str] | None) -> None:
         raise
 
 
-TOOLS = {"collect": collect_main, "eval": eval_main, "params": params_main}
+TOOLS = {"collect": collect_main, "eval": eval_main, "params": params_main, "grid": grid_main}
 
 
 def main(argv: list[str] | None = None) -> None:

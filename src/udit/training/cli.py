@@ -101,7 +101,9 @@ class UditCLI(LightningCLI):
     switches class and keeps every argument the new class shares with the old one.
     """
 
-    def __init__(self, args: list[str] | None = None, run: bool = True) -> None:
+    def __init__(self, args: list[str] | None = None, run: bool = True, instantiate: bool = True) -> None:
+        # instantiate=False: parse and check only (udit grid checks each cell so, before running any).
+        self._instantiate = instantiate
         args = expand_configs(sys.argv[1:] if args is None else list(args))
         refuse_dropped_model_args(args)
         with warnings.catch_warnings():
@@ -165,6 +167,10 @@ class UditCLI(LightningCLI):
         self.run_dir, config.ckpt_path = resolve_run_dir(Path(config.trainer.default_root_dir), config.ckpt_path)
         config.trainer.default_root_dir = str(self.run_dir)
         config.checkpoint.dirpath = str(self.run_dir / "checkpoints")
+
+    def instantiate_classes(self) -> None:
+        if self._instantiate:
+            super().instantiate_classes()
 
     def after_fit(self) -> None:
         # Close the wandb run, so a later fit in the same process (a notebook) starts its own.

@@ -1,0 +1,317 @@
+"""``udit grid``: a grid of ``udit fit`` runs from one YAML file, run by an established engine.
+
+A grid file names the configs every run starts from, named axes of flag sets, the seeds, and where
+the runs go::
+
+    name: ablations_cpu
+    base: ../udit.yaml                 # one config or a list, relative to this file
+    flags: [--trainer.max_steps, "2000"]
+    axes:
+      block:
+        adaln: []                      # the base config as it is
+        cross_attn: [--model.block=cross_attn]
+      mask:
+        bidirectional: []
+        causal: [--model.mask=causal]
+    cells: cross                       # the cross product (default), or a list of {axis: value}
+    seeds: [0, 1, 2]
+    root: runs/grid/ablations_cpu      # default: runs/grid/<name>, relative to where udit runs
+
+A run is one cell and one seed, in ``<root>/<cell>/seed<S>`` (``udit fit``'s run directory is the
+``version_N`` inside). Its state is on disk, so the grid resumes from any machine that sees the
+folder: ``done.json`` when its fit exited 0 (never run again), ``failed.json`` when it did not (run
+again next time), ``running.json`` while a process holds it. A run started again continues from its
+own ``last.ckpt`` (``--ckpt_path last``). Runs execute as local processes (``--jobs N``, torch threads
+split between them) or through submitit (its local executor, or SLURM).
+"""
+
+from __future__ import annotations
+
+import itertools
+import json
+import os
+import re
+import socket
+import subprocess
+import sys
+import time
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from udit.errors import UditError
+
+GRID_KEYS = {"name", "base", "flags", "axes", "cells", "seeds", "root"}
+NAME = re.compile(r"[A-Za-z0-9_.]+")
+
+
+@dataclass(frozen=True)
+class Run:
+    """One cell of the grid at one seed."""
+
+    cell: str
+    values: dict[str, str]  # axis -> value
+    seed: int
+    folder: Path
+    args: list[str]  # udit fit's arguments, "fit" first
+
+    @property
+    def name(self) -> str:
+        return f"{self.cell}/seed{self.seed}"
+
+
+@dataclass
+class Grid:
+    name: str
+    path: Path
+    root: Path
+    runs: list[Run] = field(default_factory=list)
+
+
+def load_grid(path: str | Path, root: str | Path | None = None) -> Grid:
+    """The runs of a grid file, checked: every problem is a one-line error naming the file and key."""
+    path = Path(path)
+    if not path.is_file():
+        raise UditError(f"{path}: no such grid file")
+    try:
+        spec = yaml.safe_load(path.read_text())
+    except yaml.YAMLError as e:
+        raise UditError(f"{path}: not valid YAML ({' '.join(str(e).split())})") from None
+    if not isinstance(spec, dict):
+        raise UditError(f"{path}: a grid file is a mapping with base, axes and seeds")
+    unknown = sorted(set(spec) - GRID_KEYS)
+    if unknown:
+        raise UditError(f"{path}: unknown key(s) {', '.join(unknown)}; a grid file takes {', '.join(sorted(GRID_KEYS))}")
+    name = str(spec.get("name", path.stem))
+    if not NAME.fullmatch(name):
+        raise UditError(f"{path}: name {name!r} may hold only letters, digits, '_' and '.'")
+    bases = spec.get("base")
+    bases = [bases] if isinstance(bases, str) else bases
+    if not bases or not all(isinstance(b, str) for b in bases):
+        raise UditError(f"{path}: base must be a config path or a list of them, relative to the grid file")
+    for base in bases:
+        if not (path.parent / base).is_file():
+            raise UditError(f"{path}: base {base!r}: no such config ({path.parent / base})")
+    flags = _flag_list(path, "flags", spec.get("flags", []))
+    axes = spec.get("axes")
+    if not isinstance(axes, dict) or not axes:
+        raise UditError(f"{path}: axes must map each axis name to {{value: [flags]}}")
+    for axis, values in axes.items():
+        if not isinstance(values, dict) or not values:
+            raise UditError(f"{path}: axes.{axis} must map each value name to a list of flags")
+        for value, value_flags in values.items():
+            if not NAME.fullmatch(str(value)):
+                raise UditError(f"{path}: axes.{axis}.{value}: a value name may hold only letters, digits, '_' and '.'")
+            _flag_list(path, f"axes.{axis}.{value}", value_flags)
+    seeds = spec.get("seeds", [0])
+    if not isinstance(seeds, list) or not seeds or not all(isinstance(s, int) and s >= 0 for s in seeds):
+        raise UditError(f"{path}: seeds must be a list of integers >= 0, got {seeds!r}")
+    if len(set(seeds)) != len(seeds):
+        raise UditError(f"{path}: seeds lists a seed twice: {seeds}")
+    root = Path(root or spec.get("root") or Path("runs") / "grid" / name)
+    grid = Grid(name, path, root)
+    for values in _cells(path, axes, spec.get("cells", "cross")):
+        cell = "-".join(values.values())
+        cell_flags = [f for axis, value in values.items() for f in axes[axis][value]]
+        for seed in seeds:
+            folder = root / cell / f"seed{seed}"
+            args = ["fit", *[a for b in bases for a in ("--config", str(path.parent / b))], *flags, *cell_flags,
+                    "--seed_everything", str(seed), "--trainer.default_root_dir", str(folder),
+                    "--wandb.name", f"{name}/{cell}/seed{seed}", "--ckpt_path", "last"]
+            grid.runs.append(Run(cell, dict(values), seed, folder, args))
+    names = [r.cell for r in grid.runs]
+    twice = sorted({n for n in names if names.count(n) > len(seeds)})
+    if twice:
+        raise UditError(f"{path}: cells lists {', '.join(twice)} more than once")
+    return grid
+
+
+def _flag_list(path: Path, key: str, value: Any) -> list[str]:
+    if not isinstance(value, list) or not all(isinstance(v, (str, int, float)) for v in value):
+        raise UditError(f"{path}: {key} must be a list of udit fit flags, e.g. [--model.block=cross_attn]")
+    return [str(v) for v in value]
+
+
+def _cells(path: Path, axes: dict[str, dict[str, Any]], cells: Any) -> list[dict[str, str]]:
+    """Every cell as {axis: value}, in the order of the axes."""
+    if cells == "cross":
+        return [dict(zip(axes, combo)) for combo in itertools.product(*(list(map(str, v)) for v in axes.values()))]
+    if not isinstance(cells, list) or not cells or not all(isinstance(c, dict) for c in cells):
+        raise UditError(f"{path}: cells must be 'cross' or a list of {{axis: value}}")
+    out = []
+    for i, cell in enumerate(cells):
+        if set(cell) != set(axes):
+            raise UditError(f"{path}: cells[{i}] must give a value for each axis ({', '.join(axes)}), got {cell}")
+        for axis, value in cell.items():
+            if str(value) not in map(str, axes[axis]):
+                raise UditError(f"{path}: cells[{i}].{axis}: {value!r} is not one of {', '.join(map(str, axes[axis]))}")
+        out.append({axis: str(cell[axis]) for axis in axes})
+    return out
+
+
+# ---- the state of a run, on disk --------------------------------------------------------------------
+
+DONE, FAILED, RUNNING, QUEUED = "done.json", "failed.json", "running.json", "queued.json"
+
+
+def status(run: Run) -> str:
+    """done, running, queued (submitted to SLURM, not started), failed or pending, from the run's folder."""
+    if (run.folder / DONE).is_file():
+        return "done"
+    holder = _read(run.folder / RUNNING)
+    if holder and _holder_alive(holder):
+        return "running"
+    if (run.folder / FAILED).is_file():
+        return "failed"
+    queued = _read(run.folder / QUEUED)
+    if queued and not holder and _slurm_job_waiting(str(queued.get("slurm_job_id"))):
+        return "queued"
+    return "pending"
+
+
+def _slurm_job_waiting(job_id: str) -> bool:
+    """Whether SLURM still holds the job (pending or running); True when squeue cannot be asked."""
+    try:
+        out = subprocess.run(["squeue", "-h", "-j", job_id, "-o", "%T"], capture_output=True, text=True, timeout=30)
+    except (OSError, subprocess.TimeoutExpired):
+        return True
+    return out.returncode == 0 and bool(out.stdout.strip())
+
+
+def _read(path: Path) -> dict[str, Any] | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        return None
+
+
+def _holder_alive(holder: dict[str, Any]) -> bool:
+    """Whether the process that marked a run running still runs. On another host (a cluster node)
+    udit cannot tell, and trusts the mark; a SLURM job's mark names its job."""
+    if holder.get("host") != socket.gethostname():
+        return True
+    try:
+        os.kill(int(holder["pid"]), 0)
+    except ProcessLookupError:
+        return False
+    except (PermissionError, KeyError, ValueError):
+        return True
+    return True
+
+
+def run_one(args: list[str], folder: str, threads: int) -> dict[str, Any]:
+    """Run one grid run's ``udit fit`` to its end and record how it ended. The job function of every
+    executor: a local thread, a submitit local process or a SLURM job all call this."""
+    folder_path = Path(folder)
+    folder_path.mkdir(parents=True, exist_ok=True)
+    (folder_path / FAILED).unlink(missing_ok=True)
+    (folder_path / QUEUED).unlink(missing_ok=True)
+    mark = {"host": socket.gethostname(), "pid": os.getpid(), "started": time.time(),
+            "slurm_job_id": os.environ.get("SLURM_JOB_ID")}
+    _write(folder_path / RUNNING, mark)
+    env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
+    start = time.perf_counter()
+    with open(folder_path / "fit.log", "a") as log:
+        code = subprocess.run([sys.executable, "-m", "udit.cli", *args], stdout=log, stderr=subprocess.STDOUT,
+                              env=env).returncode
+    record = {"exit": code, "minutes": (time.perf_counter() - start) / 60, "args": args, **mark}
+    if code == 0:
+        _write(folder_path / DONE, record)
+    else:
+        tail = (folder_path / "fit.log").read_text(errors="replace").strip().splitlines()[-1:] or [""]
+        _write(folder_path / FAILED, {**record, "last_line": tail[0]})
+    (folder_path / RUNNING).unlink(missing_ok=True)
+    return record
+
+
+def _write(path: Path, record: dict[str, Any]) -> None:
+    tmp = path.with_name(f".{path.name}.tmp")
+    tmp.write_text(json.dumps(record, indent=1) + "\n")
+    os.replace(tmp, path)
+
+
+# ---- executors ----------------------------------------------------------------------------------------
+
+
+@dataclass
+class Slurm:
+    """What each SLURM job asks for (submitit's parameters)."""
+
+    partition: str | None = None
+    timeout_min: int = 24 * 60
+    gpus_per_node: int = 1
+    cpus_per_task: int = 8
+    mem_gb: float | None = None
+
+
+def run_grid(grid: Grid, executor: str = "local", jobs: int = 1, dry_run: bool = False,
+             slurm: Slurm = Slurm(), cores: int | None = None) -> list[Run]:
+    """Start every run that is not done, running or queued; returns them. ``local`` and
+    ``submitit-local`` run ``jobs`` at a time and wait for them; ``slurm`` returns once all are submitted."""
+    if executor not in ("local", "submitit-local", "slurm"):
+        raise UditError(f"--executor {executor}: choose local, submitit-local or slurm")
+    todo = [r for r in grid.runs if status(r) in ("pending", "failed")]
+    threads = slurm.cpus_per_task if executor == "slurm" else max(1, (cores or os.cpu_count() or 1) // max(1, jobs))
+    if dry_run:
+        for run in todo:
+            print(f"would run {run.name} ({executor}): udit {' '.join(run.args)}")
+        if executor == "slurm":
+            print(f"each as one SLURM job: {', '.join(f'{k}={v}' for k, v in vars(slurm).items())}")
+        return todo
+    for run in {r.cell: r for r in todo}.values():
+        check_run(run)  # one seed per cell: the seeds differ only in --seed_everything
+    if executor == "local":
+        start = lambda r: run_one(r.args, str(r.folder), threads)  # noqa: E731
+    else:
+        import submitit
+
+        ex = submitit.AutoExecutor(folder=grid.root / ".submitit" / "%j", cluster=executor.removeprefix("submitit-"))
+        if executor == "slurm":
+            ex.update_parameters(timeout_min=slurm.timeout_min, gpus_per_node=slurm.gpus_per_node,
+                                 cpus_per_task=slurm.cpus_per_task, slurm_partition=slurm.partition,
+                                 slurm_signal_delay_s=120, **({"mem_gb": slurm.mem_gb} if slurm.mem_gb else {}))
+            for run in todo:
+                job = ex.submit(run_one, run.args, str(run.folder), threads)
+                run.folder.mkdir(parents=True, exist_ok=True)
+                _write(run.folder / QUEUED, {"slurm_job_id": job.job_id, "submitted": time.time()})
+                print(f"submitted {run.name}: SLURM job {job.job_id}")
+            return todo
+        ex.update_parameters(timeout_min=slurm.timeout_min)
+        start = lambda r: ex.submit(run_one, r.args, str(r.folder), threads).result()  # noqa: E731
+    with ThreadPoolExecutor(max_workers=jobs) as pool:
+        list(pool.map(start, todo))
+    return todo
+
+
+def check_run(run: Run) -> None:
+    """Parse a run's flags and check its model arguments, as ``udit fit`` would before any work, so a
+    bad cell stops the grid before it starts rather than fails later."""
+    from udit.training.cli import UditCLI
+
+    args = run.args[1:]
+    i = args.index("--ckpt_path")
+    try:
+        UditCLI(args[:i] + args[i + 2:], run=False, instantiate=False)
+    except UditError as e:
+        raise UditError(f"grid cell {run.cell}: {e}") from None
+    except SystemExit:
+        raise UditError(f"grid cell {run.cell}: its flags do not parse (the line above says why)") from None
+
+
+def status_table(grid: Grid) -> str:
+    """One line per run and a count of each state, for ``udit grid --status``."""
+    lines, counts = [], {"done": 0, "running": 0, "queued": 0, "failed": 0, "pending": 0}
+    for run in grid.runs:
+        state = status(run)
+        counts[state] += 1
+        detail = ""
+        if state == "failed":
+            detail = f"  ({(_read(run.folder / FAILED) or {}).get('last_line', '')})"
+        elif state == "done":
+            detail = f"  ({(_read(run.folder / DONE) or {}).get('minutes', 0):.1f} min)"
+        lines.append(f"{state:<8} {run.name}{detail}")
+    summary = ", ".join(f"{n} {s}" for s, n in counts.items())
+    return "\n".join([*lines, f"{grid.name}: {len(grid.runs)} runs: {summary}"])

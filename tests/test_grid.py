@@ -1,0 +1,132 @@
+"""udit grid: a grid file's cells x seeds run as udit fit runs, resumably, by local processes or submitit."""
+
+from __future__ import annotations
+
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import yaml
+
+from udit.errors import UditError
+from udit.training.grid import load_grid, run_grid, status
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def grid_file(folder: Path, data: Path | None = None, **changes) -> Path:
+    """A grid of the default config, at a few seconds per run when ``data`` is the small test file."""
+    flags = [] if data is None else [
+        "--data.path", str(data), "--model.width", "16", "--model.head_dim", "8", "--data.batch_size", "32",
+        "--trainer.max_steps", "10", "--rollout.n_episodes", "1", "--rollout.max_steps", "20",
+        "--rollout.n_videos", "0", "--wandb.mode", "disabled", "--trainer.enable_progress_bar", "false"]
+    spec = {"name": "tiny", "base": str(ROOT / "configs" / "udit.yaml"), "flags": flags,
+            "axes": {"block": {"adaln": [], "cross_attn": ["--model.block=cross_attn"]},
+                     "decoder": {"asymmetric": [], "symmetric": ["--model.decoder=symmetric"]}},
+            "seeds": [0, 1], "root": str(folder / "runs"), **changes}
+    path = folder / "grid.yaml"
+    path.write_text(yaml.safe_dump({k: v for k, v in spec.items() if v is not None}))
+    return path
+
+
+def test_cells_are_the_cross_product_named_after_their_values(tmp_path: Path) -> None:
+    grid = load_grid(grid_file(tmp_path))
+    assert [r.name for r in grid.runs] == [f"{c}/seed{s}" for c in ("adaln-asymmetric", "adaln-symmetric",
+                                                                     "cross_attn-asymmetric", "cross_attn-symmetric")
+                                           for s in (0, 1)]
+    run = grid.runs[7]
+    assert run.folder == tmp_path / "runs" / "cross_attn-symmetric" / "seed1"
+    assert run.args[:3] == ["fit", "--config", str(ROOT / "configs" / "udit.yaml")]
+    tail = ["--model.block=cross_attn", "--model.decoder=symmetric", "--seed_everything", "1",
+            "--trainer.default_root_dir", str(run.folder), "--wandb.name", "tiny/cross_attn-symmetric/seed1",
+            "--ckpt_path", "last"]
+    assert run.args[3:] == tail
+    assert {status(r) for r in grid.runs} == {"pending"}
+
+
+def test_an_explicit_cell_list_runs_only_those_cells(tmp_path: Path) -> None:
+    cells = [{"block": "adaln", "decoder": "asymmetric"}, {"block": "cross_attn", "decoder": "symmetric"}]
+    grid = load_grid(grid_file(tmp_path, cells=cells, seeds=[3]))
+    assert [r.name for r in grid.runs] == ["adaln-asymmetric/seed3", "cross_attn-symmetric/seed3"]
+
+
+@pytest.mark.parametrize("changes, message", [
+    ({"seed": [0]}, "unknown key(s) seed; a grid file takes axes, base, cells, flags, name, root, seeds"),
+    ({"base": "nope.yaml"}, "base 'nope.yaml': no such config"),
+    ({"axes": {"block": []}}, "axes.block must map each value name to a list of flags"),
+    ({"axes": {"block": {"a": "--model.block=film"}}}, "axes.block.a must be a list of udit fit flags"),
+    ({"cells": [{"block": "film", "decoder": "symmetric"}]}, "cells[0].block: 'film' is not one of adaln, cross_attn"),
+    ({"cells": [{"block": "adaln"}]}, "cells[0] must give a value for each axis (block, decoder)"),
+    ({"seeds": [0, 0]}, "seeds lists a seed twice: [0, 0]"),
+    ({"seeds": [-1]}, "seeds must be a list of integers >= 0, got [-1]"),
+])
+def test_a_bad_grid_file_is_one_line_naming_the_key(changes: dict, message: str, tmp_path: Path) -> None:
+    path = grid_file(tmp_path, **changes)
+    with pytest.raises(UditError) as e:
+        load_grid(path)
+    assert str(e.value).startswith(f"{path}: {message}")
+
+
+def test_a_cell_whose_flags_would_be_refused_stops_the_grid_before_any_run(tmp_path: Path) -> None:
+    path = grid_file(tmp_path, axes={"backbone": {"unet": ["--model.backbone=unet", "--model.block=film"]}})
+    with pytest.raises(UditError, match=r"^grid cell unet: --model.block='film' does not apply to backbone 'unet'"):
+        run_grid(load_grid(path))
+    assert not (tmp_path / "runs").exists()
+
+
+def test_slurm_dry_run_prints_each_job_and_submits_nothing(tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    from udit.cli import main
+
+    main(["grid", str(grid_file(tmp_path)), "--executor", "slurm", "--dry_run", "--partition", "gpu",
+          "--timeout_min", "600"])
+    out = capsys.readouterr().out.strip().splitlines()
+    assert len(out) == 9 and out[0].startswith("would run adaln-asymmetric/seed0 (slurm): udit fit --config ")
+    assert out[-1] == ("each as one SLURM job: partition=gpu, timeout_min=600, gpus_per_node=1, cpus_per_task=8, "
+                       "mem_gb=None")
+    assert not (tmp_path / "runs").exists()
+
+
+def completed_fits(run_folder: Path) -> int:
+    log = run_folder / "fit.log"
+    return log.read_text().count("`Trainer.fit` stopped") if log.exists() else 0
+
+
+@pytest.mark.slow
+def test_a_killed_grid_run_again_completes_only_the_missing_runs(lift_hdf5: Path, tmp_path: Path) -> None:
+    cells = [{"block": "adaln", "decoder": "asymmetric"}, {"block": "cross_attn", "decoder": "symmetric"}]
+    path = grid_file(tmp_path, lift_hdf5, cells=cells)
+    command = [sys.executable, "-m", "udit.cli", "grid", str(path)]
+    proc = subprocess.Popen(command, cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL,
+                            start_new_session=True)
+    grid = load_grid(path)
+    deadline = time.time() + 300
+    while time.time() < deadline and status(grid.runs[0]) != "done":
+        time.sleep(0.2)
+    while time.time() < deadline and status(grid.runs[1]) != "running":
+        time.sleep(0.2)
+    os.killpg(proc.pid, signal.SIGKILL)  # the grid and the fit it runs, as a lost node would
+    proc.wait()
+    assert [status(r) for r in grid.runs] == ["done", "pending", "pending", "pending"]
+
+    done = subprocess.run([*command, "--jobs", "2"], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.strip().splitlines()[-1] == "tiny: 4 runs: 4 done, 0 running, 0 queued, 0 failed, 0 pending"
+    assert [completed_fits(r.folder) for r in grid.runs] == [1, 1, 1, 1]  # none twice
+    again = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert again.returncode == 0 and [completed_fits(r.folder) for r in grid.runs] == [1, 1, 1, 1]
+
+
+@pytest.mark.slow
+def test_the_grid_runs_through_submitits_local_executor(lift_hdf5: Path, tmp_path: Path) -> None:
+    path = grid_file(tmp_path, lift_hdf5, cells=[{"block": "cross_attn", "decoder": "asymmetric"}])
+    run_grid(load_grid(path), executor="submitit-local", jobs=2)
+    grid = load_grid(path)
+    assert [status(r) for r in grid.runs] == ["done", "done"]
+    assert [completed_fits(r.folder) for r in grid.runs] == [1, 1]
+    assert list((tmp_path / "runs" / ".submitit").glob("*/*_result.pkl"))  # submitit ran them
+    config = yaml.safe_load((grid.runs[1].folder / "version_0" / "config.yaml").read_text())
+    assert config["model"]["init_args"]["block"] == "cross_attn" and config["seed_everything"] == 1
