@@ -43,6 +43,7 @@ def test_cells_are_the_cross_product_named_after_their_values(tmp_path: Path) ->
     assert run.args[:3] == ["fit", "--config", str(ROOT / "configs" / "udit.yaml")]
     tail = ["--model.block=cross_attn", "--model.decoder=symmetric", "--seed_everything", "1",
             "--trainer.default_root_dir", str(run.folder), "--wandb.name", "tiny/cross_attn-symmetric/seed1",
+            "--wandb.group", "tiny", "--wandb.tags", '["block=cross_attn", "decoder=symmetric", "seed=1"]',
             "--ckpt_path", "last"]
     assert run.args[3:] == tail
     assert {status(r) for r in grid.runs} == {"pending"}
@@ -130,3 +131,22 @@ def test_the_grid_runs_through_submitits_local_executor(lift_hdf5: Path, tmp_pat
     assert list((tmp_path / "runs" / ".submitit").glob("*/*_result.pkl"))  # submitit ran them
     config = yaml.safe_load((grid.runs[1].folder / "version_0" / "config.yaml").read_text())
     assert config["model"]["init_args"]["block"] == "cross_attn" and config["seed_everything"] == 1
+
+
+@pytest.mark.slow
+def test_a_grid_runs_wandb_run_holds_its_whole_config_group_and_cell_tags(lift_hdf5: Path, tmp_path: Path) -> None:
+    from udit.training.cli import UditCLI
+
+    path = grid_file(tmp_path, lift_hdf5, cells=[{"block": "cross_attn", "decoder": "symmetric"}], seeds=[4])
+    run = load_grid(path).runs[0]
+    cli = UditCLI([*run.args, "--wandb.mode", "offline"])
+    experiment = cli.trainer.logger.experiment
+    assert experiment.group == "tiny" and experiment.name == "tiny/cross_attn-symmetric/seed4"
+    assert experiment.tags == ("block=cross_attn", "decoder=symmetric", "seed=4")
+    config = dict(experiment.config)
+    assert config["data"]["path"] == str(lift_hdf5) and config["data"]["batch_size"] == 32
+    assert config["trainer"]["max_steps"] == 10 and config["seed_everything"] == 4
+    assert config["rollout"]["max_steps"] == 20 and config["ema"]["power"] == 0.75
+    assert config["model"]["init_args"]["decoder"] == "symmetric"
+    assert cli.trainer.callback_metrics["rollout/best_success_rate"] >= cli.trainer.callback_metrics[
+        "rollout/success_rate"]

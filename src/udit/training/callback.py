@@ -53,6 +53,13 @@ class RolloutCallback(L.Callback):
         self._fit_start = time.perf_counter()
         self._last_step = -1
         self.evaluated_step = -1  # the global step of the last finished rollout, for BestCheckpoints
+        self.best_success_rate: float | None = None  # over the whole run, resumes included
+
+    def state_dict(self) -> dict[str, Any]:
+        return {"best_success_rate": self.best_success_rate}
+
+    def load_state_dict(self, state_dict: dict[str, Any]) -> None:
+        self.best_success_rate = state_dict.get("best_success_rate")
 
     def on_fit_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self._fit_start = time.perf_counter()
@@ -111,8 +118,10 @@ class RolloutCallback(L.Callback):
         record = {"step": trainer.global_step, "epoch": trainer.current_epoch,
                   "minutes": (time.perf_counter() - self._fit_start) / 60, **result.to_dict()}
         # Every rank holds the same gathered numbers, so logging them needs no further reduction.
+        self.best_success_rate = max(result.success_rate, self.best_success_rate or 0.0)
         pl_module.log_dict({"rollout/success_rate": result.success_rate,
                             f"rollout/{result.task}/success_rate": result.success_rate,
+                            "rollout/best_success_rate": self.best_success_rate,  # so the wandb summary keeps it
                             "rollout/mean_return": result.mean_return}, on_epoch=True)
         rank_zero_info(f"rollout at step {trainer.global_step}: {result.task} success {result.success_rate:.2f} "
                        f"over {len(result.episodes)} episodes")

@@ -9,7 +9,7 @@ import warnings
 from pathlib import Path
 from typing import Any, Literal
 
-from lightning.pytorch.cli import LightningArgumentParser, LightningCLI
+from lightning.pytorch.cli import LightningArgumentParser, LightningCLI, SaveConfigCallback
 from lightning.pytorch.plugins.io import CheckpointIO
 from lightning.pytorch.utilities.exceptions import MisconfigurationException
 
@@ -94,6 +94,20 @@ def _one_line(message: str) -> str:
     return " ".join(message.split())
 
 
+class SaveConfig(SaveConfigCallback):
+    """config.yaml in the run directory, and the same resolved config (data, trainer, rollout, EMA,
+    checkpoints and seed as well as the model) in the wandb run's config."""
+
+    def save_config(self, trainer: Any, pl_module: Any, stage: str) -> None:
+        import yaml
+        from lightning.pytorch.loggers import WandbLogger
+
+        for logger in trainer.loggers:
+            if isinstance(logger, WandbLogger):
+                config = yaml.safe_load(self.parser.dump(self.config, skip_none=False))
+                logger.log_hyperparams({k: v for k, v in config.items() if k != "config"})
+
+
 class UditCLI(LightningCLI):
     """LightningCLI over the policies and RobomimicDataModule, with EMA, rollouts and run directories.
 
@@ -112,7 +126,7 @@ class UditCLI(LightningCLI):
             try:
                 super().__init__(
                     Policy, RobomimicDataModule, subclass_mode_model=True, parser_class=UditParser,
-                    trainer_defaults=TRAINER_DEFAULTS, save_config_kwargs={"overwrite": True},
+                        trainer_defaults=TRAINER_DEFAULTS, save_config_callback=SaveConfig, save_config_kwargs={"overwrite": True},
                     seed_everything_default=0, auto_configure_optimizers=False, args=args, run=run,
                 )
             except MisconfigurationException as e:  # Lightning's word for a bad value, at any point of the run
@@ -150,6 +164,8 @@ class UditCLI(LightningCLI):
                             help="auto: online when logged in and reachable, else offline")
         parser.add_argument("--wandb.project", type=str, default="udit")
         parser.add_argument("--wandb.name", type=str | None, default=None)
+        parser.add_argument("--wandb.group", type=str | None, default=None, help="e.g. the grid a run belongs to")
+        parser.add_argument("--wandb.tags", type=list[str], default=[], help="e.g. a grid cell's axis=value pairs")
         for key in ("horizon", "n_obs_steps", "n_action_steps"):
             parser.link_arguments(f"model.init_args.{key}", f"data.{key}")
         parser.link_arguments("data.action_space", "model.init_args.action_space")
@@ -195,7 +211,7 @@ class UditCLI(LightningCLI):
             if self.subcommand == "fit":
                 wandb = self.section(self.config, "wandb")
                 mode = wandb_mode(wandb.mode)
-                kwargs["logger"] = wandb_logger(self.run_dir, wandb.project, wandb.name, mode,
+                kwargs["logger"] = wandb_logger(self.run_dir, wandb.project, wandb.name, mode, wandb.group, wandb.tags,
                                                 resume=bool(self.config.fit.ckpt_path))
             else:
                 kwargs["logger"] = False

@@ -120,7 +120,9 @@ def load_grid(path: str | Path, root: str | Path | None = None) -> Grid:
             folder = root / cell / f"seed{seed}"
             args = ["fit", *[a for b in bases for a in ("--config", str(path.parent / b))], *flags, *cell_flags,
                     "--seed_everything", str(seed), "--trainer.default_root_dir", str(folder),
-                    "--wandb.name", f"{name}/{cell}/seed{seed}", "--ckpt_path", "last"]
+                    "--wandb.name", f"{name}/{cell}/seed{seed}", "--wandb.group", name,
+                    "--wandb.tags", json.dumps([*(f"{a}={v}" for a, v in values.items()), f"seed={seed}"]),
+                    "--ckpt_path", "last"]
             grid.runs.append(Run(cell, dict(values), seed, folder, args))
     names = [r.cell for r in grid.runs]
     twice = sorted({n for n in names if names.count(n) > len(seeds)})

@@ -172,7 +172,8 @@ def _netrc_has(host: str) -> bool:
         return False
 
 
-def wandb_logger(run_dir: Path, project: str, name: str | None, mode: str, resume: bool) -> Any:
+def wandb_logger(run_dir: Path, project: str, name: str | None, mode: str, group: str | None, tags: list[str],
+                 resume: bool) -> Any:
     """A WandbLogger writing under ``run_dir``; a resumed run continues the same wandb run id."""
     from lightning.pytorch.loggers import WandbLogger
 
@@ -184,8 +185,8 @@ def wandb_logger(run_dir: Path, project: str, name: str | None, mode: str, resum
         run_id = uuid.uuid4().hex[:8]
         id_file.write_text(run_id)
     kwargs = {"mode": "disabled"} if mode == "disabled" else {}
-    return WandbLogger(project=project, name=name or run_dir.parent.name, save_dir=str(run_dir),
-                       offline=mode == "offline", id=run_id, resume="allow", **kwargs)
+    return WandbLogger(project=project, name=name or run_dir.parent.name, save_dir=str(run_dir), group=group,
+                       tags=list(tags) or None, offline=mode == "offline", id=run_id, resume="allow", **kwargs)
 
 
 def finish_wandb(trainer: Any) -> None:
