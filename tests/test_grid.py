@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import csv
 import os
 import signal
 import subprocess
@@ -25,6 +26,7 @@ def grid_file(folder: Path, data: Path | None = None, **changes) -> Path:
         "--trainer.max_steps", "10", "--rollout.n_episodes", "1", "--rollout.max_steps", "20",
         "--rollout.n_videos", "0", "--wandb.mode", "disabled", "--trainer.enable_progress_bar", "false"]
     spec = {"name": "tiny", "base": str(ROOT / "configs" / "udit.yaml"), "flags": flags,
+            "protocol": {"episodes": 2, "seed_blocks": 2, "top_k": 3, "max_steps": 20},
             "axes": {"block": {"adaln": [], "cross_attn": ["--model.block=cross_attn"]},
                      "decoder": {"asymmetric": [], "symmetric": ["--model.decoder=symmetric"]}},
             "seeds": [0, 1], "root": str(folder / "runs"), **changes}
@@ -56,7 +58,9 @@ def test_an_explicit_cell_list_runs_only_those_cells(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("changes, message", [
-    ({"seed": [0]}, "unknown key(s) seed; a grid file takes axes, base, cells, flags, name, root, seeds"),
+    ({"seed": [0]}, "unknown key(s) seed; a grid file takes axes, base, cells, flags, name, protocol, root, seeds"),
+    ({"protocol": {"episodes": 0}}, "protocol.episodes must be an integer >= 1, got 0"),
+    ({"protocol": {"blocks": 3}}, "protocol takes episodes, seed_blocks, top_k, max_steps, n_workers; got ['blocks']"),
     ({"base": "nope.yaml"}, "base 'nope.yaml': no such config"),
     ({"axes": {"block": []}}, "axes.block must map each value name to a list of flags"),
     ({"axes": {"block": {"a": "--model.block=film"}}}, "axes.block.a must be a list of udit fit flags"),
@@ -120,6 +124,23 @@ def test_a_killed_grid_run_again_completes_only_the_missing_runs(lift_hdf5: Path
     again = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert again.returncode == 0 and [completed_fits(r.folder) for r in grid.runs] == [1, 1, 1, 1]
 
+    # The report: every kept checkpoint of every run over both seed blocks, then tables and plots.
+    report = subprocess.run([sys.executable, "-m", "udit.cli", "grid", "report", str(path), "--wandb.mode",
+                             "disabled"], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert report.returncode == 0, report.stderr[-2000:]
+    out = tmp_path / "runs" / "report"
+    rows = list(csv.DictReader((out / "results.csv").open()))
+    assert len(rows) == 8 and {r["kind"] for r in rows} == {"best", "last"}  # 1 best (one rollout) + last, x 4
+    assert all(r["episodes"] == "4" and len(r["block_successes"].split(";")) == 2 for r in rows)
+    table = (out / "results.md").read_text()
+    assert "| adaln-asymmetric |" in table and "| cross_attn-symmetric |" in table and "| 2 | 4 |" in table
+    assert (out / "success_per_cell.png").stat().st_size > 1000 and (out / "success_vs_step.png").stat().st_size > 1000
+    cached = sorted(p.name for p in (grid.runs[0].folder).glob("version_*/eval/*.json"))
+    assert len(cached) == 4  # two checkpoints x two blocks; a second report evaluates nothing new
+    again = subprocess.run([sys.executable, "-m", "udit.cli", "grid", "report", str(path), "--wandb.mode",
+                            "disabled"], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert again.returncode == 0 and "evaluating" not in again.stdout
+
 
 @pytest.mark.slow
 def test_the_grid_runs_through_submitits_local_executor(lift_hdf5: Path, tmp_path: Path) -> None:
@@ -150,3 +171,21 @@ def test_a_grid_runs_wandb_run_holds_its_whole_config_group_and_cell_tags(lift_h
     assert config["model"]["init_args"]["decoder"] == "symmetric"
     assert cli.trainer.callback_metrics["rollout/best_success_rate"] >= cli.trainer.callback_metrics[
         "rollout/success_rate"]
+
+
+def test_a_runs_score_is_the_mean_of_its_top_checkpoints_by_rollout_success(tmp_path: Path) -> None:
+    from udit.training.report import Scored, interval95, run_score
+
+    run = load_grid(grid_file(tmp_path)).runs[0]
+
+    def ckpt(name: str, kind: str, step: int, success: float) -> Scored:
+        return Scored(run, name, kind, step, [success, success], 4)
+
+    scored = [ckpt("best-epoch0001-step000010-success0.90.ckpt", "best", 10, 0.5),
+              ckpt("best-epoch0003-step000020-success1.00.ckpt", "best", 20, 0.7),
+              ckpt("best-epoch0005-step000030-success0.90.ckpt", "best", 30, 0.9),
+              ckpt("last.ckpt", "last", 40, 0.2)]
+    assert run_score(scored, top_k=2) == (pytest.approx(0.6), 0.2)  # 1.00 then the earlier 0.90
+    assert run_score(scored, top_k=3) == (pytest.approx(0.7), 0.2)
+    assert run_score(scored[3:], top_k=3) == (0.2, 0.2)  # no rollouts: the last checkpoint alone
+    assert interval95([0.5, 0.7, 0.9]) == pytest.approx(4.302653 * 0.2 / 3 ** 0.5)

@@ -93,8 +93,12 @@ def params_main(argv: list[str]) -> None:
 
 
 def grid_main(argv: list[str]) -> None:
-    """udit grid: run a grid file's cells x seeds as udit fit runs, resumably (see udit.training.grid)."""
+    """udit grid: run a grid file's cells x seeds as udit fit runs, resumably (see udit.training.grid);
+    udit grid report GRID: score the finished runs under the grid's protocol (tables and plots)."""
     from udit.training.grid import Slurm, load_grid, run_grid, status_table
+
+    if argv[:1] == ["report"]:
+        return report_main(argv[1:])
 
     p = ToolParser(prog="udit grid", description=grid_main.__doc__)
     p.add_argument("grid", help="a grid file, e.g. configs/grid/ablations_cpu.yaml")
@@ -118,6 +122,25 @@ def grid_main(argv: list[str]) -> None:
     run_grid(grid, a.executor, a.jobs, a.dry_run, Slurm(a.partition, a.timeout_min, a.gpus, a.cpus, a.mem_gb))
     if not a.dry_run:
         print(status_table(grid))
+
+
+def report_main(argv: list[str]) -> None:
+    """udit grid report: evaluate each finished run's kept checkpoints under the grid's protocol and
+    write results.csv, results.md and plots to <root>/report (evaluations are cached)."""
+    from udit.training.grid import load_grid
+    from udit.training.report import log_to_wandb, report
+
+    p = ToolParser(prog="udit grid report", description=report_main.__doc__)
+    p.add_argument("grid", help="the grid file the runs came from")
+    p.add_argument("--root", help="where the runs are (default: the grid file's root)")
+    p.add_argument("--wandb.mode", dest="wandb_mode", choices=["auto", "online", "offline", "disabled"],
+                   default="auto", help="the table and plots as a wandb run of the grid's group")
+    a = p.parse_args(argv)
+    grid = load_grid(a.grid, a.root)
+    out = report(grid)
+    log_to_wandb(grid, out, a.wandb_mode)
+    print((out / "results.md").read_text().rstrip())
+    print(f"report: {out}/results.csv, results.md, success_per_cell.png, success_vs_step.png")
 
 
 def fit_main(argv: list[str] | None) -> None:

@@ -126,7 +126,8 @@ class UditCLI(LightningCLI):
             try:
                 super().__init__(
                     Policy, RobomimicDataModule, subclass_mode_model=True, parser_class=UditParser,
-                        trainer_defaults=TRAINER_DEFAULTS, save_config_callback=SaveConfig, save_config_kwargs={"overwrite": True},
+                    trainer_defaults=TRAINER_DEFAULTS, save_config_callback=SaveConfig,
+                    save_config_kwargs={"overwrite": True},
                     seed_everything_default=0, auto_configure_optimizers=False, args=args, run=run,
                 )
             except MisconfigurationException as e:  # Lightning's word for a bad value, at any point of the run

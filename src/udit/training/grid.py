@@ -44,7 +44,7 @@ import yaml
 
 from udit.errors import UditError
 
-GRID_KEYS = {"name", "base", "flags", "axes", "cells", "seeds", "root"}
+GRID_KEYS = {"name", "base", "flags", "axes", "cells", "seeds", "root", "protocol"}
 NAME = re.compile(r"[A-Za-z0-9_.]+")
 
 
@@ -63,12 +63,31 @@ class Run:
         return f"{self.cell}/seed{self.seed}"
 
 
+@dataclass(frozen=True)
+class Protocol:
+    """How ``udit grid report`` scores a run: the paper evaluates each kept checkpoint (the best
+    ``top_k`` by in-training rollout success, and the last) over ``seed_blocks`` blocks of
+    ``episodes`` episodes, and reports the mean of the top ``top_k`` (100 episodes x 3 seeds, top 3).
+    The blocks start at seed 200000 + 10000 * b, away from the rollout seeds (100000 on) that chose
+    the checkpoints, so the selection does not inflate the score."""
+
+    episodes: int = 50
+    seed_blocks: int = 3
+    top_k: int = 3
+    max_steps: int | None = None  # None: the task's step budget
+    n_workers: int = 0
+
+    def seeds(self, block: int) -> list[int]:
+        return [200000 + 10000 * block + i for i in range(self.episodes)]
+
+
 @dataclass
 class Grid:
     name: str
     path: Path
     root: Path
     runs: list[Run] = field(default_factory=list)
+    protocol: Protocol = Protocol()
 
 
 def load_grid(path: str | Path, root: str | Path | None = None) -> Grid:
@@ -84,7 +103,8 @@ def load_grid(path: str | Path, root: str | Path | None = None) -> Grid:
         raise UditError(f"{path}: a grid file is a mapping with base, axes and seeds")
     unknown = sorted(set(spec) - GRID_KEYS)
     if unknown:
-        raise UditError(f"{path}: unknown key(s) {', '.join(unknown)}; a grid file takes {', '.join(sorted(GRID_KEYS))}")
+        raise UditError(f"{path}: unknown key(s) {', '.join(unknown)}; a grid file takes "
+                        f"{', '.join(sorted(GRID_KEYS))}")
     name = str(spec.get("name", path.stem))
     if not NAME.fullmatch(name):
         raise UditError(f"{path}: name {name!r} may hold only letters, digits, '_' and '.'")
@@ -112,7 +132,7 @@ def load_grid(path: str | Path, root: str | Path | None = None) -> Grid:
     if len(set(seeds)) != len(seeds):
         raise UditError(f"{path}: seeds lists a seed twice: {seeds}")
     root = Path(root or spec.get("root") or Path("runs") / "grid" / name)
-    grid = Grid(name, path, root)
+    grid = Grid(name, path, root, protocol=_protocol(path, spec.get("protocol", {})))
     for values in _cells(path, axes, spec.get("cells", "cross")):
         cell = "-".join(values.values())
         cell_flags = [f for axis, value in values.items() for f in axes[axis][value]]
@@ -129,6 +149,18 @@ def load_grid(path: str | Path, root: str | Path | None = None) -> Grid:
     if twice:
         raise UditError(f"{path}: cells lists {', '.join(twice)} more than once")
     return grid
+
+
+def _protocol(path: Path, spec: Any) -> Protocol:
+    fields = {f: getattr(Protocol(), f) for f in ("episodes", "seed_blocks", "top_k", "max_steps", "n_workers")}
+    if not isinstance(spec, dict) or set(spec) - set(fields):
+        unknown = sorted(set(spec) - set(fields)) if isinstance(spec, dict) else spec
+        raise UditError(f"{path}: protocol takes {', '.join(fields)}; got {unknown}")
+    for key, value in spec.items():
+        least = 0 if key == "n_workers" else 1
+        if not (isinstance(value, int) and value >= least) and not (key == "max_steps" and value is None):
+            raise UditError(f"{path}: protocol.{key} must be an integer >= {least}, got {value!r}")
+    return Protocol(**spec)
 
 
 def _flag_list(path: Path, key: str, value: Any) -> list[str]:
@@ -163,12 +195,12 @@ def status(run: Run) -> str:
     """done, running, queued (submitted to SLURM, not started), failed or pending, from the run's folder."""
     if (run.folder / DONE).is_file():
         return "done"
-    holder = _read(run.folder / RUNNING)
+    holder = read_json(run.folder / RUNNING)
     if holder and _holder_alive(holder):
         return "running"
     if (run.folder / FAILED).is_file():
         return "failed"
-    queued = _read(run.folder / QUEUED)
+    queued = read_json(run.folder / QUEUED)
     if queued and not holder and _slurm_job_waiting(str(queued.get("slurm_job_id"))):
         return "queued"
     return "pending"
@@ -183,7 +215,7 @@ def _slurm_job_waiting(job_id: str) -> bool:
     return out.returncode == 0 and bool(out.stdout.strip())
 
 
-def _read(path: Path) -> dict[str, Any] | None:
+def read_json(path: Path) -> dict[str, Any] | None:
     try:
         return json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
@@ -311,9 +343,9 @@ def status_table(grid: Grid) -> str:
         counts[state] += 1
         detail = ""
         if state == "failed":
-            detail = f"  ({(_read(run.folder / FAILED) or {}).get('last_line', '')})"
+            detail = f"  ({(read_json(run.folder / FAILED) or {}).get('last_line', '')})"
         elif state == "done":
-            detail = f"  ({(_read(run.folder / DONE) or {}).get('minutes', 0):.1f} min)"
+            detail = f"  ({(read_json(run.folder / DONE) or {}).get('minutes', 0):.1f} min)"
         lines.append(f"{state:<8} {run.name}{detail}")
     summary = ", ".join(f"{n} {s}" for s, n in counts.items())
     return "\n".join([*lines, f"{grid.name}: {len(grid.runs)} runs: {summary}"])

@@ -1,0 +1,255 @@
+"""``udit grid report``: a grid's finished runs scored under its protocol, as tables and plots.
+
+Each kept checkpoint of each finished run (the ``best-*`` ones chosen by in-training rollout success,
+and ``last.ckpt``) is evaluated over the protocol's seed blocks; a run's score is the mean of its top
+``top_k`` checkpoints (the paper's number), with the last checkpoint's beside it. Evaluations are
+cached beside the checkpoint they score (``<run>/eval/``), so a report run again, or after more runs
+finished, evaluates only what is new. Written to ``<root>/report/``:
+
+- ``results.csv``: one row per run and checkpoint;
+- ``results.md``: per cell, mean, standard deviation and 95% interval over seeds, seeds, episodes
+  and training minutes;
+- ``success_per_cell.png`` and ``success_vs_step.png`` (from each run's ``rollouts.jsonl``).
+"""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import statistics
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+from udit.errors import UditError
+from udit.training.grid import DONE, Grid, Run, read_json, status
+
+
+@dataclass
+class Scored:
+    """One evaluated checkpoint of one run."""
+
+    run: Run
+    checkpoint: str  # file name
+    kind: str  # best | last
+    step: int
+    blocks: list[float]  # success rate per seed block
+    episodes: int
+
+    @property
+    def success(self) -> float:
+        return sum(self.blocks) / len(self.blocks)
+
+
+def run_dir(run: Run) -> Path | None:
+    """The run's ``version_N`` holding its ``last.ckpt`` (the newest, if a run was restarted from scratch)."""
+    found = sorted(run.folder.glob("*/checkpoints/last.ckpt"), key=lambda p: p.stat().st_mtime)
+    return found[-1].parent.parent if found else None
+
+
+def kept_checkpoints(folder: Path) -> list[tuple[Path, str]]:
+    checkpoints = folder / "checkpoints"
+    return [*((p, "best") for p in sorted(checkpoints.glob("best-*.ckpt"))), (checkpoints / "last.ckpt", "last")]
+
+
+def evaluate_kept(run: Run, grid: Grid, progress: bool = True) -> list[Scored]:
+    """Every kept checkpoint of a finished run over every seed block, from the cache where it holds."""
+    from udit.sim.evaluate import evaluate
+    from udit.training.checkpoints import load_policy
+
+    folder = run_dir(run)
+    if folder is None:
+        return []
+    protocol, scored = grid.protocol, []
+    for ckpt, kind in kept_checkpoints(folder):
+        stamp = {"size": ckpt.stat().st_size, "mtime_ns": ckpt.stat().st_mtime_ns}
+        blocks, step, policy = [], None, None
+        for block in range(protocol.seed_blocks):
+            seeds = protocol.seeds(block)
+            cache = folder / "eval" / f"{ckpt.stem}-seed{seeds[0]}-n{len(seeds)}-steps{protocol.max_steps}.json"
+            record = read_json(cache)
+            if record is None or record.get("checkpoint") != stamp:
+                if policy is None:
+                    policy = load_policy(ckpt)
+                if progress:
+                    print(f"evaluating {run.name} {ckpt.name}, seeds {seeds[0]}..{seeds[-1]}", flush=True)
+                result = evaluate(policy, policy.hparams["env_args"], seeds, protocol.max_steps,
+                                  n_workers=protocol.n_workers)
+                record = {"checkpoint": stamp, "step": _step(ckpt), **result.to_dict()}
+                cache.parent.mkdir(exist_ok=True)
+                cache.write_text(json.dumps(record) + "\n")
+            blocks.append(record["success_rate"])
+            step = record["step"]
+        scored.append(Scored(run, ckpt.name, kind, int(step), blocks, protocol.episodes * protocol.seed_blocks))
+    return scored
+
+
+def _step(ckpt: Path) -> int:
+    from udit.training.checkpoints import read_checkpoint
+
+    return int(read_checkpoint(ckpt, mmap=True).get("global_step", -1))
+
+
+def run_score(scored: list[Scored], top_k: int) -> tuple[float, float]:
+    """(mean eval success of the top ``top_k`` kept checkpoints, the last checkpoint's). Top by
+    in-training rollout success, which chose them; without best checkpoints, the last alone."""
+    best = [s for s in scored if s.kind == "best"]
+    # best-...-successX.XX: the rollout score that ranked them; ties keep the earlier step.
+    best.sort(key=lambda s: (-float(s.checkpoint.rsplit("success", 1)[1].removesuffix(".ckpt")), s.step))
+    last = next(s for s in scored if s.kind == "last")
+    chosen = best[:top_k] or [last]
+    return sum(s.success for s in chosen) / len(chosen), last.success
+
+
+def interval95(values: list[float]) -> float:
+    """Half-width of the 95% t interval of the mean over ``values`` (NaN for fewer than two)."""
+    if len(values) < 2:
+        return math.nan
+    from scipy import stats
+
+    return float(stats.t.ppf(0.975, len(values) - 1) * statistics.stdev(values) / math.sqrt(len(values)))
+
+
+def report(grid: Grid, progress: bool = True) -> Path:
+    """Evaluate what is new, then write the tables and plots; returns the report folder."""
+    finished = [r for r in grid.runs if status(r) == "done"]
+    if not finished:
+        raise UditError(f"{grid.path}: no run of the grid has finished yet (udit grid {grid.path} --status)")
+    out = grid.root / "report"
+    out.mkdir(parents=True, exist_ok=True)
+    scored = {r.name: evaluate_kept(r, grid, progress) for r in finished}
+    _write_csv(out / "results.csv", grid, scored)
+    cells = _cell_table(grid, finished, scored)
+    (out / "results.md").write_text(_markdown(grid, cells, len(finished)))
+    _plot_cells(out / "success_per_cell.png", grid, cells)
+    _plot_curves(out / "success_vs_step.png", grid, finished)
+    return out
+
+
+def _write_csv(path: Path, grid: Grid, scored: dict[str, list[Scored]]) -> None:
+    axes = list(grid.runs[0].values)
+    with open(path, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["grid", "cell", *axes, "seed", "checkpoint", "kind", "step", "success", "block_successes",
+                         "episodes", "train_minutes"])
+        for items in scored.values():
+            for s in items:
+                minutes = (read_json(s.run.folder / DONE) or {}).get("minutes", math.nan)
+                writer.writerow([grid.name, s.run.cell, *s.run.values.values(), s.run.seed, s.checkpoint, s.kind,
+                                 s.step, f"{s.success:.4f}", ";".join(f"{b:.4f}" for b in s.blocks), s.episodes,
+                                 f"{minutes:.2f}"])
+
+
+def _cell_table(grid: Grid, finished: list[Run], scored: dict[str, list[Scored]]) -> list[dict[str, Any]]:
+    cells: list[dict[str, Any]] = []
+    for cell in dict.fromkeys(r.cell for r in grid.runs):
+        runs = [r for r in finished if r.cell == cell and scored[r.name]]
+        if not runs:
+            continue
+        tops, lasts = zip(*(run_score(scored[r.name], grid.protocol.top_k) for r in runs))
+        minutes = [(read_json(r.folder / DONE) or {}).get("minutes", math.nan) for r in runs]
+        cells.append({"cell": cell, "seeds": len(runs), "of": sum(r.cell == cell for r in grid.runs),
+                      "top": list(tops), "last": list(lasts), "minutes": statistics.mean(minutes),
+                      "episodes": scored[runs[0].name][0].episodes})
+    return cells
+
+
+def _fmt(values: list[float]) -> tuple[str, str, str]:
+    mean = statistics.mean(values)
+    std = statistics.stdev(values) if len(values) > 1 else math.nan
+    half = interval95(values)
+    ci = f"[{mean - half:.3f}, {mean + half:.3f}]" if not math.isnan(half) else "n/a (one seed)"
+    return f"{mean:.3f}", "n/a" if math.isnan(std) else f"{std:.3f}", ci
+
+
+def _markdown(grid: Grid, cells: list[dict[str, Any]], n_finished: int) -> str:
+    p = grid.protocol
+    lines = [
+        f"# {grid.name}",
+        "",
+        f"Each run's score is the mean evaluation success of its top {p.top_k} checkpoints by in-training rollout "
+        f"success; each checkpoint is evaluated over {p.seed_blocks} seed block(s) of {p.episodes} episodes "
+        f"(seeds from 200000), max steps {p.max_steps or 'the task budget'}. Mean, standard deviation and "
+        f"95% t interval are over training seeds. {n_finished} of {len(grid.runs)} runs finished.",
+        "",
+        f"| cell | top-{p.top_k} mean | std | 95% interval | last ckpt mean | seeds | episodes per ckpt | "
+        "train min |",
+        "|---|---|---|---|---|---|---|---|",
+    ]
+    for c in cells:
+        mean, std, ci = _fmt(c["top"])
+        seeds = f"{c['seeds']}" if c["seeds"] == c["of"] else f"{c['seeds']} of {c['of']}"
+        lines.append(f"| {c['cell']} | {mean} | {std} | {ci} | {statistics.mean(c['last']):.3f} | {seeds} | "
+                     f"{c['episodes']} | {c['minutes']:.1f} |")
+    return "\n".join(lines) + "\n"
+
+
+def _plot_cells(path: Path, grid: Grid, cells: list[dict[str, Any]]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(max(4.0, 1.2 * len(cells)), 3.5))
+    x = range(len(cells))
+    means = [statistics.mean(c["top"]) for c in cells]
+    errors = [0.0 if math.isnan(interval95(c["top"])) else interval95(c["top"]) for c in cells]
+    ax.bar(x, means, yerr=errors, capsize=4, color="tab:blue", label=f"top-{grid.protocol.top_k} mean")
+    ax.scatter(x, [statistics.mean(c["last"]) for c in cells], color="black", zorder=3, label="last checkpoint")
+    ax.set_xticks(list(x), [c["cell"] for c in cells], rotation=30, ha="right")
+    ax.set_ylim(0, 1.05)
+    ax.set_ylabel("success rate")
+    ax.set_title(f"{grid.name}: mean and 95% interval over seeds")
+    ax.legend(loc="lower right", fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def _plot_curves(path: Path, grid: Grid, finished: list[Run]) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 3.5))
+    for cell in dict.fromkeys(r.cell for r in finished):
+        by_step: dict[int, list[float]] = {}
+        for run in (r for r in finished if r.cell == cell):
+            folder = run_dir(run)
+            log = folder / "rollouts.jsonl" if folder else None
+            if log is None or not log.is_file():
+                continue
+            for line in log.read_text().splitlines():
+                record = json.loads(line)
+                by_step.setdefault(record["step"], []).append(record["success_rate"])
+        if by_step:
+            steps = sorted(by_step)
+            ax.plot(steps, [statistics.mean(by_step[s]) for s in steps], marker="o", label=cell)
+    ax.set_xlabel("training step")
+    ax.set_ylabel("rollout success (mean over seeds)")
+    ax.set_ylim(0, 1.05)
+    ax.set_title(f"{grid.name}: in-training rollouts")
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def log_to_wandb(grid: Grid, out: Path, mode: str = "auto") -> None:
+    """The results table and plots as one wandb run of the grid's group (job type ``report``)."""
+    import wandb
+
+    from udit.training.runs import wandb_mode
+
+    mode = wandb_mode(mode)
+    if mode == "disabled":
+        return
+    with open(out / "results.csv") as f:
+        rows = list(csv.reader(f))
+    run = wandb.init(project="udit", group=grid.name, job_type="report", name=f"{grid.name}/report", dir=str(out),
+                     mode=mode)
+    run.log({"results": wandb.Table(columns=rows[0], data=rows[1:]),
+             **{p.stem: wandb.Image(str(p)) for p in sorted(out.glob("*.png"))}})
+    run.finish()
