@@ -119,15 +119,14 @@ def test_a_killed_grid_run_again_completes_only_the_missing_runs(lift_hdf5: Path
 
     done = subprocess.run([*command, "--jobs", "2"], cwd=tmp_path, capture_output=True, text=True, timeout=600)
     assert done.returncode == 0, done.stderr[-2000:]
-    assert done.stdout.strip().splitlines()[-1] == "tiny: 4 runs: 4 done, 0 running, 0 queued, 0 failed, 0 pending"
+    assert "tiny: 4 runs: 4 done, 0 running, 0 queued, 0 failed, 0 pending" in done.stdout.splitlines()
     assert [completed_fits(r.folder) for r in grid.runs] == [1, 1, 1, 1]  # none twice
     again = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert again.returncode == 0 and [completed_fits(r.folder) for r in grid.runs] == [1, 1, 1, 1]
 
-    # The report: every kept checkpoint of every run over both seed blocks, then tables and plots.
-    report = subprocess.run([sys.executable, "-m", "udit.cli", "grid", "report", str(path), "--wandb.mode",
-                             "disabled"], cwd=tmp_path, capture_output=True, text=True, timeout=600)
-    assert report.returncode == 0, report.stderr[-2000:]
+    # The grid ended with its report: every kept checkpoint of every run over both seed blocks.
+    assert "| cell | top-3 mean | std | 95% interval | last ckpt mean | seeds | episodes per ckpt | train min |" in (
+        done.stdout)
     out = tmp_path / "runs" / "report"
     rows = list(csv.DictReader((out / "results.csv").open()))
     assert len(rows) == 8 and {r["kind"] for r in rows} == {"best", "last"}  # 1 best (one rollout) + last, x 4
@@ -189,3 +188,24 @@ def test_a_runs_score_is_the_mean_of_its_top_checkpoints_by_rollout_success(tmp_
     assert run_score(scored, top_k=3) == (pytest.approx(0.7), 0.2)
     assert run_score(scored[3:], top_k=3) == (0.2, 0.2)  # no rollouts: the last checkpoint alone
     assert interval95([0.5, 0.7, 0.9]) == pytest.approx(4.302653 * 0.2 / 3 ** 0.5)
+
+
+def test_the_shipped_grids_run_only_cells_udit_fit_accepts(tmp_path: Path) -> None:
+    from udit.training.grid import check_run
+
+    grids = sorted((ROOT / "configs" / "grid").rglob("*.yaml"))
+    assert [g.relative_to(ROOT / "configs" / "grid").as_posix() for g in grids] == [
+        "ablations.yaml", "backbones.yaml", "data_scaling.yaml", "paper/ablations.yaml", "paper/backbones.yaml",
+        "paper/data_scaling.yaml"]
+    cells = {}
+    for path in grids:
+        grid = load_grid(path, root=tmp_path / path.stem)
+        for run in {r.cell: r for r in grid.runs}.values():
+            check_run(run)  # parses as udit fit would, and refuses a knob that would not take effect
+        cells[path.relative_to(ROOT / "configs" / "grid").as_posix()] = sorted({r.cell for r in grid.runs})
+        assert {r.seed for r in grid.runs} == {0, 1, 2}
+    variants = ["adaln", "causal", "cross_attn", "film_extra", "symmetric"]
+    assert cells["ablations.yaml"] == cells["paper/ablations.yaml"] == variants
+    assert cells["backbones.yaml"] == cells["paper/backbones.yaml"] == ["act", "dit", "transformer", "udit", "unet"]
+    assert cells["data_scaling.yaml"] == [f"{b}-d{n}" for b in ("dit", "udit") for n in (10, 100, 50)]
+    assert load_grid(grids[3]).protocol.episodes == 100 and load_grid(grids[3]).protocol.seed_blocks == 3

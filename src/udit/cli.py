@@ -120,8 +120,11 @@ def grid_main(argv: list[str]) -> None:
         print(status_table(grid))
         return
     run_grid(grid, a.executor, a.jobs, a.dry_run, Slurm(a.partition, a.timeout_min, a.gpus, a.cpus, a.mem_gb))
-    if not a.dry_run:
-        print(status_table(grid))
+    if a.dry_run:
+        return
+    print(status_table(grid))
+    if a.executor != "slurm":  # the runs have ended: score what finished (SLURM: udit grid report, later)
+        report_main([a.grid, *(["--root", a.root] if a.root else [])])
 
 
 def report_main(argv: list[str]) -> None:

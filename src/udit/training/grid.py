@@ -126,6 +126,7 @@ def load_grid(path: str | Path, root: str | Path | None = None) -> Grid:
             if not NAME.fullmatch(str(value)):
                 raise UditError(f"{path}: axes.{axis}.{value}: a value name may hold only letters, digits, '_' and '.'")
             _flag_list(path, f"axes.{axis}.{value}", value_flags)
+    axes = {str(axis): {str(value): flags for value, flags in values.items()} for axis, values in axes.items()}
     seeds = spec.get("seeds", [0])
     if not isinstance(seeds, list) or not seeds or not all(isinstance(s, int) and s >= 0 for s in seeds):
         raise UditError(f"{path}: seeds must be a list of integers >= 0, got {seeds!r}")
@@ -135,7 +136,8 @@ def load_grid(path: str | Path, root: str | Path | None = None) -> Grid:
     grid = Grid(name, path, root, protocol=_protocol(path, spec.get("protocol", {})))
     for values in _cells(path, axes, spec.get("cells", "cross")):
         cell = "-".join(values.values())
-        cell_flags = [f for axis, value in values.items() for f in axes[axis][value]]
+        cell_flags = [f for axis, value in values.items() for f in _flag_list(path, f"axes.{axis}.{value}",
+                                                                             axes[axis][value])]
         for seed in seeds:
             folder = root / cell / f"seed{seed}"
             args = ["fit", *[a for b in bases for a in ("--config", str(path.parent / b))], *flags, *cell_flags,
@@ -164,9 +166,21 @@ def _protocol(path: Path, spec: Any) -> Protocol:
 
 
 def _flag_list(path: Path, key: str, value: Any) -> list[str]:
+    """A flag set, with each ``--config`` path taken relative to the grid file, as ``base`` is."""
     if not isinstance(value, list) or not all(isinstance(v, (str, int, float)) for v in value):
         raise UditError(f"{path}: {key} must be a list of udit fit flags, e.g. [--model.block=cross_attn]")
-    return [str(v) for v in value]
+    flags = [str(v) for v in value]
+    for i, flag in enumerate(flags):
+        config = flags[i + 1] if flag == "--config" and i + 1 < len(flags) else flag.removeprefix("--config=")
+        if config != flag or flag == "--config":
+            if not (path.parent / config).is_file():
+                raise UditError(f"{path}: {key}: --config {config}: no such config ({path.parent / config})")
+            resolved = str(path.parent / config)
+            if flag == "--config":
+                flags[i + 1] = resolved
+            else:
+                flags[i] = f"--config={resolved}"
+    return flags
 
 
 def _cells(path: Path, axes: dict[str, dict[str, Any]], cells: Any) -> list[dict[str, str]]:
