@@ -137,13 +137,15 @@ PAPER_CONFIGS = Path(__file__).resolve().parents[1] / "configs" / "paper"
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("name", ["udit", "dit", "dp_unet"])
-def test_paper_configs_have_93m_noise_networks(name: str, camera_hdf5: Path, capsys: pytest.CaptureFixture) -> None:
+@pytest.mark.parametrize("name, size", [("udit", 93e6), ("dit", 93e6), ("dp_unet_93m", 93e6), ("dp_unet", 255.6e6)])
+def test_paper_configs_have_the_papers_noise_network_sizes(name: str, size: float, camera_hdf5: Path,
+                                                           capsys: pytest.CaptureFixture) -> None:
+    """U-DiT, DiT and the real-robot DP-U at ~93M; the simulation DP-U at Diffusion Policy's 255.6M."""
     from udit.cli import main
 
     main(["params", "--config", str(PAPER_CONFIGS / f"{name}.yaml"), "--data.path", str(camera_hdf5), "--json"])
     count = json.loads(capsys.readouterr().out)["params"]["noise_net"]
-    assert abs(count - 93e6) / 93e6 <= 0.03, f"{name}: {count:,}"
+    assert abs(count - size) / size <= 0.03, f"{name}: {count:,}"
 
 
 @pytest.mark.slow

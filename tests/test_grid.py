@@ -123,6 +123,7 @@ def test_a_killed_grid_run_again_completes_only_the_missing_runs(lift_hdf5: Path
     assert [completed_fits(r.folder) for r in grid.runs] == [1, 1, 1, 1]  # none twice
     again = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=300)
     assert again.returncode == 0 and [completed_fits(r.folder) for r in grid.runs] == [1, 1, 1, 1]
+    assert "evaluating" not in again.stdout  # its report found every evaluation cached
 
     # The grid ended with its report: every kept checkpoint of every run over both seed blocks.
     assert "| cell | top-3 mean | std | 95% interval | last ckpt mean | seeds | episodes per ckpt | train min |" in (
@@ -135,10 +136,22 @@ def test_a_killed_grid_run_again_completes_only_the_missing_runs(lift_hdf5: Path
     assert "| adaln-asymmetric |" in table and "| cross_attn-symmetric |" in table and "| 2 | 4 |" in table
     assert (out / "success_per_cell.png").stat().st_size > 1000 and (out / "success_vs_step.png").stat().st_size > 1000
     cached = sorted(p.name for p in (grid.runs[0].folder).glob("version_*/eval/*.json"))
-    assert len(cached) == 4  # two checkpoints x two blocks; a second report evaluates nothing new
-    again = subprocess.run([sys.executable, "-m", "udit.cli", "grid", "report", str(path), "--wandb.mode",
-                            "disabled"], cwd=tmp_path, capture_output=True, text=True, timeout=600)
-    assert again.returncode == 0 and "evaluating" not in again.stdout
+    assert len(cached) == 4  # two checkpoints x two blocks
+    run_notebook(path)
+
+
+def run_notebook(grid: Path) -> None:
+    """notebooks/grid_results.ipynb, executed in a real kernel on ``grid``'s results."""
+    import nbformat
+    from nbclient import NotebookClient
+
+    nb = nbformat.read(ROOT / "notebooks" / "grid_results.ipynb", as_version=4)
+    parameters = next(c for c in nb.cells if "parameters" in c.metadata.get("tags", []))
+    parameters.source = f"GRID = {str(grid)!r}\nROOT = None"
+    NotebookClient(nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}}).execute()
+    text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.outputs)
+    assert "tiny: 4 of 4 runs finished" in text and "adaln-asymmetric" in text and "cross_attn-symmetric" in text
+    assert any("image/png" in o.get("data", {}) for o in nb.cells[-1].outputs)  # the two plots
 
 
 @pytest.mark.slow
@@ -206,6 +219,7 @@ def test_the_shipped_grids_run_only_cells_udit_fit_accepts(tmp_path: Path) -> No
         assert {r.seed for r in grid.runs} == {0, 1, 2}
     variants = ["adaln", "causal", "cross_attn", "film_extra", "symmetric"]
     assert cells["ablations.yaml"] == cells["paper/ablations.yaml"] == variants
-    assert cells["backbones.yaml"] == cells["paper/backbones.yaml"] == ["act", "dit", "transformer", "udit", "unet"]
+    assert cells["backbones.yaml"] == ["act", "dit", "transformer", "udit", "unet"]
+    assert cells["paper/backbones.yaml"] == ["act", "dit", "transformer", "udit", "unet", "unet_93m"]
     assert cells["data_scaling.yaml"] == [f"{b}-d{n}" for b in ("dit", "udit") for n in (10, 100, 50)]
     assert load_grid(grids[3]).protocol.episodes == 100 and load_grid(grids[3]).protocol.seed_blocks == 3

@@ -1,9 +1,8 @@
 # The paper's data-scaling study on its two-camera image setting (GPU): U-DiT and DiT on 10 and 50
-# demonstrations (56 collected, so 50 remain after the validation split).
+# demonstrations (the base collects 56: 50 for training, 6 for validation).
 # On SLURM: udit grid configs/grid/paper/data_scaling.yaml --executor slurm --partition <p>
 name: paper_data_scaling
 base: ../../paper/udit.yaml
-flags: [--data.demo_episodes, "56"]
 axes:
   backbone:
     udit: []

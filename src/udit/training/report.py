@@ -120,11 +120,25 @@ def report(grid: Grid, progress: bool = True) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     scored = {r.name: evaluate_kept(r, grid, progress) for r in finished}
     _write_csv(out / "results.csv", grid, scored)
-    cells = _cell_table(grid, finished, scored)
+    cells = cell_table(grid, scored)
     (out / "results.md").write_text(_markdown(grid, cells, len(finished)))
-    _plot_cells(out / "success_per_cell.png", grid, cells)
-    _plot_curves(out / "success_vs_step.png", grid, finished)
+    _save(out / "success_per_cell.png", plot_cells, grid, cells)
+    _save(out / "success_vs_step.png", plot_curves, grid)
     return out
+
+
+def load_results(grid: Grid) -> dict[str, list[Scored]]:
+    """The scored checkpoints of a report already written (``results.csv``), by run name, for a
+    notebook: ``cell_table``, ``plot_cells`` and ``plot_curves`` take them."""
+    by_name = {r.name: r for r in grid.runs}
+    scored: dict[str, list[Scored]] = {}
+    with open(grid.root / "report" / "results.csv") as f:
+        for row in csv.DictReader(f):
+            run = by_name[f"{row['cell']}/seed{row['seed']}"]
+            blocks = [float(b) for b in row["block_successes"].split(";")]
+            scored.setdefault(run.name, []).append(
+                Scored(run, row["checkpoint"], row["kind"], int(row["step"]), blocks, int(row["episodes"])))
+    return scored
 
 
 def _write_csv(path: Path, grid: Grid, scored: dict[str, list[Scored]]) -> None:
@@ -141,10 +155,11 @@ def _write_csv(path: Path, grid: Grid, scored: dict[str, list[Scored]]) -> None:
                                  f"{minutes:.2f}"])
 
 
-def _cell_table(grid: Grid, finished: list[Run], scored: dict[str, list[Scored]]) -> list[dict[str, Any]]:
+def cell_table(grid: Grid, scored: dict[str, list[Scored]]) -> list[dict[str, Any]]:
+    """Per cell: each seed's top-k score and last-checkpoint score, seeds, episodes and minutes."""
     cells: list[dict[str, Any]] = []
     for cell in dict.fromkeys(r.cell for r in grid.runs):
-        runs = [r for r in finished if r.cell == cell and scored[r.name]]
+        runs = [r for r in grid.runs if r.cell == cell and scored.get(r.name)]
         if not runs:
             continue
         tops, lasts = zip(*(run_score(scored[r.name], grid.protocol.top_k) for r in runs))
@@ -185,13 +200,21 @@ def _markdown(grid: Grid, cells: list[dict[str, Any]], n_finished: int) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _plot_cells(path: Path, grid: Grid, cells: list[dict[str, Any]]) -> None:
+def _save(path: Path, plot: Any, *args: Any) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, ax = plt.subplots(figsize=(max(4.0, 1.2 * len(cells)), 3.5))
+    fig, ax = plt.subplots(figsize=(6.5, 3.8))
+    plot(ax, *args)
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
+
+
+def plot_cells(ax: Any, grid: Grid, cells: list[dict[str, Any]]) -> None:
+    """Each cell's mean top-k score with its 95% interval over seeds, and the last checkpoint's mean."""
     x = range(len(cells))
     means = [statistics.mean(c["top"]) for c in cells]
     errors = [0.0 if math.isnan(interval95(c["top"])) else interval95(c["top"]) for c in cells]
@@ -202,18 +225,11 @@ def _plot_cells(path: Path, grid: Grid, cells: list[dict[str, Any]]) -> None:
     ax.set_ylabel("success rate")
     ax.set_title(f"{grid.name}: mean and 95% interval over seeds")
     ax.legend(loc="lower right", fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
 
 
-def _plot_curves(path: Path, grid: Grid, finished: list[Run]) -> None:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 3.5))
+def plot_curves(ax: Any, grid: Grid) -> None:
+    """In-training rollout success against step, per cell, averaged over the finished seeds."""
+    finished = [r for r in grid.runs if status(r) == "done"]
     for cell in dict.fromkeys(r.cell for r in finished):
         by_step: dict[int, list[float]] = {}
         for run in (r for r in finished if r.cell == cell):
@@ -232,9 +248,6 @@ def _plot_curves(path: Path, grid: Grid, finished: list[Run]) -> None:
     ax.set_ylim(0, 1.05)
     ax.set_title(f"{grid.name}: in-training rollouts")
     ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(path, dpi=120)
-    plt.close(fig)
 
 
 def log_to_wandb(grid: Grid, out: Path, mode: str = "auto") -> None:
