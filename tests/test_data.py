@@ -255,6 +255,5 @@ def test_bad_train_masks(names: list[str], message: str, lift_hdf5: Path, tmp_pa
 
 def test_demos_too_short_for_one_window(lift_hdf5: Path) -> None:
     dm = RobomimicDataModule(path=str(lift_hdf5), horizon=64, n_obs_steps=2, n_action_steps=8)
-    dm.setup("fit")
     with pytest.raises(UditError, match=r"is long enough for one window: a window of horizon 64 needs 56 steps"):
-        dm.train_dataloader()
+        dm.setup("fit")  # when the data is read, before the Trainer starts

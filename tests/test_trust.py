@@ -321,7 +321,9 @@ def test_a_fit_that_fails_on_its_data_leaves_no_run_directory(lift_hdf5: Path, t
         done = subprocess.run([sys.executable, "-m", "udit.cli", "fit", "--data.path", str(data),
                                "--trainer.default_root_dir", root, "--wandb.mode", "disabled"], cwd=tmp_path,
                               capture_output=True, text=True, timeout=300)
-        assert done.returncode == 2 and "Traceback" not in done.stderr  # above it: Lightning's device banner
+        assert done.returncode == 2
+        assert done.stderr.strip().splitlines() == [  # the data is checked before the Trainer says anything
+            f"udit: error: {data}: data/demo_0/obs/object contains NaN or inf (first at step 2 of 34)"]
         assert done.stderr.strip().splitlines()[-1] == (
             f"udit: error: {data}: data/demo_0/obs/object contains NaN or inf (first at step 2 of 34)")
     assert sorted(p.name for p in tmp_path.iterdir()) == ["kept", "nan.hdf5"]  # no runs/ left behind

@@ -202,6 +202,10 @@ class UditCLI(LightningCLI):
         if self.subcommand == "fit" and self.config.fit.ckpt_path:
             # Before the Trainer, its logger and config.yaml: a resume that cannot work changes nothing.
             check_resume(self.config.fit.ckpt_path, self.model)
+        if self.subcommand is not None:
+            # The data is read and checked (NaN, masks, windows) before the Trainer prints its device
+            # lines, so a bad file is the only line; the trainer's own setup then finds it loaded.
+            self.datamodule.setup("fit")
         config = self.section(self.config_init, "trainer", default={})
         plugins = config.get("plugins") or []
         plugins = list(plugins) if isinstance(plugins, list) else [plugins]

@@ -179,6 +179,7 @@ class RobomimicDataModule(L.LightningDataModule):
                   "reference": meta["reference"], "images_in_memory": meta["images_in_memory"]}
         if self.train_demos is None:
             self.train_demos = Demos(self.path, self.obs_keys, meta["train"], **kwargs)
+            self._windows(self.train_demos)  # refuse demos too short for one window now, not at the first batch
         if self.valid_demos is None and meta["valid"]:
             self.valid_demos = Demos(self.path, self.obs_keys, meta["valid"], **kwargs)
 
@@ -187,7 +188,7 @@ class RobomimicDataModule(L.LightningDataModule):
         self.setup("fit")
         return self.train_demos.stats()
 
-    def _loader(self, demos: Demos, shuffle: bool) -> DataLoader:
+    def _windows(self, demos: Demos) -> WindowDataset:
         geometry = ChunkGeometry(self.horizon, self.n_obs_steps, self.n_action_steps)
         windows = WindowDataset(demos, geometry)
         if len(windows) == 0:
@@ -196,8 +197,11 @@ class RobomimicDataModule(L.LightningDataModule):
             raise UditError(f"{self.path}: no demo of {names} is long enough for one window: a window of "
                             f"horizon {geometry.horizon} needs "
                             f"{shortest} steps (the longest has {int(demos.lengths.max())})")
+        return windows
+
+    def _loader(self, demos: Demos, shuffle: bool) -> DataLoader:
         return DataLoader(
-            windows, batch_size=self.batch_size, shuffle=shuffle, num_workers=self.num_workers,
+            self._windows(demos), batch_size=self.batch_size, shuffle=shuffle, num_workers=self.num_workers,
             collate_fn=_identity_collate, persistent_workers=self.num_workers > 0, drop_last=False,
             pin_memory=torch.cuda.is_available(),
         )
