@@ -195,7 +195,7 @@ def test_a_runs_score_is_the_mean_of_its_top_checkpoints_by_rollout_success(tmp_
 
     scored = [ckpt("best-epoch0001-step000010-success0.90.ckpt", "best", 10, 0.5),
               ckpt("best-epoch0003-step000020-success1.00.ckpt", "best", 20, 0.7),
-              ckpt("best-epoch0005-step000030-success0.90.ckpt", "best", 30, 0.9),
+              ckpt("best-epoch0005-step000030-success0.90-v1.ckpt", "best", 30, 0.9),  # Lightning's -vN
               ckpt("last.ckpt", "last", 40, 0.2)]
     assert run_score(scored, top_k=2) == (pytest.approx(0.6), 0.2)  # 1.00 then the earlier 0.90
     assert run_score(scored, top_k=3) == (pytest.approx(0.7), 0.2)
@@ -223,3 +223,41 @@ def test_the_shipped_grids_run_only_cells_udit_fit_accepts(tmp_path: Path) -> No
     assert cells["paper/backbones.yaml"] == ["act", "dit", "transformer", "udit", "unet", "unet_93m"]
     assert cells["data_scaling.yaml"] == [f"{b}-d{n}" for b in ("dit", "udit") for n in (10, 100, 50)]
     assert load_grid(grids[3]).protocol.episodes == 100 and load_grid(grids[3]).protocol.seed_blocks == 3
+
+
+def test_a_cells_config_does_not_undo_the_grids_flags() -> None:
+    """data_scaling's cells name a config (its base sets demo_episodes 100); the grid's 112 still holds."""
+    from udit.training.cli import UditCLI
+
+    run = next(r for r in load_grid(ROOT / "configs" / "grid" / "data_scaling.yaml").runs if r.cell == "dit-d100")
+    args = run.args[1:run.args.index("--ckpt_path")]
+    config = UditCLI(args, run=False, instantiate=False).config
+    assert (config.data.demo_episodes, config.data.n_demos, config.model.init_args.backbone) == (112, 100, "dit")
+
+
+def test_a_run_held_by_a_live_process_or_done_is_not_started_again(tmp_path: Path) -> None:
+    import json
+    import socket
+
+    from udit.training.grid import run_one
+
+    run = load_grid(grid_file(tmp_path)).runs[0]
+    run.folder.mkdir(parents=True)
+    holder = subprocess.Popen([sys.executable, "-c", "import time; time.sleep(60)"])
+    try:
+        mark = {"host": socket.gethostname(), "pid": 999999999, "fit_pid": holder.pid}  # its grid died, its fit runs
+        (run.folder / "running.json").write_text(json.dumps(mark))
+        assert status(run) == "running" and run_one(run.args, str(run.folder), 1) is None
+    finally:
+        holder.kill()
+        holder.wait()
+    assert status(run) == "pending"  # the mark of dead processes counts for nothing
+    (run.folder / "done.json").write_text("{}")
+    assert run_one(run.args, str(run.folder), 1) is None and not (run.folder / "fit.log").exists()
+
+
+def test_slurm_runs_take_one_gpu_each(tmp_path: Path) -> None:
+    from udit.training.grid import Slurm
+
+    with pytest.raises(UditError, match=r"^--gpus 2: a grid run is one SLURM task on one GPU"):
+        run_grid(load_grid(grid_file(tmp_path)), executor="slurm", slurm=Slurm(gpus_per_node=2))

@@ -11,7 +11,7 @@ from typing import Any, Literal
 
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI, SaveConfigCallback
 from lightning.pytorch.plugins.io import CheckpointIO
-from lightning.pytorch.utilities.exceptions import MisconfigurationException
+from lightning.pytorch.utilities.exceptions import MisconfigurationException, SIGTERMException
 
 from udit import registry
 from udit.errors import UditError
@@ -132,6 +132,12 @@ class UditCLI(LightningCLI):
                 )
             except MisconfigurationException as e:  # Lightning's word for a bad value, at any point of the run
                 raise UditError(self.name_flag(" ".join(str(e).split()))) from None
+            except Exception:
+                # A SIGTERM to every process of a job (SLURM) also kills the DataLoader workers, whose
+                # death may surface first: it is the same stop, and last.ckpt was saved for it.
+                if getattr(getattr(self, "trainer", None), "received_sigterm", False):
+                    raise SIGTERMException from None
+                raise
             except ValueError as e:
                 # jsonargparse reports a constructor's UditError inside its own ValueError: the UditError is the news.
                 cause = _udit_cause(e)
@@ -158,9 +164,10 @@ class UditCLI(LightningCLI):
         parser.set_defaults({"model": {"class_path": f"{DiffusionPolicy.__module__}.{DiffusionPolicy.__name__}"}})
         parser.add_lightning_class_args(EMA, "ema")
         parser.add_lightning_class_args(RolloutCallback, "rollout")
+        # Best first: at an epoch's end the best-k save comes before last.ckpt, so last.ckpt records it.
+        parser.add_lightning_class_args(BestCheckpoints, "best_checkpoints")
         parser.add_lightning_class_args(Checkpoints, "checkpoint")
         parser.set_defaults(CHECKPOINT_DEFAULTS)
-        parser.add_lightning_class_args(BestCheckpoints, "best_checkpoints")
         parser.add_argument("--wandb.mode", type=Literal["auto", "online", "offline", "disabled"], default="auto",
                             help="auto: online when logged in and reachable, else offline")
         parser.add_argument("--wandb.project", type=str, default="udit")

@@ -138,9 +138,14 @@ def load_grid(path: str | Path, root: str | Path | None = None) -> Grid:
         cell = "-".join(values.values())
         cell_flags = [f for axis, value in values.items() for f in _flag_list(path, f"axes.{axis}.{value}",
                                                                              axes[axis][value])]
+        # Configs first (the base's, then a cell's), then the grid's flags, then the cell's: a cell's
+        # --config must not undo a grid-wide flag (it re-applies its own base), and a cell's flag is
+        # the most specific of all.
+        cell_configs, cell_flags = _split_configs(cell_flags)
         for seed in seeds:
             folder = root / cell / f"seed{seed}"
-            args = ["fit", *[a for b in bases for a in ("--config", str(path.parent / b))], *flags, *cell_flags,
+            args = ["fit", *[a for b in bases for a in ("--config", str(path.parent / b))], *cell_configs, *flags,
+                    *cell_flags,
                     "--seed_everything", str(seed), "--trainer.default_root_dir", str(folder),
                     "--wandb.name", f"{name}/{cell}/seed{seed}", "--wandb.group", name,
                     "--wandb.tags", json.dumps([*(f"{a}={v}" for a, v in values.items()), f"seed={seed}"]),
@@ -181,6 +186,19 @@ def _flag_list(path: Path, key: str, value: Any) -> list[str]:
             else:
                 flags[i] = f"--config={resolved}"
     return flags
+
+
+def _split_configs(flags: list[str]) -> tuple[list[str], list[str]]:
+    """(the --config flags with their values, the other flags), each in their order."""
+    configs, others, i = [], [], 0
+    while i < len(flags):
+        if flags[i] == "--config" and i + 1 < len(flags):
+            configs += flags[i:i + 2]
+            i += 2
+            continue
+        (configs if flags[i].startswith("--config=") else others).append(flags[i])
+        i += 1
+    return configs, others
 
 
 def _cells(path: Path, axes: dict[str, dict[str, Any]], cells: Any) -> list[dict[str, str]]:
@@ -237,42 +255,80 @@ def read_json(path: Path) -> dict[str, Any] | None:
 
 
 def _holder_alive(holder: dict[str, Any]) -> bool:
-    """Whether the process that marked a run running still runs. On another host (a cluster node)
-    udit cannot tell, and trusts the mark; a SLURM job's mark names its job."""
+    """Whether the process that marked a run running, or the fit it started, still runs. A SLURM
+    job's mark is checked with squeue; another host's without a job id is trusted."""
     if holder.get("host") != socket.gethostname():
-        return True
+        job = holder.get("slurm_job_id")
+        return _slurm_job_waiting(str(job)) if job else True
+    return any(_pid_alive(holder[key]) for key in ("pid", "fit_pid") if key in holder)
+
+
+def _pid_alive(pid: Any) -> bool:
     try:
-        os.kill(int(holder["pid"]), 0)
+        os.kill(int(pid), 0)
     except ProcessLookupError:
         return False
-    except (PermissionError, KeyError, ValueError):
+    except (PermissionError, ValueError, TypeError):
         return True
     return True
 
 
-def run_one(args: list[str], folder: str, threads: int) -> dict[str, Any]:
-    """Run one grid run's ``udit fit`` to its end and record how it ended. The job function of every
-    executor: a local thread, a submitit local process or a SLURM job all call this."""
+def run_one(args: list[str], folder: str, threads: int) -> dict[str, Any] | None:
+    """Run one grid run's ``udit fit`` to its end and record how it ended; None when the run is done
+    or another live process holds it. The job function of every executor: a local thread, a
+    submitit local process and a SLURM job all call this."""
     folder_path = Path(folder)
     folder_path.mkdir(parents=True, exist_ok=True)
-    (folder_path / FAILED).unlink(missing_ok=True)
-    (folder_path / QUEUED).unlink(missing_ok=True)
     mark = {"host": socket.gethostname(), "pid": os.getpid(), "started": time.time(),
             "slurm_job_id": os.environ.get("SLURM_JOB_ID")}
-    _write(folder_path / RUNNING, mark)
+    if (folder_path / DONE).is_file() or not _claim(folder_path / RUNNING, mark):
+        return None
+    (folder_path / FAILED).unlink(missing_ok=True)
+    (folder_path / QUEUED).unlink(missing_ok=True)
     env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
-    start = time.perf_counter()
-    with open(folder_path / "fit.log", "a") as log:
-        code = subprocess.run([sys.executable, "-m", "udit.cli", *args], stdout=log, stderr=subprocess.STDOUT,
-                              env=env).returncode
-    record = {"exit": code, "minutes": (time.perf_counter() - start) / 60, "args": args, **mark}
-    if code == 0:
-        _write(folder_path / DONE, record)
-    else:
-        tail = (folder_path / "fit.log").read_text(errors="replace").strip().splitlines()[-1:] or [""]
-        _write(folder_path / FAILED, {**record, "last_line": tail[0]})
-    (folder_path / RUNNING).unlink(missing_ok=True)
+    start, code = time.perf_counter(), None
+    try:
+        with open(folder_path / "fit.log", "a") as log:
+            fit = subprocess.Popen([sys.executable, "-m", "udit.cli", *args], stdout=log, stderr=subprocess.STDOUT,
+                                   env=env)
+            # The fit's own pid too: if this process dies, the fit it started still holds the run.
+            _write(folder_path / RUNNING, {**mark, "fit_pid": fit.pid})
+            try:
+                code = fit.wait()
+            except BaseException:
+                # A SLURM time limit (submitit's signal), Ctrl+C, a kill of this process: a SIGTERM
+                # makes the fit save last.ckpt within one episode, from which the next grid continues.
+                fit.terminate()
+                try:
+                    code = fit.wait(timeout=90)
+                except subprocess.TimeoutExpired:
+                    fit.kill()
+                    code = fit.wait()
+                raise
+    finally:
+        record = {"exit": code, "minutes": (time.perf_counter() - start) / 60, "args": args, **mark}
+        if code == 0:
+            _write(folder_path / DONE, record)
+        else:
+            tail = (folder_path / "fit.log").read_text(errors="replace").strip().splitlines()[-1:] or ["interrupted"]
+            _write(folder_path / FAILED, {**record, "last_line": tail[0]})
+        (folder_path / RUNNING).unlink(missing_ok=True)
     return record
+
+
+def _claim(path: Path, mark: dict[str, Any]) -> bool:
+    """Take a run for this process, atomically: False when a live process holds it."""
+    holder = read_json(path)
+    if holder is not None and _holder_alive(holder):
+        return False
+    path.unlink(missing_ok=True)  # a dead process's mark
+    try:
+        fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+    except FileExistsError:
+        return False  # another process took it just now
+    with os.fdopen(fd, "w") as f:
+        f.write(json.dumps(mark) + "\n")
+    return True
 
 
 def _write(path: Path, record: dict[str, Any]) -> None:
@@ -301,6 +357,9 @@ def run_grid(grid: Grid, executor: str = "local", jobs: int = 1, dry_run: bool =
     ``submitit-local`` run ``jobs`` at a time and wait for them; ``slurm`` returns once all are submitted."""
     if executor not in ("local", "submitit-local", "slurm"):
         raise UditError(f"--executor {executor}: choose local, submitit-local or slurm")
+    if executor == "slurm" and slurm.gpus_per_node != 1:
+        raise UditError(f"--gpus {slurm.gpus_per_node}: a grid run is one SLURM task on one GPU; launch a "
+                        "multi-GPU run with srun udit fit ... --trainer.devices N")
     todo = [r for r in grid.runs if status(r) in ("pending", "failed")]
     threads = slurm.cpus_per_task if executor == "slurm" else max(1, (cores or os.cpu_count() or 1) // max(1, jobs))
     if dry_run:
@@ -328,7 +387,12 @@ def run_grid(grid: Grid, executor: str = "local", jobs: int = 1, dry_run: bool =
                 print(f"submitted {run.name}: SLURM job {job.job_id}")
             return todo
         ex.update_parameters(timeout_min=slurm.timeout_min)
-        start = lambda r: ex.submit(run_one, r.args, str(r.folder), threads).result()  # noqa: E731
+
+        def start(run: Run) -> None:
+            try:
+                ex.submit(run_one, run.args, str(run.folder), threads).result()
+            except Exception as e:  # submitit's own failure (a timeout): the run is marked failed, the grid goes on
+                print(f"{run.name}: {' '.join(str(e).split())[:300]}", file=sys.stderr)
     with ThreadPoolExecutor(max_workers=jobs) as pool:
         list(pool.map(start, todo))
     return todo

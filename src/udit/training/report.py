@@ -17,6 +17,7 @@ from __future__ import annotations
 import csv
 import json
 import math
+import re
 import statistics
 from dataclasses import dataclass
 from pathlib import Path
@@ -72,6 +73,8 @@ def evaluate_kept(run: Run, grid: Grid, progress: bool = True) -> list[Scored]:
             if record is None or record.get("checkpoint") != stamp:
                 if policy is None:
                     policy = load_policy(ckpt)
+                    if not policy.hparams.get("env_args"):
+                        raise UditError(f"{ckpt}: the checkpoint has no env_args to build its environment")
                 if progress:
                     print(f"evaluating {run.name} {ckpt.name}, seeds {seeds[0]}..{seeds[-1]}", flush=True)
                 result = evaluate(policy, policy.hparams["env_args"], seeds, protocol.max_steps,
@@ -95,11 +98,18 @@ def run_score(scored: list[Scored], top_k: int) -> tuple[float, float]:
     """(mean eval success of the top ``top_k`` kept checkpoints, the last checkpoint's). Top by
     in-training rollout success, which chose them; without best checkpoints, the last alone."""
     best = [s for s in scored if s.kind == "best"]
-    # best-...-successX.XX: the rollout score that ranked them; ties keep the earlier step.
-    best.sort(key=lambda s: (-float(s.checkpoint.rsplit("success", 1)[1].removesuffix(".ckpt")), s.step))
+    # best-...-successX.XX[-vN]: the rollout score that ranked them; ties keep the earlier step.
+    best.sort(key=lambda s: (-_rollout_score(s.checkpoint), s.step))
     last = next(s for s in scored if s.kind == "last")
     chosen = best[:top_k] or [last]
     return sum(s.success for s in chosen) / len(chosen), last.success
+
+
+def _rollout_score(name: str) -> float:
+    found = re.search(r"-success(\d+(?:\.\d+)?)", name)
+    if found is None:
+        raise UditError(f"{name}: not a best-...-successX.XX checkpoint name")
+    return float(found.group(1))
 
 
 def interval95(values: list[float]) -> float:

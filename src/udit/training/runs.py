@@ -73,8 +73,10 @@ class Checkpoints(ModelCheckpoint):
                 stale.unlink(missing_ok=True)
 
     def on_exception(self, trainer: Any, pl_module: Any, exception: BaseException) -> None:
-        # Only a SIGTERM: after any other exception the state may be what went wrong (a NaN loss).
-        if not isinstance(exception, SIGTERMException) or trainer.sanity_checking or self.dirpath is None:
+        # Only a SIGTERM (or what it caused first, e.g. its DataLoader workers' death): after any other
+        # exception the state may be what went wrong (a NaN loss).
+        stopped = isinstance(exception, SIGTERMException) or trainer.received_sigterm
+        if not stopped or trainer.sanity_checking or self.dirpath is None:
             return
         path = Path(self.dirpath) / f"{self.CHECKPOINT_NAME_LAST}{self.FILE_EXTENSION}"
         if self._last_global_step_saved != trainer.global_step or not path.is_file():
