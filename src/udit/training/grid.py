@@ -270,7 +270,10 @@ def _pid_alive(pid: Any) -> bool:
         return False
     except (PermissionError, ValueError, TypeError):
         return True
-    return True
+    try:  # a killed process whose parent died too stays a zombie until init reaps it: that is dead
+        return Path(f"/proc/{int(pid)}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return True
 
 
 def run_one(args: list[str], folder: str, threads: int) -> dict[str, Any] | None:
