@@ -132,18 +132,16 @@ class UditCLI(LightningCLI):
                 )
             except MisconfigurationException as e:  # Lightning's word for a bad value, at any point of the run
                 raise UditError(self.name_flag(" ".join(str(e).split()))) from None
-            except Exception:
+            except Exception as e:
+                # jsonargparse reports a constructor's UditError inside its own ValueError: the UditError is the news.
+                cause = _udit_cause(e) if isinstance(e, ValueError) else None
+                if cause is not None:
+                    raise cause from None
                 # A SIGTERM to every process of a job (SLURM) also kills the DataLoader workers, whose
                 # death may surface first: it is the same stop, and last.ckpt was saved for it.
                 if getattr(getattr(self, "trainer", None), "received_sigterm", False):
                     raise SIGTERMException from None
                 raise
-            except ValueError as e:
-                # jsonargparse reports a constructor's UditError inside its own ValueError: the UditError is the news.
-                cause = _udit_cause(e)
-                if cause is None:
-                    raise
-                raise cause from None
 
     def name_flag(self, message: str) -> str:
         """Lightning's message about a value, led by the flag that set it where one section has that key."""
