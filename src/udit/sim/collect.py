@@ -37,18 +37,22 @@ def _remove_stale_tmps(out: Path) -> None:
     host = socket.gethostname()
     for tmp in out.parent.glob(f".{out.name}.*.tmp"):
         parts = tmp.name[len(out.name) + 2:].removesuffix(".tmp").rsplit(".", 2)  # host (may hold dots), pid, id
-        if len(parts) == 3 and parts[0] == host and parts[1].isdigit() and not _alive(int(parts[1])):
+        if len(parts) == 3 and parts[0] == host and parts[1].isdigit() and not pid_alive(parts[1]):
             tmp.unlink(missing_ok=True)
 
 
-def _alive(pid: int) -> bool:
+def pid_alive(pid: Any) -> bool:
+    """Whether process ``pid`` of this host still runs (a zombie, killed and not yet reaped, does not)."""
     try:
-        os.kill(pid, 0)
+        os.kill(int(pid), 0)
     except ProcessLookupError:
         return False
-    except PermissionError:
-        return True  # someone else's live process
-    return True
+    except (PermissionError, ValueError, TypeError):
+        return True  # someone else's live process, or a mark udit cannot read: assume it runs
+    try:
+        return Path(f"/proc/{int(pid)}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+    except (OSError, IndexError):
+        return True
 
 
 def _record(

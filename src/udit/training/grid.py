@@ -43,6 +43,8 @@ from typing import Any
 import yaml
 
 from udit.errors import UditError
+from udit.sim.collect import pid_alive
+from udit.training.checkpoints import write_json
 
 GRID_KEYS = {"name", "base", "flags", "axes", "cells", "seeds", "root", "protocol"}
 NAME = re.compile(r"[A-Za-z0-9_.]+")
@@ -260,20 +262,7 @@ def _holder_alive(holder: dict[str, Any]) -> bool:
     if holder.get("host") != socket.gethostname():
         job = holder.get("slurm_job_id")
         return _slurm_job_waiting(str(job)) if job else True
-    return any(_pid_alive(holder[key]) for key in ("pid", "fit_pid") if key in holder)
-
-
-def _pid_alive(pid: Any) -> bool:
-    try:
-        os.kill(int(pid), 0)
-    except ProcessLookupError:
-        return False
-    except (PermissionError, ValueError, TypeError):
-        return True
-    try:  # a killed process whose parent died too stays a zombie until init reaps it: that is dead
-        return Path(f"/proc/{int(pid)}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except (OSError, IndexError):
-        return True
+    return any(pid_alive(holder[key]) for key in ("pid", "fit_pid") if key in holder)
 
 
 def run_one(args: list[str], folder: str, threads: int) -> dict[str, Any] | None:
@@ -295,7 +284,7 @@ def run_one(args: list[str], folder: str, threads: int) -> dict[str, Any] | None
             fit = subprocess.Popen([sys.executable, "-m", "udit.cli", *args], stdout=log, stderr=subprocess.STDOUT,
                                    env=env)
             # The fit's own pid too: if this process dies, the fit it started still holds the run.
-            _write(folder_path / RUNNING, {**mark, "fit_pid": fit.pid})
+            write_json(folder_path / RUNNING, {**mark, "fit_pid": fit.pid})
             try:
                 code = fit.wait()
             except BaseException:
@@ -311,10 +300,10 @@ def run_one(args: list[str], folder: str, threads: int) -> dict[str, Any] | None
     finally:
         record = {"exit": code, "minutes": (time.perf_counter() - start) / 60, "args": args, **mark}
         if code == 0:
-            _write(folder_path / DONE, record)
+            write_json(folder_path / DONE, record)
         else:
             tail = (folder_path / "fit.log").read_text(errors="replace").strip().splitlines()[-1:] or ["interrupted"]
-            _write(folder_path / FAILED, {**record, "last_line": tail[0]})
+            write_json(folder_path / FAILED, {**record, "last_line": tail[0]})
         (folder_path / RUNNING).unlink(missing_ok=True)
     return record
 
@@ -332,12 +321,6 @@ def _claim(path: Path, mark: dict[str, Any]) -> bool:
     with os.fdopen(fd, "w") as f:
         f.write(json.dumps(mark) + "\n")
     return True
-
-
-def _write(path: Path, record: dict[str, Any]) -> None:
-    tmp = path.with_name(f".{path.name}.tmp")
-    tmp.write_text(json.dumps(record, indent=1) + "\n")
-    os.replace(tmp, path)
 
 
 # ---- executors ----------------------------------------------------------------------------------------
@@ -386,7 +369,7 @@ def run_grid(grid: Grid, executor: str = "local", jobs: int = 1, dry_run: bool =
             for run in todo:
                 job = ex.submit(run_one, run.args, str(run.folder), threads)
                 run.folder.mkdir(parents=True, exist_ok=True)
-                _write(run.folder / QUEUED, {"slurm_job_id": job.job_id, "submitted": time.time()})
+                write_json(run.folder / QUEUED, {"slurm_job_id": job.job_id, "submitted": time.time()})
                 print(f"submitted {run.name}: SLURM job {job.job_id}")
             return todo
         ex.update_parameters(timeout_min=slurm.timeout_min)

@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from udit.errors import UditError
+from udit.training.checkpoints import write_json
 from udit.training.grid import DONE, Grid, Run, read_json, status
 
 
@@ -80,8 +81,7 @@ def evaluate_kept(run: Run, grid: Grid, progress: bool = True) -> list[Scored]:
                 result = evaluate(policy, policy.hparams["env_args"], seeds, protocol.max_steps,
                                   n_workers=protocol.n_workers)
                 record = {"checkpoint": stamp, "step": _step(ckpt), **result.to_dict()}
-                cache.parent.mkdir(exist_ok=True)
-                cache.write_text(json.dumps(record) + "\n")
+                write_json(cache, record)
             blocks.append(record["success_rate"])
             step = record["step"]
         scored.append(Scored(run, ckpt.name, kind, int(step), blocks, protocol.episodes * protocol.seed_blocks))
