@@ -182,7 +182,8 @@ def test_sigkill_then_resume_from_last(lift_hdf5: Path, tmp_path: Path) -> None:
 def test_sigterm_in_a_rollout_stops_within_one_episode_and_the_run_resumes_to_its_final_step(
         lift_hdf5: Path, tmp_path: Path) -> None:
     runs = tmp_path / "runs"
-    args = tiny(lift_hdf5, runs, "--trainer.max_steps", "30", "--checkpoint.every_n_epochs", "1",
+    # No scheduled checkpoint before the SIGTERM (the first is at step 20): last.ckpt is SIGTERM's alone.
+    args = tiny(lift_hdf5, runs, "--trainer.max_steps", "30", "--checkpoint.every_n_epochs", "4",
                 "--rollout.every_n_epochs", "2", "--rollout.n_videos", "0", "--wandb.mode", "disabled")
     # 20 full-length episodes of an untrained policy: minutes of rollout, of which one episode is seconds.
     proc = subprocess.Popen([*UDIT, *args, "--rollout.n_episodes", "20"], cwd=ROOT, stdout=subprocess.DEVNULL,
@@ -207,7 +208,7 @@ def test_sigterm_in_a_rollout_stops_within_one_episode_and_the_run_resumes_to_it
     result = run_udit(*args, "--rollout.n_episodes", "0", "--ckpt_path", "last", timeout=300)
     assert result.returncode == 0, result.stderr[-2000:]
     assert torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] == 30
-    assert not stale.exists()
+    assert not stale.exists() and not list((run / "checkpoints").glob("last-v*.ckpt"))
     assert sorted(p.name for p in runs.iterdir()) == ["version_0"]
 
 

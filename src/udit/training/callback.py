@@ -153,7 +153,7 @@ class BestCheckpoints(ModelCheckpoint):
     def __init__(self, save_top_k: int = 3) -> None:
         super().__init__(filename="best-epoch{epoch:04d}-step{step:06d}-success{rollout/success_rate:.2f}",
                          monitor="rollout/success_rate", mode="max", save_top_k=save_top_k,
-                         auto_insert_metric_name=False, save_on_train_epoch_end=True)
+                         auto_insert_metric_name=False, save_on_train_epoch_end=True, enable_version_counter=False)
 
     def setup(self, trainer: Any, pl_module: Any, stage: str) -> None:
         # The run's checkpoints folder, wherever the Checkpoints callback was told to write.

@@ -36,6 +36,9 @@ CHECKPOINT_DEFAULTS = {
     "checkpoint.save_on_train_epoch_end": True,  # on schedule, whether or not validation ran
     "checkpoint.save_top_k": 1,
     "checkpoint.save_last": True,  # a copy, not a link: a link dangles while its target is replaced
+    # One last.ckpt per run, overwritten: a versioned last-v1.ckpt after a resume would leave the
+    # last.ckpt that --ckpt_path last reads behind.
+    "checkpoint.enable_version_counter": False,
 }
 # Which registry kind each model flag chooses from, for one-line errors that list the choices.
 MODEL_CHOICES = {"backbone": "backbone", "block": "block", "mask": "mask", "decoder": "decoder",

@@ -80,6 +80,7 @@ class Checkpoints(ModelCheckpoint):
             return
         path = Path(self.dirpath) / f"{self.CHECKPOINT_NAME_LAST}{self.FILE_EXTENSION}"
         if self._last_global_step_saved != trainer.global_step or not path.is_file():
+            self.last_model_path = str(path)  # recorded in the checkpoint's own callback state
             trainer.save_checkpoint(path, weights_only=False)  # all of it: optimizer and loops too
         rank_zero_info(f"SIGTERM at step {trainer.global_step}: saved {path}; the same command with "
                        f"--ckpt_path last continues the run")
