@@ -68,9 +68,14 @@ def eval_main(argv: list[str]) -> None:
     p.add_argument("--video_dir", help="default: videos/ in the checkpoint's run directory")
     p.add_argument("--video_camera", default="agentview")
     p.add_argument("--video_size", type=int, default=128, help="frame height and width in pixels")
+    p.add_argument("--sampler", "--model.sampler", dest="sampler",
+                   help="sample with another sampler of the checkpoint's objective (epsilon: ddpm, ddim, "
+                        "dpmsolver++, unipc; flow: euler); default: the one it was trained with")
+    p.add_argument("--num_inference_steps", "--model.num_inference_steps", dest="num_inference_steps", type=int,
+                   help="sampling steps per action chunk; default: the checkpoint's")
     a = p.parse_args(argv)
     evaluate_checkpoint(a.ckpt_path, a.n_episodes, a.seed, a.max_steps, a.n_workers, a.device, a.out, a.video,
-                        a.video_dir, a.video_camera, a.video_size)
+                        a.video_dir, a.video_camera, a.video_size, a.sampler, a.num_inference_steps)
 
 
 def params_main(argv: list[str]) -> None:

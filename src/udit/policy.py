@@ -8,8 +8,9 @@ trained (``loss``) and how it produces an action chunk in normalised units (``no
 takes its own arguments and passes the shared ones on as ``**kwargs``; jsonargparse follows that
 ``**kwargs`` to this class, so ``--model.<shared>`` flags and ``--help`` list them for every subclass.
 
-:class:`DiffusionPolicy` composes registered components into a noise network, trained with DDPM's
-epsilon objective and sampled with the registered sampler. :class:`ACTPolicy` regresses the chunk
+:class:`DiffusionPolicy` composes registered components into a noise network, trained with a
+registered objective (DDPM's epsilon, or flow matching) and sampled with a registered sampler of
+that objective (:mod:`udit.samplers`). :class:`ACTPolicy` regresses the chunk
 directly with an encoder-decoder transformer. Every constructor argument is saved as a
 hyperparameter, so ``load_policy(path)`` rebuilds a policy that acts.
 """
@@ -195,7 +196,7 @@ class Policy(L.LightningModule, abc.ABC):
 
     # ---- predicting -----------------------------------------------------------------------------
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def env_chunk(self, obs: dict[str, Tensor], generator: torch.Generator | None = None) -> Tensor:
         """Raw observations [B, To, ...] -> the whole predicted chunk [B, horizon, action_dim], unnormalised
         (in env units, still in the policy's action space: ``absolute_6d`` keeps its 6-D rotation)."""
@@ -204,7 +205,7 @@ class Policy(L.LightningModule, abc.ABC):
         obs = {k: v.to(self.device) for k, v in obs.items()}
         return self.normalizer.unnormalize("action", self.normalized_chunk(self.condition(obs), generator))
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def predict_action(self, obs: dict[str, Tensor], generator: torch.Generator | None = None) -> Tensor:
         """Raw observations [B, To, ...] -> the env actions to execute [B, n_action_steps, 7] (env units;
         ``absolute_6d`` chunks are 10 wide and come back as the controller's 7)."""
@@ -264,8 +265,13 @@ class DiffusionPolicy(Policy):
         width, depth, head_dim, mlp_ratio, dropout: the backbone's size (depth: blocks per stage).
             These and block, mask and decoder are shared knobs: a backbone that does not take one
             refuses it unless it is left at its default here.
-        num_train_timesteps, beta_schedule: the DDPM noise schedule used in training.
-        sampler, num_inference_steps: registered scheduler used to sample, and its step count.
+        objective: what the network learns to predict: ``epsilon`` (DDPM's noise) or ``flow`` (the
+            velocity of rectified flow, for few-step sampling).
+        num_train_timesteps, beta_schedule: the training noise schedule (flow: the step range the
+            network sees, and no beta schedule).
+        sampler, num_inference_steps: a registered sampler of the objective (epsilon: ``ddpm``,
+            ``ddim``, ``dpmsolver++``, ``unipc``; flow: ``euler``), and its number of steps;
+            :meth:`set_sampling` changes them on a trained policy.
         **kwargs: the arguments every policy shares (:class:`Policy`).
     """
 
@@ -281,6 +287,7 @@ class DiffusionPolicy(Policy):
         head_dim: int = 32,
         mlp_ratio: float = 4.0,
         dropout: float = 0.0,
+        objective: registry.choice("objective") = "epsilon",
         num_train_timesteps: int = 100,
         beta_schedule: str = "squaredcos_cap_v2",
         sampler: registry.choice("scheduler") = "ddim",
@@ -293,9 +300,10 @@ class DiffusionPolicy(Policy):
                      n_obs_steps=hp.n_obs_steps)
         self.noise_net = registry.build_with("backbone", backbone, given, self.backbone_knobs(hp),
                                              backbone_kwargs or {}, own_flag="--model.backbone_kwargs")
-        schedule = dict(num_train_timesteps=num_train_timesteps, beta_schedule=beta_schedule)
-        self.noise_scheduler = registry.build("scheduler", "ddpm", **schedule)
-        self.sampler = registry.build("scheduler", sampler, **schedule)
+        self.objective = registry.build_with("objective", objective, {}, self.schedule_knobs(hp), {},
+                                             own_flag="--model.objective")
+        self.sampler = registry.build_with("scheduler", sampler, {}, self.schedule_knobs(hp), {},
+                                           own_flag="--model.sampler")
 
     @classmethod
     def check_arguments(cls, args: dict[str, Any]) -> None:
@@ -305,11 +313,47 @@ class DiffusionPolicy(Policy):
                 raise UditError(f"--model.{key}={args[key]}: must be at least 1")
         if not args["depth"] or min(args["depth"]) < 1:
             raise UditError(f"--model.depth={list(args['depth'])}: must list at least one stage of at least 1 block")
-        if not 1 <= args["num_inference_steps"] <= args["num_train_timesteps"]:
-            raise UditError(f"--model.num_inference_steps={args['num_inference_steps']}: must be in "
-                            f"1..num_train_timesteps ({args['num_train_timesteps']})")
         registry.check_with("backbone", args["backbone"], BACKBONE_CONTRACT, cls.backbone_knobs(args),
                             args["backbone_kwargs"] or {}, own_flag="--model.backbone_kwargs")
+        registry.check_with("objective", args["objective"], set(), cls.schedule_knobs(args), {},
+                            own_flag="--model.objective")
+        cls.check_sampling(args)
+
+    @classmethod
+    def check_sampling(cls, args: dict[str, Any]) -> None:
+        """Refuse a sampler that does not invert the objective, or a step count it cannot take."""
+        sampler, objective = args["sampler"], args["objective"]
+        serves = getattr(registry.get("scheduler", sampler), "objective", "epsilon")
+        if serves != objective:
+            fitting = [n for n in registry.names("scheduler")
+                       if getattr(registry.get("scheduler", n), "objective", "epsilon") == objective]
+            raise UditError(f"--model.sampler={sampler} does not apply to --model.objective={objective}: it samples "
+                            f"{serves} networks; choose one of {', '.join(fitting)}")
+        registry.check_with("scheduler", sampler, set(), cls.schedule_knobs(args), {}, own_flag="--model.sampler")
+        steps, most = args["num_inference_steps"], args["num_train_timesteps"]
+        if objective == "epsilon" and not 1 <= steps <= most:
+            raise UditError(f"--model.num_inference_steps={steps}: must be in 1..num_train_timesteps ({most})")
+        if steps < 1:
+            raise UditError(f"--model.num_inference_steps={steps}: must be at least 1")
+
+    @staticmethod
+    def schedule_knobs(args: dict[str, Any]) -> dict[str, Knob]:
+        """The schedule's knobs, shared by objectives and samplers; flow has no beta schedule."""
+        names = ("num_train_timesteps", "beta_schedule")
+        return knobs(DiffusionPolicy.__init__, args, {k: k for k in names})
+
+    def set_sampling(self, sampler: str | None = None, num_inference_steps: int | None = None) -> DiffusionPolicy:
+        """Sample this trained policy with another sampler of its objective, or another number of
+        steps (``udit eval --sampler --num_inference_steps``); its hyperparameters record the change,
+        so worker processes rebuilt from them sample the same way."""
+        args = dict(self.hparams)
+        args.update({k: v for k, v in (("sampler", sampler), ("num_inference_steps", num_inference_steps))
+                     if v is not None})
+        self.check_sampling(args)
+        self.sampler = registry.build_with("scheduler", args["sampler"], {}, self.schedule_knobs(args), {},
+                                           own_flag="--model.sampler")
+        self.hparams.sampler, self.hparams.num_inference_steps = args["sampler"], args["num_inference_steps"]
+        return self
 
     @staticmethod
     def backbone_knobs(args: dict[str, Any]) -> dict[str, Knob]:
@@ -318,24 +362,21 @@ class DiffusionPolicy(Policy):
         return knobs(DiffusionPolicy.__init__, {**args, "depth": list(args["depth"])}, {k: k for k in names})
 
     def loss(self, batch: dict[str, Any], generator: torch.Generator | None = None) -> Tensor:
-        """Epsilon-prediction MSE on one batch."""
+        """The objective's MSE on one batch (epsilon: the noise; flow: the velocity)."""
         action = self.normalizer.normalize("action", batch["action"])
         cond = self.condition(batch["obs"])
-        noise = torch.randn(action.shape, device=action.device, generator=generator)
-        t = torch.randint(0, self.hparams.num_train_timesteps, (len(action),), device=action.device,
-                          generator=generator)
-        noisy = self.noise_scheduler.add_noise(action, noise, t)
-        return F.mse_loss(self.noise_net(noisy, t, cond), noise)
+        corrupted = self.objective.corrupt(action, generator)
+        return F.mse_loss(self.noise_net(corrupted.sample, corrupted.timestep, cond), corrupted.target)
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def normalized_chunk(self, cond: Tensor, generator: torch.Generator | None = None) -> Tensor:
-        """Denoise a whole chunk [B, horizon, Da] (normalised units) from Gaussian noise."""
+        """Sample a whole chunk [B, horizon, Da] (normalised units) from Gaussian noise."""
         hp = self.hparams
         x = torch.randn((len(cond), hp.horizon, hp.action_dim), device=cond.device, generator=generator)
         self.sampler.set_timesteps(hp.num_inference_steps)
         for t in self.sampler.timesteps:
-            eps = self.noise_net(x, t.to(cond.device).expand(len(cond)), cond)
-            x = self.sampler.step(eps, t, x, generator=generator).prev_sample
+            prediction = self.noise_net(x, t.to(cond.device).expand(len(cond)), cond)
+            x = self.sampler.step(prediction, t, x, generator=generator).prev_sample
         return x
 
     def inference_flops(self) -> dict[str, int]:
@@ -401,7 +442,7 @@ class ACTPolicy(Policy):
         super().reset(env, seed)
         self._chunks: list[Tensor] = []  # temporal ensembling: the chunks that may still cover a step
 
-    @torch.no_grad()
+    @torch.inference_mode()
     def predict_action(self, obs: dict[str, Tensor], generator: torch.Generator | None = None) -> Tensor:
         """With ``temporal_ensemble``, the ensembled action for this step [B, 1, 7]; it remembers the
         chunk, so it is called once per step of an episode (``act`` does)."""

@@ -15,7 +15,7 @@ from typing import Any, Literal, NamedTuple, TypeVar
 
 from udit.errors import UditError
 
-KINDS = ("backbone", "block", "mask", "decoder", "obs_encoder", "scheduler")
+KINDS = ("backbone", "block", "mask", "decoder", "obs_encoder", "objective", "scheduler")
 ENTRY_POINT_GROUP = "udit.components"
 _COMPONENTS: dict[str, dict[str, Callable[..., Any]]] = {kind: {} for kind in KINDS}
 _discovered = False

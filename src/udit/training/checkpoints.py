@@ -106,17 +106,20 @@ def policy_class_of(path: Path, checkpoint: dict[str, Any]) -> type[Policy]:
 def evaluate_checkpoint(
     ckpt_path: str, n_episodes: int, seed: int, max_steps: int | None, n_workers: int, device: str,
     out: str | None, n_videos: int, video_dir: str | None, video_camera: str, video_size: int,
+    sampler: str | None = None, num_inference_steps: int | None = None,
 ) -> Evaluation:
     """``udit eval``: the checkpoint's policy over seeds ``seed .. seed + n_episodes - 1``; prints the
-    result and writes it to ``out`` (never over an existing file) in the rollout callback's schema."""
+    result and writes it to ``out`` (never over an existing file) in the rollout callback's schema,
+    plus the sampling it used. ``sampler`` and ``num_inference_steps`` override the checkpoint's."""
     if n_episodes < 1:
         raise UditError(f"--n_episodes {n_episodes}: must be at least 1")
     if n_workers < 0:
         raise UditError(f"--n_workers {n_workers}: must be 0 (this process) or more")
+    policy = load_policy(ckpt_path, device)
+    sampling = with_sampling(policy, sampler, num_inference_steps)
     out_path = Path(out) if out else None
     if out_path is not None:
         check_writable(out_path, "--out")
-    policy = load_policy(ckpt_path, device)
     env_args = policy.hparams.get("env_args")
     if not env_args:
         raise UditError(f"{ckpt_path}: the checkpoint has no env_args to build its environment")
@@ -130,12 +133,13 @@ def evaluate_checkpoint(
     for e in result.episodes:
         if e.frames is not None:
             print(f"video: {write_video(folder / f'eval_{ckpt.stem}_seed{e.seed}.mp4', e.frames)}")
+    sampled = f", {sampling['sampler']} {sampling['num_inference_steps']} steps" if sampling else ""
     print(f"success rate {result.success_rate:.3f} over {len(result.episodes)} episodes in {result.seconds:.1f} s "
-          f"({ckpt_path})")
+          f"({ckpt_path}{sampled})")
     if result.errors:
         print(f"{len(result.errors)} episodes crashed and count as failures: seeds {[e.seed for e in result.errors]}")
     if out_path is not None:
-        record = {"ckpt_path": str(ckpt_path), "seed": seed, **result.to_dict()}
+        record = {"ckpt_path": str(ckpt_path), "seed": seed, "sampling": sampling, **result.to_dict()}
         try:
             write_json(out_path, record)
         except OSError as e:
@@ -145,6 +149,23 @@ def evaluate_checkpoint(
             raise UditError(f"--out {out_path}: cannot be written ({e.strerror or e}); "
                             f"the results were saved to {rescue}") from None
     return result
+
+
+def with_sampling(policy: Policy, sampler: str | None, num_inference_steps: int | None) -> dict[str, Any] | None:
+    """Set a diffusion policy's sampler and step count where given, and return what it samples with
+    (None for a policy that does not sample); the flags are refused for one that does not."""
+    if not isinstance(policy, DiffusionPolicy):
+        given = [flag for flag, value in (("--sampler", sampler), ("--num_inference_steps", num_inference_steps))
+                 if value is not None]
+        if given:
+            raise UditError(f"{given[0]} does not apply to {type(policy).__name__}, which predicts its action "
+                            "chunk in one pass, without sampling")
+        return None
+    if num_inference_steps is not None and num_inference_steps < 1:
+        raise UditError(f"--num_inference_steps {num_inference_steps}: must be at least 1")
+    policy.set_sampling(sampler, num_inference_steps)
+    return {"objective": policy.hparams.objective, "sampler": policy.hparams.sampler,
+            "num_inference_steps": policy.hparams.num_inference_steps}
 
 
 def check_writable(path: Path, flag: str) -> None:

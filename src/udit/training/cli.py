@@ -42,7 +42,7 @@ CHECKPOINT_DEFAULTS = {
 }
 # Which registry kind each model flag chooses from, for one-line errors that list the choices.
 MODEL_CHOICES = {"backbone": "backbone", "block": "block", "mask": "mask", "decoder": "decoder",
-                 "obs_encoder": "obs_encoder", "sampler": "scheduler"}
+                 "obs_encoder": "obs_encoder", "objective": "objective", "sampler": "scheduler"}
 
 
 class UditParser(LightningArgumentParser):
