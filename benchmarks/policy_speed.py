@@ -1,10 +1,15 @@
-"""Training-step throughput and action latency of DiffusionPolicy, on any device.
+"""Training throughput and action latency of udit's policies, side by side, on any device.
 
-Reports ratios against baselines measured in the same run: the full policy step (normaliser,
-encoder, DDPM loss, AdamW) against the bare noise network's step, and each precision against fp32.
+Each config's policy is built from its ``model`` section (through udit's own parser, so every
+base and default applies) with Lift's observation shapes (cameras: 84 x 84 x 3), and measured in
+this one process: a full training step (normaliser, encoder, objective, AdamW) in samples/s, and
+the latency of one batch-1 action chunk at each number of sampling steps (p50 and p99). Ratios
+are against the first config, against fp32 and against eager mode, all from this run.
+On the CPU, acting runs on one thread, as udit's evaluations do; training on all of them.
 
-    python benchmarks/policy_speed.py                       # CPU, the default config's sizes
-    python benchmarks/policy_speed.py --device cuda --precision fp32 bf16 --horizon 32 --width 256
+    python benchmarks/policy_speed.py                                   # configs/cpu: U-DiT, DP-U, DiT
+    python benchmarks/policy_speed.py --configs configs/cpu/udit.yaml --steps 1 2 4 8 16 --compile
+    python benchmarks/policy_speed.py --gpu        # the GPU script: paper sizes, fp32 and bf16, in minutes
 """
 
 from __future__ import annotations
@@ -12,16 +17,40 @@ from __future__ import annotations
 import argparse
 import json
 import time
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
 
 import torch
 
-from udit.policy import DiffusionPolicy
+from udit.policy import DiffusionPolicy, Policy, policy_classes
+from udit.training.cli import UditCLI
 
-OBS_SHAPES = {"object": [10], "robot0_eef_pos": [3], "robot0_eef_quat": [4], "robot0_gripper_qpos": [2]}
+ROOT = Path(__file__).resolve().parents[1]
+LOWDIM = {"object": [10], "robot0_eef_pos": [3], "robot0_eef_quat": [4], "robot0_gripper_qpos": [2]}
+CPU_CONFIGS = ["configs/cpu/udit.yaml", "configs/cpu/dp_unet.yaml", "configs/cpu/dit.yaml"]
+GPU_CONFIGS = ["configs/paper/udit.yaml", "configs/paper/dit.yaml", "configs/paper/dp_unet_93m.yaml"]
 
 
-def timed(fn, device: str, repeats: int, warmup: int = 3) -> float:
-    """Median seconds per call."""
+def build(config: str, horizon: int | None, objective: str | None, device: str) -> Policy:
+    """The policy a config trains, with Lift's observation shapes; ``horizon`` and ``objective`` override."""
+    flags = ["--config", str(ROOT / config)]
+    if horizon:
+        flags += ["--model.horizon", str(horizon)]
+    if objective:
+        flags += ["--model.objective", objective, "--model.sampler", "euler" if objective == "flow" else "ddim"]
+    cli = UditCLI(flags, run=False, instantiate=False)
+    model, keys = cli.config.model, cli.config.data.obs_keys
+    shapes = {k: [84, 84, 3] if k.endswith("_image") else LOWDIM[k] for k in keys}
+    torch.manual_seed(0)
+    policy = policy_classes()[model.class_path](**{**model.init_args.as_dict(), "obs_shapes": shapes})
+    policy.normalizer.fit({k: {"min": -torch.ones(d[0]), "max": torch.ones(d[0])}
+                           for k, d in {**shapes, "action": [policy.hparams.action_dim]}.items() if len(d) == 1})
+    return policy.to(device)
+
+
+def percentiles(fn: Callable[[], Any], device: str, repeats: int, warmup: int = 3) -> tuple[float, float]:
+    """p50 and p99 seconds per call."""
     for _ in range(warmup):
         fn()
     times = []
@@ -33,77 +62,106 @@ def timed(fn, device: str, repeats: int, warmup: int = 3) -> float:
         if device == "cuda":
             torch.cuda.synchronize()
         times.append(time.perf_counter() - start)
-    return sorted(times)[len(times) // 2]
+    times.sort()
+    return times[len(times) // 2], times[min(len(times) - 1, round(0.99 * (len(times) - 1)))]
+
+
+def measure(policy: Policy, precision: str, compiled: bool, device: str, batch_size: int, steps: list[int],
+            train_repeats: int, act_repeats: int) -> dict[str, Any]:
+    hp = policy.hparams
+    B, To = batch_size, hp.n_obs_steps
+    shapes = hp.obs_shapes
+
+    def obs(n: int) -> dict[str, torch.Tensor]:
+        return {k: (torch.randint(0, 255, (n, To, *s), dtype=torch.uint8) if len(s) == 3
+                    else torch.rand(n, To, *s) * 2 - 1).to(device) for k, s in shapes.items()}
+
+    batch = {"obs": obs(B), "action": (torch.rand(B, hp.horizon, hp.action_dim) * 2 - 1).to(device)}
+    window = obs(1)
+    net_name = "noise_net" if isinstance(policy, DiffusionPolicy) else "transformer"
+    eager = getattr(policy, net_name)
+    if compiled:
+        setattr(policy, net_name, torch.compile(eager))
+    optimizer = torch.optim.AdamW(policy.parameters(), lr=1e-4)
+    autocast = torch.autocast(device, dtype=torch.bfloat16, enabled=precision == "bf16")
+
+    def train_step() -> None:
+        with autocast:
+            loss = policy.loss(batch)
+        optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        optimizer.step()
+
+    policy.train()
+    step_s, _ = percentiles(train_step, device, train_repeats)
+    row: dict[str, Any] = {"samples_per_s": B / step_s, "act_ms": {}}
+    policy.eval()
+    threads = torch.get_num_threads()
+    if device == "cpu":
+        torch.set_num_threads(1)
+    try:
+        for k in steps if isinstance(policy, DiffusionPolicy) else [None]:
+            if k is not None:
+                policy.set_sampling(num_inference_steps=k)
+
+            def act() -> None:
+                with autocast:
+                    policy.predict_action(window)
+
+            p50, p99 = percentiles(act, device, act_repeats)
+            row["act_ms"][str(k or "one pass")] = {"p50": p50 * 1000, "p99": p99 * 1000}
+    finally:
+        torch.set_num_threads(threads)
+        setattr(policy, net_name, eager)
+    if device == "cuda":
+        row["peak_memory_mb"] = torch.cuda.max_memory_allocated() / 2**20
+    return row
 
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--device", default="cpu")
-    p.add_argument("--precision", nargs="+", default=["fp32"], choices=["fp32", "bf16"])
+    p.add_argument("--configs", nargs="+", default=None, help="udit configs to compare (default: configs/cpu's)")
+    p.add_argument("--gpu", action="store_true",
+                   help="the GPU script: configs/paper's U-DiT, DiT and 93M DP-U, fp32 and bf16, steps 2 and 10")
+    p.add_argument("--device", default=None, help="default: cuda with --gpu, else cpu")
+    p.add_argument("--precision", nargs="+", default=None, choices=["fp32", "bf16"])
+    p.add_argument("--compile", action="store_true", help="also measure torch.compile'd networks")
+    p.add_argument("--steps", type=int, nargs="+", default=None, help="sampling steps per chunk (default 2 10)")
+    p.add_argument("--objective", choices=["epsilon", "flow"], help="override the configs' objective")
+    p.add_argument("--horizon", type=int, default=None, help="override the configs' horizon")
     p.add_argument("--batch_size", type=int, default=256)
-    p.add_argument("--horizon", type=int, default=16)
-    p.add_argument("--width", type=int, default=64)
-    p.add_argument("--depth", type=int, nargs="+", default=[1, 1, 1])
-    p.add_argument("--block", default="adaln")
-    p.add_argument("--repeats", type=int, default=10)
+    p.add_argument("--train_repeats", type=int, default=10)
+    p.add_argument("--act_repeats", type=int, default=50)
     a = p.parse_args()
+    configs = a.configs or (GPU_CONFIGS if a.gpu else CPU_CONFIGS)
+    device = a.device or ("cuda" if a.gpu else "cpu")
+    precisions = a.precision or (["fp32", "bf16"] if a.gpu else ["fp32"])
+    steps = a.steps or [2, 10]
+    modes = [False, True] if a.compile else [False]
 
-    torch.manual_seed(0)
-    policy = DiffusionPolicy(width=a.width, depth=a.depth, horizon=a.horizon, block=a.block,
-                             obs_shapes=OBS_SHAPES).to(a.device)
-    policy.normalizer.fit({k: {"min": -torch.ones(d[0]), "max": torch.ones(d[0])}
-                           for k, d in {**OBS_SHAPES, "action": [7]}.items()})
-    optimizer = torch.optim.AdamW(policy.parameters(), lr=1e-4)
-    B, To = a.batch_size, policy.hparams.n_obs_steps
-    batch = {"obs": {k: torch.randn(B, To, *s, device=a.device) for k, s in OBS_SHAPES.items()},
-             "action": torch.rand(B, a.horizon, 7, device=a.device) * 2 - 1}
-    sample = torch.randn(B, a.horizon, 7, device=a.device)
-    t = torch.randint(0, 100, (B,), device=a.device)
-    cond = torch.randn(B, To, policy.obs_encoder.output_dim, device=a.device)
-    obs1 = {k: v[:1] for k, v in batch["obs"].items()}
-
-    results = {"device": a.device, "batch_size": B, "horizon": a.horizon, "width": a.width,
-               "noise_net_params": sum(p.numel() for p in policy.noise_net.parameters())}
-    if a.device == "cuda":
-        results["gpu"] = torch.cuda.get_device_name()
-    for precision in a.precision:
-        bf16 = precision == "bf16"
-
-        def autocast(enabled: bool = bf16) -> torch.autocast:
-            return torch.autocast(a.device, dtype=torch.bfloat16, enabled=enabled)
-
-        def policy_step() -> None:
-            with autocast():
-                loss = policy.loss(batch)
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-
-        def net_step() -> None:
-            with autocast():
-                loss = (policy.noise_net(sample, t, cond) - sample).pow(2).mean()
-            optimizer.zero_grad(set_to_none=True)
-            loss.backward()
-            optimizer.step()
-
-        def act() -> None:
-            with autocast():
-                policy.predict_action(obs1)
-
-        if a.device == "cuda":
-            torch.cuda.reset_peak_memory_stats()
-        step = timed(policy_step, a.device, a.repeats)
-        net = timed(net_step, a.device, a.repeats)
-        latency = timed(act, a.device, a.repeats)
-        results[precision] = {
-            "policy_step_s": step, "noise_net_step_s": net, "policy_over_net": step / net,
-            "samples_per_s": B / step, "predict_action_ms": latency * 1000,
-        }
-        if a.device == "cuda":
-            results[precision]["peak_memory_mb"] = torch.cuda.max_memory_allocated() / 2**20
-    if "fp32" in results and "bf16" in results:
-        results["bf16_speedup"] = results["fp32"]["policy_step_s"] / results["bf16"]["policy_step_s"]
-    print(json.dumps(results, indent=2))
+    results: list[dict[str, Any]] = []
+    for config in configs:
+        policy = build(config, a.horizon, a.objective, device)
+        hp = policy.hparams
+        for precision in precisions:
+            for compiled in modes:
+                row = measure(policy, precision, compiled, device, a.batch_size, steps, a.train_repeats,
+                              a.act_repeats)
+                row.update(config=config, precision=precision, compiled=compiled, horizon=hp.horizon,
+                           objective=hp.get("objective"), params=sum(q.numel() for q in policy.parameters()))
+                results.append(row)
+                acts = ", ".join(f"{k}: {v['p50']:.1f} / {v['p99']:.1f}" for k, v in row["act_ms"].items())
+                print(f"{config} {precision}{' compiled' if compiled else ''}: {row['params'] / 1e6:.2f}M params, "
+                      f"train {row['samples_per_s']:.0f} samples/s; act p50 / p99 ms by steps {acts}", flush=True)
+    base = results[0]
+    for row in results:
+        same = next(r for r in results if r["config"] == row["config"] and r["precision"] == "fp32"
+                    and not r["compiled"]) if "fp32" in precisions else row
+        row["train_vs_first"] = row["samples_per_s"] / base["samples_per_s"]
+        row["train_vs_fp32_eager"] = row["samples_per_s"] / same["samples_per_s"]
+    summary = {"device": device, "gpu": torch.cuda.get_device_name() if device == "cuda" else None,
+               "threads": torch.get_num_threads(), "batch_size": a.batch_size, "rows": results}
+    print(json.dumps(summary, indent=2))
 
 
 if __name__ == "__main__":

@@ -54,6 +54,7 @@ rollout:
   every_n_epochs: 50
   n_episodes: 10
   n_workers: 0             # N: episodes run in N worker processes (same outcomes for any N)
+  n_envs: 1                # N: N environments in lockstep in the trainer, one policy call for all (or n_workers)
   n_videos: 2              # mp4s in <run>/videos, and in the wandb run
 wandb:
   mode: auto               # online when logged in and reachable, else offline

@@ -142,3 +142,24 @@ def test_acting_is_reproducible_per_seed(dm: RobomimicDataModule) -> None:
         return [policy.act(obs).tolist() for _ in range(9)]
 
     assert episode(3) == episode(3) and episode(3) != episode(4)
+
+
+@pytest.mark.parametrize("sampler", ["ddpm", "ddim"])
+def test_acting_for_several_environments_in_one_call_gives_each_its_own_episode(dm: RobomimicDataModule,
+                                                                               sampler: str) -> None:
+    """A vectorised evaluation acts for N environments at once; each seed still draws its own noise,
+    even DDPM's at every step, so each environment acts as it would alone."""
+    torch.manual_seed(0)
+    policy = small_policy(dm, sampler=sampler, num_inference_steps=5).eval()
+    policy.normalizer.fit(dm.stats())
+    for p in policy.noise_net.parameters():
+        torch.nn.init.normal_(p, std=0.05)
+    starts = [{k: v[i] for k, v in dm.train_demos.obs.items()} for i in (0, 5, 9)]
+    alone = []
+    for seed, obs in zip([3, 4, 5], starts):
+        policy.reset(None, seed=seed)
+        alone.append([policy.act(obs) for _ in range(9)])
+    policy.reset_envs([3, 4, 5])
+    together = [policy.act_envs(starts) for _ in range(9)]
+    assert np.allclose(np.array(alone), np.array(together).swapaxes(0, 1), atol=1e-5)
+    assert not np.allclose(alone[0], alone[1])

@@ -53,6 +53,40 @@ def outcomes(episodes: list) -> list[tuple]:
 
 
 @pytest.mark.slow
+def test_environments_in_lockstep_run_the_episodes_one_environment_runs(policy: DiffusionPolicy) -> None:
+    """n_envs steps several environments with one policy call per step: the same seeded episodes,
+    whichever batch a seed falls in, up to batched floating-point arithmetic."""
+    seeds = [100000, 100001, 100002]
+    one = run(policy, seeds, max_steps=16)
+    for n_envs in (2, 3):
+        lockstep = run(policy, seeds, max_steps=16, n_envs=n_envs, video=VideoSpec(seeds=(100002,), size=32))
+        assert [(e.seed, e.length, e.error) for e in lockstep] == [(e.seed, e.length, e.error) for e in one]
+        assert np.allclose([e.total_reward for e in lockstep], [e.total_reward for e in one], atol=1e-4)
+        assert lockstep[2].frames.shape == (17, 32, 32, 3) and lockstep[0].frames is None
+
+
+def test_lockstep_environments_stop_within_a_step(policy: DiffusionPolicy) -> None:
+    from udit.sim.evaluate import EvaluationStopped
+
+    calls = []
+
+    def stop() -> bool:
+        calls.append(1)
+        return len(calls) > 3
+
+    with pytest.raises(EvaluationStopped):
+        run(policy, [1, 2], max_steps=50, n_envs=2, stop=stop)
+    assert len(calls) == 4  # asked before every step, stopped at the fourth
+
+
+def test_lockstep_environments_do_not_combine_with_workers(policy: DiffusionPolicy) -> None:
+    from udit.errors import UditError
+
+    with pytest.raises(UditError, match="do not combine with 2 worker processes"):
+        run(policy, [1, 2], max_steps=5, n_envs=2, n_workers=2)
+
+
+@pytest.mark.slow
 @pytest.mark.parametrize("n_workers", [0, 2])
 def test_filmed_episodes_carry_frames_and_keep_their_outcomes(policy: DiffusionPolicy, n_workers: int) -> None:
     seeds = [7, 8]

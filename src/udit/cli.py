@@ -61,6 +61,8 @@ def eval_main(argv: list[str]) -> None:
     p.add_argument("--max_steps", type=int, default=None, help="control steps per episode (default: the task's)")
     p.add_argument("--n_workers", type=int, default=0,
                    help="0: run episodes in this process; N: in N single-threaded worker processes")
+    p.add_argument("--n_envs", type=int, default=1,
+                   help="N: step N environments in lockstep here, the policy acting for all in one call")
     p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     p.add_argument("--out", help="write a JSON result here (an existing file is never overwritten)")
     p.add_argument("--video", type=int, default=0, metavar="N",
@@ -75,7 +77,7 @@ def eval_main(argv: list[str]) -> None:
                    help="sampling steps per action chunk; default: the checkpoint's")
     a = p.parse_args(argv)
     evaluate_checkpoint(a.ckpt_path, a.n_episodes, a.seed, a.max_steps, a.n_workers, a.device, a.out, a.video,
-                        a.video_dir, a.video_camera, a.video_size, a.sampler, a.num_inference_steps)
+                        a.video_dir, a.video_camera, a.video_size, a.sampler, a.num_inference_steps, a.n_envs)
 
 
 def params_main(argv: list[str]) -> None:

@@ -38,6 +38,16 @@ from udit.normalizer import Normalizer
 from udit.registry import Knob
 from udit.shapes import lowdim_dims
 
+Generators = torch.Generator | list[torch.Generator] | None
+
+
+def gaussian(shape: tuple[int, ...], device: torch.device, generator: Generators) -> Tensor:
+    """Standard normal noise of ``shape``; with a list of generators row i comes from generator i, so
+    each row is the noise it would be in a batch of its own (diffusers' schedulers do the same)."""
+    if isinstance(generator, list):
+        return torch.cat([torch.randn((1, *shape[1:]), device=device, generator=g) for g in generator])
+    return torch.randn(shape, device=device, generator=generator)
+
 
 def knobs(init: Any, args: dict[str, Any], names: dict[str, str]) -> dict[str, Knob]:
     """Shared knobs ``{component parameter: Knob}`` from ``init``'s arguments ``{component parameter: argument}``,
@@ -110,7 +120,7 @@ class Policy(L.LightningModule, abc.ABC):
         """Training objective on one batch of raw observations and actions."""
 
     @abc.abstractmethod
-    def normalized_chunk(self, cond: Tensor, generator: torch.Generator | None = None) -> Tensor:
+    def normalized_chunk(self, cond: Tensor, generator: Generators = None) -> Tensor:
         """Encoder features [B, To, D] -> a normalised action chunk [B, horizon, action_dim]."""
 
     # ---- training -------------------------------------------------------------------------------
@@ -197,7 +207,7 @@ class Policy(L.LightningModule, abc.ABC):
     # ---- predicting -----------------------------------------------------------------------------
 
     @torch.inference_mode()
-    def env_chunk(self, obs: dict[str, Tensor], generator: torch.Generator | None = None) -> Tensor:
+    def env_chunk(self, obs: dict[str, Tensor], generator: Generators = None) -> Tensor:
         """Raw observations [B, To, ...] -> the whole predicted chunk [B, horizon, action_dim], unnormalised
         (in env units, still in the policy's action space: ``absolute_6d`` keeps its 6-D rotation)."""
         if not bool(self.normalizer.fitted):
@@ -206,9 +216,10 @@ class Policy(L.LightningModule, abc.ABC):
         return self.normalizer.unnormalize("action", self.normalized_chunk(self.condition(obs), generator))
 
     @torch.inference_mode()
-    def predict_action(self, obs: dict[str, Tensor], generator: torch.Generator | None = None) -> Tensor:
+    def predict_action(self, obs: dict[str, Tensor], generator: Generators = None) -> Tensor:
         """Raw observations [B, To, ...] -> the env actions to execute [B, n_action_steps, 7] (env units;
-        ``absolute_6d`` chunks are 10 wide and come back as the controller's 7)."""
+        ``absolute_6d`` chunks are 10 wide and come back as the controller's 7). ``generator`` may be
+        a list, one per row: row i's noise is then what it would be in a batch of its own."""
         executed = self.env_chunk(obs, generator)[:, self.geometry.executed]
         return actions_lib.to_env(executed, self.hparams.action_space)
 
@@ -217,23 +228,33 @@ class Policy(L.LightningModule, abc.ABC):
     def reset(self, env: Any = None, seed: int | None = None) -> None:
         """Start an episode: forget the observation history and queued actions; ``seed`` fixes the
         sampling noise of the whole episode. ``env`` is unused: a learned policy sees observations only."""
-        self._history: collections.deque = collections.deque(maxlen=self.geometry.n_obs_steps)
-        self._queue: collections.deque = collections.deque()
-        self._generator = None if seed is None else torch.Generator(device=self.device).manual_seed(seed)
+        self.reset_envs([seed])
 
     def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
-        """One environment's observation (per-step arrays, env units) -> the env action to take now [7].
+        """One environment's observation (per-step arrays, env units) -> the env action to take now [7]."""
+        return self.act_envs([obs])[0]
 
-        Predicts a chunk when the queue of ``n_action_steps`` actions runs out (receding horizon). The
-        first observation of an episode fills the whole observation window.
+    def reset_envs(self, seeds: list[int | None]) -> None:
+        """Start an episode in each of ``len(seeds)`` environments that step in lockstep (a vectorised
+        evaluation); each seed fixes its own episode's sampling noise, whatever the others are."""
+        self._history = [collections.deque(maxlen=self.geometry.n_obs_steps) for _ in seeds]
+        self._queue: collections.deque = collections.deque()
+        device = self.device
+        self._generators = None if None in seeds else [torch.Generator(device=device).manual_seed(s) for s in seeds]
+
+    def act_envs(self, observations: list[dict[str, np.ndarray]]) -> np.ndarray:
+        """Each environment's observation -> the env action each takes now [N, 7], in one policy call.
+
+        Predicts a chunk for all environments when the queue of ``n_action_steps`` actions runs out
+        (receding horizon). The first observation of an episode fills the whole observation window.
         """
-        if self._history:
-            self._history.append(obs)
-        else:
-            self._history.extend([obs] * self._history.maxlen)
+        for history, obs in zip(self._history, observations, strict=True):
+            history.extend([obs] * (history.maxlen if not history else 1))
         if not self._queue:
-            window = {k: torch.from_numpy(np.stack([o[k] for o in self._history]))[None] for k in self.obs_encoder.keys}
-            self._queue.extend(self.predict_action(window, self._generator)[0].cpu().numpy())
+            window = {k: torch.from_numpy(np.stack([np.stack([o[k] for o in h]) for h in self._history]))
+                      for k in self.obs_encoder.keys}  # [N, To, ...]
+            chunk = self.predict_action(window, self._generators).cpu().numpy()  # [N, n_action_steps, 7]
+            self._queue.extend(chunk.swapaxes(0, 1))
         return self._queue.popleft()
 
     # ---- cost -----------------------------------------------------------------------------------
@@ -369,10 +390,10 @@ class DiffusionPolicy(Policy):
         return F.mse_loss(self.noise_net(corrupted.sample, corrupted.timestep, cond), corrupted.target)
 
     @torch.inference_mode()
-    def normalized_chunk(self, cond: Tensor, generator: torch.Generator | None = None) -> Tensor:
+    def normalized_chunk(self, cond: Tensor, generator: Generators = None) -> Tensor:
         """Sample a whole chunk [B, horizon, Da] (normalised units) from Gaussian noise."""
         hp = self.hparams
-        x = torch.randn((len(cond), hp.horizon, hp.action_dim), device=cond.device, generator=generator)
+        x = gaussian((len(cond), hp.horizon, hp.action_dim), cond.device, generator)
         self.sampler.set_timesteps(hp.num_inference_steps)
         for t in self.sampler.timesteps:
             prediction = self.noise_net(x, t.to(cond.device).expand(len(cond)), cond)
@@ -435,15 +456,15 @@ class ACTPolicy(Policy):
         action = self.normalizer.normalize("action", batch["action"])
         return F.l1_loss(self.transformer(self.condition(batch["obs"])), action)
 
-    def normalized_chunk(self, cond: Tensor, generator: torch.Generator | None = None) -> Tensor:
+    def normalized_chunk(self, cond: Tensor, generator: Generators = None) -> Tensor:
         return self.transformer(cond)
 
-    def reset(self, env: Any = None, seed: int | None = None) -> None:
-        super().reset(env, seed)
+    def reset_envs(self, seeds: list[int | None]) -> None:
+        super().reset_envs(seeds)
         self._chunks: list[Tensor] = []  # temporal ensembling: the chunks that may still cover a step
 
     @torch.inference_mode()
-    def predict_action(self, obs: dict[str, Tensor], generator: torch.Generator | None = None) -> Tensor:
+    def predict_action(self, obs: dict[str, Tensor], generator: Generators = None) -> Tensor:
         """With ``temporal_ensemble``, the ensembled action for this step [B, 1, 7]; it remembers the
         chunk, so it is called once per step of an episode (``act`` does)."""
         m = self.hparams.temporal_ensemble

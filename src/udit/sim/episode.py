@@ -88,62 +88,127 @@ def _simulate(call: Any, *args: Any) -> Any:
         raise _SimulatorFailure(f"{type(e).__name__}: {e}") from e
 
 
-def _act(agent: Agent, obs: dict[str, np.ndarray], seed: int, step: int) -> np.ndarray:
-    """The agent's action; its exceptions and non-finite actions stop the evaluation with one line,
+def _checked(agent: Any, act: Any, obs: Any, seeds: list[int], step: int) -> np.ndarray:
+    """The agent's action(s); its exceptions and non-finite actions stop the evaluation with one line,
     since a broken policy must not look like bad luck in the simulator."""
+    where = f"step {step} of seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))}"
     try:
-        action = np.asarray(agent.act(obs))
+        action = np.asarray(act(obs))
     except UditError:
         raise
     except Exception as e:
-        raise UditError(f"{type(agent).__name__} failed at step {step} of seed {seed}: "
-                        f"{type(e).__name__}: {' '.join(str(e).split())}") from e
+        message = " ".join(str(e).split())
+        raise UditError(f"{type(agent).__name__} failed at {where}: {type(e).__name__}: {message}") from e
     if not np.isfinite(action).all():
-        raise UditError(f"{type(agent).__name__} returned a non-finite action at step {step} of seed {seed}: "
-                        f"{action.tolist()}")
+        raise UditError(f"{type(agent).__name__} returned a non-finite action at {where}: {action.tolist()}")
     return action
+
+
+class _Episode:
+    """One seeded episode, stepped from outside: :func:`run_episode` steps one with its agent's
+    ``act``, :func:`run_episodes` several in lockstep with one batched ``act_envs``.
+
+    The episode ends ``steps_after_success`` steps after the task first succeeds (collection keeps a
+    few, so a demonstration's last frames show the solved scene), or at ``max_steps``, and succeeds
+    if the task is solved at its end, so a demonstration that drops the cube again is not kept. An
+    exception from the simulator ends the episode as a failure, with its message. Seeds in
+    ``video.seeds`` are filmed; rendering does not touch the physics, so the outcome is the same.
+    """
+
+    def __init__(self, env: Any, env_name: str, seed: int, max_steps: int, video: VideoSpec, record: bool,
+                 steps_after_success: int) -> None:
+        self.env, self.seed, self.max_steps, self.video = env, seed, max_steps, video
+        self.steps_after_success = steps_after_success
+        self.solved = success_check(env_name)
+        self.start, self.total, self.steps, self.error = time.perf_counter(), 0.0, 0, None
+        self.success, self.first_success, self.ended = False, None, False
+        self.frames: list[np.ndarray] | None = [] if seed in video.seeds else None
+        self.recorder: _Recorder | None = None
+        self.obs: dict[str, np.ndarray] = {}
+        try:
+            self.obs = _simulate(reset, env, seed)
+            self.recorder = _Recorder(env, seed) if record else None
+            if max_steps < 1:
+                self._end(None)
+            else:
+                self._film()
+        except _SimulatorFailure as e:
+            self._end(str(e))
+
+    def _film(self) -> None:
+        if self.frames is not None and self.steps < self.max_steps:
+            self.frames.append(_simulate(render, self.env, self.video.camera, self.video.size))
+
+    def step(self, action: np.ndarray, state: np.ndarray | None) -> None:
+        """Take one control step; ``state`` is the simulator state before it (recording only)."""
+        try:
+            raw, reward, _, _ = _simulate(self.env.step, action)
+            next_obs = observation(raw)
+            if self.recorder:
+                self.recorder.step(self.env, state, self.obs, action, float(reward), next_obs)
+            self.obs, self.total, self.steps = next_obs, self.total + float(reward), self.steps + 1
+            if self.first_success is None and _simulate(self.solved, self.env):
+                self.first_success = self.steps
+            if self.steps >= self.max_steps or (self.first_success is not None
+                                                and self.steps - self.first_success >= self.steps_after_success):
+                self._end(None)
+            else:
+                self._film()
+        except _SimulatorFailure as e:
+            self._end(str(e))
+
+    def state(self) -> np.ndarray | None:
+        # The state is taken before the action, so states[i] pairs with obs[i].
+        return np.array(self.env.sim.get_state().flatten()) if self.recorder else None
+
+    def _end(self, error: str | None) -> None:
+        self.ended, self.error = True, error
+        if error is None:
+            try:
+                self.success = _simulate(self.solved, self.env)
+                if self.frames is not None:
+                    self.frames.append(render(self.env, self.video.camera, self.video.size))
+            except _SimulatorFailure as e:
+                self.error = str(e)
+        self.seconds = time.perf_counter() - self.start
+
+    def result(self) -> EpisodeResult:
+        ok = self.error is None
+        return EpisodeResult(self.seed, self.success and ok, self.total, self.steps, self.seconds, self.error,
+                             np.stack(self.frames) if self.frames else None,
+                             self.recorder.demo() if self.recorder and self.steps and ok else None)
 
 
 def run_episode(agent: Agent, env: Any, env_name: str, seed: int, max_steps: int, video: VideoSpec = VideoSpec(),
                 record: bool = False, steps_after_success: int = 0) -> EpisodeResult:
-    """Run ``agent`` from the initial state of ``seed`` for at most ``max_steps`` control steps.
-
-    The episode ends ``steps_after_success`` steps after the task first succeeds (collection keeps a
-    few, so a demonstration's last frames show the solved scene) and succeeds if the task is solved
-    at its end, so a demonstration that drops the cube again is not kept. An exception from the
-    simulator ends the episode as a failure, with its message; one from the agent is an error
-    (:func:`_act`). Seeds in ``video.seeds`` are filmed; rendering does not touch the physics, so
-    the outcome is the same.
-    """
-    start, total, steps, error = time.perf_counter(), 0.0, 0, None
-    success, first_success = False, None
-    solved = success_check(env_name)
-    frames: list[np.ndarray] | None = [] if seed in video.seeds else None
-    recorder = None
-    try:
-        obs = _simulate(reset, env, seed)
-        recorder = _Recorder(env, seed) if record else None
+    """Run ``agent`` from the initial state of ``seed`` for at most ``max_steps`` control steps
+    (:class:`_Episode` says when it ends and succeeds). An exception from the agent is an error
+    (:func:`_checked`), not a failed episode."""
+    episode = _Episode(env, env_name, seed, max_steps, video, record, steps_after_success)
+    if not episode.ended:
         agent.reset(env, seed)
-        while steps < max_steps:
-            if frames is not None:
-                frames.append(_simulate(render, env, video.camera, video.size))
-            # The state is taken before the action, so states[i] pairs with obs[i].
-            state = np.array(env.sim.get_state().flatten()) if recorder else None
-            action = _act(agent, obs, seed, steps)
-            raw, reward, _, _ = _simulate(env.step, action)
-            next_obs = observation(raw)
-            if recorder:
-                recorder.step(env, state, obs, action, float(reward), next_obs)
-            obs, total, steps = next_obs, total + float(reward), steps + 1
-            if first_success is None and _simulate(solved, env):
-                first_success = steps
-            if first_success is not None and steps - first_success >= steps_after_success:
-                break
-        success = _simulate(solved, env)
-    except _SimulatorFailure as e:
-        success, error = False, str(e)
-    if frames is not None and error is None:
-        frames.append(render(env, video.camera, video.size))
-    return EpisodeResult(seed, success, total, steps, time.perf_counter() - start, error,
-                         np.stack(frames) if frames else None,
-                         recorder.demo() if recorder and steps and error is None else None)
+    while not episode.ended:
+        state = episode.state()
+        episode.step(_checked(agent, agent.act, episode.obs, [seed], episode.steps), state)
+    return episode.result()
+
+
+def run_episodes(agent: Any, envs: list[Any], env_name: str, seeds: list[int], max_steps: int,
+                 video: VideoSpec = VideoSpec(), stop: Any = None) -> list[EpisodeResult]:
+    """One episode per seed, in ``envs[i]`` for ``seeds[i]``, stepped in lockstep: every step, one
+    call of ``agent.act_envs`` (a ``udit.Policy``) acts for all of them. An episode that ended keeps
+    its last observation in the batch, so the batch and the agent's queues stay aligned; its action
+    is dropped. ``stop`` is called before every step, and raises to end them all."""
+    episodes = [_Episode(env, env_name, seed, max_steps, video, False, 0)
+                for env, seed in zip(envs, seeds, strict=True)]
+    agent.reset_envs(seeds)
+    step = 0
+    while not all(e.ended for e in episodes):
+        if stop is not None:
+            stop()  # raises to stop
+        actions = _checked(agent, agent.act_envs, [e.obs for e in episodes], seeds, step)
+        for episode, action in zip(episodes, actions, strict=True):
+            if not episode.ended:
+                episode.step(action, None)
+        step += 1
+    return [e.result() for e in episodes]

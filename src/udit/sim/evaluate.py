@@ -7,6 +7,7 @@ runner, robustness conditions and the policy server) call it and get an :class:`
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import multiprocessing as mp
 import signal
@@ -22,8 +23,9 @@ import torch
 from tqdm import tqdm
 
 import udit.sim.env as sim_env
+from udit.errors import UditError
 from udit.sim.env import make_env, renders, with_renderer
-from udit.sim.episode import Agent, EpisodeResult, VideoSpec, run_episode
+from udit.sim.episode import Agent, EpisodeResult, VideoSpec, run_episode, run_episodes
 from udit.sim.tasks import step_budget
 
 
@@ -40,6 +42,7 @@ class Evaluation:
     episodes: list[EpisodeResult]
     seconds: float  # wall-clock of the rollouts, worker start-up included
     n_workers: int = 0
+    n_envs: int = 1
 
     @property
     def success_rate(self) -> float:
@@ -57,47 +60,62 @@ class Evaluation:
         """The summary and every episode's outcome, JSON-ready (frames left out)."""
         return {"task": self.task, "success_rate": self.success_rate, "mean_return": self.mean_return,
                 "n_episodes": len(self.episodes), "n_errors": len(self.errors), "max_steps": self.max_steps,
-                "n_workers": self.n_workers, "seconds": self.seconds,
+                "n_workers": self.n_workers, "n_envs": self.n_envs, "seconds": self.seconds,
                 "episodes": [e.to_dict() for e in self.episodes]}
 
     @classmethod
     def merge(cls, parts: list[Evaluation]) -> Evaluation:
         """Evaluations of disjoint seed sets (DDP ranks) as one; the slowest part's seconds."""
         episodes = sorted((e for p in parts for e in p.episodes), key=lambda e: e.seed)
-        return cls(parts[0].task, parts[0].max_steps, episodes, max(p.seconds for p in parts), parts[0].n_workers)
+        return cls(parts[0].task, parts[0].max_steps, episodes, max(p.seconds for p in parts), parts[0].n_workers,
+                   parts[0].n_envs)
 
 
 def evaluate(
     agent: Agent, env_args: dict[str, Any], seeds: list[int], max_steps: int | None = None, n_workers: int = 0,
     video: VideoSpec = VideoSpec(), progress: bool = False, start_method: str | None = None,
-    stop: Callable[[], bool] | None = None,
+    stop: Callable[[], bool] | None = None, n_envs: int = 1,
 ) -> Evaluation:
     """One episode per seed; an episode's outcome depends only on its seed.
 
     ``max_steps`` None is the task's step budget (:mod:`udit.sim.tasks`). ``n_workers=0`` runs the
-    episodes here, in one environment. ``n_workers >= 1`` runs them in that many processes, each with
-    a single-threaded CPU copy of the agent (a ``udit.Policy``), so the outcomes are the same for any
-    number of workers. Episodes whose seed is in ``video.seeds`` carry their frames.
+    episodes here, in one environment, acting on one torch thread. ``n_workers >= 1`` runs them in
+    that many processes, each with a single-threaded CPU copy of the agent (a ``udit.Policy``), so
+    the outcomes are the same for any number of workers. Episodes whose seed is in ``video.seeds``
+    carry their frames. ``progress`` draws a bar with the running success rate.
+    ``n_envs >= 2`` (in this process) steps that many environments in lockstep, and the agent (a
+    ``udit.Policy``) acts for all of them in one call per step (``act_envs``): the same episodes
+    (each seed draws its own noise) at a fraction of the calls, which is what makes a GPU policy
+    cheap to evaluate; the outcomes match one environment's up to batched floating-point arithmetic.
     ``start_method`` (fork, forkserver, spawn) overrides the choice made by :func:`_context`.
-    ``stop`` is asked before each episode, and twice a second while workers run: when it says True,
-    the evaluation ends at once (workers are terminated) with :class:`EvaluationStopped`.
+    ``stop`` is asked before each episode (with ``n_envs``: each step), and twice a second while
+    workers run: when it says True, the evaluation ends at once (workers are terminated) with
+    :class:`EvaluationStopped`.
     """
     task = env_args.get("env_name", "env")
     max_steps = step_budget(task, max_steps)
+    if n_envs < 1:
+        raise UditError(f"n_envs {n_envs}: must be at least 1")
+    if n_envs > 1 and n_workers > 0:
+        raise UditError(f"{n_envs} lockstep environments run in this process: they do not combine with "
+                        f"{n_workers} worker processes; choose one of the two")
     if video.seeds:
         env_args = with_renderer(env_args)
     stop = stop or (lambda: False)
     start = time.perf_counter()
     if n_workers > 0:
         episodes = _run_in_workers(agent, env_args, seeds, max_steps, progress, n_workers, video, start_method, stop)
+    elif n_envs > 1:
+        episodes = _run_in_lockstep(agent, env_args, seeds, max_steps, progress, min(n_envs, len(seeds)), video, stop)
     else:
         env = make_env(env_args)
         try:
-            episodes = _progress(progress, seeds, (run_episode(agent, env, task, s, max_steps, video)
-                                                   for s in _until(stop, seeds)))
+            with _one_thread():
+                episodes = _progress(progress, seeds, (run_episode(agent, env, task, s, max_steps, video)
+                                                       for s in _until(stop, seeds)))
         finally:
             env.close()
-    return Evaluation(task, max_steps, episodes, time.perf_counter() - start, n_workers)
+    return Evaluation(task, max_steps, episodes, time.perf_counter() - start, n_workers, n_envs)
 
 
 def write_video(path: Path, frames: np.ndarray, fps: int = 20) -> Path:
@@ -107,6 +125,42 @@ def write_video(path: Path, frames: np.ndarray, fps: int = 20) -> Path:
     path.parent.mkdir(parents=True, exist_ok=True)
     iio.imwrite(path, frames, fps=fps, codec="libx264", macro_block_size=1)
     return path
+
+
+@contextlib.contextmanager
+def _one_thread() -> Iterator[None]:
+    """Act on one torch thread. A batch-1 action chunk is bound by per-call overhead, not arithmetic,
+    so a second thread buys little on a quiet machine; when another process holds a core (a
+    trainer's data workers, a second job), torch's threads wait on each other at every operator and
+    one call can take seconds instead of milliseconds."""
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(before)
+
+
+def _run_in_lockstep(agent: Any, env_args: dict[str, Any], seeds: list[int], max_steps: int, progress: bool,
+                     n_envs: int, video: VideoSpec, stop: Callable[[], bool]) -> list[EpisodeResult]:
+    if not hasattr(agent, "act_envs"):
+        raise UditError(f"{type(agent).__name__} acts in one environment at a time: evaluate it without n_envs")
+
+    def check() -> None:
+        if stop():
+            raise EvaluationStopped
+
+    task = env_args.get("env_name", "env")
+    envs = [make_env(env_args) for _ in range(n_envs)]
+    batches = [seeds[i : i + n_envs] for i in range(0, len(seeds), n_envs)]
+    try:
+        with _one_thread():
+            results = (e for batch in batches
+                       for e in run_episodes(agent, envs[: len(batch)], task, batch, max_steps, video, check))
+            return _progress(progress, seeds, results)
+    finally:
+        for env in envs:
+            env.close()
 
 
 def _until(stop: Callable[[], bool], seeds: list[int]) -> Iterator[int]:

@@ -37,18 +37,22 @@ class RolloutCallback(L.Callback):
     directory, in the schema of ``udit eval``'s result file, with step, epoch and minutes added. The
     first ``n_videos`` episodes are filmed from ``video_camera``: mp4 files in ``<run>/videos`` and,
     with a wandb logger, ``rollout/video`` there. ``n_episodes=0`` turns rollouts off;
-    ``n_workers >= 1`` runs the episodes in that many processes; ``max_steps`` None is the task's
+    ``n_workers >= 1`` runs the episodes in that many processes, ``n_envs >= 2`` that many
+    environments in lockstep in this one, acting for all in one call; ``max_steps`` None is the task's
     step budget. A SIGTERM stops a rollout within one episode and ends the run (the checkpoint
     callback saves ``last.ckpt``); the rollout it cut short is not re-run on resume.
     """
 
     def __init__(
         self, every_n_epochs: NonNegativeInt = 50, n_episodes: NonNegativeInt = 10, seed: NonNegativeInt = 100000,
-        max_steps: PositiveInt | None = None, n_workers: NonNegativeInt = 0, n_videos: NonNegativeInt = 2,
-        video_camera: str = "agentview", video_size: PositiveInt = 128,
+        max_steps: PositiveInt | None = None, n_workers: NonNegativeInt = 0, n_envs: PositiveInt = 1,
+        n_videos: NonNegativeInt = 2, video_camera: str = "agentview", video_size: PositiveInt = 128,
     ) -> None:
+        if n_envs > 1 and n_workers > 0:
+            raise UditError(f"--rollout.n_envs {n_envs} steps its environments in the trainer's process: it does "
+                            f"not combine with --rollout.n_workers {n_workers}; choose one of the two")
         self.every_n_epochs, self.n_episodes, self.seed, self.max_steps = every_n_epochs, n_episodes, seed, max_steps
-        self.n_workers = n_workers
+        self.n_workers, self.n_envs = n_workers, n_envs
         self.n_videos, self.video_camera, self.video_size = n_videos, video_camera, video_size
         self._fit_start = time.perf_counter()
         self._last_step = -1
@@ -101,8 +105,10 @@ class RolloutCallback(L.Callback):
         was_training = policy.training
         policy.eval()
         try:
+            # Rank 0 draws a bar with the running success rate, where the trainer draws its own.
+            progress = trainer.is_global_zero and trainer.progress_bar_callback is not None
             mine = evaluate(policy, env_args, seeds, self.max_steps, n_workers=self.n_workers, video=video,
-                            stop=lambda: trainer.received_sigterm)
+                            progress=progress, stop=lambda: trainer.received_sigterm, n_envs=self.n_envs)
         except EvaluationStopped:
             mine = None
         finally:

@@ -106,7 +106,7 @@ def policy_class_of(path: Path, checkpoint: dict[str, Any]) -> type[Policy]:
 def evaluate_checkpoint(
     ckpt_path: str, n_episodes: int, seed: int, max_steps: int | None, n_workers: int, device: str,
     out: str | None, n_videos: int, video_dir: str | None, video_camera: str, video_size: int,
-    sampler: str | None = None, num_inference_steps: int | None = None,
+    sampler: str | None = None, num_inference_steps: int | None = None, n_envs: int = 1,
 ) -> Evaluation:
     """``udit eval``: the checkpoint's policy over seeds ``seed .. seed + n_episodes - 1``; prints the
     result and writes it to ``out`` (never over an existing file) in the rollout callback's schema,
@@ -115,6 +115,11 @@ def evaluate_checkpoint(
         raise UditError(f"--n_episodes {n_episodes}: must be at least 1")
     if n_workers < 0:
         raise UditError(f"--n_workers {n_workers}: must be 0 (this process) or more")
+    if n_envs < 1:
+        raise UditError(f"--n_envs {n_envs}: must be at least 1")
+    if n_envs > 1 and n_workers > 0:
+        raise UditError(f"--n_envs {n_envs} steps its environments in this process: it does not combine with "
+                        f"--n_workers {n_workers}; choose one of the two")
     policy = load_policy(ckpt_path, device)
     sampling = with_sampling(policy, sampler, num_inference_steps)
     out_path = Path(out) if out else None
@@ -126,7 +131,8 @@ def evaluate_checkpoint(
     check_env(env_args, f"{ckpt_path}: its env_args")
     seeds = [seed + i for i in range(n_episodes)]
     video = VideoSpec(tuple(seeds[:n_videos]), video_camera, video_size)
-    result = evaluate(policy, env_args, seeds, max_steps, n_workers=n_workers, video=video, progress=True)
+    result = evaluate(policy, env_args, seeds, max_steps, n_workers=n_workers, video=video, progress=True,
+                      n_envs=n_envs)
     ckpt = Path(ckpt_path)
     run_dir = ckpt.parent.parent if ckpt.parent.name == "checkpoints" else ckpt.parent
     folder = Path(video_dir) if video_dir else run_dir / "videos"
