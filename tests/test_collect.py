@@ -277,3 +277,20 @@ def test_no_success_is_an_error_and_writes_nothing(tmp_path: Path) -> None:
     with pytest.raises(UditError, match="none of 1 episodes"):
         collect("Lift", 1, out, max_steps=1, progress=False)
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.slow
+def test_camera_demos_collected_in_worker_processes_are_the_ones_one_process_writes(tmp_path: Path) -> None:
+    """Rendering is most of a camera demo's cost: workers share it out, and the file is unchanged."""
+    cameras = ["agentview"]
+    one, two = tmp_path / "one.hdf5", tmp_path / "two.hdf5"
+    collect("Lift", 3, one, seed=5, progress=False, cameras=cameras, image_size=48)
+    summary = collect("Lift", 3, two, seed=5, progress=False, cameras=cameras, image_size=48, n_workers=2)
+    assert summary["n_kept"] == 3
+    with h5py.File(one, "r") as a, h5py.File(two, "r") as b:
+        assert _demo_names(a) == _demo_names(b) == ["demo_0", "demo_1", "demo_2"]
+        assert a["data"].attrs["env_args"] == b["data"].attrs["env_args"]
+        for name in _demo_names(a):
+            for key in ("actions", "actions_abs", "states", "obs/agentview_image", "obs/object"):
+                assert np.array_equal(a[f"data/{name}/{key}"][()], b[f"data/{name}/{key}"][()]), (name, key)
+        assert list(a["mask"]) == list(b["mask"])

@@ -41,9 +41,11 @@ def collect_main(argv: list[str]) -> None:
     p.add_argument("--cameras", nargs="+", default=None, metavar="CAMERA",
                    help="also record obs/<camera>_image, e.g. --cameras agentview robot0_eye_in_hand")
     p.add_argument("--image_size", type=int, default=84, help="camera image height and width in pixels")
+    p.add_argument("--n_workers", type=int, default=0,
+                   help="0: run episodes in this process; N: in N worker processes (the same file)")
     a = p.parse_args(argv)
     report = collect(a.task, a.n_episodes, a.out, seed=a.seed, max_steps=a.max_steps, overwrite=a.overwrite,
-                     cameras=a.cameras, image_size=a.image_size)
+                     cameras=a.cameras, image_size=a.image_size, n_workers=a.n_workers)
     print(f"kept {report['n_kept']}/{report['n_attempted']} episodes (expert success rate "
           f"{report['success_rate']:.2f}, mean length {report['mean_length']:.0f}) -> {report['path']}")
 

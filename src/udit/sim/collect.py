@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
 import os
 import shutil
 import socket
 import time
 import uuid
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +20,8 @@ from tqdm import tqdm
 from udit.data.robomimic import split_masks, write_demo, write_masks
 from udit.errors import UditError
 from udit.sim.env import DEFAULT_IMAGE_SIZE, default_env_args, make_env
-from udit.sim.episode import run_episode
+from udit.sim.episode import EpisodeResult, run_episode
+from udit.sim.evaluate import episodes_in_workers
 from udit.sim.tasks import get_task, step_budget
 
 # Steps recorded after the first success, so the last frames show the solved scene.
@@ -55,22 +57,29 @@ def pid_alive(pid: Any) -> bool:
         return True
 
 
-def _record(
-    file: h5py.File,
-    env: Any,
-    task: str,
-    seeds: range,
-    max_steps: int,
-    progress: bool,
-) -> list[int]:
-    """Run the expert on every seed, writing the kept demos; return their lengths."""
-    expert = get_task(task).expert()
+def _episodes(env_args: dict[str, Any], task: str, seeds: list[int], max_steps: int,
+              n_workers: int) -> Iterator[EpisodeResult]:
+    """The expert's recorded episodes, in seed order: here, or in ``n_workers`` processes."""
+    expert = get_task(task).expert
+    if n_workers > 0:
+        yield from episodes_in_workers(expert, env_args, seeds, max_steps, n_workers, record=True,
+                                       steps_after_success=STEPS_AFTER_SUCCESS)
+        return
+    env, agent = make_env(env_args), expert()
+    try:
+        for seed in seeds:
+            yield run_episode(agent, env, task, seed, max_steps, record=True, steps_after_success=STEPS_AFTER_SUCCESS)
+    finally:
+        env.close()
+
+
+def _record(file: h5py.File, task: str, episodes: Iterator[EpisodeResult], n_episodes: int,
+            progress: bool) -> list[int]:
+    """Write the successful episodes as demos; return their lengths."""
     data = file["data"]
     lengths: list[int] = []
-    with tqdm(seeds, desc=f"collect {task}", unit="ep", disable=not progress) as bar:
-        for attempted, seed in enumerate(bar, start=1):
-            episode = run_episode(expert, env, task, seed, max_steps, record=True,
-                                  steps_after_success=STEPS_AFTER_SUCCESS)
+    with tqdm(episodes, total=n_episodes, desc=f"collect {task}", unit="ep", disable=not progress) as bar:
+        for attempted, episode in enumerate(bar, start=1):
             if episode.success:
                 _check_space(Path(file.filename), episode.demo, len(lengths))
                 write_demo(data, f"demo_{len(lengths)}", episode.demo)
@@ -105,11 +114,14 @@ def collect(
     overwrite: bool = False,
     cameras: Sequence[str] | None = None,
     image_size: int = DEFAULT_IMAGE_SIZE,
+    n_workers: int = 0,
 ) -> dict[str, Any]:
     """Run the task's expert on seeds seed.. seed+n_episodes-1 and save the successes to out.
 
     cameras (e.g. ["agentview", "robot0_eye_in_hand"]) also records upright uint8
     obs/<camera>_image frames of image_size x image_size pixels. max_steps None is the task's budget.
+    n_workers >= 1 runs the episodes in that many processes (rendering is most of a camera
+    demo's time); the file is the same, demo for demo, as one process writes.
     """
     start = time.perf_counter()
     out = Path(out)
@@ -117,9 +129,10 @@ def collect(
     max_steps = step_budget(get_task(task).name, max_steps)
     if n_episodes < 1:
         raise UditError(f"n_episodes must be at least 1, got {n_episodes}")
+    if n_workers < 0:
+        raise UditError(f"n_workers must be 0 (this process) or more, got {n_workers}")
     env_args = default_env_args(task, cameras=cameras, image_size=image_size)
     out.parent.mkdir(parents=True, exist_ok=True)
-    env = make_env(env_args)
     # Beside out, so the final os.replace is a same-filesystem rename; not mkstemp, whose
     # 0600 mode the finished file would keep. Named by host and process, so a later collect can
     # tell the leftovers of killed ones from a file another live process is writing.
@@ -129,8 +142,9 @@ def collect(
         with h5py.File(tmp, "w") as file:
             data = file.create_group("data")
             data.attrs["env_args"] = json.dumps(env_args)
-            seeds = range(seed, seed + n_episodes)
-            lengths = _record(file, env, task, seeds, max_steps, progress)
+            seeds = list(range(seed, seed + n_episodes))
+            with contextlib.closing(_episodes(env_args, task, seeds, max_steps, n_workers)) as episodes:
+                lengths = _record(file, task, episodes, n_episodes, progress)
             if not lengths:
                 raise UditError(f"the {task} expert succeeded in none of {n_episodes} episodes")
             data.attrs["total"] = int(sum(lengths))
@@ -143,7 +157,6 @@ def collect(
         raise UditError(f"{out}: cannot be written ({reason}); nothing was kept") from None
     finally:
         tmp.unlink(missing_ok=True)
-        env.close()
     return {
         "path": str(out),
         "n_attempted": n_episodes,

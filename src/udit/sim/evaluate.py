@@ -8,7 +8,7 @@ runner, robustness conditions and the policy server) call it and get an :class:`
 from __future__ import annotations
 
 import contextlib
-import copy
+import functools
 import multiprocessing as mp
 import signal
 import threading
@@ -191,16 +191,20 @@ def _single_threaded() -> None:
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
 
 
-def _init_worker(policy_class: type, hparams: dict[str, Any], state: dict[str, torch.Tensor],
-                 env_args: dict[str, Any], max_steps: int, video: VideoSpec) -> None:
+def _init_worker(make_agent: Callable[[], Agent], env_args: dict[str, Any], run: dict[str, Any]) -> None:
     _single_threaded()
-    _worker.update(agent=policy_class.rebuild(hparams, state).eval(), env=make_env(env_args),
-                   task=env_args.get("env_name", "env"), max_steps=max_steps, video=video)
+    _worker.update(agent=make_agent(), env=make_env(env_args), **run)
 
 
 def _worker_episode(seed: int) -> EpisodeResult:
     w = _worker
-    return run_episode(w["agent"], w["env"], w["task"], seed, w["max_steps"], w["video"])
+    return run_episode(w["agent"], w["env"], w["task"], seed, w["max_steps"], w["video"], w["record"],
+                       w["steps_after_success"])
+
+
+def _rebuilt(policy_class: type, hparams: dict[str, Any], state: dict[str, torch.Tensor]) -> Agent:
+    with torch.random.fork_rng(devices=[]):  # the random init it overwrites must not move a trainer's RNG
+        return policy_class.rebuild(hparams, state).eval()
 
 
 def _context(start_method: str | None = None) -> mp.context.BaseContext:
@@ -241,20 +245,33 @@ def _results(pool: Any, seeds: list[int], stop: Callable[[], bool]) -> Iterator[
 def _run_in_workers(agent: Any, env_args: dict[str, Any], seeds: list[int], max_steps: int, progress: bool,
                     n_workers: int, video: VideoSpec, start_method: str | None,
                     stop: Callable[[], bool]) -> list[EpisodeResult]:
+    # A CPU copy of the policy per worker, rebuilt from its hyperparameters and weights.
+    state = {k: v.detach().cpu() for k, v in agent.state_dict().items()}
+    make_agent = functools.partial(_rebuilt, type(agent), dict(agent.hparams), state)
+    return _progress(progress, seeds, episodes_in_workers(make_agent, env_args, seeds, max_steps, n_workers, video,
+                                                          start_method=start_method, stop=stop))
+
+
+def episodes_in_workers(make_agent: Callable[[], Agent], env_args: dict[str, Any], seeds: list[int], max_steps: int,
+                        n_workers: int, video: VideoSpec = VideoSpec(), record: bool = False,
+                        steps_after_success: int = 0, start_method: str | None = None,
+                        stop: Callable[[], bool] = lambda: False) -> Iterator[EpisodeResult]:
+    """``run_episode`` of every seed in ``n_workers`` single-threaded processes, each with the agent
+    ``make_agent`` (picklable) builds and its own environment; yielded in seed order as they finish
+    (a policy's evaluation, or an expert's collection). The pool ends when the iteration does."""
     context = _context(start_method)
     n = min(n_workers, len(seeds))
-    task = env_args.get("env_name", "env")
+    run = dict(task=env_args.get("env_name", "env"), max_steps=max_steps, video=video, record=record,
+               steps_after_success=steps_after_success)
     if context.get_start_method() == "fork" and not renders(env_args):
-        # Forked children inherit a built env and a CPU copy of the agent, so the pool starts at once.
-        _worker.update(agent=copy.deepcopy(agent).cpu().eval(), env=make_env(env_args), task=task,
-                       max_steps=max_steps, video=video)
+        # Forked children inherit the built agent and env, so the pool starts at once.
+        _worker.update(agent=make_agent(), env=make_env(env_args), **run)
         try:
             with context.Pool(n, _single_threaded) as pool:
-                return _progress(progress, seeds, _results(pool, seeds, stop))
+                yield from _results(pool, seeds, stop)
         finally:
             _worker.pop("env").close()
             _worker.clear()
-    state = {k: v.detach().cpu() for k, v in agent.state_dict().items()}
-    init = (type(agent), dict(agent.hparams), state, env_args, max_steps, video)
-    with context.Pool(n, _init_worker, init) as pool:
-        return _progress(progress, seeds, _results(pool, seeds, stop))
+        return
+    with context.Pool(n, _init_worker, (make_agent, env_args, run)) as pool:
+        yield from _results(pool, seeds, stop)
