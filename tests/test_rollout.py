@@ -122,3 +122,16 @@ def test_fork_is_only_chosen_for_a_clean_process(monkeypatch: pytest.MonkeyPatch
     busy = [threading.main_thread(), threading.Thread(name="wandb"), threading.Thread(name="pin_memory")]
     monkeypatch.setattr("threading.enumerate", lambda: busy)  # a trainer's logger and loader threads
     assert _context().get_start_method() == "forkserver"
+
+
+def test_fit_refuses_lockstep_environments_with_worker_processes_in_one_line(tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    done = subprocess.run([sys.executable, "-m", "udit.cli", "fit", "--rollout.n_envs", "4", "--rollout.n_workers",
+                           "2"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2
+    assert done.stderr.strip().splitlines() == ["udit: error: --rollout.n_envs 4 steps its environments in the "
+                                                "trainer's process: it does not combine with --rollout.n_workers 2; "
+                                                "choose one of the two"]
+    assert list(tmp_path.iterdir()) == []

@@ -48,9 +48,7 @@ class RolloutCallback(L.Callback):
         max_steps: PositiveInt | None = None, n_workers: NonNegativeInt = 0, n_envs: PositiveInt = 1,
         n_videos: NonNegativeInt = 2, video_camera: str = "agentview", video_size: PositiveInt = 128,
     ) -> None:
-        if n_envs > 1 and n_workers > 0:
-            raise UditError(f"--rollout.n_envs {n_envs} steps its environments in the trainer's process: it does "
-                            f"not combine with --rollout.n_workers {n_workers}; choose one of the two")
+        self.check_arguments(n_workers, n_envs)
         self.every_n_epochs, self.n_episodes, self.seed, self.max_steps = every_n_epochs, n_episodes, seed, max_steps
         self.n_workers, self.n_envs = n_workers, n_envs
         self.n_videos, self.video_camera, self.video_size = n_videos, video_camera, video_size
@@ -58,6 +56,13 @@ class RolloutCallback(L.Callback):
         self._last_step = -1
         self.evaluated_step = -1  # the global step of the last finished rollout, for BestCheckpoints
         self.best_success_rate: float | None = None  # over the whole run, resumes included
+
+    @staticmethod
+    def check_arguments(n_workers: int, n_envs: int) -> None:
+        """Refuse settings that cannot take effect together; the CLI calls it before reading any data."""
+        if n_envs > 1 and n_workers > 0:
+            raise UditError(f"--rollout.n_envs {n_envs} steps its environments in the trainer's process: it does "
+                            f"not combine with --rollout.n_workers {n_workers}; choose one of the two")
 
     def state_dict(self) -> dict[str, Any]:
         return {"best_success_rate": self.best_success_rate}

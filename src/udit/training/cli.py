@@ -186,6 +186,8 @@ class UditCLI(LightningCLI):
         model = self.section(self.config, "model")
         policy_class = policy_classes()[model.class_path]
         policy_class.check_arguments(model.init_args.as_dict())
+        rollout = self.section(self.config, "rollout")
+        RolloutCallback.check_arguments(rollout.n_workers, rollout.n_envs)
         if self.subcommand != "fit":
             return
         config = self.config.fit
