@@ -22,7 +22,7 @@ from udit.sim.evaluate import evaluate
 from udit.training.checkpoints import load_policy
 
 
-def latency_ms(policy, repeats: int = 50) -> tuple[float, float]:
+def latency_ms(policy, repeats: int = 200) -> tuple[float, float]:
     """p50 and p99 milliseconds of one batch-1 action chunk, on one thread."""
     window = {k: torch.rand(1, policy.hparams.n_obs_steps, *s) for k, s in policy.hparams.obs_shapes.items()}
     threads = torch.get_num_threads()
@@ -56,9 +56,12 @@ def main() -> None:
     for item in a.ckpt:
         name, _, path = item.partition("=")
         policy = load_policy(path)
+        latencies = {}
+        for k in a.steps:  # all before the evaluations, whose environments fill the memory and caches
+            latencies[k] = latency_ms(policy.set_sampling(num_inference_steps=k))
         for k in a.steps:
             policy.set_sampling(num_inference_steps=k)
-            p50, p99 = latency_ms(policy)
+            p50, p99 = latencies[k]
             result = evaluate(policy, policy.hparams.env_args, seeds, n_envs=a.n_envs)
             row = {"policy": name, "objective": policy.hparams.objective, "sampler": policy.hparams.sampler,
                    "steps": k, "success_rate": result.success_rate, "n_episodes": len(result.episodes),
@@ -84,7 +87,7 @@ def main() -> None:
             cells += [f"{r['success_rate']:.2f}", f"{r['act_p50_ms']:.1f}"]
         lines.append(f"| {k} | " + " | ".join(cells) + " |")
     note = (f"\n{a.n_episodes} episodes per cell (seeds {seeds[0]}-{seeds[-1]}); latency: one batch-1 action chunk "
-            "on one CPU thread, median of 50.\n")
+            "on one CPU thread, median of 200.\n")
     out.with_suffix(".md").write_text("\n".join(lines) + "\n" + note)
 
     import matplotlib

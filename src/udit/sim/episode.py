@@ -136,7 +136,7 @@ class _Episode:
             self._end(str(e))
 
     def _film(self) -> None:
-        if self.frames is not None and self.steps < self.max_steps:
+        if self.frames is not None:
             self.frames.append(_simulate(render, self.env, self.video.camera, self.video.size))
 
     def step(self, action: np.ndarray, state: np.ndarray | None) -> None:
@@ -166,8 +166,7 @@ class _Episode:
         if error is None:
             try:
                 self.success = _simulate(self.solved, self.env)
-                if self.frames is not None:
-                    self.frames.append(render(self.env, self.video.camera, self.video.size))
+                self._film()  # the last frame: the scene the episode ended in
             except _SimulatorFailure as e:
                 self.error = str(e)
         self.seconds = time.perf_counter() - self.start
