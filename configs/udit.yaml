@@ -5,7 +5,7 @@
 # what it changes; `udit fit --config X --print_config` shows the merged result.
 seed_everything: 0
 trainer:
-  max_steps: 2000
+  max_steps: 1000         # with lr 1e-3: 1.00 over 50 udit eval episodes (lr 3e-4 needed 2000 for 0.98)
   default_root_dir: runs/udit_lift   # each run gets runs/udit_lift/version_N
   check_val_every_n_epoch: 10
   log_every_n_steps: 10
@@ -29,7 +29,7 @@ model:
   num_train_timesteps: 100
   sampler: ddim
   num_inference_steps: 10
-  lr: 0.0003
+  lr: 0.001
   weight_decay: 1.0e-06
   warmup_steps: 200
 data:

@@ -12,6 +12,7 @@ trainer:
   max_steps: 3000
   default_root_dir: runs/udit_lift_image
 model:
+  lr: 0.0003               # the recipe this config was measured with (README), not the low-dim default's 1e-3
   obs_encoder: small_cnn
   obs_encoder_kwargs:
     crop: 76

@@ -226,8 +226,8 @@ def test_a_resume_with_other_model_arguments_changes_nothing_and_names_them(lift
     before = files()
     last = run / "checkpoints" / "last.ckpt"
     for flags, message in [
-        (["--model.width", "32", "--model.lr", "0.001"], "it was trained with other model arguments (model.lr 0.0003 "
-         "there, 0.001 here; model.width 16 there, 32 here); resume with the same ones, or start a new run "
+        (["--model.width", "32", "--model.lr", "0.003"], "it was trained with other model arguments (model.lr 0.001 "
+         "there, 0.003 here; model.width 16 there, 32 here); resume with the same ones, or start a new run "
          "without --ckpt_path"),
         (["--model", "ACTPolicy", "--model.horizon", "16"], "it holds a DiffusionPolicy, this config builds an "
          "ACTPolicy; resume with the checkpoint's config or start a new run"),

@@ -1,4 +1,4 @@
-# The paper's ablations of U-DiT on a CPU: the default Lift run (configs/udit.yaml, ~10 min on 2 cores)
+# The paper's ablations of U-DiT on a CPU: the default Lift run (configs/udit.yaml, ~5 min on 2 cores)
 # with each of the paper's ablations, and FiLM conditioning as an extra variant (not one of the paper's:
 # it is DP-U's way of conditioning). 5 cells x 3 seeds; `udit grid configs/grid/ablations.yaml --jobs 2`.
 # The GPU form, on the paper's two-camera setting: configs/grid/paper/ablations.yaml.

@@ -81,7 +81,7 @@ class Policy(L.LightningModule, abc.ABC):
         horizon: int = 16,
         n_obs_steps: int = 2,
         n_action_steps: int = 8,
-        lr: float = 3e-4,
+        lr: float = 1e-3,
         weight_decay: float = 1e-6,
         betas: tuple[float, float] = (0.95, 0.999),
         warmup_steps: int = 200,

@@ -23,7 +23,7 @@ from udit.training.ema import EMA
 from udit.training.runs import AtomicCheckpointIO, Checkpoints, finish_wandb, resolve_run_dir, wandb_logger, wandb_mode
 
 TRAINER_DEFAULTS = {
-    "max_steps": 2000,
+    "max_steps": 1000,
     "default_root_dir": "runs/udit_lift",
     "check_val_every_n_epoch": 10,
     "log_every_n_steps": 10,
