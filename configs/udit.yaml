@@ -39,6 +39,7 @@ data:
   batch_size: 256
   demo_task: Lift
   demo_episodes: 100
+  demo_workers: 2          # processes collecting them (0: this one; the same file either way)
   action_space: delta      # absolute | absolute_6d: the controller's absolute goal pose (configs/udit_absolute.yaml)
 ema:
   power: 0.75

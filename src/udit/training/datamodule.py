@@ -49,7 +49,8 @@ class RobomimicDataModule(L.LightningDataModule):
     Args:
         path: a robomimic HDF5 file. None: ``{demo_dir}/{demo_task}_scripted_{demo_episodes}.hdf5``
             (``..._{image_size}px.hdf5`` with cameras), collected with udit's scripted expert the
-            first time it is needed, recording ``demo_cameras`` if given.
+            first time it is needed, recording ``demo_cameras`` if given, in ``demo_workers``
+            processes (0: this one; the file is the same for any number).
         obs_keys: low-dim observation keys under ``data/demo_<i>/obs``.
         n_demos: use only the first N training demonstrations (the data-scaling study).
         train_filter, valid_filter: ``mask/<name>`` filter keys; without ``mask/<train_filter>`` every
@@ -79,13 +80,14 @@ class RobomimicDataModule(L.LightningDataModule):
         demo_seed: NonNegativeInt = 0,
         demo_cameras: list[str] | None = None,
         demo_image_size: PositiveInt = 84,
+        demo_workers: NonNegativeInt = 2,
         action_space: actions_lib.ActionSpace = "delta",
         images_in_memory_gb: NonNegativeFloat = 8.0,
     ) -> None:
         super().__init__()
         name = f"{demo_task.lower()}_scripted_{demo_episodes}" + (f"_{demo_image_size}px" if demo_cameras else "")
         self.path = Path(path) if path else Path(demo_dir) / f"{name}.hdf5"
-        self.demo_cameras, self.demo_image_size = demo_cameras, demo_image_size
+        self.demo_cameras, self.demo_image_size, self.demo_workers = demo_cameras, demo_image_size, demo_workers
         self.scripted = path is None
         self.obs_keys = list(obs_keys)
         self.horizon, self.n_obs_steps, self.n_action_steps = horizon, n_obs_steps, n_action_steps
@@ -107,7 +109,7 @@ class RobomimicDataModule(L.LightningDataModule):
         from udit.sim.collect import collect
 
         collect(self.demo_task, self.demo_episodes, self.path, seed=self.demo_seed, cameras=self.demo_cameras,
-                image_size=self.demo_image_size)
+                image_size=self.demo_image_size, n_workers=self.demo_workers)
 
     def _read_meta(self) -> dict[str, Any]:
         if self._meta is None:
