@@ -63,6 +63,21 @@ def test_every_sampler_recovers_the_chunk_from_an_exact_network_at_any_number_of
     assert torch.allclose(chunk, x0.expand(3, -1, -1), atol=2e-3), (chunk - x0).abs().max()
 
 
+@pytest.mark.parametrize("sampler", [s for o, s in PAIRS if o == "epsilon"])
+@pytest.mark.parametrize("steps", [1, 2, 10])
+def test_every_epsilon_sampler_keeps_the_chunk_in_the_normalisers_range_whatever_the_network(sampler: str,
+                                                                                              steps: int) -> None:
+    """From near-pure noise an epsilon network's clean-chunk estimate is divided by a tiny
+    sqrt(alpha_bar): unclipped, DPM-Solver++ and UniPC returned actions in the thousands (0.00 on Lift)."""
+    torch.manual_seed(0)
+    policy = DiffusionPolicy(obs_shapes=OBS, sampler=sampler).eval()
+    for p in policy.noise_net.parameters():
+        torch.nn.init.normal_(p, std=0.2)  # an untrained, badly wrong network
+    policy.set_sampling(num_inference_steps=steps)
+    chunk = policy.normalized_chunk(torch.randn(4, 2, 64), torch.Generator().manual_seed(0))
+    assert chunk.abs().max() <= 1 + 1e-5
+
+
 @pytest.mark.parametrize("objective", ["epsilon", "flow"])
 def test_each_objective_trains_the_network_towards_what_its_samplers_invert(objective: str) -> None:
     """The training target is what the exact network predicts at the corrupted chunk and its step,

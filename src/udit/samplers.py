@@ -85,6 +85,12 @@ class Flow:
 
 # ---- samplers of the epsilon objective (diffusers) ------------------------------------------------
 
+# Chunks live in the normaliser's [-1, 1]. From near-pure noise, an epsilon network's clean-chunk
+# estimate divides by sqrt(alpha_bar), which is tiny there, so an unclipped solver returns values in
+# the thousands (DDPM and DDIM clip with clip_sample). The multistep solvers clip by thresholding:
+# at sample_max_value 1 it is a clamp to [-1, 1].
+CLIP_X0 = dict(thresholding=True, dynamic_thresholding_ratio=0.995, sample_max_value=1.0)
+
 
 @register("scheduler", "ddpm")
 @samples("epsilon")
@@ -106,10 +112,10 @@ def ddim(num_train_timesteps: int = 100, beta_schedule: str = "squaredcos_cap_v2
 @samples("epsilon")
 def dpm_solver(num_train_timesteps: int = 100, beta_schedule: str = "squaredcos_cap_v2") -> DPMSolverMultistepScheduler:
     """DPM-Solver++ (2nd order, multistep), first order on its last step, as diffusers recommends
-    for fewer than 15 steps."""
+    for fewer than 15 steps; its clean-chunk predictions are clipped to [-1, 1] as DDPM's are."""
     return DPMSolverMultistepScheduler(num_train_timesteps=num_train_timesteps, beta_schedule=beta_schedule,
                                        prediction_type="epsilon", algorithm_type="dpmsolver++", solver_order=2,
-                                       lower_order_final=True)
+                                       lower_order_final=True, **CLIP_X0)
 
 
 class _UniPC(UniPCMultistepScheduler):
@@ -122,9 +128,9 @@ class _UniPC(UniPCMultistepScheduler):
 @register("scheduler", "unipc")
 @samples("epsilon")
 def unipc(num_train_timesteps: int = 100, beta_schedule: str = "squaredcos_cap_v2") -> UniPCMultistepScheduler:
-    """UniPC (2nd order predictor-corrector, on the clean-sample prediction)."""
+    """UniPC (2nd order predictor-corrector, on the clean-sample prediction, clipped to [-1, 1])."""
     return _UniPC(num_train_timesteps=num_train_timesteps, beta_schedule=beta_schedule, prediction_type="epsilon",
-                  solver_order=2, predict_x0=True, lower_order_final=True)
+                  solver_order=2, predict_x0=True, lower_order_final=True, **CLIP_X0)
 
 
 # ---- the sampler of the flow objective -------------------------------------------------------------
