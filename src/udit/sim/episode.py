@@ -91,16 +91,18 @@ def _simulate(call: Any, *args: Any) -> Any:
 def _checked(agent: Any, act: Any, obs: Any, seeds: list[int], step: int) -> np.ndarray:
     """The agent's action(s); its exceptions and non-finite actions stop the evaluation with one line,
     since a broken policy must not look like bad luck in the simulator."""
-    where = f"step {step} of seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))}"
+    def where() -> str:  # only on the error paths: this runs at every control step
+        return f"step {step} of seed{'s' if len(seeds) > 1 else ''} {', '.join(map(str, seeds))}"
+
     try:
         action = np.asarray(act(obs))
     except UditError:
         raise
     except Exception as e:
         message = " ".join(str(e).split())
-        raise UditError(f"{type(agent).__name__} failed at {where}: {type(e).__name__}: {message}") from e
+        raise UditError(f"{type(agent).__name__} failed at {where()}: {type(e).__name__}: {message}") from e
     if not np.isfinite(action).all():
-        raise UditError(f"{type(agent).__name__} returned a non-finite action at {where}: {action.tolist()}")
+        raise UditError(f"{type(agent).__name__} returned a non-finite action at {where()}: {action.tolist()}")
     return action
 
 
