@@ -134,6 +134,29 @@ def test_a_changed_sampling_takes_effect_and_survives_a_rebuild_from_the_hyperpa
     assert torch.equal(copy.normalized_chunk(cond, torch.Generator().manual_seed(0)), after)
 
 
+@pytest.mark.parametrize("backbone", ["udit", "dit", "unet"])
+def test_conditioning_batched_over_the_sampling_steps_samples_the_same_chunk(backbone: str) -> None:
+    """The batched conditioning (in groups of any size) is a speed-up only: the chunk is the one that
+    computing it at every step gives, and a backbone without it (DP-U) samples as before."""
+    torch.manual_seed(0)
+    policy = DiffusionPolicy(obs_shapes=OBS, backbone=backbone, width=32, depth=[1, 1], num_inference_steps=5).eval()
+    for p in policy.noise_net.parameters():
+        nn.init.normal_(p, std=0.1)  # past the zero initialisation, so the chunk depends on every block
+    cond = torch.randn(3, 2, 64)
+    policy.sampler.set_timesteps(5)
+    steps = policy.sampler.timesteps
+    if backbone != "unet":
+        own = [policy.noise_net.conditions(t.expand(3), cond) for t in steps]
+        for max_rows in (1, 7, 256):
+            grouped = policy.step_conditions(steps, cond, max_rows)
+            assert len(grouped) == 5
+            for mine, theirs in zip(grouped, own):
+                assert all(torch.allclose(a, b, atol=1e-6) for a, b in zip(mine, theirs, strict=True))
+    batched = policy.normalized_chunk(cond, torch.Generator().manual_seed(0))
+    policy.step_conditions = lambda steps, cond: [None] * len(steps)  # the network computes its own
+    assert torch.allclose(batched, policy.normalized_chunk(cond, torch.Generator().manual_seed(0)), atol=1e-5)
+
+
 def test_act_refuses_sampling_flags() -> None:
     act = ACTPolicy(obs_shapes=OBS)
     with pytest.raises(UditError, match=r"--num_inference_steps does not apply to ACTPolicy, which predicts"):

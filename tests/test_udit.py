@@ -81,6 +81,41 @@ def test_the_causality_test_catches_a_leak(monkeypatch: pytest.MonkeyPatch) -> N
     assert leaks(causal_net("udit", 16, "adaln", mask="bidirectional"), 16) != []
 
 
+@pytest.mark.parametrize("causal", [False, True])
+def test_resampling_is_the_stride_2_convolution_its_parameters_define(causal: bool) -> None:
+    """Down- and upsampling compute as matmuls, but mean what torch's convolutions mean with the
+    same parameters, so checkpoints saved before that change act the same."""
+    from torch.nn import functional as F
+
+    from udit.nn.udit import Downsample, Upsample
+
+    torch.manual_seed(0)
+    down, up, x = Downsample(8, causal), Upsample(16, 4), torch.randn(3, 16, 8)
+    padded = F.pad(x.transpose(1, 2), (1, 0)) if causal else x.transpose(1, 2)
+    merged = F.conv1d(padded, down.weight, down.bias, stride=2).transpose(1, 2)
+    assert torch.allclose(down(x), merged, atol=1e-6)
+    split = F.conv_transpose1d(merged.transpose(1, 2), up.weight, up.bias, stride=2).transpose(1, 2)
+    assert torch.allclose(up(merged), split, atol=1e-6)
+
+
+@pytest.mark.parametrize("backbone", ["udit", "dit"])
+@pytest.mark.parametrize("block", ["adaln", "cross_attn", "film"])
+def test_conditioning_computed_beforehand_gives_the_networks_own_output(backbone: str, block: str) -> None:
+    """A sampler computes every block's conditioning for all its steps in one batch: sliced per step,
+    it must give what the network computes for itself, and carry all the step and condition do."""
+    args = dict(action_dim=DA, horizon=H, cond_dim=DC, n_obs_steps=TO, width=W, depth=[1, 1, 1], head_dim=8,
+                block=block)
+    net = randomise(registry.build("backbone", backbone, **args)).eval()
+    x, _, c = inputs()
+    steps = torch.tensor([90, 40, 3])
+    batched = net.conditions(steps.repeat_interleave(2), c.repeat(3, 1, 1))  # rows step-major, as the policy's
+    for i, t in enumerate(steps):
+        own = net(x, t.expand(2), c)
+        given = net(x, t.expand(2), c, [k[2 * i:2 * i + 2] for k in batched])
+        assert torch.allclose(given, own, atol=1e-5)
+        assert not torch.allclose(net(x, t.expand(2), c, [k[2 * i:2 * i + 2].flip(0) for k in batched]), own)
+
+
 def stage_shapes(model: nn.Module) -> tuple[list, list]:
     encoder, decoder = [], []
     for stage in model.encoder:

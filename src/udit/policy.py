@@ -395,10 +395,29 @@ class DiffusionPolicy(Policy):
         hp = self.hparams
         x = gaussian((len(cond), hp.horizon, hp.action_dim), cond.device, generator)
         self.sampler.set_timesteps(hp.num_inference_steps)
-        for t in self.sampler.timesteps:
-            prediction = self.noise_net(x, t.to(cond.device).expand(len(cond)), cond)
+        steps = self.sampler.timesteps
+        conditions = self.step_conditions(steps.to(cond.device), cond)
+        for t, conditioning in zip(steps, conditions, strict=True):
+            t_batch = t.to(cond.device).expand(len(cond))
+            prediction = (self.noise_net(x, t_batch, cond) if conditioning is None
+                          else self.noise_net(x, t_batch, cond, conditioning))
             x = self.sampler.step(prediction, t, x, generator=generator).prev_sample
         return x
+
+    def step_conditions(self, steps: Tensor, cond: Tensor, max_rows: int = 256) -> list[Any]:
+        """What the noise network takes from each sampling step and the observations, computed for
+        many steps in one batch (``max_rows`` rows at a time, to bound the memory): at batch 1 the
+        network is bound by per-call overhead, and this is about a third of its calls. ``None`` per
+        step for a backbone without ``conditions`` (DP-U, DP-T), which computes it itself."""
+        if not hasattr(self.noise_net, "conditions"):
+            return [None] * len(steps)
+        B, per_batch = len(cond), max(1, max_rows // len(cond))
+        conditions = []
+        for group in steps.split(per_batch):
+            K = len(group)
+            batched = self.noise_net.conditions(group.repeat_interleave(B), cond.repeat(K, *[1] * (cond.dim() - 1)))
+            conditions += [[c[i * B:(i + 1) * B] for c in batched] for i in range(K)]  # rows are step-major
+        return conditions
 
     def inference_flops(self) -> dict[str, int]:
         """Also one noise prediction's FLOPs: a chunk costs ``num_inference_steps`` of them."""

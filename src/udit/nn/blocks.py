@@ -1,8 +1,11 @@
 """Transformer blocks over action tokens, one per way of injecting the condition.
 
-Every block takes ``(x[B, T, W], cond, mask)``. ``cond`` is a vector ``[B, W]`` for blocks with
-``cond_tokens = False`` (AdaLN, FiLM) and a token sequence ``[B, M, W]`` for cross-attention, so a
-backbone builds only the condition its block consumes (no unused parameters under DDP).
+A stage's condition is a vector ``[B, W]`` for blocks with ``cond_tokens = False`` (AdaLN, FiLM)
+and a token sequence ``[B, M, W]`` for cross-attention, so a backbone builds only the condition its
+block consumes (no unused parameters under DDP). ``block.conditioning(cond)`` is everything the
+block derives from it alone (AdaLN's shifts, scales and gates), and ``block(x[B, T, W],
+conditioning, mask)`` the rest: none of the former depends on the chunk, so a sampler computes it
+for all of its steps in one batch instead of once per step.
 """
 
 from __future__ import annotations
@@ -75,6 +78,10 @@ class ModulatedBlock(nn.Module):
         nn.init.zeros_(self.modulation[-1].weight)
         nn.init.zeros_(self.modulation[-1].bias)
 
+    def conditioning(self, cond: Tensor) -> Tensor:
+        """The condition vector [B, W] -> its modulations [B, n_modulations * W]."""
+        return self.modulation(cond)
+
 
 @register("block", "adaln")
 class AdaLNBlock(ModulatedBlock):
@@ -82,8 +89,8 @@ class AdaLNBlock(ModulatedBlock):
 
     n_modulations, affine_norm = 6, False
 
-    def forward(self, x: Tensor, cond: Tensor, mask: Tensor | None = None) -> Tensor:
-        shift1, scale1, gate1, shift2, scale2, gate2 = self.modulation(cond).chunk(6, dim=-1)
+    def forward(self, x: Tensor, modulation: Tensor, mask: Tensor | None = None) -> Tensor:
+        shift1, scale1, gate1, shift2, scale2, gate2 = modulation.chunk(6, dim=-1)
         x = x + gate1.unsqueeze(1) * self.attn(modulate(self.norm1(x), shift1, scale1), mask)
         return x + gate2.unsqueeze(1) * self.mlp(modulate(self.norm2(x), shift2, scale2))
 
@@ -103,6 +110,10 @@ class CrossAttentionBlock(nn.Module):
     def zero_init(self) -> None:
         """Nothing to zero: cross-attention has no gates (the head is still zero-initialised)."""
 
+    def conditioning(self, cond: Tensor) -> Tensor:
+        """The condition tokens are attended to as they are."""
+        return cond
+
     def forward(self, x: Tensor, cond: Tensor, mask: Tensor | None = None) -> Tensor:
         x = x + self.attn(self.norm1(x), mask)
         x = x + self.cross(self.norm2(x), context=cond)
@@ -115,7 +126,7 @@ class FiLMBlock(ModulatedBlock):
 
     n_modulations, affine_norm = 4, True
 
-    def forward(self, x: Tensor, cond: Tensor, mask: Tensor | None = None) -> Tensor:
-        scale1, shift1, scale2, shift2 = self.modulation(cond).chunk(4, dim=-1)
+    def forward(self, x: Tensor, modulation: Tensor, mask: Tensor | None = None) -> Tensor:
+        scale1, shift1, scale2, shift2 = modulation.chunk(4, dim=-1)
         x = x + modulate(self.attn(self.norm1(x), mask), shift1, scale1)
         return x + modulate(self.mlp(self.norm2(x)), shift2, scale2)

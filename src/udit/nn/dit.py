@@ -46,6 +46,12 @@ class DiT(nn.Module):
     def initialize_weights(self) -> None:
         initialize_dit(self, [self.stage])
 
-    def forward(self, sample: Tensor, timestep: Tensor, cond: Tensor) -> Tensor:
-        x = self.stage(self.input(sample) + self.position, timestep, cond)
+    def conditions(self, timestep: Tensor, cond: Tensor) -> list[Tensor]:
+        """Every block's conditioning (see ``UDiT.conditions``)."""
+        return self.stage.conditions(timestep, cond)
+
+    def forward(self, sample: Tensor, timestep: Tensor, cond: Tensor, conditions: list[Tensor] | None = None) -> Tensor:
+        """``conditions``: ``self.conditions(timestep, cond)`` when it was computed beforehand."""
+        conditions = self.conditions(timestep, cond) if conditions is None else conditions
+        x = self.stage(self.input(sample) + self.position, conditions)
         return self.head(self.norm(x))

@@ -46,6 +46,10 @@ class Downsample(nn.Conv1d):
     Causal: steps (2j-1, 2j) instead (one step of left padding), so coarse step j holds nothing later
     than fine step 2j, the first of the two fine steps it is upsampled back to. The last fine step
     then reaches the output through its skip connection only, which is all causality allows it.
+
+    A kernel-2, stride-2 convolution is one linear map of each step pair; computed as that (a
+    reshape and a matmul) it is 2-3x cheaper than torch's conv kernels at these sizes, with the
+    same parameters, so checkpoints are unchanged (the weights are read in place, never copied).
     """
 
     def __init__(self, width: int, causal: bool) -> None:
@@ -53,10 +57,27 @@ class Downsample(nn.Conv1d):
         self.causal = causal
 
     def forward(self, x: Tensor) -> Tensor:
-        x = x.transpose(1, 2)
+        B, T, W = x.shape
         if self.causal:
-            x = F.pad(x, (1, 0))
-        return super().forward(x).transpose(1, 2)
+            x = F.pad(x, (0, 0, 1, 0))[:, :T]
+        # The weight [out, in, k] is read as [out, (in, k)] (a view); the pairs are laid out to match.
+        pairs = x.reshape(B, T // 2, 2, W).transpose(2, 3).reshape(B, T // 2, 2 * W)
+        return F.linear(pairs, self.weight.flatten(1), self.bias)
+
+
+class Upsample(nn.ConvTranspose1d):
+    """Stride-2 split of each step into two, ``[B, T, w_in] -> [B, 2T, w_out]`` (a transposed
+    kernel-2 convolution, computed as one matmul for the same reason as ``Downsample``)."""
+
+    def __init__(self, width_in: int, width_out: int) -> None:
+        super().__init__(width_in, width_out, kernel_size=2, stride=2)
+
+    def forward(self, x: Tensor) -> Tensor:
+        B, T, _ = x.shape
+        # The weight [in, out, k] is read as [in, (out, k)] (a view); each step's output is then
+        # split into its two steps.
+        y = (x @ self.weight.flatten(1)).view(B, T, self.out_channels, 2).transpose(2, 3)
+        return y.reshape(B, 2 * T, self.out_channels) + self.bias
 
 
 class Stage(nn.Module):
@@ -75,10 +96,14 @@ class Stage(nn.Module):
         self.blocks = nn.ModuleList(block_cls(width, heads, mlp_ratio, dropout) for _ in range(depth))
         self.mask = registry.get("mask", mask)
 
-    def forward(self, x: Tensor, timestep: Tensor, cond: Tensor) -> Tensor:
+    def conditions(self, timestep: Tensor, cond: Tensor) -> list[Tensor]:
+        """Step [B] and observation features [B, To, Dc] -> each block's conditioning, batch first."""
         c = self.condition(timestep, cond)
+        return [block.conditioning(c) for block in self.blocks]
+
+    def forward(self, x: Tensor, conditions: list[Tensor]) -> Tensor:
         mask = self.mask(x.shape[1], x.device)
-        for block in self.blocks:
+        for block, c in zip(self.blocks, conditions, strict=True):
             x = block(x, c, mask)
         return x
 
@@ -141,7 +166,7 @@ class UDiT(nn.Module):
         self.up, self.fuse, self.decoder = nn.ModuleList(), nn.ModuleList(), nn.ModuleList()
         previous = self.encoder_widths[-1]
         for level, w in zip(range(n - 2, -1, -1), self.decoder_widths):
-            self.up.append(nn.ConvTranspose1d(previous, w, kernel_size=2, stride=2))
+            self.up.append(Upsample(previous, w))
             self.fuse.append(nn.Linear(w + self.encoder_widths[level], w))
             self.decoder.append(Stage(w, depth[level], **stage))
             previous = w
@@ -152,16 +177,23 @@ class UDiT(nn.Module):
     def initialize_weights(self) -> None:
         initialize_dit(self, [*self.encoder, *self.decoder])
 
-    def forward(self, sample: Tensor, timestep: Tensor, cond: Tensor) -> Tensor:
-        x = self.input(sample) + self.position
+    def conditions(self, timestep: Tensor, cond: Tensor) -> list[Tensor]:
+        """Every block's conditioning, stage by stage: all the network takes from the step and the
+        observations, and nothing from the chunk, so a sampler computes it for all its steps at once."""
+        return [c for stage in (*self.encoder, *self.decoder) for c in stage.conditions(timestep, cond)]
+
+    def forward(self, sample: Tensor, timestep: Tensor, cond: Tensor, conditions: list[Tensor] | None = None) -> Tensor:
+        """``conditions``: ``self.conditions(timestep, cond)`` when it was computed beforehand."""
+        given = iter(self.conditions(timestep, cond) if conditions is None else conditions)
+        x = self.input(sample) + self.position  # [B, T, w]
         skips = []
         for i, stage in enumerate(self.encoder):
-            x = stage(x, timestep, cond)
+            x = stage(x, [next(given) for _ in stage.blocks])
             if i < len(self.down):
                 skips.append(x)
-                x = self.down[i](x)
+                x = self.down[i](x)  # [B, T/2, 2w]
         for up, fuse, stage in zip(self.up, self.fuse, self.decoder):
-            x = up(x.transpose(1, 2)).transpose(1, 2)
+            x = up(x)  # [B, 2T, w']
             x = fuse(torch.cat([x, skips.pop()], dim=-1))
-            x = stage(x, timestep, cond)
-        return self.head(self.norm(x))
+            x = stage(x, [next(given) for _ in stage.blocks])
+        return self.head(self.norm(x))  # [B, T, Da]
