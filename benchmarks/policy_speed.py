@@ -78,10 +78,12 @@ def measure(policy: Policy, precision: str, compiled: bool, device: str, batch_s
 
     batch = {"obs": obs(B), "action": (torch.rand(B, hp.horizon, hp.action_dim) * 2 - 1).to(device)}
     window = obs(1)
-    net_name = "noise_net" if isinstance(policy, DiffusionPolicy) else "transformer"
-    eager = getattr(policy, net_name)
-    if compiled:
-        setattr(policy, net_name, torch.compile(eager))
+    diffusion = isinstance(policy, DiffusionPolicy)
+    eager = policy.noise_net if diffusion else policy.transformer
+    if diffusion:
+        policy.hparams.compile = compiled  # --model.compile
+    elif compiled:
+        policy.transformer = torch.compile(eager)
     optimizer = torch.optim.AdamW(policy.parameters(), lr=1e-4)
     autocast = torch.autocast(device, dtype=torch.bfloat16, enabled=precision == "bf16")
 
@@ -112,7 +114,8 @@ def measure(policy: Policy, precision: str, compiled: bool, device: str, batch_s
             row["act_ms"][str(k or "one pass")] = {"p50": p50 * 1000, "p99": p99 * 1000}
     finally:
         torch.set_num_threads(threads)
-        setattr(policy, net_name, eager)
+        if not diffusion:
+            policy.transformer = eager
     if device == "cuda":
         row["peak_memory_mb"] = torch.cuda.max_memory_allocated() / 2**20
     return row

@@ -157,6 +157,49 @@ def test_conditioning_batched_over_the_sampling_steps_samples_the_same_chunk(bac
     assert torch.allclose(batched, policy.normalized_chunk(cond, torch.Generator().manual_seed(0)), atol=1e-5)
 
 
+def test_compile_runs_the_network_through_torch_compile_and_each_copy_compiles_its_own(
+        monkeypatch: pytest.MonkeyPatch) -> None:
+    """--model.compile takes effect in training and acting; the EMA callback's deep copy of the policy
+    must call its own (averaged) weights, never the compiled wrapper of the original."""
+    import copy
+
+    compiled = []
+
+    def fake_compile(module: nn.Module, mode: str | None = None):
+        compiled.append(module)
+        return lambda *args: module(*args) + 1.0  # marks the outputs that went through the wrapper
+
+    monkeypatch.setattr(torch, "compile", fake_compile)
+    torch.manual_seed(0)
+    policy = DiffusionPolicy(obs_shapes=OBS, compile=True, width=32, depth=[1, 1])
+    eager = DiffusionPolicy(obs_shapes=OBS, width=32, depth=[1, 1])
+    assert compiled == []  # nothing compiles before it is used
+    batch = {"obs": {"object": torch.randn(4, 2, 10)}, "action": torch.randn(4, 16, 7)}
+    policy.normalizer.fit({"object": {"min": -torch.ones(10), "max": torch.ones(10)},
+                           "action": {"min": -torch.ones(7), "max": torch.ones(7)}})
+    policy.loss(batch)
+    assert compiled == [policy.noise_net]
+    average = copy.deepcopy(policy)
+    average.network()
+    assert compiled == [policy.noise_net, average.noise_net] and average.noise_net is not policy.noise_net
+    assert policy.network() is policy.network()  # compiled once per network
+    assert eager.network() is eager.noise_net
+
+
+@pytest.mark.slow
+def test_a_compiled_policy_samples_the_eager_policys_chunk() -> None:
+    """The real torch.compile, with the batched conditioning as the network's input."""
+    torch.manual_seed(0)
+    policy = DiffusionPolicy(obs_shapes=OBS, width=32, depth=[1, 1], num_inference_steps=3).eval()
+    for p in policy.noise_net.parameters():
+        nn.init.normal_(p, std=0.1)
+    cond = torch.randn(2, 2, 64)
+    eager = policy.normalized_chunk(cond, torch.Generator().manual_seed(0))
+    policy.hparams.compile = True
+    assert torch.allclose(policy.normalized_chunk(cond, torch.Generator().manual_seed(0)), eager, atol=1e-5)
+    assert policy.network() is not policy.noise_net
+
+
 def test_act_refuses_sampling_flags() -> None:
     act = ACTPolicy(obs_shapes=OBS)
     with pytest.raises(UditError, match=r"--num_inference_steps does not apply to ACTPolicy, which predicts"):

@@ -20,6 +20,7 @@ from __future__ import annotations
 import abc
 import collections
 import inspect
+import weakref
 from typing import Any
 
 import lightning as L
@@ -39,6 +40,11 @@ from udit.registry import Knob
 from udit.shapes import lowdim_dims
 
 Generators = torch.Generator | list[torch.Generator] | None
+
+# torch.compile'd noise networks, keyed by the network itself rather than stored on the policy: the
+# EMA callback deep-copies the policy, and a copied compiled wrapper would still call the original
+# network (the trained weights, not the averaged ones). Keyed so, every copy compiles its own.
+_COMPILED: weakref.WeakKeyDictionary = weakref.WeakKeyDictionary()
 
 
 def gaussian(shape: tuple[int, ...], device: torch.device, generator: Generators) -> Tensor:
@@ -293,6 +299,8 @@ class DiffusionPolicy(Policy):
         sampler, num_inference_steps: a registered sampler of the objective (epsilon: ``ddpm``,
             ``ddim``, ``dpmsolver++``, ``unipc``; flow: ``euler``), and its number of steps;
             :meth:`set_sampling` changes them on a trained policy.
+        compile: run the noise network through ``torch.compile`` in training and acting (on CUDA in
+            ``reduce-overhead`` mode: CUDA graphs); the weights and checkpoints are the same.
         **kwargs: the arguments every policy shares (:class:`Policy`).
     """
 
@@ -313,6 +321,7 @@ class DiffusionPolicy(Policy):
         beta_schedule: str = "squaredcos_cap_v2",
         sampler: registry.choice("scheduler") = "ddim",
         num_inference_steps: int = 10,
+        compile: bool = False,
         **kwargs: Any,
     ) -> None:
         super().__init__(**kwargs)
@@ -387,7 +396,16 @@ class DiffusionPolicy(Policy):
         action = self.normalizer.normalize("action", batch["action"])
         cond = self.condition(batch["obs"])
         corrupted = self.objective.corrupt(action, generator)
-        return F.mse_loss(self.noise_net(corrupted.sample, corrupted.timestep, cond), corrupted.target)
+        return F.mse_loss(self.network()(corrupted.sample, corrupted.timestep, cond), corrupted.target)
+
+    def network(self) -> Any:
+        """The noise network to call: itself, or its compiled form under ``compile``."""
+        if not self.hparams.get("compile", False):
+            return self.noise_net
+        if self.noise_net not in _COMPILED:
+            mode = "reduce-overhead" if self.device.type == "cuda" else None
+            _COMPILED[self.noise_net] = torch.compile(self.noise_net, mode=mode)
+        return _COMPILED[self.noise_net]
 
     @torch.inference_mode()
     def normalized_chunk(self, cond: Tensor, generator: Generators = None) -> Tensor:
@@ -397,10 +415,10 @@ class DiffusionPolicy(Policy):
         self.sampler.set_timesteps(hp.num_inference_steps)
         steps = self.sampler.timesteps
         conditions = self.step_conditions(steps.to(cond.device), cond)
+        network = self.network()
         for t, conditioning in zip(steps, conditions, strict=True):
             t_batch = t.to(cond.device).expand(len(cond))
-            prediction = (self.noise_net(x, t_batch, cond) if conditioning is None
-                          else self.noise_net(x, t_batch, cond, conditioning))
+            prediction = network(x, t_batch, cond) if conditioning is None else network(x, t_batch, cond, conditioning)
             x = self.sampler.step(prediction, t, x, generator=generator).prev_sample
         return x
 
