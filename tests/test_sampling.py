@@ -64,6 +64,41 @@ def test_every_sampler_recovers_the_chunk_from_an_exact_network_at_any_number_of
 
 
 @pytest.mark.parametrize("sampler", [s for o, s in PAIRS if o == "epsilon"])
+@pytest.mark.parametrize("steps", [1, 2, 4])
+def test_trailing_spacing_starts_from_the_noisiest_step_and_still_recovers_the_chunk(sampler: str, steps: int) -> None:
+    """--model.timestep_spacing trailing: K steps start at the last training step (99) and end near 0,
+    where leading DDIM starts at 0 for one step and at 50 for two."""
+    policy, x0 = policy_with_exact_network("epsilon", sampler)
+    policy.set_sampling(num_inference_steps=steps, timestep_spacing="trailing")
+    assert policy.hparams.timestep_spacing == "trailing"
+    policy.sampler.set_timesteps(steps)
+    assert int(policy.sampler.timesteps[0]) == 99
+    chunk = policy.normalized_chunk(torch.zeros(3, 2, 64), torch.Generator().manual_seed(1))
+    assert torch.allclose(chunk, x0.expand(3, -1, -1), atol=2e-3), (chunk - x0).abs().max()
+    if sampler == "ddim":
+        leading = DiffusionPolicy(obs_shapes=OBS, num_inference_steps=steps, timestep_spacing="leading").sampler
+        leading.set_timesteps(steps)
+        assert int(leading.timesteps[0]) == {1: 0, 2: 50, 4: 75}[steps]
+
+
+def test_timestep_spacing_is_refused_where_no_sampler_takes_it_and_recorded_where_one_does() -> None:
+    with pytest.raises(UditError, match=r"--model\.timestep_spacing='trailing' does not apply to scheduler 'euler', "
+                                        r"which takes no timestep_spacing"):
+        DiffusionPolicy(obs_shapes=OBS, objective="flow", sampler="euler", timestep_spacing="trailing")
+    with pytest.raises(UditError, match=r"--model\.timestep_spacing='middle': expected one of leading, linspace, "
+                                        r"trailing"):
+        DiffusionPolicy(obs_shapes=OBS).set_sampling(timestep_spacing="middle")
+    policy = DiffusionPolicy(obs_shapes=OBS)
+    assert with_sampling(policy, None, 2, None)["timestep_spacing"] == "leading"  # DDIM's own, as run
+    assert with_sampling(policy, "unipc", None, "trailing") == {
+        "objective": "epsilon", "sampler": "unipc", "num_inference_steps": 2, "timestep_spacing": "trailing"}
+    copy = DiffusionPolicy.rebuild(dict(policy.hparams), policy.state_dict())  # as a worker rebuilds it
+    assert copy.sampler.config.timestep_spacing == "trailing"
+    flow = DiffusionPolicy(obs_shapes=OBS, objective="flow", sampler="euler")
+    assert with_sampling(flow, None, 2)["timestep_spacing"] is None
+
+
+@pytest.mark.parametrize("sampler", [s for o, s in PAIRS if o == "epsilon"])
 @pytest.mark.parametrize("steps", [1, 2, 10])
 def test_every_epsilon_sampler_keeps_the_chunk_in_the_normalisers_range_whatever_the_network(sampler: str,
                                                                                               steps: int) -> None:
@@ -204,6 +239,8 @@ def test_act_refuses_sampling_flags() -> None:
     act = ACTPolicy(obs_shapes=OBS)
     with pytest.raises(UditError, match=r"--num_inference_steps does not apply to ACTPolicy, which predicts"):
         with_sampling(act, None, 2)
+    with pytest.raises(UditError, match=r"--timestep_spacing does not apply to ACTPolicy"):
+        with_sampling(act, None, None, "trailing")
     assert with_sampling(act, None, None) is None
 
 

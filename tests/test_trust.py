@@ -161,6 +161,10 @@ def test_eval_refuses_bad_flags_before_running_an_episode(flags: list[str], mess
     ("--model.depth=[]", "--model.depth=[]: must list at least one stage of at least 1 block"),
     ("--model.n_obs_steps=0", "--model.n_obs_steps=0: must be in 1..horizon (16)"),
     ("--model.n_action_steps=20", "--model.n_action_steps=20: must be in 1..horizon-n_obs_steps+1 (15)"),
+    ("--model.timestep_spacing=middle", "--model.timestep_spacing: 'middle' is not one of 'leading', 'linspace', "
+                                        "'trailing' (or null)"),
+    ("--data.action_space=joint", "--data.action_space: 'joint' is not one of 'delta', 'absolute', 'absolute_6d'"),
+    ("--wandb.mode=cloud", "--wandb.mode: 'cloud' is not one of 'auto', 'online', 'offline', 'disabled'"),
 ])
 def test_fit_refuses_nonsense_model_values_in_one_line_before_any_work(flag: str, message: str,
                                                                        tmp_path: Path) -> None:

@@ -77,9 +77,14 @@ def eval_main(argv: list[str]) -> None:
                         "dpmsolver++, unipc; flow: euler); default: the one it was trained with")
     p.add_argument("--num_inference_steps", "--model.num_inference_steps", dest="num_inference_steps", type=int,
                    help="sampling steps per action chunk; default: the checkpoint's")
+    p.add_argument("--timestep_spacing", "--model.timestep_spacing", dest="timestep_spacing",
+                   choices=["leading", "linspace", "trailing"],
+                   help="which training steps an epsilon sampler visits (trailing: from the noisiest); "
+                        "default: the checkpoint's")
     a = p.parse_args(argv)
     evaluate_checkpoint(a.ckpt_path, a.n_episodes, a.seed, a.max_steps, a.n_workers, a.device, a.out, a.video,
-                        a.video_dir, a.video_camera, a.video_size, a.sampler, a.num_inference_steps, a.n_envs)
+                        a.video_dir, a.video_camera, a.video_size, a.sampler, a.num_inference_steps, a.n_envs,
+                        a.timestep_spacing)
 
 
 def params_main(argv: list[str]) -> None:

@@ -21,7 +21,7 @@ import abc
 import collections
 import inspect
 import weakref
-from typing import Any
+from typing import Any, Literal
 
 import lightning as L
 import numpy as np
@@ -37,6 +37,7 @@ from udit.errors import UditError
 from udit.nn.act import ACTTransformer
 from udit.normalizer import Normalizer
 from udit.registry import Knob
+from udit.samplers import TIMESTEP_SPACINGS
 from udit.shapes import lowdim_dims
 
 Generators = torch.Generator | list[torch.Generator] | None
@@ -299,6 +300,8 @@ class DiffusionPolicy(Policy):
         sampler, num_inference_steps: a registered sampler of the objective (epsilon: ``ddpm``,
             ``ddim``, ``dpmsolver++``, ``unipc``; flow: ``euler``), and its number of steps;
             :meth:`set_sampling` changes them on a trained policy.
+        timestep_spacing: which training steps an epsilon sampler visits (``leading``, ``linspace``,
+            ``trailing``; None: the sampler's own), :mod:`udit.samplers`.
         compile: run the noise network through ``torch.compile`` in training and acting (on CUDA in
             ``reduce-overhead`` mode: CUDA graphs); the weights and checkpoints are the same.
         **kwargs: the arguments every policy shares (:class:`Policy`).
@@ -321,6 +324,7 @@ class DiffusionPolicy(Policy):
         beta_schedule: str = "squaredcos_cap_v2",
         sampler: registry.choice("scheduler") = "ddim",
         num_inference_steps: int = 10,
+        timestep_spacing: Literal["leading", "linspace", "trailing"] | None = None,
         compile: bool = False,
         **kwargs: Any,
     ) -> None:
@@ -332,7 +336,7 @@ class DiffusionPolicy(Policy):
                                              backbone_kwargs or {}, own_flag="--model.backbone_kwargs")
         self.objective = registry.build_with("objective", objective, {}, self.schedule_knobs(hp), {},
                                              own_flag="--model.objective")
-        self.sampler = registry.build_with("scheduler", sampler, {}, self.schedule_knobs(hp), {},
+        self.sampler = registry.build_with("scheduler", sampler, {}, self.sampler_knobs(hp), {},
                                            own_flag="--model.sampler")
 
     @classmethod
@@ -359,7 +363,10 @@ class DiffusionPolicy(Policy):
                        if getattr(registry.get("scheduler", n), "objective", "epsilon") == objective]
             raise UditError(f"--model.sampler={sampler} does not apply to --model.objective={objective}: it samples "
                             f"{serves} networks; choose one of {', '.join(fitting)}")
-        registry.check_with("scheduler", sampler, set(), cls.schedule_knobs(args), {}, own_flag="--model.sampler")
+        spacing = args.get("timestep_spacing")
+        if spacing is not None and spacing not in TIMESTEP_SPACINGS:
+            raise UditError(f"--model.timestep_spacing={spacing!r}: expected one of {', '.join(TIMESTEP_SPACINGS)}")
+        registry.check_with("scheduler", sampler, set(), cls.sampler_knobs(args), {}, own_flag="--model.sampler")
         steps, most = args["num_inference_steps"], args["num_train_timesteps"]
         if objective == "epsilon" and not 1 <= steps <= most:
             raise UditError(f"--model.num_inference_steps={steps}: must be in 1..num_train_timesteps ({most})")
@@ -372,17 +379,26 @@ class DiffusionPolicy(Policy):
         names = ("num_train_timesteps", "beta_schedule")
         return knobs(DiffusionPolicy.__init__, args, {k: k for k in names})
 
-    def set_sampling(self, sampler: str | None = None, num_inference_steps: int | None = None) -> DiffusionPolicy:
-        """Sample this trained policy with another sampler of its objective, or another number of
-        steps (``udit eval --sampler --num_inference_steps``); its hyperparameters record the change,
-        so worker processes rebuilt from them sample the same way."""
-        args = dict(self.hparams)
-        args.update({k: v for k, v in (("sampler", sampler), ("num_inference_steps", num_inference_steps))
-                     if v is not None})
+    @staticmethod
+    def sampler_knobs(args: dict[str, Any]) -> dict[str, Knob]:
+        """A sampler's knobs: the schedule's, and the epsilon samplers' timestep spacing."""
+        spacing = knobs(DiffusionPolicy.__init__, {"timestep_spacing": None, **args}, {"timestep_spacing": "timestep_spacing"})
+        return {**DiffusionPolicy.schedule_knobs(args), **spacing}
+
+    def set_sampling(self, sampler: str | None = None, num_inference_steps: int | None = None,
+                     timestep_spacing: str | None = None) -> DiffusionPolicy:
+        """Sample this trained policy with another sampler of its objective, number of steps or
+        timestep spacing (``udit eval --sampler --num_inference_steps --timestep_spacing``; None keeps
+        the policy's); its hyperparameters record the change, so worker processes rebuilt from them
+        sample the same way."""
+        args = {"timestep_spacing": None, **self.hparams}
+        changes = {"sampler": sampler, "num_inference_steps": num_inference_steps, "timestep_spacing": timestep_spacing}
+        args.update({k: v for k, v in changes.items() if v is not None})
         self.check_sampling(args)
-        self.sampler = registry.build_with("scheduler", args["sampler"], {}, self.schedule_knobs(args), {},
+        self.sampler = registry.build_with("scheduler", args["sampler"], {}, self.sampler_knobs(args), {},
                                            own_flag="--model.sampler")
-        self.hparams.sampler, self.hparams.num_inference_steps = args["sampler"], args["num_inference_steps"]
+        for key in changes:
+            self.hparams[key] = args[key]
         return self
 
     @staticmethod

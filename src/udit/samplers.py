@@ -12,6 +12,12 @@ in any number of steps. Every sampler serves exactly one objective (its ``object
 
 Both present the network with a step in [0, num_train_timesteps], so every backbone's step
 embedding sees the same range whichever objective trained it.
+
+The epsilon samplers take ``timestep_spacing``, diffusers' choice of which training steps K
+sampling steps visit. ``None`` keeps each sampler's own (DDPM, DDIM: ``leading``; DPM-Solver++,
+UniPC: ``linspace``). ``leading`` starts below the noisiest step (with 100 training steps, one
+DDIM step evaluates pure noise as step 0 and two start at step 50); ``trailing`` starts at the
+noisiest step (99, then 49), which is what few-step sampling from pure noise wants.
 """
 
 from __future__ import annotations
@@ -92,30 +98,39 @@ class Flow:
 CLIP_X0 = dict(thresholding=True, dynamic_thresholding_ratio=0.995, sample_max_value=1.0)
 
 
+TIMESTEP_SPACINGS = ("leading", "linspace", "trailing")
+
+
 @register("scheduler", "ddpm")
 @samples("epsilon")
-def ddpm(num_train_timesteps: int = 100, beta_schedule: str = "squaredcos_cap_v2") -> DDPMScheduler:
+def ddpm(num_train_timesteps: int = 100, beta_schedule: str = "squaredcos_cap_v2",
+         timestep_spacing: str | None = None) -> DDPMScheduler:
     """Diffusion Policy's DDPM: 100 steps, squared-cosine betas, clipped epsilon prediction."""
     return DDPMScheduler(num_train_timesteps=num_train_timesteps, beta_schedule=beta_schedule,
-                         prediction_type="epsilon", clip_sample=True, variance_type="fixed_small")
+                         prediction_type="epsilon", clip_sample=True, variance_type="fixed_small",
+                         timestep_spacing=timestep_spacing or "leading")
 
 
 @register("scheduler", "ddim")
 @samples("epsilon")
-def ddim(num_train_timesteps: int = 100, beta_schedule: str = "squaredcos_cap_v2") -> DDIMScheduler:
+def ddim(num_train_timesteps: int = 100, beta_schedule: str = "squaredcos_cap_v2",
+         timestep_spacing: str | None = None) -> DDIMScheduler:
     """Deterministic DDIM sampling over the same noise schedule (few steps at inference)."""
     return DDIMScheduler(num_train_timesteps=num_train_timesteps, beta_schedule=beta_schedule,
-                         prediction_type="epsilon", clip_sample=True, set_alpha_to_one=True, steps_offset=0)
+                         prediction_type="epsilon", clip_sample=True, set_alpha_to_one=True, steps_offset=0,
+                         timestep_spacing=timestep_spacing or "leading")
 
 
 @register("scheduler", "dpmsolver++")
 @samples("epsilon")
-def dpm_solver(num_train_timesteps: int = 100, beta_schedule: str = "squaredcos_cap_v2") -> DPMSolverMultistepScheduler:
+def dpm_solver(num_train_timesteps: int = 100, beta_schedule: str = "squaredcos_cap_v2",
+               timestep_spacing: str | None = None) -> DPMSolverMultistepScheduler:
     """DPM-Solver++ (2nd order, multistep), first order on its last step, as diffusers recommends
     for fewer than 15 steps; its clean-chunk predictions are clipped to [-1, 1] as DDPM's are."""
     return DPMSolverMultistepScheduler(num_train_timesteps=num_train_timesteps, beta_schedule=beta_schedule,
                                        prediction_type="epsilon", algorithm_type="dpmsolver++", solver_order=2,
-                                       lower_order_final=True, **CLIP_X0)
+                                       lower_order_final=True, timestep_spacing=timestep_spacing or "linspace",
+                                       **CLIP_X0)
 
 
 class _UniPC(UniPCMultistepScheduler):
@@ -127,10 +142,12 @@ class _UniPC(UniPCMultistepScheduler):
 
 @register("scheduler", "unipc")
 @samples("epsilon")
-def unipc(num_train_timesteps: int = 100, beta_schedule: str = "squaredcos_cap_v2") -> UniPCMultistepScheduler:
+def unipc(num_train_timesteps: int = 100, beta_schedule: str = "squaredcos_cap_v2",
+          timestep_spacing: str | None = None) -> UniPCMultistepScheduler:
     """UniPC (2nd order predictor-corrector, on the clean-sample prediction, clipped to [-1, 1])."""
     return _UniPC(num_train_timesteps=num_train_timesteps, beta_schedule=beta_schedule, prediction_type="epsilon",
-                  solver_order=2, predict_x0=True, lower_order_final=True, **CLIP_X0)
+                  solver_order=2, predict_x0=True, lower_order_final=True,
+                  timestep_spacing=timestep_spacing or "linspace", **CLIP_X0)
 
 
 # ---- the sampler of the flow objective -------------------------------------------------------------

@@ -107,10 +107,12 @@ def evaluate_checkpoint(
     ckpt_path: str, n_episodes: int, seed: int, max_steps: int | None, n_workers: int, device: str,
     out: str | None, n_videos: int, video_dir: str | None, video_camera: str, video_size: int,
     sampler: str | None = None, num_inference_steps: int | None = None, n_envs: int = 1,
+    timestep_spacing: str | None = None,
 ) -> Evaluation:
     """``udit eval``: the checkpoint's policy over seeds ``seed .. seed + n_episodes - 1``; prints the
     result and writes it to ``out`` (never over an existing file) in the rollout callback's schema,
-    plus the sampling it used. ``sampler`` and ``num_inference_steps`` override the checkpoint's."""
+    plus the sampling it used. ``sampler``, ``num_inference_steps`` and ``timestep_spacing`` override
+    the checkpoint's."""
     if n_episodes < 1:
         raise UditError(f"--n_episodes {n_episodes}: must be at least 1")
     if n_workers < 0:
@@ -121,7 +123,7 @@ def evaluate_checkpoint(
         raise UditError(f"--n_envs {n_envs} steps its environments in this process: it does not combine with "
                         f"--n_workers {n_workers}; choose one of the two")
     policy = load_policy(ckpt_path, device)
-    sampling = with_sampling(policy, sampler, num_inference_steps)
+    sampling = with_sampling(policy, sampler, num_inference_steps, timestep_spacing)
     out_path = Path(out) if out else None
     if out_path is not None:
         check_writable(out_path, "--out")
@@ -157,21 +159,24 @@ def evaluate_checkpoint(
     return result
 
 
-def with_sampling(policy: Policy, sampler: str | None, num_inference_steps: int | None) -> dict[str, Any] | None:
-    """Set a diffusion policy's sampler and step count where given, and return what it samples with
-    (None for a policy that does not sample); the flags are refused for one that does not."""
+def with_sampling(policy: Policy, sampler: str | None, num_inference_steps: int | None,
+                  timestep_spacing: str | None = None) -> dict[str, Any] | None:
+    """Set a diffusion policy's sampler, step count and timestep spacing where given, and return what
+    it samples with (None for a policy that does not sample); the flags are refused for one that does not."""
     if not isinstance(policy, DiffusionPolicy):
-        given = [flag for flag, value in (("--sampler", sampler), ("--num_inference_steps", num_inference_steps))
-                 if value is not None]
+        flags = (("--sampler", sampler), ("--num_inference_steps", num_inference_steps),
+                 ("--timestep_spacing", timestep_spacing))
+        given = [flag for flag, value in flags if value is not None]
         if given:
             raise UditError(f"{given[0]} does not apply to {type(policy).__name__}, which predicts its action "
                             "chunk in one pass, without sampling")
         return None
     if num_inference_steps is not None and num_inference_steps < 1:
         raise UditError(f"--num_inference_steps {num_inference_steps}: must be at least 1")
-    policy.set_sampling(sampler, num_inference_steps)
-    return {"objective": policy.hparams.objective, "sampler": policy.hparams.sampler,
-            "num_inference_steps": policy.hparams.num_inference_steps}
+    policy.set_sampling(sampler, num_inference_steps, timestep_spacing)
+    hp = policy.hparams
+    return {"objective": hp.objective, "sampler": hp.sampler, "num_inference_steps": hp.num_inference_steps,
+            "timestep_spacing": hp.timestep_spacing or getattr(policy.sampler, "config", {}).get("timestep_spacing")}
 
 
 def check_writable(path: Path, flag: str) -> None:

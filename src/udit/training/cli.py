@@ -94,6 +94,15 @@ def _one_line(message: str) -> str:
         value = f" {got.group(1)!r}" if got else ""
         choices = ", ".join(registry.names(kind))
         return f"--model.{key.group(1)}:{value} is not a registered {kind}; choose from {choices}"
+    at = message.find("typing.Literal[")
+    if at >= 0:  # a fixed set of values (--wandb.mode, --data.action_space, --model.timestep_spacing)
+        keys = re.findall(r'key "([\w.]+)"', message[:at])
+        options = re.match(r"typing\.Literal\[([^\]]*)\]", message[at:])
+        got = re.search(r"(?:Given|Got) value: (\S+)", message[at:])
+        if keys and options and got:
+            flag = f"model.{keys[-1]}" if keys[0] == "model" and len(keys) > 1 else keys[-1]
+            optional = " (or null)" if "NoneType" in message[at:] else ""
+            return f"--{flag}: {got.group(1)!r} is not one of {options.group(1)}{optional}"
     return " ".join(message.split())
 
 
