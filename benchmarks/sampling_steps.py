@@ -6,7 +6,12 @@ as evaluations act) is measured in this process. Writes ``<out>.csv``, ``<out>.m
 ``<out>.png`` (success and latency against steps).
 
     python benchmarks/sampling_steps.py --ckpt flow=runs/flow/version_0/checkpoints/last.ckpt \\
-        --ckpt epsilon=runs/eps/version_0/checkpoints/last.ckpt --steps 1 2 4 8 16 --out docs/sampling_steps
+        --ckpt epsilon=runs/eps/version_0/checkpoints/last.ckpt \\
+        --ckpt epsilon-trailing=runs/eps/version_0/checkpoints/last.ckpt,timestep_spacing=trailing \\
+        --steps 1 2 4 8 16 --out docs/sampling_steps
+
+A checkpoint's ``,key=value`` suffixes (``sampler``, ``timestep_spacing``) change its sampling as
+``udit eval``'s flags of those names do.
 """
 
 from __future__ import annotations
@@ -43,7 +48,8 @@ def latency_ms(policy, repeats: int = 200) -> tuple[float, float]:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    p.add_argument("--ckpt", action="append", required=True, metavar="NAME=PATH", help="a labelled checkpoint")
+    p.add_argument("--ckpt", action="append", required=True, metavar="NAME=PATH[,key=value...]",
+                   help="a labelled checkpoint, with optional sampler= and timestep_spacing= overrides")
     p.add_argument("--steps", type=int, nargs="+", default=[1, 2, 4, 8, 16])
     p.add_argument("--n_episodes", type=int, default=50)
     p.add_argument("--seed", type=int, default=100000)
@@ -54,8 +60,14 @@ def main() -> None:
     rows = []
     seeds = [a.seed + i for i in range(a.n_episodes)]
     for item in a.ckpt:
-        name, _, path = item.partition("=")
-        policy = load_policy(path)
+        name, _, spec = item.partition("=")
+        path, *options = spec.split(",")
+        sampling = dict(option.split("=", 1) for option in options)
+        unknown = set(sampling) - {"sampler", "timestep_spacing"}
+        if unknown:
+            p.error(f"--ckpt {item}: unknown option(s) {', '.join(sorted(unknown))}; "
+                    "expected sampler, timestep_spacing")
+        policy = load_policy(path).set_sampling(**sampling)
         latencies = {}
         for k in a.steps:  # all before the evaluations, whose environments fill the memory and caches
             latencies[k] = latency_ms(policy.set_sampling(num_inference_steps=k))
@@ -63,8 +75,9 @@ def main() -> None:
             policy.set_sampling(num_inference_steps=k)
             p50, p99 = latencies[k]
             result = evaluate(policy, policy.hparams.env_args, seeds, n_envs=a.n_envs)
+            spacing = getattr(policy.sampler, "config", {}).get("timestep_spacing", "")
             row = {"policy": name, "objective": policy.hparams.objective, "sampler": policy.hparams.sampler,
-                   "steps": k, "success_rate": result.success_rate, "n_episodes": len(result.episodes),
+                   "timestep_spacing": spacing, "steps": k, "success_rate": result.success_rate, "n_episodes": len(result.episodes),
                    "act_p50_ms": round(p50, 2), "act_p99_ms": round(p99, 2), "eval_seconds": round(result.seconds, 1),
                    "ckpt": path}
             rows.append(row)

@@ -382,8 +382,9 @@ class DiffusionPolicy(Policy):
     @staticmethod
     def sampler_knobs(args: dict[str, Any]) -> dict[str, Knob]:
         """A sampler's knobs: the schedule's, and the epsilon samplers' timestep spacing."""
-        spacing = knobs(DiffusionPolicy.__init__, {"timestep_spacing": None, **args}, {"timestep_spacing": "timestep_spacing"})
-        return {**DiffusionPolicy.schedule_knobs(args), **spacing}
+        spacing = {"timestep_spacing": "timestep_spacing"}
+        return {**DiffusionPolicy.schedule_knobs(args),
+                **knobs(DiffusionPolicy.__init__, {"timestep_spacing": None, **args}, spacing)}
 
     def set_sampling(self, sampler: str | None = None, num_inference_steps: int | None = None,
                      timestep_spacing: str | None = None) -> DiffusionPolicy:
