@@ -77,7 +77,8 @@ def main() -> None:
             result = evaluate(policy, policy.hparams.env_args, seeds, n_envs=a.n_envs)
             spacing = getattr(policy.sampler, "config", {}).get("timestep_spacing", "")
             row = {"policy": name, "objective": policy.hparams.objective, "sampler": policy.hparams.sampler,
-                   "timestep_spacing": spacing, "steps": k, "success_rate": result.success_rate, "n_episodes": len(result.episodes),
+                   "timestep_spacing": spacing, "steps": k, "success_rate": result.success_rate,
+                   "n_episodes": len(result.episodes),
                    "act_p50_ms": round(p50, 2), "act_p99_ms": round(p99, 2), "eval_seconds": round(result.seconds, 1),
                    "ckpt": path}
             rows.append(row)
