@@ -169,7 +169,43 @@ def test_observations_stored_as_strings_are_refused(lift_hdf5: Path, tmp_path: P
         n = len(f["data/demo_0/obs/object"])
         del f["data/demo_0/obs/object"]
         f["data/demo_0/obs/object"] = np.array([b"cube"] * n)
-    expect_error(path, r"data/demo_0/obs/object holds \|S4 values, expected numbers")
+    expect_error(path, r"data/demo_0/obs/object holds \|S4 values, expected real numbers")
+
+
+def test_complex_observations_are_refused_not_cast(lift_hdf5: Path, tmp_path: Path) -> None:
+    """Casting would drop the imaginary part without a word."""
+    path = copy(lift_hdf5, tmp_path)
+    with h5py.File(path, "a") as f:
+        values = f["data/demo_3/obs/object"][()]
+        del f["data/demo_3/obs/object"]
+        f["data/demo_3/obs/object"] = values.astype(np.complex64)
+    expect_error(path, r"data/demo_3/obs/object holds complex64 values, expected real numbers")
+
+
+def test_a_demo_whose_observations_have_another_shape(lift_hdf5: Path, tmp_path: Path) -> None:
+    path = copy(lift_hdf5, tmp_path)
+    with h5py.File(path, "a") as f:
+        values = f["data/demo_2/obs/object"][()]
+        del f["data/demo_2/obs/object"]
+        f["data/demo_2/obs/object"] = values[..., None]  # [T, 10, 1] where the others are [T, 10]
+    expect_error(path, r"data/demo_2/obs/object has steps of shape \[10, 1\], data/demo_0/obs/object of "
+                       r"shape \[10\]; expected every demo alike")
+
+
+@pytest.mark.parametrize("flag", ["train_filter", "valid_filter"])
+def test_a_named_filter_key_must_exist(flag: str, lift_hdf5: Path) -> None:
+    """Without it the run would silently train (or validate) on other demos than the user asked for."""
+    expect_error(lift_hdf5, rf"--data\.{flag}=nope: .* has no mask/nope; its filter keys: train, valid",
+                 **{flag: "nope"})
+
+
+def test_a_file_without_masks_still_trains_on_every_demo_under_the_default_filters(lift_hdf5: Path,
+                                                                                   tmp_path: Path) -> None:
+    path = copy(lift_hdf5, tmp_path)
+    with h5py.File(path, "a") as f:
+        del f["mask"]
+    dm = datamodule(path)
+    assert len(dm._read_meta()["train"]) == 6 and dm._read_meta()["valid"] == []
 
 
 def test_wrong_action_width(lift_hdf5: Path, tmp_path: Path) -> None:

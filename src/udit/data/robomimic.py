@@ -60,10 +60,15 @@ class Demos:
                     obs[k].append(dataset.shape if lazy else read_dataset(self.path, group, f"obs/{k}"))
         _check_actions(self.path, demos, actions, action_dim, key)
         for k in obs_keys:
+            shape = (obs[k][0] if isinstance(obs[k][0], tuple) else obs[k][0].shape)[1:]
             for name, a, o in zip(demos, actions, obs[k]):
                 steps = o[0] if isinstance(o, tuple) else len(o)
                 if steps != len(a):
                     raise UditError(f"{self.path}: data/{name}/obs/{k} has {steps} steps, {key} have {len(a)}")
+                mine = (o if isinstance(o, tuple) else o.shape)[1:]
+                if mine != shape:  # the first demo's is the shape the policy is built for
+                    raise UditError(f"{self.path}: data/{name}/obs/{k} has steps of shape {list(mine)}, "
+                                    f"data/{demos[0]}/obs/{k} of shape {list(shape)}; expected every demo alike")
                 if not isinstance(o, tuple):
                     check_values(self.path, f"data/{name}/obs/{k}", o)
         self.lengths = np.array([len(a) for a in actions])
@@ -124,9 +129,10 @@ class LazyFrames:
 
 
 def check_values(path: Path, key: str, values: np.ndarray) -> None:
-    """Stored actions or observations are numeric and finite; the error names the first bad step."""
-    if not (np.issubdtype(values.dtype, np.number) or values.dtype == np.bool_):
-        raise UditError(f"{path}: {key} holds {values.dtype} values, expected numbers")
+    """Stored actions or observations are real numbers and finite; the error names the first bad step."""
+    real = (np.issubdtype(values.dtype, np.number) and not np.issubdtype(values.dtype, np.complexfloating))
+    if not (real or values.dtype == np.bool_):
+        raise UditError(f"{path}: {key} holds {values.dtype} values, expected real numbers")
     if np.issubdtype(values.dtype, np.floating):
         bad = ~np.isfinite(values.reshape(len(values), -1)).all(axis=1)
         if bad.any():

@@ -90,6 +90,8 @@ class RobomimicDataModule(L.LightningDataModule):
         self.demo_cameras, self.demo_image_size, self.demo_workers = demo_cameras, demo_image_size, demo_workers
         self.scripted = path is None
         self.obs_keys = list(obs_keys)
+        if not self.obs_keys:
+            raise UditError("--data.obs_keys=[]: name at least one observation key")
         self.horizon, self.n_obs_steps, self.n_action_steps = horizon, n_obs_steps, n_action_steps
         self.n_demos, self.batch_size, self.num_workers = n_demos, batch_size, num_workers
         self.train_filter, self.valid_filter = train_filter, valid_filter
@@ -127,6 +129,14 @@ class RobomimicDataModule(L.LightningDataModule):
                     for name in demos for k in self.obs_keys if is_image(obs_shapes[k])
                 )
                 train, valid = demos, []
+                masks = list(f["mask"]) if "mask" in f else []
+                # The defaults may be absent (a file with no masks trains on every demo); a filter the
+                # user named must exist, or the run would silently train or validate on other demos.
+                for name, default, flag in ((self.train_filter, "train", "train_filter"),
+                                            (self.valid_filter, "valid", "valid_filter")):
+                    if name not in (None, default) and name not in masks:
+                        raise UditError(f"--data.{flag}={name}: {self.path} has no mask/{name}; its filter keys: "
+                                        f"{', '.join(masks) or 'none'}")
                 if "mask" in f and self.train_filter in f["mask"]:
                     train = self._filter(f, self.train_filter, demos)
                     if not train:
