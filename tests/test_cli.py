@@ -122,6 +122,30 @@ def test_missing_dataset_is_one_line(tmp_path: Path) -> None:
         f"udit: error: {tmp_path / 'missing.hdf5'}: no such file (expected a robomimic HDF5 dataset)"]
 
 
+@pytest.mark.parametrize("args, flag, suggestion", [
+    (["eval", "--ckpt_path", "x.ckpt", "--n_episode", "2"], "--n_episode 2", "--n_episodes"),
+    (["collect", "--task", "Lift", "--n_episode", "1", "--out", "x.hdf5"], "--n_episode 1", "--n_episodes"),
+    (["grid", str(ROOT / "configs" / "grid" / "ablations.yaml"), "--dry_ru"], "--dry_ru", "--dry_run"),
+    (["grid", "report", str(ROOT / "configs" / "grid" / "ablations.yaml"), "--wandb.mod", "x"], "--wandb.mod x",
+     "--wandb.mode"),
+])
+def test_a_tools_mistyped_flag_is_refused_with_a_suggestion(args: list[str], flag: str, suggestion: str,
+                                                            tmp_path: Path) -> None:
+    done = subprocess.run([*UDIT, *args], capture_output=True, text=True, env=fresh_env(), cwd=tmp_path, timeout=300)
+    prog = "udit " + " ".join(args[:2] if args[1] == "report" else args[:1])
+    assert done.returncode == 2 and done.stderr.strip().splitlines() == [
+        f"{prog}: error: unrecognized arguments: {flag}; did you mean {suggestion}? (see {prog} --help)"]
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("flag", ["--help", "-h"])
+def test_the_top_level_help_lists_every_subcommand(flag: str) -> None:
+    done = run_udit(flag)
+    listed = [line.split("  ")[1] for line in done.stdout.splitlines() if line.startswith("  ")]
+    assert done.returncode == 0 and done.stderr == ""
+    assert listed == ["fit", "validate", "test", "eval", "collect", "params", "grid", "grid report"]
+
+
 def print_config(capsys: pytest.CaptureFixture, *args: str) -> dict:
     with pytest.raises(SystemExit):
         main(["fit", *args, "--print_config"])

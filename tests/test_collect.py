@@ -192,22 +192,47 @@ def test_interrupted_run_leaves_existing_file(tmp_path: Path, monkeypatch: pytes
     assert list(tmp_path.iterdir()) == [out]
 
 
-def test_leftovers_of_killed_collects_are_removed_and_live_ones_kept(tmp_path: Path) -> None:
+@pytest.mark.parametrize("out_name", ["lift.hdf5", "other.hdf5"])
+def test_leftovers_of_killed_collects_are_removed_and_live_ones_kept(out_name: str, tmp_path: Path) -> None:
+    """Whatever output the killed collects wrote: the next collect into their folder removes their files."""
     import os
     import socket
     import subprocess
 
-    out = tmp_path / "lift.hdf5"
     gone = subprocess.Popen(["true"])
     gone.wait()  # a process id that no longer runs
     host = socket.gethostname()
-    killed = tmp_path / f".lift.hdf5.{host}.{gone.pid}.0badc0de.tmp"
+    killed = [tmp_path / f".lift.hdf5.{host}.{gone.pid}.0badc0de.tmp",
+              tmp_path / f".my.demos.v2.hdf5.{host}.{gone.pid}.12345678.tmp"]
     live = tmp_path / f".lift.hdf5.{host}.{os.getppid()}.0badc0de.tmp"
     elsewhere = tmp_path / f".lift.hdf5.another-host.{gone.pid}.0badc0de.tmp"  # not ours to judge
-    for f in (killed, live, elsewhere):
+    unrelated = tmp_path / ".notes.json.tmp"  # no collect's
+    for f in (*killed, live, elsewhere, unrelated):
         f.write_bytes(b"half a dataset")
-    collect("Lift", 1, out, progress=False)
-    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([out.name, live.name, elsewhere.name])
+    collect("Lift", 1, tmp_path / out_name, progress=False)
+    assert sorted(p.name for p in tmp_path.iterdir()) == sorted([out_name, live.name, elsewhere.name, unrelated.name])
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--out", "afile/c.hdf5"], "--out afile/c.hdf5: afile is a file, not a folder"),
+    (["--out", "afile/sub/c.hdf5"], "--out afile/sub/c.hdf5: afile is a file, not a folder"),
+    (["--out", "/proc/udit/c.hdf5"], "--out /proc/udit/c.hdf5: cannot be written (No such file or directory)"),
+    (["--out", "/sys/c.hdf5"], "--out /sys/c.hdf5: cannot be written (Permission denied)"),
+    (["--cameras", "agentview", "nocam"], "--cameras: 'nocam' is not a camera of Lift; choose from frontview, "
+                                          "birdview, agentview, sideview, robot0_robotview, robot0_eye_in_hand"),
+    (["--n_episodes", "0"], "--n_episodes 0: must be at least 1"),
+    (["--n_workers", "-1"], "--n_workers -1: must be 0 (this process) or more"),
+])
+def test_bad_collect_flags_are_one_line_naming_the_flag_before_any_episode(flags: list[str], message: str,
+                                                                           tmp_path: Path) -> None:
+    import subprocess
+    import sys
+
+    (tmp_path / "afile").write_text("precious")
+    done = subprocess.run([sys.executable, "-m", "udit.cli", "collect", "--n_episodes", "1", "--out", "c.hdf5",
+                           *flags], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2 and done.stderr.strip().splitlines() == [f"udit: error: {message}"]
+    assert (tmp_path / "afile").read_text() == "precious" and list(tmp_path.iterdir()) == [tmp_path / "afile"]
 
 
 def test_unknown_task_is_a_one_line_error() -> None:

@@ -76,6 +76,22 @@ def test_a_bad_grid_file_is_one_line_naming_the_key(changes: dict, message: str,
     assert str(e.value).startswith(f"{path}: {message}")
 
 
+@pytest.mark.parametrize("name, content, message", [
+    ("demos.hdf5", b"\x89HDF\r\n\x1a\n\x00\xff", "not a grid file (expected YAML text, found binary data)"),
+    ("grid.yaml", b"- block\n- mask\n", "a grid file is a mapping with base, axes and seeds; got a YAML list"),
+    ("grid.yaml", b"", "a grid file is a mapping with base, axes and seeds; got an empty file"),
+    ("grid.yaml", b"axes: [block\n", "not valid YAML (while parsing a flow sequence"),
+])
+def test_a_file_that_is_no_grid_is_one_line_naming_it(name: str, content: bytes, message: str, tmp_path: Path) -> None:
+    path = tmp_path / name
+    path.write_bytes(content)
+    done = subprocess.run([sys.executable, "-m", "udit.cli", "grid", str(path), "--dry_run"], cwd=tmp_path,
+                          capture_output=True, text=True, timeout=300)
+    lines = done.stderr.strip().splitlines()
+    assert done.returncode == 2 and len(lines) == 1 and lines[0].startswith(f"udit: error: {path}: {message}")
+    assert path.read_bytes() == content and list(tmp_path.iterdir()) == [path]
+
+
 def test_a_cell_whose_flags_would_be_refused_stops_the_grid_before_any_run(tmp_path: Path) -> None:
     path = grid_file(tmp_path, axes={"backbone": {"unet": ["--model.backbone=unet", "--model.block=film"]}})
     with pytest.raises(UditError, match=r"^grid cell unet: --model.block='film' does not apply to backbone 'unet'"):

@@ -10,7 +10,7 @@ import logging
 import sys
 from typing import Any
 
-from udit.errors import UditError
+from udit.errors import UditError, flag_suggestion
 from udit.training.checkpoints import load_policy  # noqa: F401 - udit.cli.load_policy, as README showed
 
 
@@ -22,7 +22,7 @@ class ToolParser(argparse.ArgumentParser):
         super().__init__(allow_abbrev=False, **kwargs)
 
     def error(self, message: str) -> None:
-        sys.stderr.write(f"{self.prog}: error: {message} (see {self.prog} --help)\n")
+        sys.stderr.write(f"{self.prog}: error: {message}{flag_suggestion(self, message)} (see {self.prog} --help)\n")
         raise SystemExit(2)
 
 
@@ -177,6 +177,24 @@ def fit_main(argv: list[str] | None) -> None:
 
 
 TOOLS = {"collect": collect_main, "eval": eval_main, "params": params_main, "grid": grid_main}
+# For `udit --help`: LightningCLI's own help knows only its subcommands (and predict, which udit's policies lack).
+SUBCOMMANDS = {
+    "fit": "train a policy on a robomimic dataset (LightningCLI: --config, --model.*, --data.*, --trainer.*)",
+    "validate": "one pass of a checkpoint over the validation split (--ckpt_path)",
+    "test": "one pass of a checkpoint over the test split (--ckpt_path)",
+    "eval": "success rate of a checkpoint over seeded robosuite episodes",
+    "collect": "scripted-expert demonstrations in robosuite, written as a robomimic HDF5 file",
+    "params": "parameter counts per component and inference FLOPs for a config (udit fit's flags)",
+    "grid": "run a grid file's cells x seeds as udit fit runs, resumably (locally or on SLURM)",
+    "grid report": "score a grid's finished runs under its protocol: results tables and plots",
+}
+
+
+def print_help() -> None:
+    width = max(map(len, SUBCOMMANDS))
+    print("usage: udit SUBCOMMAND [flags]\n\nsubcommands (udit SUBCOMMAND --help lists its flags):")
+    for name, text in SUBCOMMANDS.items():
+        print(f"  {name:<{width}}  {text}")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -184,7 +202,9 @@ def main(argv: list[str] | None = None) -> None:
     args = sys.argv[1:] if argv is None else list(argv)
     logging.getLogger("lightning.fabric.utilities.seed").setLevel(logging.WARNING)  # "Seed set to 0"
     try:
-        if args and args[0] in TOOLS:
+        if args[:1] in (["-h"], ["--help"]):
+            print_help()
+        elif args and args[0] in TOOLS:
             TOOLS[args[0]](args[1:])
         else:
             fit_main(args)

@@ -1,5 +1,23 @@
 """The one error type udit raises for bad input; the CLI prints it as one line and exits 2."""
 
+from __future__ import annotations
+
+import argparse
+import difflib
+import re
+
 
 class UditError(Exception):
     """A user-facing error: the message names the file, key or flag and what was expected."""
+
+
+def flag_suggestion(parser: argparse.ArgumentParser, message: str) -> str:
+    """"; did you mean --x?" when argparse's ``message`` refuses a flag close to one of ``parser``'s, else ""
+    (only a hint: the flag stays refused, as abbreviations are)."""
+    unknown = re.search(r"nrecognized arguments: (--[\w.]+)", message)
+    if unknown is None:
+        return ""
+    # argparse keeps its flags only in this private index; this is the one place udit reads it.
+    flags = list(getattr(parser, "_option_string_actions", {}))
+    close = difflib.get_close_matches(unknown.group(1), flags, n=1, cutoff=0.75)
+    return f"; did you mean {close[0]}?" if close else ""

@@ -5,6 +5,7 @@ from __future__ import annotations
 import contextlib
 import json
 import os
+import re
 import shutil
 import socket
 import time
@@ -34,12 +35,48 @@ def _check_out(out: Path, overwrite: bool) -> None:
         raise UditError(f"{out} already exists; pass --overwrite (overwrite=True) to replace it")
 
 
-def _remove_stale_tmps(out: Path) -> None:
-    """Remove temporary files of ``out`` left by collects on this host whose process is gone (killed)."""
-    host = socket.gethostname()
-    for tmp in out.parent.glob(f".{out.name}.*.tmp"):
-        parts = tmp.name[len(out.name) + 2:].removesuffix(".tmp").rsplit(".", 2)  # host (may hold dots), pid, id
-        if len(parts) == 3 and parts[0] == host and parts[1].isdigit() and not pid_alive(parts[1]):
+def check_folder(path: Path, flag: str) -> None:
+    """Refuse, before any work, an output path whose folder cannot hold a new file (made if missing)."""
+    existing = next(p for p in [path.parent, *path.parent.parents] if p.exists())
+    if not existing.is_dir():
+        raise UditError(f"{flag} {path}: {existing} is a file, not a folder")
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        probe = path.with_name(f".{path.name}.probe")
+        probe.touch()
+        probe.unlink()
+    except OSError as e:
+        raise UditError(f"{flag} {path}: cannot be written ({e.strerror or e})") from None
+
+
+def _check_cameras(task: str, cameras: Sequence[str]) -> None:
+    """Refuse a camera the task's scene lacks before any episode (robosuite would fail at the first, in a traceback)."""
+    env = make_env(default_env_args(task))
+    try:
+        names = list(env.sim.model.camera_names)
+    finally:
+        env.close()
+    unknown = [c for c in cameras if c not in names]
+    if unknown:
+        raise UditError(f"--cameras: {', '.join(map(repr, unknown))} is not a camera of {task}; "
+                        f"choose from {', '.join(names)}")
+
+
+def _tmp_path(out: Path) -> Path:
+    # Beside out, so the final os.replace is a same-filesystem rename; not mkstemp, whose 0600 mode
+    # the finished file would keep. Named by host and process, so a later collect can tell the
+    # leftovers of killed ones from a file another live process is writing.
+    return out.with_name(f".{out.name}.{socket.gethostname()}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+
+
+def _remove_stale_tmps(folder: Path) -> None:
+    """Remove the temporary files that collects on this host left in ``folder`` when killed, whatever their
+    output; a live process's file is kept, and so is another host's, whose processes cannot be seen from here."""
+    # The output name and the host may both hold dots: this host's name is matched, not split off at a dot.
+    ours = re.compile(rf"\..+\.{re.escape(socket.gethostname())}\.(\d+)\.[0-9a-f]{{8}}\.tmp")
+    for tmp in folder.glob(".*.tmp"):
+        match = ours.fullmatch(tmp.name)
+        if match and not pid_alive(match[1]):
             tmp.unlink(missing_ok=True)
 
 
@@ -128,16 +165,15 @@ def collect(
     _check_out(out, overwrite)
     max_steps = step_budget(get_task(task).name, max_steps)
     if n_episodes < 1:
-        raise UditError(f"n_episodes must be at least 1, got {n_episodes}")
+        raise UditError(f"--n_episodes {n_episodes}: must be at least 1")
     if n_workers < 0:
-        raise UditError(f"n_workers must be 0 (this process) or more, got {n_workers}")
+        raise UditError(f"--n_workers {n_workers}: must be 0 (this process) or more")
     env_args = default_env_args(task, cameras=cameras, image_size=image_size)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    # Beside out, so the final os.replace is a same-filesystem rename; not mkstemp, whose
-    # 0600 mode the finished file would keep. Named by host and process, so a later collect can
-    # tell the leftovers of killed ones from a file another live process is writing.
-    _remove_stale_tmps(out)
-    tmp = out.with_name(f".{out.name}.{socket.gethostname()}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
+    if cameras:
+        _check_cameras(task, cameras)
+    check_folder(out, "--out")
+    _remove_stale_tmps(out.parent)
+    tmp = _tmp_path(out)
     try:
         with h5py.File(tmp, "w") as file:
             data = file.create_group("data")

@@ -99,10 +99,13 @@ def load_grid(path: str | Path, root: str | Path | None = None) -> Grid:
         raise UditError(f"{path}: no such grid file")
     try:
         spec = yaml.safe_load(path.read_text())
+    except UnicodeDecodeError:
+        raise UditError(f"{path}: not a grid file (expected YAML text, found binary data)") from None
     except yaml.YAMLError as e:
         raise UditError(f"{path}: not valid YAML ({' '.join(str(e).split())})") from None
     if not isinstance(spec, dict):
-        raise UditError(f"{path}: a grid file is a mapping with base, axes and seeds")
+        got = "an empty file" if spec is None else f"a YAML {type(spec).__name__}"
+        raise UditError(f"{path}: a grid file is a mapping with base, axes and seeds; got {got}")
     unknown = sorted(set(spec) - GRID_KEYS)
     if unknown:
         raise UditError(f"{path}: unknown key(s) {', '.join(unknown)}; a grid file takes "
