@@ -378,3 +378,179 @@ def test_a_full_disk_in_fit_is_one_line_and_leaves_no_torn_checkpoint(lift_hdf5:
         f"udit: error: {tmp_path}/runs/version_0/checkpoints/epoch0000-step000005.ckpt: cannot be written (No space "
         "left on device) at step 5; training stopped and no checkpoint was saved")
     assert list(tmp_path.iterdir()) == []  # neither the torn temporary file nor the run directory is left
+
+
+def _eval(ckpt: Path, *flags: str) -> subprocess.CompletedProcess:
+    return subprocess.run([sys.executable, "-m", "udit.cli", "eval", "--ckpt_path", str(ckpt), "--n_episodes", "1",
+                           "--max_steps", "3", "--device", "cpu", *flags], cwd=ckpt.parent, capture_output=True,
+                          text=True, timeout=300)
+
+
+def evaluable_checkpoint(path: Path, change: Any = None) -> Path:
+    """A small Lift policy that acts (its normaliser fitted), saved as ``change(checkpoint)`` where given."""
+    policy = DiffusionPolicy(obs_shapes={"object": [10]}, width=16, head_dim=8, num_inference_steps=2,
+                             env_args=default_env_args("Lift"))
+    policy.normalizer.fit({"action": {"min": -torch.ones(7), "max": torch.ones(7)},
+                           "object": {"min": -torch.ones(10), "max": torch.ones(10)}})
+    checkpoint = {"state_dict": policy.state_dict(), "hyper_parameters": dict(policy.hparams),
+                  "policy_class": "udit.policy.DiffusionPolicy"}
+    torch.save(change(checkpoint) if change else checkpoint, path)
+    return path
+
+
+def _state(checkpoint: dict, key: str, value: float) -> dict:
+    checkpoint["state_dict"][key] = torch.full_like(checkpoint["state_dict"][key], value)
+    return checkpoint
+
+
+@pytest.mark.parametrize("content, message", [
+    (b"", "not a readable checkpoint (the file is empty)"),
+    (b"hello\n", "not a readable checkpoint (neither a zip archive of torch.save nor a pickle)"),
+    (np.random.default_rng(0).bytes(4096), "not a readable checkpoint (neither a zip archive of torch.save nor a "
+                                           "pickle)"),
+])
+def test_a_file_that_is_no_checkpoint_is_one_line(content: bytes, message: str, tmp_path: Path) -> None:
+    ckpt = tmp_path / "x.ckpt"
+    ckpt.write_bytes(content)
+    done = _eval(ckpt)
+    assert done.returncode == 2 and done.stderr.splitlines() == [f"udit: error: {ckpt}: {message}"]
+    assert ckpt.read_bytes() == content
+
+
+@pytest.mark.parametrize("change, message", [
+    (lambda c: {**c, "hyper_parameters": [1, 2]}, "its hyper_parameters must be a dict of the policy's arguments, "
+                                                  "got a list"),
+    (lambda c: {**c, "state_dict": [1, 2]}, "its state_dict must be a dict of tensors, got a list"),
+    (lambda c: {**c, "state_dict": {**c["state_dict"], "normalizer.fitted": 1}},
+     "its state_dict['normalizer.fitted'] must be a tensor, got an int"),
+    (lambda c: {**c, "hyper_parameters": {**c["hyper_parameters"], "env_args": [1, 2]}},
+     "its env_args must be a JSON object with env_name and env_kwargs, got a list"),
+    (lambda c: {**c, "hyper_parameters": {**c["hyper_parameters"], "env_args": "Lift"}},
+     "its env_args must be a JSON object with env_name and env_kwargs, got a string"),
+    (lambda c: {**c, "hyper_parameters": {**c["hyper_parameters"], "env_args": 3}},
+     "its env_args must be a JSON object with env_name and env_kwargs, got a number"),
+    (lambda c: _state(c, "normalizer.ranges.action.scale", float("inf")),
+     "its state_dict['normalizer.ranges.action.scale'] holds NaN or inf; the policy cannot act from it"),
+    (lambda c: _state(c, "noise_net.position", float("nan")),
+     "its state_dict['noise_net.position'] holds NaN or inf; the policy cannot act from it"),
+])
+def test_a_checkpoint_whose_contents_are_not_a_policy_is_one_line_naming_the_key(change: Any, message: str,
+                                                                                 tmp_path: Path) -> None:
+    ckpt = evaluable_checkpoint(tmp_path / "p.ckpt", change)
+    before = ckpt.read_bytes()
+    done = _eval(ckpt)
+    assert done.returncode == 2 and done.stderr.splitlines() == [f"udit: error: {ckpt}: {message}"]
+    assert ckpt.read_bytes() == before
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--seed", "-1"], "--seed -1: episode i is seeded with seed + i, which numpy and torch take in 0..2**64-1 only"),
+    (["--video", "-1"], "--video -1: must be 0 (no videos) or more"),
+    (["--video", "1", "--video_camera", "nocam"], "--video_camera: 'nocam' is not a camera of the checkpoint's Lift; "
+     "choose from frontview, birdview, agentview, sideview, robot0_robotview, robot0_eye_in_hand"),
+    (["--video", "1", "--video_size", "0"], "--video_size 0: must be an even number of pixels, 2 or more (H.264 "
+                                            "videos have even sides)"),
+    (["--video", "1", "--video_size", "127"], "--video_size 127: must be an even number of pixels, 2 or more (H.264 "
+                                              "videos have even sides)"),
+    (["--device", "cuda:99"], "--device cuda:99: not a device of this machine (it has cpu"),
+])
+def test_eval_refuses_bad_seeds_videos_and_devices_before_an_episode(flags: list[str], message: str,
+                                                                   tmp_path: Path) -> None:
+    ckpt = evaluable_checkpoint(tmp_path / "p.ckpt")
+    done = _eval(ckpt, *flags)
+    assert done.returncode == 2 and len(done.stderr.splitlines()) == 1
+    assert done.stderr.startswith(f"udit: error: {message}") and "rollout" not in done.stderr
+    assert [p.name for p in tmp_path.iterdir()] == ["p.ckpt"]
+
+
+def test_a_video_that_ffmpeg_did_not_write_is_an_error_never_a_path(tmp_path: Path) -> None:
+    from udit.sim.evaluate import write_video
+
+    with pytest.raises(UditError, match=r"odd\.mp4: ffmpeg wrote no video of 2 frames of 3 x 3 pixels$"):
+        write_video(tmp_path / "odd.mp4", np.zeros((2, 3, 3, 3), dtype=np.uint8))
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_policy_error_in_eval_is_the_only_line_on_a_captured_stderr(tmp_path: Path) -> None:
+    # A finite but tiny action scale: the unnormalised actions overflow to inf at the first step.
+    ckpt = evaluable_checkpoint(tmp_path / "p.ckpt", lambda c: _state(c, "normalizer.ranges.action.scale", 1e-45))
+    done = _eval(ckpt)
+    assert done.returncode == 2 and len(done.stderr.splitlines()) == 1
+    assert done.stderr.startswith("udit: error: DiffusionPolicy returned a non-finite action at step 0 of seed 100000")
+
+
+# ---- optimizer, trainer and typed values: one line before any work (in this process: each is a parse) --
+
+
+@pytest.mark.parametrize("flag, message", [
+    ("--model.lr=-1", "--model.lr=-1.0: must be a number > 0"),
+    ("--model.lr=0", "--model.lr=0.0: must be a number > 0"),
+    ("--model.lr=nan", "--model.lr: expected a number, got 'nan'"),
+    ("--model.weight_decay=-1", "--model.weight_decay=-1.0: must be a number >= 0"),
+    ("--model.betas=[1.5,0.9]", "--model.betas=[1.5, 0.9]: must be two numbers in [0, 1)"),
+    ("--model.warmup_steps=-1", "--model.warmup_steps=-1: must be at least 0"),
+    ("--model.horizon=0", "--model.horizon=0: must be at least 1"),
+    ("--model.obs_feature_dim=0", "--model.obs_feature_dim=0: must be at least 1"),
+    ("--model.mlp_ratio=0", "--model.mlp_ratio=0.0: must be a number > 0"),
+    ("--model.width=abc", "--model.width: expected an integer, got 'abc'"),
+    ("--model.compile=maybe", "--model.compile: expected true or false, got 'maybe'"),
+    ("--model.beta_schedule=cosine", "--model.beta_schedule: 'cosine' is not one of 'linear', 'scaled_linear', "
+                                     "'squaredcos_cap_v2'"),
+    ("--trainer.accumulate_grad_batches=0", "--trainer.accumulate_grad_batches=0: must be at least 1"),
+    ("--trainer.limit_train_batches=0", "--trainer.limit_train_batches=0.0: would train no batch; give a fraction "
+                                        "in (0, 1] or a number of batches"),
+    ("--data.obs_keys=[]", "--data.obs_keys=[]: name at least one observation key"),
+    ("--rollout.video_size=127", "--rollout.video_size 127: must be an even number of pixels, 2 or more (H.264 "
+                                 "videos have even sides)"),
+])
+def test_fit_refuses_optimizer_trainer_and_mistyped_values_in_one_line(
+        flag: str, message: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture) -> None:
+    from udit.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as e:
+        main(["fit", flag])
+    assert e.value.code == 2 and capsys.readouterr().err.strip().splitlines() == [f"udit: error: {message}"]
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_resume_from_a_named_checkpoint_refuses_other_model_arguments_too(lift_hdf5: Path, tmp_path: Path) -> None:
+    """LightningCLI would put the checkpoint's arguments in place of the flags given with an explicit
+    --ckpt_path, and resume at the old width without a word; udit refuses the difference instead."""
+    run = tmp_path / "runs"
+    flags = ["--data.path", str(lift_hdf5), "--trainer.max_steps", "2", "--rollout.n_episodes", "0",
+             "--wandb.mode", "disabled", "--trainer.default_root_dir", str(run)]
+    first = subprocess.run([sys.executable, "-m", "udit.cli", "fit", *flags], cwd=tmp_path, capture_output=True,
+                           text=True, timeout=600)
+    assert first.returncode == 0, first.stderr[-2000:]
+    ckpt = run / "version_0" / "checkpoints" / "last.ckpt"
+    before = {p: p.read_bytes() for p in run.rglob("*") if p.is_file() and "wandb" not in p.parts}
+    done = subprocess.run([sys.executable, "-m", "udit.cli", "fit", *flags, "--ckpt_path", str(ckpt),
+                           "--model.width", "32"], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    assert done.returncode == 2
+    assert done.stderr.strip().splitlines() == [
+        f"udit: error: --ckpt_path {ckpt}: it was trained with other model arguments (model.width 64 there, 32 "
+        "here); resume with the same ones, or start a new run without --ckpt_path"]
+    assert {p: p.read_bytes() for p in run.rglob("*") if p.is_file() and "wandb" not in p.parts} == before
+
+
+def test_rollouts_on_a_dataset_without_env_args_are_refused_before_the_trainer(lift_hdf5: Path,
+                                                                               tmp_path: Path) -> None:
+    """They used to be skipped with a warning: the run recorded rollouts it never made."""
+    import shutil
+
+    import h5py
+
+    data = tmp_path / "noenv.hdf5"
+    shutil.copy(lift_hdf5, data)
+    with h5py.File(data, "a") as f:
+        del f["data"].attrs["env_args"]
+    before = data.read_bytes()
+    done = subprocess.run([sys.executable, "-m", "udit.cli", "fit", "--data.path", str(data), "--wandb.mode",
+                           "disabled"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert done.returncode == 2
+    assert done.stderr.strip().splitlines() == [
+        f"udit: error: {data}: it has no data.attrs['env_args'] to build its environment; rollouts need it: fix "
+        "it, or train without them (--rollout.n_episodes 0)"]
+    assert data.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["noenv.hdf5"]

@@ -24,6 +24,8 @@ class ChunkGeometry:
     n_action_steps: int
 
     def __post_init__(self) -> None:
+        if self.horizon < 1:
+            raise UditError(f"--model.horizon={self.horizon}: must be at least 1")
         if self.n_obs_steps < 1 or self.horizon < self.n_obs_steps:
             raise UditError(f"--model.n_obs_steps={self.n_obs_steps}: must be in 1..horizon ({self.horizon})")
         if not 0 < self.n_action_steps <= self.horizon - self.now:

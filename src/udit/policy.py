@@ -20,6 +20,7 @@ from __future__ import annotations
 import abc
 import collections
 import inspect
+import math
 import weakref
 from typing import Any, Literal
 
@@ -113,6 +114,18 @@ class Policy(L.LightningModule, abc.ABC):
         """Refuse arguments that would not take effect. The CLI calls it on the parsed config, before
         it reads or collects any data; ``args`` holds every constructor argument."""
         ChunkGeometry(args["horizon"], args["n_obs_steps"], args["n_action_steps"])
+        # AdamW's and the schedule's values, refused here rather than by torch at the first step.
+        lr, decay, betas, warmup = args["lr"], args["weight_decay"], list(args["betas"]), args["warmup_steps"]
+        if not (math.isfinite(lr) and lr > 0):
+            raise UditError(f"--model.lr={lr}: must be a number > 0")
+        if not (math.isfinite(decay) and decay >= 0):
+            raise UditError(f"--model.weight_decay={decay}: must be a number >= 0")
+        if len(betas) != 2 or not all(0 <= b < 1 for b in betas):
+            raise UditError(f"--model.betas={betas}: must be two numbers in [0, 1)")
+        if warmup < 0:
+            raise UditError(f"--model.warmup_steps={warmup}: must be at least 0")
+        if args["obs_feature_dim"] < 1:
+            raise UditError(f"--model.obs_feature_dim={args['obs_feature_dim']}: must be at least 1")
         registry.check_with("obs_encoder", args["obs_encoder"], ENCODER_CONTRACT, cls.encoder_knobs(args),
                             args["obs_encoder_kwargs"] or {}, own_flag="--model.obs_encoder_kwargs")
 
@@ -321,7 +334,7 @@ class DiffusionPolicy(Policy):
         dropout: float = 0.0,
         objective: registry.choice("objective") = "epsilon",
         num_train_timesteps: int = 100,
-        beta_schedule: str = "squaredcos_cap_v2",
+        beta_schedule: Literal["linear", "scaled_linear", "squaredcos_cap_v2"] = "squaredcos_cap_v2",
         sampler: registry.choice("scheduler") = "ddim",
         num_inference_steps: int = 10,
         timestep_spacing: Literal["leading", "linspace", "trailing"] | None = None,
@@ -345,6 +358,8 @@ class DiffusionPolicy(Policy):
         for key in ("width", "head_dim", "num_train_timesteps"):
             if args[key] < 1:
                 raise UditError(f"--model.{key}={args[key]}: must be at least 1")
+        if not args["mlp_ratio"] > 0:
+            raise UditError(f"--model.mlp_ratio={args['mlp_ratio']}: must be a number > 0")
         if not args["depth"] or min(args["depth"]) < 1:
             raise UditError(f"--model.depth={list(args['depth'])}: must list at least one stage of at least 1 block")
         registry.check_with("backbone", args["backbone"], BACKBONE_CONTRACT, cls.backbone_knobs(args),

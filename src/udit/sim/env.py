@@ -116,21 +116,34 @@ def parse_env_args(text: str | bytes, where: str) -> dict[str, Any]:
         env_args = json.loads(text)
     except (json.JSONDecodeError, UnicodeDecodeError) as e:
         raise UditError(f"{where} is not valid JSON ({e})") from None
+    return check_env_args(env_args, where)
+
+
+_JSON_KINDS = {list: "a list", str: "a string", int: "a number", float: "a number", bool: "a boolean",
+               type(None): "null"}
+
+
+def check_env_args(env_args: Any, where: str) -> dict[str, Any]:
+    """``env_args``, refused in one line unless it is a dict that names an env and its kwargs."""
     if not isinstance(env_args, dict):
-        raise UditError(f"{where} must be a JSON object with env_name and env_kwargs, got a {type(env_args).__name__}")
+        kind = _JSON_KINDS.get(type(env_args), f"a {type(env_args).__name__}")
+        raise UditError(f"{where} must be a JSON object with env_name and env_kwargs, got {kind}")
     if not isinstance(env_args.get("env_name"), str) or not isinstance(env_args.get("env_kwargs"), dict):
         raise UditError(f"{where} must hold env_name (a string) and env_kwargs (an object); got keys "
                         f"{sorted(env_args)}")
     return env_args
 
 
-def check_env(env_args: dict[str, Any], where: str) -> None:
+def check_env(env_args: Any, where: str) -> tuple[str, ...]:
     """Build the environment once, without cameras, so an unknown env_name, robot or controller is a
-    one-line error before training rather than a crash at its first rollout."""
-    quiet = copy.deepcopy(env_args)
+    one-line error before training rather than a crash at its first rollout; returns its camera names."""
+    quiet = copy.deepcopy(check_env_args(env_args, where))
     quiet["env_kwargs"].update(has_renderer=False, has_offscreen_renderer=False, use_camera_obs=False)
     try:
-        make_env(quiet).close()
+        env = make_env(quiet)
+        cameras = tuple(env.sim.model.camera_names)
+        env.close()
+        return cameras
     except UditError:
         raise
     except Exception as e:  # robosuite raises whatever its parts raise for a bad name or config

@@ -118,12 +118,27 @@ def evaluate(
     return Evaluation(task, max_steps, episodes, time.perf_counter() - start, n_workers, n_envs)
 
 
+def check_video_size(size: int, flag: str) -> None:
+    """Refuse a frame size :func:`write_video` cannot encode: H.264's 4:2:0 chroma needs even sides."""
+    if size < 2 or size % 2:
+        raise UditError(f"{flag} {size}: must be an even number of pixels, 2 or more (H.264 videos have even sides)")
+
+
 def write_video(path: Path, frames: np.ndarray, fps: int = 20) -> Path:
-    """Frames uint8 [T, H, W, 3] -> an H.264 mp4 that browsers and wandb play."""
+    """Frames uint8 [T, H, W, 3] -> an H.264 mp4 that browsers and wandb play; its path only once it is written."""
     import imageio.v3 as iio
 
-    path.parent.mkdir(parents=True, exist_ok=True)
-    iio.imwrite(path, frames, fps=fps, codec="libx264", macro_block_size=1)
+    try:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        # ffmpeg reports a failure only on its own stderr, and leaves an empty file or none.
+        iio.imwrite(path, frames, fps=fps, codec="libx264", macro_block_size=1, ffmpeg_log_level="quiet")
+    except Exception as e:  # noqa: BLE001 - imageio raises OSError, RuntimeError or ffmpeg's own errors
+        message = " ".join(str(e).split())
+        raise UditError(f"{path}: the video cannot be written ({type(e).__name__}: {message})") from None
+    if not path.is_file() or path.stat().st_size == 0:
+        path.unlink(missing_ok=True)
+        raise UditError(f"{path}: ffmpeg wrote no video of {frames.shape[0]} frames of {frames.shape[2]} x "
+                        f"{frames.shape[1]} pixels")
     return path
 
 
@@ -172,7 +187,8 @@ def _until(stop: Callable[[], bool], seeds: list[int]) -> Iterator[int]:
 
 def _progress(progress: bool, seeds: list[int], episodes: Any) -> list[EpisodeResult]:
     done: list[EpisodeResult] = []
-    with tqdm(episodes, total=len(seeds), desc="rollout", unit="episode", disable=not progress) as bar:
+    # disable=None: a bar on a terminal only, so a captured stderr holds nothing but errors.
+    with tqdm(episodes, total=len(seeds), desc="rollout", unit="episode", disable=None if progress else True) as bar:
         for episode in bar:
             done.append(episode)
             bar.set_postfix(success=f"{sum(e.success for e in done) / len(done):.2f}")

@@ -14,13 +14,13 @@ import torch
 from jsonargparse.typing import NonNegativeInt, PositiveInt
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.loggers import WandbLogger
-from lightning.pytorch.utilities import rank_zero_info, rank_zero_warn
+from lightning.pytorch.utilities import rank_zero_info
 from lightning.pytorch.utilities.exceptions import SIGTERMException
 
 from udit.errors import UditError
 from udit.sim.env import check_env
 from udit.sim.episode import EpisodeResult, VideoSpec
-from udit.sim.evaluate import Evaluation, EvaluationStopped, evaluate, write_video
+from udit.sim.evaluate import Evaluation, EvaluationStopped, check_video_size, evaluate, write_video
 from udit.training.ema import EMA
 from udit.training.runs import Checkpoints, final_epoch
 
@@ -48,9 +48,10 @@ class RolloutCallback(L.Callback):
         max_steps: PositiveInt | None = None, n_workers: NonNegativeInt = 0, n_envs: PositiveInt = 1,
         n_videos: NonNegativeInt = 2, video_camera: str = "agentview", video_size: PositiveInt = 128,
     ) -> None:
-        self.check_arguments(n_workers, n_envs)
+        self.check_arguments(n_workers, n_envs, video_size if n_videos else None)
         self.every_n_epochs, self.n_episodes, self.seed, self.max_steps = every_n_epochs, n_episodes, seed, max_steps
         self.n_workers, self.n_envs = n_workers, n_envs
+        self._checked_env: dict[str, Any] | None = None
         self.n_videos, self.video_camera, self.video_size = n_videos, video_camera, video_size
         self._fit_start = time.perf_counter()
         self._last_step = -1
@@ -58,8 +59,11 @@ class RolloutCallback(L.Callback):
         self.best_success_rate: float | None = None  # over the whole run, resumes included
 
     @staticmethod
-    def check_arguments(n_workers: int, n_envs: int) -> None:
-        """Refuse settings that cannot take effect together; the CLI calls it before reading any data."""
+    def check_arguments(n_workers: int, n_envs: int, video_size: int | None = None) -> None:
+        """Refuse settings that cannot take effect together, or a video size that cannot be encoded;
+        the CLI calls it before reading any data."""
+        if video_size is not None:
+            check_video_size(video_size, "--rollout.video_size")
         if n_envs > 1 and n_workers > 0:
             raise UditError(f"--rollout.n_envs {n_envs} steps its environments in the trainer's process: it does "
                             f"not combine with --rollout.n_workers {n_workers}; choose one of the two")
@@ -70,16 +74,26 @@ class RolloutCallback(L.Callback):
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         self.best_success_rate = state_dict.get("best_success_rate")
 
+    def check_environment(self, env_args: dict[str, Any] | None, dataset: Any) -> None:
+        """With rollouts on, the dataset's env_args must build an environment: checked once, before the
+        first training step (the CLI calls it before the Trainer is even made), not at the first rollout."""
+        if self.n_episodes <= 0 or (env_args and self._checked_env == env_args):
+            return
+        need = "rollouts need it: fix it, or train without them (--rollout.n_episodes 0)"
+        if not env_args:
+            raise UditError(f"{dataset}: it has no data.attrs['env_args'] to build its environment; {need}")
+        try:
+            cameras = check_env(env_args, f"{dataset}: data.attrs['env_args']")
+        except UditError as e:
+            raise UditError(f"{e}; {need}") from None
+        if self.n_videos and self.video_camera not in cameras:
+            raise UditError(f"--rollout.video_camera: {self.video_camera!r} is not a camera of "
+                            f"{env_args['env_name']}; choose from {', '.join(cameras)}")
+        self._checked_env = env_args
+
     def on_fit_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self._fit_start = time.perf_counter()
-        env_args = pl_module.hparams.get("env_args")
-        if self.n_episodes > 0 and env_args:
-            where = f"{getattr(trainer.datamodule, 'path', 'the dataset')}: data.attrs['env_args']"
-            try:
-                check_env(env_args, where)
-            except UditError as e:
-                raise UditError(f"{e}; rollouts need it: fix it, or train without them "
-                                "(--rollout.n_episodes 0)") from None
+        self.check_environment(pl_module.hparams.get("env_args"), getattr(trainer.datamodule, "path", "the dataset"))
 
     def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if self.n_episodes <= 0 or trainer.sanity_checking:
@@ -97,9 +111,8 @@ class RolloutCallback(L.Callback):
             return None
         self._last_step = trainer.global_step
         env_args = pl_module.hparams.get("env_args")
-        if not env_args:
-            rank_zero_warn("rollouts skipped: the dataset has no data.attrs['env_args'] to build its environment")
-            return None
+        if not env_args:  # a test run of a policy from elsewhere: refused when fitting (check_environment)
+            raise UditError("rollouts need the policy's env_args, and it has none: run with --rollout.n_episodes 0")
         policy = _averaged_policy(trainer) or pl_module
         seeds = [self.seed + i for i in range(self.n_episodes)][trainer.global_rank :: trainer.world_size]
         # Only rank 0 films, so the videos land in the one process that holds the logger.

@@ -6,7 +6,9 @@ import inspect
 import json
 import os
 import pickle
+import pickletools
 import warnings
+import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -16,7 +18,7 @@ from udit.errors import UditError
 from udit.policy import DiffusionPolicy, Policy, policy_classes
 from udit.sim.env import check_env
 from udit.sim.episode import VideoSpec
-from udit.sim.evaluate import Evaluation, evaluate, write_video
+from udit.sim.evaluate import Evaluation, check_video_size, evaluate, write_video
 
 
 def load_policy(ckpt_path: str | Path, device: str = "cpu") -> Policy:
@@ -27,6 +29,11 @@ def load_policy(ckpt_path: str | Path, device: str = "cpu") -> Policy:
     """
     path = Path(ckpt_path)
     checkpoint = read_checkpoint(path, device)
+    # A NaN or inf weight or normaliser range would act as a policy that fails every episode, not as an error.
+    broken = next((k for k, v in checkpoint["state_dict"].items()
+                   if v.is_floating_point() and not bool(torch.isfinite(v).all())), None)
+    if broken is not None:
+        raise UditError(f"{path}: its state_dict['{broken}'] holds NaN or inf; the policy cannot act from it")
     policy_class = policy_class_of(path, checkpoint)
     try:
         # The state dict holds the EMA weights: Lightning's WeightAveraging swaps them in when saving.
@@ -46,14 +53,51 @@ def read_checkpoint(path: Path, device: str = "cpu", mmap: bool = False) -> dict
             # torch warns about pickle protocols it did not write; the refusal below says what matters.
             warnings.filterwarnings("ignore", message="Detected pickle protocol")
             checkpoint = torch.load(path, map_location=device, weights_only=True, mmap=mmap)
-    except pickle.UnpicklingError:
-        raise UditError(f"{path}: not a udit checkpoint (it holds objects other than tensors and plain data, "
-                        "which udit does not load; nothing in it was run)") from None
-    except (RuntimeError, EOFError, OSError, ValueError) as e:
-        raise UditError(f"{path}: not a readable checkpoint ({str(e).splitlines()[0]})") from None
+    except Exception as e:  # noqa: BLE001 - on bytes that are no checkpoint the unpickler fails with whatever it meets
+        raise UditError(f"{path}: {_unreadable(path, e)}") from None
     if not isinstance(checkpoint, dict) or not {"state_dict", "hyper_parameters"} <= set(checkpoint):
         raise UditError(f"{path}: not a udit checkpoint (no state_dict and hyper_parameters)")
+    hparams, state = checkpoint["hyper_parameters"], checkpoint["state_dict"]
+    if not isinstance(hparams, dict):
+        raise UditError(f"{path}: its hyper_parameters must be a dict of the policy's arguments, "
+                        f"got {_a(hparams)}")
+    if not isinstance(state, dict):
+        raise UditError(f"{path}: its state_dict must be a dict of tensors, got {_a(state)}")
+    odd = next((k for k, v in state.items() if not isinstance(v, torch.Tensor)), None)
+    if odd is not None:
+        raise UditError(f"{path}: its state_dict['{odd}'] must be a tensor, got {_a(state[odd])}")
     return checkpoint
+
+
+def _a(value: Any) -> str:
+    name = type(value).__name__
+    return f"{'an' if name[0] in 'aeiouAEIOU' else 'a'} {name}"
+
+
+def _unreadable(path: Path, e: Exception) -> str:
+    """Why torch.load refused ``path``, in words that hold whatever bytes it holds."""
+    if isinstance(e, pickle.UnpicklingError) and _archive_or_pickle(path):
+        return ("not a udit checkpoint (it holds objects other than tensors and plain data, which udit does not "
+                "load; nothing in it was run)")
+    if path.stat().st_size == 0:
+        return "not a readable checkpoint (the file is empty)"
+    lines = str(e).splitlines()
+    if isinstance(e, (RuntimeError, OSError, ValueError)) and lines:  # a torn zip archive, an unreadable file
+        return f"not a readable checkpoint ({lines[0]})"
+    return "not a readable checkpoint (neither a zip archive of torch.save nor a pickle)"
+
+
+def _archive_or_pickle(path: Path) -> bool:
+    """Whether ``path`` is a zip archive or starts with a well-formed pickle (decoded, never run)."""
+    if zipfile.is_zipfile(path):
+        return True
+    try:
+        with open(path, "rb") as f:
+            for _ in pickletools.genops(f):
+                pass
+    except Exception:  # noqa: BLE001 - genops fails on garbage with ValueError, IndexError, UnicodeDecodeError...
+        return False
+    return True
 
 
 def check_resume(ckpt_path: str | Path, policy: Policy) -> None:
@@ -122,6 +166,13 @@ def evaluate_checkpoint(
     if n_envs > 1 and n_workers > 0:
         raise UditError(f"--n_envs {n_envs} steps its environments in this process: it does not combine with "
                         f"--n_workers {n_workers}; choose one of the two")
+    if seed < 0 or seed + n_episodes > 2**64:
+        raise UditError(f"--seed {seed}: episode i is seeded with seed + i, which numpy and torch take in "
+                        "0..2**64-1 only")
+    if n_videos < 0:
+        raise UditError(f"--video {n_videos}: must be 0 (no videos) or more")
+    check_video_size(video_size, "--video_size")
+    check_device(device)
     policy = load_policy(ckpt_path, device)
     sampling = with_sampling(policy, sampler, num_inference_steps, timestep_spacing)
     out_path = Path(out) if out else None
@@ -130,7 +181,10 @@ def evaluate_checkpoint(
     env_args = policy.hparams.get("env_args")
     if not env_args:
         raise UditError(f"{ckpt_path}: the checkpoint has no env_args to build its environment")
-    check_env(env_args, f"{ckpt_path}: its env_args")
+    cameras = check_env(env_args, f"{ckpt_path}: its env_args")
+    if n_videos > 0 and video_camera not in cameras:
+        raise UditError(f"--video_camera: {video_camera!r} is not a camera of the checkpoint's "
+                        f"{env_args['env_name']}; choose from {', '.join(cameras)}")
     seeds = [seed + i for i in range(n_episodes)]
     video = VideoSpec(tuple(seeds[:n_videos]), video_camera, video_size)
     result = evaluate(policy, env_args, seeds, max_steps, n_workers=n_workers, video=video, progress=True,
@@ -138,9 +192,6 @@ def evaluate_checkpoint(
     ckpt = Path(ckpt_path)
     run_dir = ckpt.parent.parent if ckpt.parent.name == "checkpoints" else ckpt.parent
     folder = Path(video_dir) if video_dir else run_dir / "videos"
-    for e in result.episodes:
-        if e.frames is not None:
-            print(f"video: {write_video(folder / f'eval_{ckpt.stem}_seed{e.seed}.mp4', e.frames)}")
     sampled = f", {sampling['sampler']} {sampling['num_inference_steps']} steps" if sampling else ""
     print(f"success rate {result.success_rate:.3f} over {len(result.episodes)} episodes in {result.seconds:.1f} s "
           f"({ckpt_path}{sampled})")
@@ -156,7 +207,22 @@ def evaluate_checkpoint(
             write_json(rescue, record)
             raise UditError(f"--out {out_path}: cannot be written ({e.strerror or e}); "
                             f"the results were saved to {rescue}") from None
+    # After the results are kept, so a video that cannot be written loses no episode.
+    for e in result.episodes:
+        if e.frames is not None:
+            print(f"video: {write_video(folder / f'eval_{ckpt.stem}_seed{e.seed}.mp4', e.frames)}")
     return result
+
+
+def check_device(device: str) -> None:
+    """Refuse a --device this machine does not have (naming those it has) before a checkpoint is read onto it."""
+    try:
+        torch.empty(0, device=device)
+    except Exception:  # noqa: BLE001 - torch raises RuntimeError, ValueError or AssertionError by device kind
+        have = ["cpu", *(f"cuda:{i}" for i in range(torch.cuda.device_count()))]
+        if torch.backends.mps.is_available():
+            have.append("mps")
+        raise UditError(f"--device {device}: not a device of this machine (it has {', '.join(have)})") from None
 
 
 def with_sampling(policy: Policy, sampler: str | None, num_inference_steps: int | None,

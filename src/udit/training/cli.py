@@ -14,10 +14,10 @@ from lightning.pytorch.plugins.io import CheckpointIO
 from lightning.pytorch.utilities.exceptions import MisconfigurationException, SIGTERMException
 
 from udit import registry
-from udit.errors import UditError
+from udit.errors import UditError, flag_suggestion
 from udit.policy import DiffusionPolicy, Policy, policy_classes
 from udit.training.callback import BestCheckpoints, RolloutCallback
-from udit.training.checkpoints import check_resume
+from udit.training.checkpoints import check_resume, read_checkpoint
 from udit.training.datamodule import RobomimicDataModule
 from udit.training.ema import EMA
 from udit.training.runs import AtomicCheckpointIO, Checkpoints, finish_wandb, resolve_run_dir, wandb_logger, wandb_mode
@@ -60,16 +60,7 @@ class UditParser(LightningArgumentParser):
         raise SystemExit(2)
 
     def suggestion(self, message: str) -> str:
-        """"; did you mean --x?" for an unrecognised flag close to a real one."""
-        import difflib
-
-        unknown = re.search(r"nrecognized arguments: (--[\w.]+)", message)
-        if unknown is None:
-            return ""
-        # argparse keeps its flags only in this private index; this is the one place udit reads it.
-        flags = list(getattr(self, "_option_string_actions", {}))
-        close = difflib.get_close_matches(unknown.group(1), flags, n=1, cutoff=0.75)
-        return f"; did you mean {close[0]}?" if close else ""
+        return flag_suggestion(self, message)
 
 
 # jsonargparse's restricted number types, as a user would say them.
@@ -96,14 +87,26 @@ def _one_line(message: str) -> str:
         return f"--model.{key.group(1)}:{value} is not a registered {kind}; choose from {choices}"
     at = message.find("typing.Literal[")
     if at >= 0:  # a fixed set of values (--wandb.mode, --data.action_space, --model.timestep_spacing)
-        keys = re.findall(r'key "([\w.]+)"', message[:at])
-        options = re.match(r"typing\.Literal\[([^\]]*)\]", message[at:])
+        options = re.findall(r"typing\.Literal\[([^\]]*)\]", message)
         got = re.search(r"(?:Given|Got) value: (\S+)", message[at:])
-        if keys and options and got:
-            flag = f"model.{keys[-1]}" if keys[0] == "model" and len(keys) > 1 else keys[-1]
-            optional = " (or null)" if "NoneType" in message[at:] else ""
-            return f"--{flag}: {got.group(1)!r} is not one of {options.group(1)}{optional}"
+        if options and got:
+            optional = " (or null)" if re.search(r"typing\.Literal\[[^\]]*\], <class 'NoneType'>", message) else ""
+            choices = dict.fromkeys(c for group in options for c in group.split(", "))  # once each, in order
+            return f"--{_flag(message, at)}: {got.group(1)!r} is not one of {', '.join(choices)}{optional}"
+    typed = re.search(r"Expected a <class '(\w+)'>\. Got value: (\S+)", message)
+    if typed and typed.group(1) in PLAIN_TYPES:  # --model.width abc, --model.compile maybe
+        return f"--{_flag(message, typed.start())}: expected {PLAIN_TYPES[typed.group(1)]}, got {typed.group(2)!r}"
     return " ".join(message.split())
+
+
+PLAIN_TYPES = {"int": "an integer", "float": "a number", "bool": "true or false", "str": "a string"}
+
+
+def _flag(message: str, at: int) -> str:
+    """The flag a jsonargparse message at ``at`` is about: the innermost key before it, under ``model.``
+    when the subclass union nests it (``Parser key "model": ... Parser key "width"``)."""
+    keys = re.findall(r'key "([\w.]+)"', message[:at])
+    return f"model.{keys[-1]}" if keys[0] == "model" and len(keys) > 1 else keys[-1]
 
 
 class SaveConfig(SaveConfigCallback):
@@ -155,6 +158,17 @@ class UditCLI(LightningCLI):
                     raise SIGTERMException from None
                 raise
 
+    def _parse_ckpt_path(self) -> None:
+        """LightningCLI's (private) hook that replaces the model config with a checkpoint's saved
+        hyperparameters: under fit that would silently undo a ``--model`` flag given beside
+        ``--ckpt_path`` and resume with the old value. udit instead refuses a resume whose arguments
+        differ (``check_resume``); here the file is only read safely, so a bad one is one line."""
+        if self.config.get("subcommand") != "fit":
+            return super()._parse_ckpt_path()  # validate / test: the model is the checkpoint's
+        ckpt_path = self.config.fit.get("ckpt_path")
+        if ckpt_path and Path(ckpt_path).exists():
+            read_checkpoint(Path(ckpt_path))
+
     def name_flag(self, message: str) -> str:
         """Lightning's message about a value, led by the flag that set it where one section has that key."""
         config = getattr(self, "config", None)
@@ -196,10 +210,19 @@ class UditCLI(LightningCLI):
         policy_class = policy_classes()[model.class_path]
         policy_class.check_arguments(model.init_args.as_dict())
         rollout = self.section(self.config, "rollout")
-        RolloutCallback.check_arguments(rollout.n_workers, rollout.n_envs)
+        video_size = rollout.video_size if rollout.n_videos else None
+        RolloutCallback.check_arguments(rollout.n_workers, rollout.n_envs, video_size)
         if self.subcommand != "fit":
             return
         config = self.config.fit
+        # Values Lightning takes without a word (0 batches: a run that trains nothing) or fails on deep
+        # inside the loop (a modulo by zero), refused before a run directory is made.
+        if config.trainer.accumulate_grad_batches is not None and config.trainer.accumulate_grad_batches < 1:
+            raise UditError(f"--trainer.accumulate_grad_batches={config.trainer.accumulate_grad_batches}: "
+                            "must be at least 1")
+        if config.trainer.limit_train_batches is not None and config.trainer.limit_train_batches <= 0:
+            raise UditError(f"--trainer.limit_train_batches={config.trainer.limit_train_batches}: would train no "
+                            "batch; give a fraction in (0, 1] or a number of batches")
         self.run_dir, config.ckpt_path = resolve_run_dir(Path(config.trainer.default_root_dir), config.ckpt_path)
         config.trainer.default_root_dir = str(self.run_dir)
         config.checkpoint.dirpath = str(self.run_dir / "checkpoints")
@@ -225,6 +248,9 @@ class UditCLI(LightningCLI):
             # The data is read and checked (NaN, masks, windows) before the Trainer prints its device
             # lines, so a bad file is the only line; the trainer's own setup then finds it loaded.
             self.datamodule.setup("fit")
+        rollout = self.section(self.config_init, "rollout")
+        if self.subcommand == "fit" and isinstance(rollout, RolloutCallback):
+            rollout.check_environment(self.datamodule.env_args, self.datamodule.path)
         config = self.section(self.config_init, "trainer", default={})
         plugins = config.get("plugins") or []
         plugins = list(plugins) if isinstance(plugins, list) else [plugins]
