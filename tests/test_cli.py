@@ -81,7 +81,8 @@ def test_fit_then_eval_end_to_end(lift_hdf5: Path, tmp_path: Path, capsys: pytes
     assert all(set(e) == fields for e in result["episodes"] + record["episodes"])
     assert set(record) - set(result) == {"step", "epoch", "minutes"}
     assert set(result) - set(record) == {"ckpt_path", "seed", "sampling"}
-    assert result["sampling"] == {"objective": "epsilon", "sampler": "ddim", "num_inference_steps": 10}
+    assert result["sampling"] == {"objective": "epsilon", "sampler": "ddim", "num_inference_steps": 10,
+                                  "timestep_spacing": "leading"}
     assert all(e["length"] == 10 or e["success"] for e in result["episodes"])
 
     main(["eval", "--ckpt_path", str(run / "checkpoints" / "last.ckpt"), "--n_episodes", "2", "--max_steps", "10",
