@@ -258,7 +258,7 @@ def test_a_flow_policy_trains_and_is_evaluated_at_any_number_of_steps(lift_hdf5:
           "--model.num_inference_steps", "2", "--out", str(out)])
     assert "euler 2 steps" in capsys.readouterr().out
     assert json.loads(out.read_text())["sampling"] == {"objective": "flow", "sampler": "euler",
-                                                       "num_inference_steps": 2}
+                                                       "num_inference_steps": 2, "timestep_spacing": None}
     refused = tmp_path / "refused.json"
     with pytest.raises(SystemExit) as exit_info:
         main(["eval", "--ckpt_path", str(ckpt), "--sampler", "ddim", "--out", str(refused)])
