@@ -163,31 +163,30 @@ def test_non_finite_observations_are_named_with_their_step(demo: str, key: str, 
     expect_error(path, rf"data/{demo}/obs/{key} contains NaN or inf \(first at step 4 of \d+\)")
 
 
-def test_observations_stored_as_strings_are_refused(lift_hdf5: Path, tmp_path: Path) -> None:
+def with_obs(lift_hdf5: Path, tmp_path: Path, key: str, change) -> Path:
+    """A copy of the Lift file whose dataset ``key`` holds ``change(its values)`` (any dtype or shape)."""
     path = copy(lift_hdf5, tmp_path)
     with h5py.File(path, "a") as f:
-        n = len(f["data/demo_0/obs/object"])
-        del f["data/demo_0/obs/object"]
-        f["data/demo_0/obs/object"] = np.array([b"cube"] * n)
+        values = f[key][()]
+        del f[key]
+        f[key] = change(values)
+    return path
+
+
+def test_observations_stored_as_strings_are_refused(lift_hdf5: Path, tmp_path: Path) -> None:
+    path = with_obs(lift_hdf5, tmp_path, "data/demo_0/obs/object", lambda v: np.array([b"cube"] * len(v)))
     expect_error(path, r"data/demo_0/obs/object holds \|S4 values, expected real numbers")
 
 
 def test_complex_observations_are_refused_not_cast(lift_hdf5: Path, tmp_path: Path) -> None:
     """Casting would drop the imaginary part without a word."""
-    path = copy(lift_hdf5, tmp_path)
-    with h5py.File(path, "a") as f:
-        values = f["data/demo_3/obs/object"][()]
-        del f["data/demo_3/obs/object"]
-        f["data/demo_3/obs/object"] = values.astype(np.complex64)
+    path = with_obs(lift_hdf5, tmp_path, "data/demo_3/obs/object", lambda v: v.astype(np.complex64))
     expect_error(path, r"data/demo_3/obs/object holds complex64 values, expected real numbers")
 
 
 def test_a_demo_whose_observations_have_another_shape(lift_hdf5: Path, tmp_path: Path) -> None:
-    path = copy(lift_hdf5, tmp_path)
-    with h5py.File(path, "a") as f:
-        values = f["data/demo_2/obs/object"][()]
-        del f["data/demo_2/obs/object"]
-        f["data/demo_2/obs/object"] = values[..., None]  # [T, 10, 1] where the others are [T, 10]
+    # [T, 10, 1] where the others are [T, 10]
+    path = with_obs(lift_hdf5, tmp_path, "data/demo_2/obs/object", lambda v: v[..., None])
     expect_error(path, r"data/demo_2/obs/object has steps of shape \[10, 1\], data/demo_0/obs/object of "
                        r"shape \[10\]; expected every demo alike")
 

@@ -16,6 +16,7 @@ import torch
 
 from udit.errors import UditError
 from udit.policy import DiffusionPolicy, Policy, policy_classes
+from udit.sim.collect import check_folder
 from udit.sim.env import check_env
 from udit.sim.episode import VideoSpec
 from udit.sim.evaluate import Evaluation, check_video_size, evaluate, write_video
@@ -107,7 +108,7 @@ def check_resume(ckpt_path: str | Path, policy: Policy) -> None:
     silently keep the checkpoint's values (its optimizer state holds the old ``lr``) changes nothing.
     """
     path = Path(ckpt_path)
-    checkpoint = read_checkpoint(path, mmap=True)
+    checkpoint = read_checkpoint(path)  # whole, so a file that is no archive is named as such
     saved_class = policy_class_of(path, checkpoint)
     if saved_class is not type(policy):
         built = type(policy).__name__
@@ -249,16 +250,7 @@ def check_writable(path: Path, flag: str) -> None:
     """Refuse, before any work, an output path that exists or whose folder cannot hold a new file."""
     if path.exists():
         raise UditError(f"{flag} {path}: file exists; choose another path")
-    existing = next(p for p in [path.parent, *path.parent.parents] if p.exists())
-    if not existing.is_dir():
-        raise UditError(f"{flag} {path}: {existing} is a file, not a folder")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        probe = path.with_name(f".{path.name}.probe")
-        probe.touch()
-        probe.unlink()
-    except OSError as e:
-        raise UditError(f"{flag} {path}: cannot be written ({e.strerror or e})") from None
+    check_folder(path, flag)
 
 
 def write_json(path: Path, data: dict[str, Any]) -> None:

@@ -17,7 +17,7 @@ from udit import registry
 from udit.errors import UditError, flag_suggestion
 from udit.policy import DiffusionPolicy, Policy, policy_classes
 from udit.training.callback import BestCheckpoints, RolloutCallback
-from udit.training.checkpoints import check_resume, read_checkpoint
+from udit.training.checkpoints import check_resume
 from udit.training.datamodule import RobomimicDataModule
 from udit.training.ema import EMA
 from udit.training.runs import AtomicCheckpointIO, Checkpoints, finish_wandb, resolve_run_dir, wandb_logger, wandb_mode
@@ -161,13 +161,10 @@ class UditCLI(LightningCLI):
     def _parse_ckpt_path(self) -> None:
         """LightningCLI's (private) hook that replaces the model config with a checkpoint's saved
         hyperparameters: under fit that would silently undo a ``--model`` flag given beside
-        ``--ckpt_path`` and resume with the old value. udit instead refuses a resume whose arguments
-        differ (``check_resume``); here the file is only read safely, so a bad one is one line."""
+        ``--ckpt_path`` and resume with the old value. udit instead reads the file once, safely, in
+        ``check_resume``, which refuses a resume whose arguments differ."""
         if self.config.get("subcommand") != "fit":
-            return super()._parse_ckpt_path()  # validate / test: the model is the checkpoint's
-        ckpt_path = self.config.fit.get("ckpt_path")
-        if ckpt_path and Path(ckpt_path).exists():
-            read_checkpoint(Path(ckpt_path))
+            super()._parse_ckpt_path()  # validate / test: the model is the checkpoint's
 
     def name_flag(self, message: str) -> str:
         """Lightning's message about a value, led by the flag that set it where one section has that key."""
