@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
 from pathlib import Path
+from subprocess import CompletedProcess
 
 import pytest
 
@@ -29,3 +31,25 @@ def camera_hdf5(tmp_path_factory: pytest.TempPathFactory) -> Path:
     out = tmp_path_factory.mktemp("data") / "lift2_cams.hdf5"
     collect("Lift", 2, out, seed=0, progress=False, cameras=["agentview", "robot0_eye_in_hand"], image_size=84)
     return out
+
+
+@pytest.fixture
+def udit_here(monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture) -> Callable[..., CompletedProcess]:
+    """``udit ARGS`` run in this process from folder ``cwd``, ended as a subprocess would be: its exit
+    code, stdout and stderr. Without an interpreter start (about 5 s of imports on a 2-core CPU), for
+    refusals that come before any work; what reaches a real stderr, signals and workers are tested
+    with udit as a process."""
+    from udit.cli import main
+
+    def run(*args: str, cwd: Path) -> CompletedProcess:
+        monkeypatch.chdir(cwd)
+        capsys.readouterr()
+        try:
+            main(list(args))
+            code = 0
+        except SystemExit as e:
+            code = e.code if isinstance(e.code, int) else 1
+        out = capsys.readouterr()
+        return CompletedProcess(list(args), code, out.out, out.err)
+
+    return run

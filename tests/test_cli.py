@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -108,8 +109,8 @@ def test_ablation_flags_train(flag: str, lift_hdf5: Path, tmp_path: Path) -> Non
     assert ckpt["global_step"] == 2 and ckpt["hyper_parameters"][key] == value
 
 
-def test_unknown_block_is_one_line_listing_the_registered_blocks() -> None:
-    result = run_udit("fit", "--model.block=nope")
+def test_unknown_block_is_one_line_listing_the_registered_blocks(udit_here: Callable) -> None:
+    result = udit_here("fit", "--model.block=nope", cwd=ROOT)
     assert result.returncode != 0
     lines = result.stderr.strip().splitlines()
     assert lines == ["udit: error: --model.block: 'nope' is not a registered block; "
@@ -131,8 +132,8 @@ def test_missing_dataset_is_one_line(tmp_path: Path) -> None:
      "--wandb.mode"),
 ])
 def test_a_tools_mistyped_flag_is_refused_with_a_suggestion(args: list[str], flag: str, suggestion: str,
-                                                            tmp_path: Path) -> None:
-    done = subprocess.run([*UDIT, *args], capture_output=True, text=True, env=fresh_env(), cwd=tmp_path, timeout=300)
+                                                            tmp_path: Path, udit_here: Callable) -> None:
+    done = udit_here(*args, cwd=tmp_path)
     prog = "udit " + " ".join(args[:2] if args[1] == "report" else args[:1])
     assert done.returncode == 2 and done.stderr.strip().splitlines() == [
         f"{prog}: error: unrecognized arguments: {flag}; did you mean {suggestion}? (see {prog} --help)"]
@@ -140,8 +141,8 @@ def test_a_tools_mistyped_flag_is_refused_with_a_suggestion(args: list[str], fla
 
 
 @pytest.mark.parametrize("flag", ["--help", "-h"])
-def test_the_top_level_help_lists_every_subcommand(flag: str) -> None:
-    done = run_udit(flag)
+def test_the_top_level_help_lists_every_subcommand(flag: str, udit_here: Callable) -> None:
+    done = udit_here(flag, cwd=ROOT)
     listed = [line.split("  ")[1] for line in done.stdout.splitlines() if line.startswith("  ")]
     assert done.returncode == 0 and done.stderr == ""
     assert listed == ["fit", "validate", "test", "eval", "collect", "params", "grid", "grid report"]

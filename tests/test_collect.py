@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -224,13 +224,9 @@ def test_leftovers_of_killed_collects_are_removed_and_live_ones_kept(out_name: s
     (["--n_workers", "-1"], "--n_workers -1: must be 0 (this process) or more"),
 ])
 def test_bad_collect_flags_are_one_line_naming_the_flag_before_any_episode(flags: list[str], message: str,
-                                                                           tmp_path: Path) -> None:
-    import subprocess
-    import sys
-
+                                                                           tmp_path: Path, udit_here: Callable) -> None:
     (tmp_path / "afile").write_text("precious")
-    done = subprocess.run([sys.executable, "-m", "udit.cli", "collect", "--n_episodes", "1", "--out", "c.hdf5",
-                           *flags], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    done = udit_here("collect", "--n_episodes", "1", "--out", "c.hdf5", *flags, cwd=tmp_path)
     assert done.returncode == 2 and done.stderr.strip().splitlines() == [f"udit: error: {message}"]
     assert (tmp_path / "afile").read_text() == "precious" and list(tmp_path.iterdir()) == [tmp_path / "afile"]
 

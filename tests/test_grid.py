@@ -8,6 +8,7 @@ import signal
 import subprocess
 import sys
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -82,11 +83,11 @@ def test_a_bad_grid_file_is_one_line_naming_the_key(changes: dict, message: str,
     ("grid.yaml", b"", "a grid file is a mapping with base, axes and seeds; got an empty file"),
     ("grid.yaml", b"axes: [block\n", "not valid YAML (while parsing a flow sequence"),
 ])
-def test_a_file_that_is_no_grid_is_one_line_naming_it(name: str, content: bytes, message: str, tmp_path: Path) -> None:
+def test_a_file_that_is_no_grid_is_one_line_naming_it(name: str, content: bytes, message: str, tmp_path: Path,
+                                                      udit_here: Callable) -> None:
     path = tmp_path / name
     path.write_bytes(content)
-    done = subprocess.run([sys.executable, "-m", "udit.cli", "grid", str(path), "--dry_run"], cwd=tmp_path,
-                          capture_output=True, text=True, timeout=300)
+    done = udit_here("grid", str(path), "--dry_run", cwd=tmp_path)
     lines = done.stderr.strip().splitlines()
     assert done.returncode == 2 and len(lines) == 1 and lines[0].startswith(f"udit: error: {path}: {message}")
     assert path.read_bytes() == content and list(tmp_path.iterdir()) == [path]

@@ -7,8 +7,7 @@ knob is tested on every backbone that takes it, and refused on every backbone th
 from __future__ import annotations
 
 import inspect
-import subprocess
-import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -117,10 +116,9 @@ def test_act_refuses_n_action_steps_it_would_ignore() -> None:
     (["--model.backbone=unet", "--model.head_dim=16"], "--model.head_dim=16 does not apply to backbone 'unet'"),
 ])
 def test_fit_refuses_a_silent_knob_in_one_line_before_reading_data(flags: list[str], message: str,
-                                                                   tmp_path: Path) -> None:
+                                                                   tmp_path: Path, udit_here: Callable) -> None:
     """With no dataset on disk: the refusal comes before the default scripted demos would be collected."""
-    done = subprocess.run([sys.executable, "-m", "udit.cli", "fit", *flags], cwd=tmp_path, capture_output=True,
-                          text=True, timeout=300)
+    done = udit_here("fit", *flags, cwd=tmp_path)
     assert done.returncode == 2
     assert done.stderr.strip().splitlines() == [f"udit: error: {message}, which takes no "
                                                 f"{flags[1].split('=')[0].split('.')[-1]}; leave it at its default "
@@ -137,18 +135,17 @@ def test_fit_refuses_a_silent_knob_in_one_line_before_reading_data(flags: list[s
     (["--config", "configs/cpu/act.yaml", "--model.backbone_kwargs.kernel_size", "3"],
      "--model.backbone_kwargs does not apply to ACTPolicy, which takes no backbone_kwargs"),
 ])
-def test_switching_policy_class_refuses_the_arguments_it_would_drop(flags: list[str], message: str) -> None:
+def test_switching_policy_class_refuses_the_arguments_it_would_drop(flags: list[str], message: str,
+                                                                    udit_here: Callable) -> None:
     root = Path(__file__).resolve().parents[1]
-    done = subprocess.run([sys.executable, "-m", "udit.cli", "fit", *flags, "--print_config"], cwd=root,
-                          capture_output=True, text=True, timeout=300)
+    done = udit_here("fit", *flags, "--print_config", cwd=root)
     assert done.returncode == 2 and done.stderr.strip().splitlines() == [f"udit: error: {message}"]
 
 
-def test_the_act_config_keeps_the_diffusion_knobs_of_its_base_at_their_defaults() -> None:
+def test_the_act_config_keeps_the_diffusion_knobs_of_its_base_at_their_defaults(udit_here: Callable) -> None:
     """configs/cpu/act.yaml inherits block, sampler, ... from configs/udit.yaml: at their defaults, so not refused."""
     root = Path(__file__).resolve().parents[1]
     args = ["fit", "--config", "configs/cpu/act.yaml", "--print_config"]
-    done = subprocess.run([sys.executable, "-m", "udit.cli", *args], cwd=root, capture_output=True, text=True,
-                          timeout=300)
+    done = udit_here(*args, cwd=root)
     assert done.returncode == 0, done.stderr
     assert "class_path: udit.ACTPolicy" in done.stdout and "block:" not in done.stdout

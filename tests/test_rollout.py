@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import threading
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -124,12 +125,11 @@ def test_fork_is_only_chosen_for_a_clean_process(monkeypatch: pytest.MonkeyPatch
     assert _context().get_start_method() == "forkserver"
 
 
-def test_fit_refuses_lockstep_environments_with_worker_processes_in_one_line(tmp_path: Path) -> None:
-    import subprocess
-    import sys
+def test_fit_refuses_lockstep_environments_with_worker_processes_in_one_line(tmp_path: Path,
+                                                                             udit_here: Callable) -> None:
 
-    done = subprocess.run([sys.executable, "-m", "udit.cli", "fit", "--rollout.n_envs", "4", "--rollout.n_workers",
-                           "2"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    done = udit_here("fit", "--rollout.n_envs", "4", "--rollout.n_workers",
+                           "2", cwd=tmp_path)
     assert done.returncode == 2
     assert done.stderr.strip().splitlines() == ["udit: error: --rollout.n_envs 4 steps its environments in the "
                                                 "trainer's process: it does not combine with --rollout.n_workers 2; "

@@ -4,8 +4,7 @@ policy's sampler and step count change at evaluation without retraining."""
 from __future__ import annotations
 
 import json
-import subprocess
-import sys
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -145,9 +144,9 @@ def test_a_sampler_must_invert_the_objective_and_flow_takes_no_beta_schedule() -
     DiffusionPolicy(obs_shapes=OBS, objective="flow", sampler="euler", num_inference_steps=500)
 
 
-def test_fit_refuses_a_sampler_of_another_objective_in_one_line_before_reading_data(tmp_path: Path) -> None:
-    done = subprocess.run([sys.executable, "-m", "udit.cli", "fit", "--model.objective", "flow"], cwd=tmp_path,
-                          capture_output=True, text=True, timeout=300)
+def test_fit_refuses_a_sampler_of_another_objective_in_one_line_before_reading_data(tmp_path: Path,
+                                                                                    udit_here: Callable) -> None:
+    done = udit_here("fit", "--model.objective", "flow", cwd=tmp_path)
     assert done.returncode == 2
     assert done.stderr.strip().splitlines() == ["udit: error: --model.sampler=ddim does not apply to "
                                                 "--model.objective=flow: it samples epsilon networks; choose one "

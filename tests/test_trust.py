@@ -5,6 +5,7 @@ from __future__ import annotations
 import pickle
 import subprocess
 import sys
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -145,11 +146,11 @@ def test_a_stop_ends_an_evaluation_within_one_episode_and_leaves_no_worker(n_wor
     (["--out", "afile/r.json"], "--out afile/r.json: afile is a file, not a folder"),
     (["--out", "afile"], "--out afile: file exists; choose another path"),
 ])
-def test_eval_refuses_bad_flags_before_running_an_episode(flags: list[str], message: str, tmp_path: Path) -> None:
+def test_eval_refuses_bad_flags_before_running_an_episode(flags: list[str], message: str, tmp_path: Path,
+                                                          udit_here: Callable) -> None:
     ckpt = small_checkpoint(tmp_path / "p.ckpt", policy_class="udit.policy.DiffusionPolicy")
     (tmp_path / "afile").write_text("precious")
-    done = subprocess.run([sys.executable, "-m", "udit.cli", "eval", "--ckpt_path", str(ckpt), *flags],
-                          cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    done = udit_here("eval", "--ckpt_path", str(ckpt), *flags, cwd=tmp_path)
     assert done.returncode == 2 and done.stderr.strip().splitlines() == [f"udit: error: {message}"]
     assert (tmp_path / "afile").read_text() == "precious"
     assert sorted(p.name for p in tmp_path.iterdir()) == ["afile", "p.ckpt"]
@@ -167,9 +168,8 @@ def test_eval_refuses_bad_flags_before_running_an_episode(flags: list[str], mess
     ("--wandb.mode=cloud", "--wandb.mode: 'cloud' is not one of 'auto', 'online', 'offline', 'disabled'"),
 ])
 def test_fit_refuses_nonsense_model_values_in_one_line_before_any_work(flag: str, message: str,
-                                                                       tmp_path: Path) -> None:
-    done = subprocess.run([sys.executable, "-m", "udit.cli", "fit", flag], cwd=tmp_path, capture_output=True,
-                          text=True, timeout=300)
+                                                                       tmp_path: Path, udit_here: Callable) -> None:
+    done = udit_here("fit", flag, cwd=tmp_path)
     assert done.returncode == 2 and done.stderr.strip().splitlines() == [f"udit: error: {message}"]
     assert list(tmp_path.iterdir()) == []
 
@@ -191,10 +191,10 @@ def test_fit_refuses_nonsense_model_values_in_one_line_before_any_work(flag: str
                                               "Must be >= -1"),
 ])
 def test_fit_refuses_bad_component_data_and_trainer_values_in_one_line(flags: list[str], message: str,
-                                                                       lift_hdf5: Path, tmp_path: Path) -> None:
+                                                                       lift_hdf5: Path, tmp_path: Path,
+                                                                       udit_here: Callable) -> None:
     before = lift_hdf5.read_bytes()
-    done = subprocess.run([sys.executable, "-m", "udit.cli", "fit", "--data.path", str(lift_hdf5), *flags],
-                          cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    done = udit_here("fit", "--data.path", str(lift_hdf5), *flags, cwd=tmp_path)
     assert done.returncode == 2 and done.stderr.strip().splitlines() == [f"udit: error: {message}"]
     assert list(tmp_path.iterdir()) == [] and lift_hdf5.read_bytes() == before
 
@@ -264,16 +264,14 @@ def test_env_args_that_build_no_environment_stop_fit_before_training_when_rollou
                                       "did you mean --model.block?"),
 ])
 def test_an_abbreviated_or_mistyped_flag_is_an_error_with_a_suggestion(args: list[str], message: str,
-                                                                       tmp_path: Path) -> None:
-    done = subprocess.run([sys.executable, "-m", "udit.cli", *args], cwd=tmp_path, capture_output=True, text=True,
-                          timeout=300)
+                                                                       tmp_path: Path, udit_here: Callable) -> None:
+    done = udit_here(*args, cwd=tmp_path)
     assert done.returncode == 2 and done.stderr.strip().splitlines() == [f"udit: error: {message}"]
     assert list(tmp_path.iterdir()) == []
 
 
-def test_the_tools_take_no_abbreviations(tmp_path: Path) -> None:
-    done = subprocess.run([sys.executable, "-m", "udit.cli", "collect", "--n_ep", "2", "--out", "x.hdf5"],
-                          cwd=tmp_path, capture_output=True, text=True, timeout=300)
+def test_the_tools_take_no_abbreviations(tmp_path: Path, udit_here: Callable) -> None:
+    done = udit_here("collect", "--n_ep", "2", "--out", "x.hdf5", cwd=tmp_path)
     assert done.returncode == 2 and len(done.stderr.strip().splitlines()) == 1 and "--n_ep" in done.stderr
     assert list(tmp_path.iterdir()) == []
 
@@ -380,10 +378,15 @@ def test_a_full_disk_in_fit_is_one_line_and_leaves_no_torn_checkpoint(lift_hdf5:
     assert list(tmp_path.iterdir()) == []  # neither the torn temporary file nor the run directory is left
 
 
-def _eval(ckpt: Path, *flags: str) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "udit.cli", "eval", "--ckpt_path", str(ckpt), "--n_episodes", "1",
-                           "--max_steps", "3", "--device", "cpu", *flags], cwd=ckpt.parent, capture_output=True,
-                          text=True, timeout=300)
+def udit_process(*args: str, cwd: Path) -> subprocess.CompletedProcess:
+    """``udit ARGS`` as its own process, for what reaches a real stderr (``udit_here`` runs it in this one)."""
+    return subprocess.run([sys.executable, "-m", "udit.cli", *args], cwd=cwd, capture_output=True, text=True,
+                          timeout=300)
+
+
+def _eval(udit: Callable, ckpt: Path, *flags: str) -> subprocess.CompletedProcess:
+    return udit("eval", "--ckpt_path", str(ckpt), "--n_episodes", "1", "--max_steps", "3", "--device", "cpu", *flags,
+                cwd=ckpt.parent)
 
 
 def evaluable_checkpoint(path: Path, change: Any = None) -> Path:
@@ -409,10 +412,11 @@ def _state(checkpoint: dict, key: str, value: float) -> dict:
     (np.random.default_rng(0).bytes(4096), "not a readable checkpoint (neither a zip archive of torch.save nor a "
                                            "pickle)"),
 ])
-def test_a_file_that_is_no_checkpoint_is_one_line(content: bytes, message: str, tmp_path: Path) -> None:
+def test_a_file_that_is_no_checkpoint_is_one_line(content: bytes, message: str, tmp_path: Path,
+                                                  udit_here: Callable) -> None:
     ckpt = tmp_path / "x.ckpt"
     ckpt.write_bytes(content)
-    done = _eval(ckpt)
+    done = _eval(udit_here, ckpt)
     assert done.returncode == 2 and done.stderr.splitlines() == [f"udit: error: {ckpt}: {message}"]
     assert ckpt.read_bytes() == content
 
@@ -435,10 +439,11 @@ def test_a_file_that_is_no_checkpoint_is_one_line(content: bytes, message: str, 
      "its state_dict['noise_net.position'] holds NaN or inf; the policy cannot act from it"),
 ])
 def test_a_checkpoint_whose_contents_are_not_a_policy_is_one_line_naming_the_key(change: Any, message: str,
-                                                                                 tmp_path: Path) -> None:
+                                                                                 tmp_path: Path,
+                                                                                 udit_here: Callable) -> None:
     ckpt = evaluable_checkpoint(tmp_path / "p.ckpt", change)
     before = ckpt.read_bytes()
-    done = _eval(ckpt)
+    done = _eval(udit_here, ckpt)
     assert done.returncode == 2 and done.stderr.splitlines() == [f"udit: error: {ckpt}: {message}"]
     assert ckpt.read_bytes() == before
 
@@ -455,9 +460,9 @@ def test_a_checkpoint_whose_contents_are_not_a_policy_is_one_line_naming_the_key
     (["--device", "cuda:99"], "--device cuda:99: not a device of this machine (it has cpu"),
 ])
 def test_eval_refuses_bad_seeds_videos_and_devices_before_an_episode(flags: list[str], message: str,
-                                                                   tmp_path: Path) -> None:
+                                                                   tmp_path: Path, udit_here: Callable) -> None:
     ckpt = evaluable_checkpoint(tmp_path / "p.ckpt")
-    done = _eval(ckpt, *flags)
+    done = _eval(udit_here, ckpt, *flags)
     assert done.returncode == 2 and len(done.stderr.splitlines()) == 1
     assert done.stderr.startswith(f"udit: error: {message}") and "rollout" not in done.stderr
     assert [p.name for p in tmp_path.iterdir()] == ["p.ckpt"]
@@ -474,7 +479,7 @@ def test_a_video_that_ffmpeg_did_not_write_is_an_error_never_a_path(tmp_path: Pa
 def test_a_policy_error_in_eval_is_the_only_line_on_a_captured_stderr(tmp_path: Path) -> None:
     # A finite but tiny action scale: the unnormalised actions overflow to inf at the first step.
     ckpt = evaluable_checkpoint(tmp_path / "p.ckpt", lambda c: _state(c, "normalizer.ranges.action.scale", 1e-45))
-    done = _eval(ckpt)
+    done = _eval(udit_process, ckpt)
     assert done.returncode == 2 and len(done.stderr.splitlines()) == 1
     assert done.stderr.startswith("udit: error: DiffusionPolicy returned a non-finite action at step 0 of seed 100000")
 
