@@ -135,3 +135,20 @@ def test_fit_refuses_lockstep_environments_with_worker_processes_in_one_line(tmp
                                                 "trainer's process: it does not combine with --rollout.n_workers 2; "
                                                 "choose one of the two"]
     assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.parametrize("start_method", ["forkserver", "spawn"])
+def test_a_worker_that_cannot_build_its_policy_is_one_error_not_a_hang(start_method: str) -> None:
+    """A pool would replace a worker that fails in its initialiser forever, and wait forever for its
+    episodes; the failure reaches the parent as one error instead."""
+    import functools
+
+    from udit.errors import UditError
+    from udit.sim.env import default_env_args
+    from udit.sim.evaluate import episodes_in_workers
+
+    broken = functools.partial(int, "not a policy")  # raises ValueError in the worker
+    with pytest.raises(UditError, match=r"^an evaluation worker could not build its policy and environment "
+                                        r"\(ValueError: invalid literal for int\(\) with base 10: 'not a policy'\)$"):
+        list(episodes_in_workers(broken, default_env_args("Lift"), [0, 1, 2], 5, n_workers=2,
+                                 start_method=start_method))

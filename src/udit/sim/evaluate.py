@@ -209,11 +209,18 @@ def _single_threaded() -> None:
 
 def _init_worker(make_agent: Callable[[], Agent], env_args: dict[str, Any], run: dict[str, Any]) -> None:
     _single_threaded()
-    _worker.update(agent=make_agent(), env=make_env(env_args), **run)
+    try:
+        _worker.update(agent=make_agent(), env=make_env(env_args), **run)
+    except Exception as e:
+        # A pool replaces a worker that dies in its initialiser, again and again, and its episodes
+        # never arrive: the error is kept and raised by the first episode, which ends the pool.
+        _worker["init_error"] = f"{type(e).__name__}: {' '.join(str(e).split())}"
 
 
 def _worker_episode(seed: int) -> EpisodeResult:
     w = _worker
+    if "init_error" in w:
+        raise UditError(f"an evaluation worker could not build its policy and environment ({w['init_error']})")
     return run_episode(w["agent"], w["env"], w["task"], seed, w["max_steps"], w["video"], w["record"],
                        w["steps_after_success"])
 
