@@ -154,7 +154,22 @@ def test_a_killed_grid_run_again_completes_only_the_missing_runs(lift_hdf5: Path
     assert (out / "success_per_cell.png").stat().st_size > 1000 and (out / "success_vs_step.png").stat().st_size > 1000
     cached = sorted(p.name for p in (grid.runs[0].folder).glob("version_*/eval/*.json"))
     assert len(cached) == 4  # two checkpoints x two blocks
+    curves = list(csv.DictReader((out / "rollouts.csv").open()))
+    assert len(curves) == 4 and {r["step"] for r in curves} == {"10"}  # one rollout, at the end of each run
     run_notebook(path)
+
+    # Published: the grid's CSVs beside a results page, and the page made from them.
+    (tmp_path / "page").mkdir()
+    (tmp_path / "page" / "study.yaml").write_text(yaml.safe_dump({
+        "title": "Tiny", "sections": [{"grid": "tiny", "title": "Tiny grid", "seeds": 2,
+                                       "claims": [["adaln-asymmetric", "cross_attn-symmetric"]]}]}))
+    published = subprocess.run([*command[:-1], "report", str(path), "--publish", str(tmp_path / "page.md"),
+                                "--wandb.mode", "disabled"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    assert published.returncode == 0 and "evaluating" not in published.stdout, published.stderr[-2000:]
+    assert (tmp_path / "page" / "tiny.csv").read_bytes() == (out / "results.csv").read_bytes()
+    page = (tmp_path / "page.md").read_text()
+    assert "| Tiny grid | adaln-asymmetric | cross_attn-symmetric |" in page and "| adaln-asymmetric |" in page
+    assert sorted(p.name for p in (tmp_path / "page").glob("*.png")) == ["tiny_cells.png", "tiny_curves.png"]
 
 
 def run_notebook(grid: Path) -> None:

@@ -8,6 +8,7 @@ import argparse
 import json
 import logging
 import sys
+from pathlib import Path
 from typing import Any
 
 from udit.errors import UditError, flag_suggestion
@@ -115,7 +116,7 @@ def grid_main(argv: list[str]) -> None:
         return report_main(argv[1:])
 
     p = ToolParser(prog="udit grid", description=grid_main.__doc__)
-    p.add_argument("grid", help="a grid file, e.g. configs/grid/ablations_cpu.yaml")
+    p.add_argument("grid", help="a grid file, e.g. configs/grid/ablations.yaml")
     p.add_argument("--status", action="store_true", help="show done / running / queued / failed / pending and exit")
     p.add_argument("--jobs", type=int, default=1, help="runs at a time (local executors); torch threads are split")
     p.add_argument("--executor", choices=["local", "submitit-local", "slurm"], default="local")
@@ -143,21 +144,34 @@ def grid_main(argv: list[str]) -> None:
 
 def report_main(argv: list[str]) -> None:
     """udit grid report: evaluate each finished run's kept checkpoints under the grid's protocol and
-    write results.csv, results.md and plots to <root>/report (evaluations are cached)."""
+    write results.csv, rollouts.csv, results.md and plots to <root>/report (evaluations are cached);
+    with --publish PAGE, also copy the CSVs beside PAGE and rewrite it (without a grid: only rewrite
+    it, from the CSVs already there)."""
     from udit.training.grid import load_grid
+    from udit.training.publish import copy_results, publish
     from udit.training.report import log_to_wandb, report
 
     p = ToolParser(prog="udit grid report", description=report_main.__doc__)
-    p.add_argument("grid", help="the grid file the runs came from")
+    p.add_argument("grid", nargs="?", help="the grid file the runs came from")
     p.add_argument("--root", help="where the runs are (default: the grid file's root)")
+    p.add_argument("--publish", metavar="PAGE", help="a results page, e.g. docs/results.md: its CSVs, layout "
+                   "(study.yaml) and plots are in the folder of the same name")
     p.add_argument("--wandb.mode", dest="wandb_mode", choices=["auto", "online", "offline", "disabled"],
                    default="auto", help="the table and plots as a wandb run of the grid's group")
     a = p.parse_args(argv)
+    if a.grid is None:
+        if a.publish is None:
+            p.error("name a grid file, or --publish PAGE to rewrite a results page from its CSVs")
+        print(f"wrote {publish(a.publish)}")
+        return
     grid = load_grid(a.grid, a.root)
     out = report(grid)
     log_to_wandb(grid, out, a.wandb_mode)
     print((out / "results.md").read_text().rstrip())
-    print(f"report: {out}/results.csv, results.md, success_per_cell.png, success_vs_step.png")
+    print(f"report: {out}/results.csv, rollouts.csv, results.md, success_per_cell.png, success_vs_step.png")
+    if a.publish:
+        copy_results(out, grid.name, Path(a.publish))
+        print(f"wrote {publish(a.publish)}")
 
 
 def fit_main(argv: list[str] | None) -> None:

@@ -7,6 +7,7 @@ cached beside the checkpoint they score (``<run>/eval/``), so a report run again
 finished, evaluates only what is new. Written to ``<root>/report/``:
 
 - ``results.csv``: one row per run and checkpoint;
+- ``rollouts.csv``: one row per run and in-training rollout (the curves);
 - ``results.md``: per cell, mean, standard deviation and 95% interval over seeds, seeds, episodes
   and training minutes;
 - ``success_per_cell.png`` and ``success_vs_step.png`` (from each run's ``rollouts.jsonl``).
@@ -38,6 +39,7 @@ class Scored:
     step: int
     blocks: list[float]  # success rate per seed block
     episodes: int
+    train_minutes: float = math.nan  # the run's fit, from its done.json
 
     @property
     def success(self) -> float:
@@ -84,7 +86,9 @@ def evaluate_kept(run: Run, grid: Grid, progress: bool = True) -> list[Scored]:
                 write_json(cache, record)
             blocks.append(record["success_rate"])
             step = record["step"]
-        scored.append(Scored(run, ckpt.name, kind, int(step), blocks, protocol.episodes * protocol.seed_blocks))
+        minutes = (read_json(run.folder / DONE) or {}).get("minutes", math.nan)
+        scored.append(Scored(run, ckpt.name, kind, int(step), blocks, protocol.episodes * protocol.seed_blocks,
+                             minutes))
     return scored
 
 
@@ -130,10 +134,11 @@ def report(grid: Grid, progress: bool = True) -> Path:
     out.mkdir(parents=True, exist_ok=True)
     scored = {r.name: evaluate_kept(r, grid, progress) for r in finished}
     _write_csv(out / "results.csv", grid, scored)
-    cells = cell_table(grid, scored)
+    _write_rollouts_csv(out / "rollouts.csv", grid)
+    cells = cell_table(grid.runs, grid.protocol.top_k, scored)
     (out / "results.md").write_text(_markdown(grid, cells, len(finished)))
-    _save(out / "success_per_cell.png", plot_cells, grid, cells)
-    _save(out / "success_vs_step.png", plot_curves, grid)
+    save_plot(out / "success_per_cell.png", plot_cells, grid.name, grid.protocol.top_k, cells)
+    save_plot(out / "success_vs_step.png", plot_curves, grid.name, curves(grid))
     return out
 
 
@@ -146,8 +151,8 @@ def load_results(grid: Grid) -> dict[str, list[Scored]]:
         for row in csv.DictReader(f):
             run = by_name[f"{row['cell']}/seed{row['seed']}"]
             blocks = [float(b) for b in row["block_successes"].split(";")]
-            scored.setdefault(run.name, []).append(
-                Scored(run, row["checkpoint"], row["kind"], int(row["step"]), blocks, int(row["episodes"])))
+            scored.setdefault(run.name, []).append(Scored(run, row["checkpoint"], row["kind"], int(row["step"]), blocks,
+                                                          int(row["episodes"]), float(row["train_minutes"])))
     return scored
 
 
@@ -159,24 +164,42 @@ def _write_csv(path: Path, grid: Grid, scored: dict[str, list[Scored]]) -> None:
                          "episodes", "train_minutes"])
         for items in scored.values():
             for s in items:
-                minutes = (read_json(s.run.folder / DONE) or {}).get("minutes", math.nan)
                 writer.writerow([grid.name, s.run.cell, *s.run.values.values(), s.run.seed, s.checkpoint, s.kind,
                                  s.step, f"{s.success:.4f}", ";".join(f"{b:.4f}" for b in s.blocks), s.episodes,
-                                 f"{minutes:.2f}"])
+                                 f"{s.train_minutes:.2f}"])
 
 
-def cell_table(grid: Grid, scored: dict[str, list[Scored]]) -> list[dict[str, Any]]:
-    """Per cell: each seed's top-k score and last-checkpoint score, seeds, episodes and minutes."""
+def rollout_records(run: Run) -> list[dict[str, Any]]:
+    """The run's in-training rollouts (``rollouts.jsonl``), oldest first; none before its first."""
+    folder = run_dir(run)
+    log = folder / "rollouts.jsonl" if folder else None
+    if log is None or not log.is_file():
+        return []
+    return [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+
+
+def _write_rollouts_csv(path: Path, grid: Grid) -> None:
+    with open(path, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["grid", "cell", "seed", "step", "success", "episodes"])
+        for run in (r for r in grid.runs if status(r) == "done"):
+            for record in rollout_records(run):
+                writer.writerow([grid.name, run.cell, run.seed, record["step"], f"{record['success_rate']:.4f}",
+                                 record["n_episodes"]])
+
+
+def cell_table(runs: list[Run], top_k: int, scored: dict[str, list[Scored]]) -> list[dict[str, Any]]:
+    """Per cell of ``runs``: each seed's top-k score and last-checkpoint score, seeds, episodes and minutes."""
     cells: list[dict[str, Any]] = []
-    for cell in dict.fromkeys(r.cell for r in grid.runs):
-        runs = [r for r in grid.runs if r.cell == cell and scored.get(r.name)]
-        if not runs:
+    for cell in dict.fromkeys(r.cell for r in runs):
+        scored_runs = [r for r in runs if r.cell == cell and scored.get(r.name)]
+        if not scored_runs:
             continue
-        tops, lasts = zip(*(run_score(scored[r.name], grid.protocol.top_k) for r in runs))
-        minutes = [(read_json(r.folder / DONE) or {}).get("minutes", math.nan) for r in runs]
-        cells.append({"cell": cell, "seeds": len(runs), "of": sum(r.cell == cell for r in grid.runs),
-                      "top": list(tops), "last": list(lasts), "minutes": statistics.mean(minutes),
-                      "episodes": scored[runs[0].name][0].episodes})
+        tops, lasts = zip(*(run_score(scored[r.name], top_k) for r in scored_runs))
+        cells.append({"cell": cell, "seeds": len(scored_runs), "of": sum(r.cell == cell for r in runs),
+                      "top": list(tops), "last": list(lasts),
+                      "minutes": statistics.mean(scored[r.name][0].train_minutes for r in scored_runs),
+                      "episodes": scored[scored_runs[0].name][0].episodes})
     return cells
 
 
@@ -210,7 +233,8 @@ def _markdown(grid: Grid, cells: list[dict[str, Any]], n_finished: int) -> str:
     return "\n".join(lines) + "\n"
 
 
-def _save(path: Path, plot: Any, *args: Any) -> None:
+def save_plot(path: Path, plot: Any, *args: Any) -> None:
+    """``plot(ax, *args)`` as a PNG that the same inputs always write byte for byte (no timestamps)."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -219,44 +243,42 @@ def _save(path: Path, plot: Any, *args: Any) -> None:
     fig, ax = plt.subplots(figsize=(6.5, 3.8))
     plot(ax, *args)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    fig.savefig(path, dpi=120, metadata={"Software": None})
     plt.close(fig)
 
 
-def plot_cells(ax: Any, grid: Grid, cells: list[dict[str, Any]]) -> None:
+def plot_cells(ax: Any, title: str, top_k: int, cells: list[dict[str, Any]]) -> None:
     """Each cell's mean top-k score with its 95% interval over seeds, and the last checkpoint's mean."""
     x = range(len(cells))
     means = [statistics.mean(c["top"]) for c in cells]
     errors = [0.0 if math.isnan(interval95(c["top"])) else interval95(c["top"]) for c in cells]
-    ax.bar(x, means, yerr=errors, capsize=4, color="tab:blue", label=f"top-{grid.protocol.top_k} mean")
+    ax.bar(x, means, yerr=errors, capsize=4, color="tab:blue", label=f"top-{top_k} mean")
     ax.scatter(x, [statistics.mean(c["last"]) for c in cells], color="black", zorder=3, label="last checkpoint")
     ax.set_xticks(list(x), [c["cell"] for c in cells], rotation=30, ha="right")
     ax.set_ylim(0, 1.05)
     ax.set_ylabel("success rate")
-    ax.set_title(f"{grid.name}: mean and 95% interval over seeds")
+    ax.set_title(f"{title}: mean and 95% interval over seeds")
     ax.legend(loc="lower right", fontsize=8)
 
 
-def plot_curves(ax: Any, grid: Grid) -> None:
-    """In-training rollout success against step, per cell, averaged over the finished seeds."""
-    finished = [r for r in grid.runs if status(r) == "done"]
-    for cell in dict.fromkeys(r.cell for r in finished):
-        by_step: dict[int, list[float]] = {}
-        for run in (r for r in finished if r.cell == cell):
-            folder = run_dir(run)
-            log = folder / "rollouts.jsonl" if folder else None
-            if log is None or not log.is_file():
-                continue
-            for line in log.read_text().splitlines():
-                record = json.loads(line)
-                by_step.setdefault(record["step"], []).append(record["success_rate"])
-        if by_step:
-            steps = sorted(by_step)
-            ax.plot(steps, [statistics.mean(by_step[s]) for s in steps], marker="o", label=cell)
+def curves(grid: Grid) -> dict[str, dict[int, list[float]]]:
+    """Per cell, each in-training rollout step's success rates over the finished seeds."""
+    out: dict[str, dict[int, list[float]]] = {}
+    for run in (r for r in grid.runs if status(r) == "done"):
+        for record in rollout_records(run):
+            out.setdefault(run.cell, {}).setdefault(record["step"], []).append(record["success_rate"])
+    return out
+
+
+def plot_curves(ax: Any, title: str, by_cell: dict[str, dict[int, list[float]]]) -> None:
+    """In-training rollout success against step, per cell, averaged over seeds."""
+    for cell, by_step in by_cell.items():
+        steps = sorted(by_step)
+        ax.plot(steps, [statistics.mean(by_step[s]) for s in steps], marker="o", label=cell)
     ax.set_xlabel("training step")
     ax.set_ylabel("rollout success (mean over seeds)")
     ax.set_ylim(0, 1.05)
-    ax.set_title(f"{grid.name}: in-training rollouts")
+    ax.set_title(f"{title}: in-training rollouts")
     ax.legend(fontsize=8)
 
 

@@ -1,0 +1,112 @@
+"""The study's page, docs/results.md: made from committed CSVs alone, the same bytes every time, and
+each of the paper's orderings decided by its interval (agrees, disagrees or cannot decide)."""
+
+from __future__ import annotations
+
+import csv
+from collections.abc import Callable
+from pathlib import Path
+
+import pytest
+import yaml
+
+from udit.errors import UditError
+from udit.training.publish import publish, verdict, welch95
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def write_grid_csv(folder: Path, name: str, scores: dict[str, list[float]], minutes: float = 2.0) -> None:
+    """A results CSV as udit grid report writes it: per cell and seed, three best checkpoints scoring
+    ``score`` and a last one scoring score - 0.1; and the in-training rollouts beside it."""
+    folder.mkdir(parents=True, exist_ok=True)
+    with open(folder / f"{name}.csv", "w", newline="") as f, open(folder / f"{name}.rollouts.csv", "w",
+                                                                   newline="") as r:
+        rows, curve = csv.writer(f), csv.writer(r)
+        rows.writerow(["grid", "cell", "variant", "seed", "checkpoint", "kind", "step", "success", "block_successes",
+                       "episodes", "train_minutes"])
+        curve.writerow(["grid", "cell", "seed", "step", "success", "episodes"])
+        for cell, per_seed in scores.items():
+            for seed, score in enumerate(per_seed):
+                for i in range(3):
+                    rows.writerow([name, cell, cell, seed, f"best-epoch{i:04d}-step{i:06d}-success0.{9 - i}0.ckpt",
+                                   "best", 100 * i, f"{score:.4f}", f"{score:.4f}", 50, f"{minutes:.2f}"])
+                    curve.writerow([name, cell, seed, 100 * i, f"{score:.4f}", 10])
+                rows.writerow([name, cell, cell, seed, "last.ckpt", "last", 300, f"{score - 0.1:.4f}",
+                               f"{score - 0.1:.4f}", 50, f"{minutes:.2f}"])
+
+
+def study(tmp_path: Path) -> Path:
+    folder = tmp_path / "results"
+    write_grid_csv(folder, "backbones", {"udit": [0.8, 0.82, 0.78], "dit": [0.5, 0.55, 0.45],
+                                         "unet": [0.7, 0.9, 0.5], "act": [0.9, 0.92, 0.88]})
+    (folder / "study.yaml").write_text(yaml.safe_dump({
+        "title": "A study", "intro": "Made from CSVs.",
+        "sections": [{"grid": "backbones", "title": "Backbones", "paper": {"udit": 0.74, "dit": 0.56},
+                      "paper_note": "real robot, mean of 4 tasks",
+                      "claims": [["udit", "dit"], ["udit", "unet"], ["udit", "act"], ["udit", "dp_t"]]},
+                     {"grid": "ablations", "title": "Ablations"}]}))
+    return tmp_path / "results.md"
+
+
+def test_the_page_is_made_from_the_csvs_alone_and_the_same_csvs_give_the_same_bytes(tmp_path: Path) -> None:
+    page = publish(study(tmp_path))
+    folder = tmp_path / "results"
+    first = {p.name: p.read_bytes() for p in [page, *sorted(folder.glob("*.png"))]}
+    assert sorted(first) == ["backbones_cells.png", "backbones_curves.png", "results.md"]
+    for p in [page, *folder.glob("*.png")]:
+        p.unlink()
+    publish(page)
+    assert {p.name: p.read_bytes() for p in [page, *sorted(folder.glob("*.png"))]} == first
+
+    text = page.read_text()
+    # udit: the top-3 mean of 0.80, 0.82, 0.78; its t interval over the 3 seeds; the last checkpoint 0.1 lower.
+    assert "| udit | 0.800 | [0.750, 0.850] | 0.700 | 3 | 50 | 2.0 | 0.74 |" in text
+    assert "| unet | 0.700 | [0.203, 1.197] | 0.600 | 3 | 50 | 2.0 | |" in text
+    assert "Paper: real robot, mean of 4 tasks" in text
+    assert "## Ablations" in text and "Not run yet" in text
+
+
+def test_each_ordering_of_the_paper_is_decided_by_its_interval(tmp_path: Path) -> None:
+    text = publish(study(tmp_path)).read_text()
+    assert "| Backbones | udit | dit | +0.300 |" in text and text.count("| agrees |") == 1
+    assert "| Backbones | udit | unet | +0.100 |" in text and "| undecided |" in text
+    assert "| Backbones | udit | act | -0.100 |" in text and "| disagrees |" in text
+    assert "| Backbones | udit | dp_t | | | not run yet |" in text
+
+
+def test_the_welch_interval_of_a_difference() -> None:
+    diff, low, high = welch95([0.8, 0.82, 0.78], [0.5, 0.55, 0.45])
+    # variances 0.0004 and 0.0025 over 3 seeds: se = sqrt((0.0004 + 0.0025) / 3) = 0.0311, Welch dof 2.62, t 3.46
+    assert diff == pytest.approx(0.3) and (high - low) / 2 == pytest.approx(0.1076, abs=2e-3)
+    assert welch95([0.5, 0.5], [0.4, 0.4]) == (pytest.approx(0.1), pytest.approx(0.1), pytest.approx(0.1))
+    assert verdict(0.01, 0.2) == "agrees" and verdict(-0.2, -0.01) == "disagrees" and verdict(-0.1, 0.1) == "undecided"
+    assert verdict(*welch95([0.5], [0.4])[1:]) == "undecided (fewer than 2 seeds)"
+
+
+def test_a_page_without_its_layout_is_one_line(tmp_path: Path) -> None:
+    with pytest.raises(UditError, match=r"results/study\.yaml: no such file"):
+        publish(tmp_path / "results.md")
+
+
+def test_report_publish_without_a_grid_rewrites_the_page(tmp_path: Path, udit_here: Callable) -> None:
+    page = study(tmp_path)
+    done = udit_here("grid", "report", "--publish", str(page), cwd=tmp_path)
+    assert done.returncode == 0 and done.stdout.strip() == f"wrote {page}" and page.is_file()
+    refused = udit_here("grid", "report", cwd=tmp_path)
+    assert refused.returncode == 2 and refused.stderr.startswith(
+        "udit grid report: error: name a grid file, or --publish PAGE to rewrite a results page from its CSVs")
+
+
+def test_the_published_page_is_what_its_committed_csvs_make(tmp_path: Path) -> None:
+    """docs/results.md, as committed, is byte for byte what `udit grid report --publish` makes of docs/results/."""
+    import shutil
+
+    docs = ROOT / "docs"
+    shutil.copytree(docs / "results", tmp_path / "results", ignore=shutil.ignore_patterns("*.png"))
+    publish(tmp_path / "results.md")
+    made = {p.relative_to(tmp_path): p.read_bytes()
+            for p in [tmp_path / "results.md", *(tmp_path / "results").glob("*.png")]}
+    committed = {p.relative_to(docs): p.read_bytes() for p in [docs / "results.md", *(docs / "results").glob("*.png")]}
+    assert sorted(made) == sorted(committed)
+    assert made == committed
