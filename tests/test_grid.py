@@ -293,3 +293,17 @@ def test_slurm_runs_take_one_gpu_each(tmp_path: Path) -> None:
 
     with pytest.raises(UditError, match=r"^--gpus 2: a grid run is one SLURM task on one GPU"):
         run_grid(load_grid(grid_file(tmp_path)), executor="slurm", slurm=Slurm(gpus_per_node=2))
+
+
+def test_cells_runs_only_the_cells_named(tmp_path: Path, udit_here: Callable) -> None:
+    path = grid_file(tmp_path)
+    done = udit_here("grid", str(path), "--cells", "cross_attn-symmetric", "adaln-asymmetric", "--dry_run",
+                     cwd=tmp_path)
+    assert done.returncode == 0
+    assert [line.split()[2] for line in done.stdout.splitlines()] == [
+        "adaln-asymmetric/seed0", "adaln-asymmetric/seed1", "cross_attn-symmetric/seed0", "cross_attn-symmetric/seed1"]
+    refused = udit_here("grid", str(path), "--cells", "adaln", "--dry_run", cwd=tmp_path)
+    assert refused.returncode == 2 and refused.stderr.splitlines() == [
+        f"udit: error: --cells adaln: not a cell of {path}; its cells are adaln-asymmetric, adaln-symmetric, "
+        "cross_attn-asymmetric, cross_attn-symmetric"]
+    assert not (tmp_path / "runs").exists()
