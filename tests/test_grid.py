@@ -307,3 +307,15 @@ def test_cells_runs_only_the_cells_named(tmp_path: Path, udit_here: Callable) ->
         f"udit: error: --cells adaln: not a cell of {path}; its cells are adaln-asymmetric, adaln-symmetric, "
         "cross_attn-asymmetric, cross_attn-symmetric"]
     assert not (tmp_path / "runs").exists()
+
+
+def test_a_run_continued_after_a_kill_reports_the_minutes_of_all_its_pieces(tmp_path: Path) -> None:
+    import json
+
+    from udit.training.grid import DONE, FAILED, run_one
+
+    (tmp_path / FAILED).write_text(json.dumps({"exit": -9, "minutes": 12.5, "last_line": "interrupted"}))
+    record = run_one(["--help"], str(tmp_path), threads=1)  # a udit command that ends at once, exit 0
+    assert record is not None and record["exit"] == 0 and 12.5 < record["minutes"] < 13.5
+    assert json.loads((tmp_path / DONE).read_text())["minutes"] == record["minutes"]
+    assert not (tmp_path / FAILED).exists()

@@ -278,6 +278,8 @@ def run_one(args: list[str], folder: str, threads: int) -> dict[str, Any] | None
             "slurm_job_id": os.environ.get("SLURM_JOB_ID")}
     if (folder_path / DONE).is_file() or not _claim(folder_path / RUNNING, mark):
         return None
+    # A run continued from its last.ckpt reports the minutes of all its pieces, not only the last one.
+    earlier = (read_json(folder_path / FAILED) or {}).get("minutes", 0.0)
     (folder_path / FAILED).unlink(missing_ok=True)
     (folder_path / QUEUED).unlink(missing_ok=True)
     env = {**os.environ, "OMP_NUM_THREADS": str(threads), "MKL_NUM_THREADS": str(threads)}
@@ -301,7 +303,7 @@ def run_one(args: list[str], folder: str, threads: int) -> dict[str, Any] | None
                     code = fit.wait()
                 raise
     finally:
-        record = {"exit": code, "minutes": (time.perf_counter() - start) / 60, "args": args, **mark}
+        record = {"exit": code, "minutes": earlier + (time.perf_counter() - start) / 60, "args": args, **mark}
         if code == 0:
             write_json(folder_path / DONE, record)
         else:
