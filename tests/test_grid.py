@@ -319,3 +319,32 @@ def test_a_run_continued_after_a_kill_reports_the_minutes_of_all_its_pieces(tmp_
     assert record is not None and record["exit"] == 0 and 12.5 < record["minutes"] < 13.5
     assert json.loads((tmp_path / DONE).read_text())["minutes"] == record["minutes"]
     assert not (tmp_path / FAILED).exists()
+
+
+@pytest.mark.slow
+def test_a_sigterm_to_a_grid_stops_its_fits_with_their_last_checkpoints_and_starts_no_more(
+        lift_hdf5: Path, tmp_path: Path) -> None:
+    import json
+
+    from udit.sim.collect import pid_alive
+    from udit.training.grid import FAILED, RUNNING
+
+    path = grid_file(tmp_path, lift_hdf5, cells=[{"block": "adaln", "decoder": "asymmetric"}], seeds=[0, 1, 2])
+    spec = yaml.safe_load(path.read_text())
+    spec["flags"][spec["flags"].index("--trainer.max_steps") + 1] = "100000"  # runs until stopped
+    path.write_text(yaml.safe_dump(spec))
+    grid = load_grid(path)
+    proc = subprocess.Popen([sys.executable, "-m", "udit.cli", "grid", str(path), "--jobs", "2"], cwd=tmp_path,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    deadline = time.time() + 300
+    while time.time() < deadline and not all(
+            (r.folder / "version_0" / "checkpoints" / "last.ckpt").is_file() for r in grid.runs[:2]):
+        time.sleep(0.5)  # both fits are past their first epoch-end checkpoint
+    fits = [json.loads((r.folder / RUNNING).read_text())["fit_pid"] for r in grid.runs[:2]]
+    proc.send_signal(signal.SIGTERM)  # the grid alone, as a scheduler or `kill` would
+    assert proc.wait(timeout=120) == 128 + signal.SIGTERM
+    assert not any(pid_alive(pid) for pid in fits)
+    assert [status(r) for r in grid.runs] == ["failed", "failed", "pending"]  # the third never started
+    for run in grid.runs[:2]:
+        assert json.loads((run.folder / FAILED).read_text())["exit"] == 128 + signal.SIGTERM
+    assert not (grid.runs[2].folder).exists()

@@ -31,9 +31,11 @@ import itertools
 import json
 import os
 import re
+import signal
 import socket
 import subprocess
 import sys
+import threading
 import time
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
@@ -268,11 +270,26 @@ def _holder_alive(holder: dict[str, Any]) -> bool:
     return any(pid_alive(holder[key]) for key in ("pid", "fit_pid") if key in holder)
 
 
+# The fits this process runs. A SIGTERM to a local grid stops each as a SIGTERM to the fit would
+# (last.ckpt saved, the run marked failed, continued by the next grid) and starts no more; without
+# this the grid would die alone and leave its fits running with no one to record how they end.
+_fits: set[subprocess.Popen] = set()
+_stopping = threading.Event()
+
+
+def _stop_fits(signum: int, frame: Any) -> None:
+    _stopping.set()
+    for fit in list(_fits):
+        fit.terminate()
+
+
 def run_one(args: list[str], folder: str, threads: int) -> dict[str, Any] | None:
     """Run one grid run's ``udit fit`` to its end and record how it ended; None when the run is done
     or another live process holds it. The job function of every executor: a local thread, a
     submitit local process and a SLURM job all call this."""
     folder_path = Path(folder)
+    if _stopping.is_set():
+        return None
     folder_path.mkdir(parents=True, exist_ok=True)
     mark = {"host": socket.gethostname(), "pid": os.getpid(), "started": time.time(),
             "slurm_job_id": os.environ.get("SLURM_JOB_ID")}
@@ -288,6 +305,9 @@ def run_one(args: list[str], folder: str, threads: int) -> dict[str, Any] | None
         with open(folder_path / "fit.log", "a") as log:
             fit = subprocess.Popen([sys.executable, "-m", "udit.cli", *args], stdout=log, stderr=subprocess.STDOUT,
                                    env=env)
+            _fits.add(fit)
+            if _stopping.is_set():  # a stop that came while this fit was starting
+                fit.terminate()
             # The fit's own pid too: if this process dies, the fit it started still holds the run.
             write_json(folder_path / RUNNING, {**mark, "fit_pid": fit.pid})
             try:
@@ -302,6 +322,8 @@ def run_one(args: list[str], folder: str, threads: int) -> dict[str, Any] | None
                     fit.kill()
                     code = fit.wait()
                 raise
+            finally:
+                _fits.discard(fit)
     finally:
         record = {"exit": code, "minutes": earlier + (time.perf_counter() - start) / 60, "args": args, **mark}
         if code == 0:
@@ -384,8 +406,17 @@ def run_grid(grid: Grid, executor: str = "local", jobs: int = 1, dry_run: bool =
                 ex.submit(run_one, run.args, str(run.folder), threads).result()
             except Exception as e:  # submitit's own failure (a timeout): the run is marked failed, the grid goes on
                 print(f"{run.name}: {' '.join(str(e).split())[:300]}", file=sys.stderr)
-    with ThreadPoolExecutor(max_workers=jobs) as pool:
-        list(pool.map(start, todo))
+    main_thread = threading.current_thread() is threading.main_thread()
+    previous = signal.signal(signal.SIGTERM, _stop_fits) if main_thread else None
+    try:
+        with ThreadPoolExecutor(max_workers=jobs) as pool:
+            list(pool.map(start, todo))
+    finally:
+        if main_thread:
+            signal.signal(signal.SIGTERM, previous)
+    if _stopping.is_set():
+        _stopping.clear()
+        raise SystemExit(128 + signal.SIGTERM)  # as if ended by the signal, after every fit saved last.ckpt
     return todo
 
 
