@@ -241,19 +241,21 @@ def test_the_shipped_grids_run_only_cells_udit_fit_accepts(tmp_path: Path) -> No
     grids = sorted((ROOT / "configs" / "grid").rglob("*.yaml"))
     assert [g.relative_to(ROOT / "configs" / "grid").as_posix() for g in grids] == [
         "ablations.yaml", "backbones.yaml", "data_scaling.yaml", "paper/ablations.yaml", "paper/backbones.yaml",
-        "paper/data_scaling.yaml"]
+        "paper/data_scaling.yaml", "pilot.yaml"]
     cells = {}
     for path in grids:
         grid = load_grid(path, root=tmp_path / path.stem)
         for run in {r.cell: r for r in grid.runs}.values():
             check_run(run)  # parses as udit fit would, and refuses a knob that would not take effect
         cells[path.relative_to(ROOT / "configs" / "grid").as_posix()] = sorted({r.cell for r in grid.runs})
-        assert {r.seed for r in grid.runs} == {0, 1, 2}
+        assert {r.seed for r in grid.runs} == ({0} if path.name == "pilot.yaml" else {0, 1, 2})
     variants = ["adaln", "causal", "cross_attn", "film_extra", "symmetric"]
     assert cells["ablations.yaml"] == cells["paper/ablations.yaml"] == variants
     assert cells["backbones.yaml"] == ["act", "dit", "transformer", "udit", "unet"]
     assert cells["paper/backbones.yaml"] == ["act", "dit", "transformer", "udit", "unet", "unet_93m"]
     assert cells["data_scaling.yaml"] == [f"{b}-d{n}" for b in ("dit", "udit") for n in (10, 100, 50)]
+    assert cells["pilot.yaml"] == [f"{t}-{b}" for t in ("can", "door", "lift_d10", "square", "stack")
+                                   for b in ("udit", "unet")]
     assert load_grid(grids[3]).protocol.episodes == 100 and load_grid(grids[3]).protocol.seed_blocks == 3
 
 
