@@ -304,10 +304,13 @@ def test_cells_runs_only_the_cells_named(tmp_path: Path, udit_here: Callable) ->
     assert done.returncode == 0
     assert [line.split()[2] for line in done.stdout.splitlines()] == [
         "adaln-asymmetric/seed0", "adaln-asymmetric/seed1", "cross_attn-symmetric/seed0", "cross_attn-symmetric/seed1"]
-    refused = udit_here("grid", str(path), "--cells", "adaln", "--dry_run", cwd=tmp_path)
+    by_value = udit_here("grid", str(path), "--cells", "symmetric", "--dry_run", cwd=tmp_path)
+    assert [line.split()[2] for line in by_value.stdout.splitlines()] == [
+        "adaln-symmetric/seed0", "adaln-symmetric/seed1", "cross_attn-symmetric/seed0", "cross_attn-symmetric/seed1"]
+    refused = udit_here("grid", str(path), "--cells", "adaln-asym", "--dry_run", cwd=tmp_path)
     assert refused.returncode == 2 and refused.stderr.splitlines() == [
-        f"udit: error: --cells adaln: not a cell of {path}; its cells are adaln-asymmetric, adaln-symmetric, "
-        "cross_attn-asymmetric, cross_attn-symmetric"]
+        f"udit: error: --cells adaln-asym: neither a cell of {path} nor an axis value of one; its cells are "
+        "adaln-asymmetric, adaln-symmetric, cross_attn-asymmetric, cross_attn-symmetric"]
     assert not (tmp_path / "runs").exists()
 
 

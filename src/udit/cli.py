@@ -127,18 +127,20 @@ def grid_main(argv: list[str]) -> None:
     p.add_argument("--gpus", type=int, default=1, help="GPUs per SLURM job")
     p.add_argument("--cpus", type=int, default=8, help="CPUs per SLURM job")
     p.add_argument("--mem_gb", type=float, default=None, help="memory per SLURM job")
-    p.add_argument("--cells", nargs="+", metavar="CELL", help="run only these cells (all their seeds); the "
-                   "report at the end still scores every finished run")
+    p.add_argument("--cells", nargs="+", metavar="CELL", help="run only these cells (all their seeds), named "
+                   "in full (udit-d10) or by an axis value (d10: every cell with it); the report at the end still "
+                   "scores every finished run")
     a = p.parse_args(argv)
     if a.jobs < 1:
         raise UditError(f"--jobs {a.jobs}: must be at least 1")
     grid = load_grid(a.grid, a.root)
     if a.cells:
         names = list(dict.fromkeys(r.cell for r in grid.runs))
-        unknown = [c for c in a.cells if c not in names]
+        unknown = [c for c in a.cells if not any(c == r.cell or c in r.values.values() for r in grid.runs)]
         if unknown:
-            raise UditError(f"--cells {' '.join(unknown)}: not a cell of {a.grid}; its cells are {', '.join(names)}")
-        grid.runs = [r for r in grid.runs if r.cell in a.cells]
+            raise UditError(f"--cells {' '.join(unknown)}: neither a cell of {a.grid} nor an axis value of one; its "
+                            f"cells are {', '.join(names)}")
+        grid.runs = [r for r in grid.runs if any(c == r.cell or c in r.values.values() for c in a.cells)]
     if a.status:
         print(status_table(grid))
         return
