@@ -143,7 +143,7 @@ def _section(section: dict[str, Any], folder: Path, page: Path, summary: list[st
     out = [f"## {title}", "", str(section.get("text", "")).strip(), ""]
     csv_path = folder / f"{name}.csv"
     if not csv_path.is_file():
-        return out + [f"Not run yet (no `{csv_path.as_posix()}`).", ""]
+        return out + [f"Not run yet (no `{folder.name}/{csv_path.name}`).", ""]
     cells, protocol = read_results(csv_path, top_k)
     paper = section.get("paper") or {}
     out += [f"Each run's score is the mean of its top {top_k} checkpoints by in-training rollout success, each "
