@@ -254,7 +254,7 @@ def test_the_shipped_grids_run_only_cells_udit_fit_accepts(tmp_path: Path) -> No
     assert cells["backbones.yaml"] == ["act", "dit", "transformer", "udit", "unet"]
     assert cells["paper/backbones.yaml"] == ["act", "dit", "transformer", "udit", "unet", "unet_93m"]
     assert cells["data_scaling.yaml"] == [f"{b}-d{n}" for b in ("dit", "udit") for n in (10, 100, 50)]
-    assert cells["pilot.yaml"] == [f"{t}-{b}" for t in ("can", "door", "lift_d10", "square", "stack")
+    assert cells["pilot.yaml"] == [f"{t}-{b}" for t in ("can", "door", "lift_d10", "lift_d10_h32", "square", "stack")
                                    for b in ("udit", "unet")]
     assert load_grid(grids[3]).protocol.episodes == 100 and load_grid(grids[3]).protocol.seed_blocks == 3
 

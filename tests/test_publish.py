@@ -84,6 +84,14 @@ def test_the_welch_interval_of_a_difference() -> None:
     assert verdict(*welch95([0.5], [0.4])[1:]) == "undecided (fewer than 2 seeds)"
 
 
+def test_a_one_seed_cell_shows_the_wilson_interval_over_its_episodes(tmp_path: Path) -> None:
+    write_grid_csv(tmp_path / "results", "pilot", {"lift": [0.84]})
+    (tmp_path / "results" / "study.yaml").write_text(yaml.safe_dump({"sections": [{"grid": "pilot", "seeds": 1}]}))
+    text = publish(tmp_path / "results.md").read_text()
+    # 42 of 50: Wilson's 95% interval is [0.715, 0.917] (a normal approximation would reach 0.942)
+    assert "| lift | 0.840 | [0.715, 0.917] (one seed: over its 50 episodes) | 0.740 | 1 | 50 | 2.0 |" in text
+
+
 def test_a_page_without_its_layout_is_one_line(tmp_path: Path) -> None:
     with pytest.raises(UditError, match=r"results/study\.yaml: no such file"):
         publish(tmp_path / "results.md")

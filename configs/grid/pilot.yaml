@@ -1,7 +1,8 @@
 # The pilot that chose the study's benchmark (issue 12): on Lift every method udit has scored
 # 0.94-1.00, so the study needs a task and budget where methods separate. U-DiT and DP-U (the two
 # ends of the paper's ordering, both at 2.78M parameters, configs/cpu/) on each scripted task,
-# low-dim, horizon 16, one seed, one fixed budget of 2000 steps at the default recipe (lr 1e-3).
+# low-dim, horizon 16 (and 32 on Lift with 10 demos), one seed, one fixed budget of 2000 steps at
+# the default recipe (lr 1e-3).
 # In-training rollouts every ~500 steps (the epoch cadence differs with each dataset's size), the
 # best checkpoint and the last each scored over 50 episodes.
 #   udit grid configs/grid/pilot.yaml --jobs 2
@@ -12,6 +13,8 @@ axes:
   task:
     # 10 of the 100 Lift demos (2 steps an epoch)
     lift_d10: [--data.n_demos, "10", --rollout.every_n_epochs, "250"]
+    # the same at the paper's chunk of 32 steps (stages 32 / 16 / 8)
+    lift_d10_h32: [--data.n_demos, "10", --rollout.every_n_epochs, "250", --model.horizon, "32"]
     # 90 training demos each: 41, 46, 30 and 33 steps an epoch
     can: [--data.demo_task, PickPlaceCan, --rollout.every_n_epochs, "12"]
     square: [--data.demo_task, NutAssemblySquare, --rollout.every_n_epochs, "11"]

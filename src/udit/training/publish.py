@@ -107,9 +107,22 @@ def verdict(low: float, high: float) -> str:
     return "undecided"
 
 
-def _mean_ci(values: list[float]) -> tuple[str, str]:
+def wilson95(p: float, n: int) -> tuple[float, float]:
+    """The 95% Wilson interval of a success rate ``p`` over ``n`` episodes."""
+    z = 1.959964
+    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
+    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
+    return centre - half, centre + half
+
+
+def _mean_ci(values: list[float], episodes: int) -> tuple[str, str]:
+    """The mean over seeds and its 95% t interval; with one seed, the Wilson interval over the episodes of
+    one checkpoint (the conservative count: a top-k mean reuses the same episode seeds)."""
     mean, half = statistics.mean(values), interval95(values)
-    return f"{mean:.3f}", "n/a (one seed)" if math.isnan(half) else f"[{mean - half:.3f}, {mean + half:.3f}]"
+    if math.isnan(half):
+        low, high = wilson95(mean, episodes)
+        return f"{mean:.3f}", f"[{low:.3f}, {high:.3f}] (one seed: over its {episodes} episodes)"
+    return f"{mean:.3f}", f"[{mean - half:.3f}, {mean + half:.3f}]"
 
 
 def publish(page: str | Path) -> Path:
@@ -153,7 +166,7 @@ def _section(section: dict[str, Any], folder: Path, page: Path, summary: list[st
             f"(this CPU) |" + (" paper |" if paper else ""),
             "|---|---:|---|---:|---:|---:|---:|" + ("---:|" if paper else "")]
     for c in cells:
-        mean, ci = _mean_ci(c["top"])
+        mean, ci = _mean_ci(c["top"], c["episodes"])
         seeds = str(c["seeds"]) if c["seeds"] >= planned else f"{c['seeds']} of {planned}"
         row = (f"| {c['cell']} | {mean} | {ci} | {statistics.mean(c['last']):.3f} | {seeds} | {c['episodes']} | "
                f"{c['minutes']:.1f} |")
