@@ -412,8 +412,8 @@ def run_grid(grid: Grid, executor: str = "local", jobs: int = 1, dry_run: bool =
         with ThreadPoolExecutor(max_workers=jobs) as pool:
             list(pool.map(start, todo))
     finally:
-        if main_thread:
-            signal.signal(signal.SIGTERM, previous)
+        if main_thread:  # None: a handler installed outside Python, which the default stands for
+            signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
     if _stopping.is_set():
         _stopping.clear()
         raise SystemExit(128 + signal.SIGTERM)  # as if ended by the signal, after every fit saved last.ckpt
