@@ -351,5 +351,19 @@ def test_a_sigterm_to_a_grid_stops_its_fits_with_their_last_checkpoints_and_star
     assert not any(pid_alive(pid) for pid in fits)
     assert [status(r) for r in grid.runs] == ["failed", "failed", "pending"]  # the third never started
     for run in grid.runs[:2]:
-        assert json.loads((run.folder / FAILED).read_text())["exit"] == 128 + signal.SIGTERM
+        failed = json.loads((run.folder / FAILED).read_text())
+        assert failed["exit"] == 128 + signal.SIGTERM
+        assert failed["last_line"] == "stopped by SIGTERM after saving last.ckpt; the next udit grid continues it"
     assert not (grid.runs[2].folder).exists()
+
+
+def test_a_failed_runs_last_line_is_its_error_not_wandbs_sign_off(tmp_path: Path) -> None:
+    from udit.training.grid import last_words
+
+    log = tmp_path / "fit.log"
+    log.write_text("Epoch 3: 100%|##| 2/2\nudit: error: --model.width=0: must be at least 1\n"
+                   "\x1b[1;34mwandb\x1b[0m: \x1b[1mwandb sync runs/x\x1b[0m\nwandb: Find logs at: runs/x/logs\n")
+    assert last_words(log, 2) == "udit: error: --model.width=0: must be at least 1"
+    log.write_text("Traceback (most recent call last):\nRuntimeError: boom\n\x1b[1;34mwandb\x1b[0m: sync\n")
+    assert last_words(log, 1) == "RuntimeError: boom"
+    assert last_words(tmp_path / "none.log", -9) == "interrupted"

@@ -13,8 +13,11 @@ axes:
   task:
     # 10 of the 100 Lift demos (2 steps an epoch)
     lift_d10: [--data.n_demos, "10", --rollout.every_n_epochs, "250"]
-    # the same at the paper's chunk of 32 steps (stages 32 / 16 / 8)
-    lift_d10_h32: [--data.n_demos, "10", --rollout.every_n_epochs, "250", --model.horizon, "32"]
+    # the same at the paper's chunk of 32 steps (stages 32 / 16 / 8): fewer windows fit a ~34-step
+    # demo, one batch an epoch, so checkpoints and validation every 250 epochs too (every 5 and 10
+    # cost more than the training: 2.5 s a step where lift_d10 took 0.45)
+    lift_d10_h32: [--data.n_demos, "10", --model.horizon, "32", --rollout.every_n_epochs, "250",
+                   --checkpoint.every_n_epochs, "250", --trainer.check_val_every_n_epoch, "250"]
     # 90 training demos each: 41, 46, 30 and 33 steps an epoch
     can: [--data.demo_task, PickPlaceCan, --rollout.every_n_epochs, "12"]
     square: [--data.demo_task, NutAssemblySquare, --rollout.every_n_epochs, "11"]

@@ -329,10 +329,25 @@ def run_one(args: list[str], folder: str, threads: int) -> dict[str, Any] | None
         if code == 0:
             write_json(folder_path / DONE, record)
         else:
-            tail = (folder_path / "fit.log").read_text(errors="replace").strip().splitlines()[-1:] or ["interrupted"]
-            write_json(folder_path / FAILED, {**record, "last_line": tail[0]})
+            write_json(folder_path / FAILED, {**record, "last_line": last_words(folder_path / "fit.log", code)})
         (folder_path / RUNNING).unlink(missing_ok=True)
     return record
+
+
+ANSI = re.compile(r"\x1b\[[0-9;]*m")
+
+
+def last_words(log: Path, code: int | None) -> str:
+    """How a fit that did not succeed ended, in one line for ``--status``: a stop by SIGTERM says so,
+    else its udit error, else its last line that is not wandb's sign-off (terminal colours removed)."""
+    if code == 128 + signal.SIGTERM:
+        return "stopped by SIGTERM after saving last.ckpt; the next udit grid continues it"
+    text = log.read_text(errors="replace") if log.is_file() else ""
+    lines = [ANSI.sub("", line).strip() for line in text.splitlines()]
+    lines = [line for line in lines if line]
+    errors = [line for line in lines if line.startswith("udit: error:")]
+    others = [line for line in lines if not line.startswith("wandb:")]
+    return (errors or others or lines or ["interrupted"])[-1]
 
 
 def _claim(path: Path, mark: dict[str, Any]) -> bool:
