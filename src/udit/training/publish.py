@@ -36,7 +36,7 @@ import yaml
 
 from udit.errors import UditError
 from udit.training.grid import Run
-from udit.training.report import Scored, cell_table, interval95, plot_cells, plot_curves, save_plot
+from udit.training.report import cell_table, interval95, plot_cells, plot_curves, read_scored, save_plot
 
 
 def folder_of(page: Path) -> Path:
@@ -54,21 +54,16 @@ def copy_results(report_dir: Path, grid_name: str, page: Path) -> None:
 
 def read_results(path: Path, top_k: int) -> tuple[list[dict[str, Any]], str]:
     """A committed results CSV as ``cell_table`` rows, and the protocol line that scored it."""
-    by_run: dict[str, list[Scored]] = {}
-    runs: list[Run] = []
-    with open(path, newline="") as f:
-        for row in csv.DictReader(f):
-            run = Run(row["cell"], {}, int(row["seed"]), Path(), [])
-            if run.name not in by_run:
-                runs.append(run)
-            blocks = [float(b) for b in row["block_successes"].split(";")]
-            by_run.setdefault(run.name, []).append(
-                Scored(run, row["checkpoint"], row["kind"], int(row["step"]), blocks, int(row["episodes"]),
-                       float(row["train_minutes"])))
+    runs: dict[str, Run] = {}
+
+    def run_of(row: dict[str, str]) -> Run:
+        return runs.setdefault(f"{row['cell']}/seed{row['seed']}", Run(row["cell"], {}, int(row["seed"]), Path(), []))
+
+    by_run = read_scored(path, run_of)
     if not runs:
         raise UditError(f"{path}: holds no scored run")
     blocks = len(next(iter(by_run.values()))[0].blocks)
-    cells = cell_table(runs, top_k, by_run)
+    cells = cell_table(list(runs.values()), top_k, by_run)
     episodes = cells[0]["episodes"]
     return cells, f"{blocks} block(s) of {episodes // blocks} episodes per checkpoint"
 

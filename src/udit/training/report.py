@@ -66,6 +66,7 @@ def evaluate_kept(run: Run, grid: Grid, progress: bool = True) -> list[Scored]:
     if folder is None:
         return []
     protocol, scored = grid.protocol, []
+    minutes = (read_json(run.folder / DONE) or {}).get("minutes", math.nan)
     for ckpt, kind in kept_checkpoints(folder):
         stamp = {"size": ckpt.stat().st_size, "mtime_ns": ckpt.stat().st_mtime_ns}
         blocks, step, policy = [], None, None
@@ -86,7 +87,6 @@ def evaluate_kept(run: Run, grid: Grid, progress: bool = True) -> list[Scored]:
                 write_json(cache, record)
             blocks.append(record["success_rate"])
             step = record["step"]
-        minutes = (read_json(run.folder / DONE) or {}).get("minutes", math.nan)
         scored.append(Scored(run, ckpt.name, kind, int(step), blocks, protocol.episodes * protocol.seed_blocks,
                              minutes))
     return scored
@@ -146,10 +146,15 @@ def load_results(grid: Grid) -> dict[str, list[Scored]]:
     """The scored checkpoints of a report already written (``results.csv``), by run name, for a
     notebook: ``cell_table``, ``plot_cells`` and ``plot_curves`` take them."""
     by_name = {r.name: r for r in grid.runs}
+    return read_scored(grid.root / "report" / "results.csv", lambda row: by_name[f"{row['cell']}/seed{row['seed']}"])
+
+
+def read_scored(path: Path, run_of: Any) -> dict[str, list[Scored]]:
+    """A results CSV's rows as scored checkpoints, by run name; ``run_of(row)`` gives each row's run."""
     scored: dict[str, list[Scored]] = {}
-    with open(grid.root / "report" / "results.csv") as f:
+    with open(path, newline="") as f:
         for row in csv.DictReader(f):
-            run = by_name[f"{row['cell']}/seed{row['seed']}"]
+            run = run_of(row)
             blocks = [float(b) for b in row["block_successes"].split(";")]
             scored.setdefault(run.name, []).append(Scored(run, row["checkpoint"], row["kind"], int(row["step"]), blocks,
                                                           int(row["episodes"]), float(row["train_minutes"])))
