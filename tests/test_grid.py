@@ -59,7 +59,12 @@ def test_an_explicit_cell_list_runs_only_those_cells(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("changes, message", [
-    ({"seed": [0]}, "unknown key(s) seed; a grid file takes axes, base, cells, flags, name, protocol, root, seeds"),
+    ({"seed": [0]}, "unknown key(s) seed; a grid file takes axes, base, cells, flags, name, protocol, root, seeds, "
+                    "tune"),
+    ({"tune": {"axes": ["lr"], "seed": 0}}, "tune.axes must list axes of the grid (block, decoder), got ['lr']"),
+    ({"tune": {"axes": ["block", "decoder"], "seed": 0}}, "tune.axes names every axis; one must be left for the"),
+    ({"tune": {"axes": ["decoder"], "seed": 5}}, "tune.seed 5 is not one of the grid's seeds [0, 1]"),
+    ({"tune": ["decoder"]}, "tune must be {axes: [axis, ...], seed: S}, got ['decoder']"),
     ({"protocol": {"episodes": 0}}, "protocol.episodes must be an integer >= 1, got 0"),
     ({"protocol": {"blocks": 3}}, "protocol takes episodes, seed_blocks, top_k, max_steps, n_workers; got ['blocks']"),
     ({"base": "nope.yaml"}, "base 'nope.yaml': no such config"),
@@ -250,10 +255,12 @@ def test_the_shipped_grids_run_only_cells_udit_fit_accepts(tmp_path: Path) -> No
         cells[path.relative_to(ROOT / "configs" / "grid").as_posix()] = sorted({r.cell for r in grid.runs})
         assert {r.seed for r in grid.runs} == ({0} if path.name == "pilot.yaml" else {0, 1, 2})
     variants = ["adaln", "causal", "cross_attn", "film_extra", "symmetric"]
-    assert cells["ablations.yaml"] == cells["paper/ablations.yaml"] == variants
-    assert cells["backbones.yaml"] == ["act", "dit", "transformer", "udit", "unet"]
+    assert cells["paper/ablations.yaml"] == variants
+    assert cells["ablations.yaml"] == [*(f"lift_d10-{v}" for v in variants), "stack-adaln", "stack-causal"]
+    assert cells["backbones.yaml"] == [f"{b}-lr{lr}-k{k}" for b in ("act", "dit", "transformer", "udit", "unet")
+                                       for lr in ("0.0003", "0.001") for k in (1, 2)]
     assert cells["paper/backbones.yaml"] == ["act", "dit", "transformer", "udit", "unet", "unet_93m"]
-    assert cells["data_scaling.yaml"] == [f"{b}-d{n}" for b in ("dit", "udit") for n in (10, 100, 50)]
+    assert cells["data_scaling.yaml"] == [f"{b}-d{n}" for b in ("dit", "udit") for n in (10, 100)]
     assert cells["pilot.yaml"] == [f"{t}-{b}" for t in ("can", "door", "lift_d10", "lift_d10_h32", "square", "stack")
                                    for b in ("udit", "unet")]
     assert load_grid(grids[3]).protocol.episodes == 100 and load_grid(grids[3]).protocol.seed_blocks == 3
@@ -312,6 +319,62 @@ def test_cells_runs_only_the_cells_named(tmp_path: Path, udit_here: Callable) ->
         f"udit: error: --cells adaln-asym: neither a cell of {path} nor an axis value of one; its cells are "
         "adaln-asymmetric, adaln-symmetric, cross_attn-asymmetric, cross_attn-symmetric"]
     assert not (tmp_path / "runs").exists()
+
+
+def fake_finished(run, grid, successes: dict[str, float]) -> None:
+    """A finished run whose kept checkpoints (name -> eval success) are already evaluated and cached."""
+    import json
+
+    folder = run.folder / "version_0"
+    (folder / "checkpoints").mkdir(parents=True)
+    (folder / "eval").mkdir()
+    for name, success in successes.items():
+        ckpt = folder / "checkpoints" / name
+        ckpt.write_bytes(b"weights")
+        stamp = {"size": ckpt.stat().st_size, "mtime_ns": ckpt.stat().st_mtime_ns}
+        for block in range(grid.protocol.seed_blocks):
+            seeds = grid.protocol.seeds(block)
+            cache = folder / "eval" / f"{ckpt.stem}-seed{seeds[0]}-n{len(seeds)}-steps{grid.protocol.max_steps}.json"
+            cache.write_text(json.dumps({"checkpoint": stamp, "step": 10, "success_rate": success}))
+    (run.folder / "done.json").write_text(json.dumps({"exit": 0, "minutes": 1.0}))
+
+
+def test_each_method_runs_its_other_seeds_only_at_the_tuning_pick(tmp_path: Path, udit_here: Callable) -> None:
+    """The same tuning budget for every method: each cell's seed 0 first, then seeds 1 and 2 of each
+    method's best cell at seed 0 alone (a tie keeps the cell listed first)."""
+    from udit.training.report import tuning_picks, tuning_scores
+
+    axes = {"block": {"adaln": [], "cross_attn": ["--model.block=cross_attn"]},
+            "lr": {"fast": ["--model.lr", "0.001"], "slow": ["--model.lr", "0.0003"]}}
+    path = grid_file(tmp_path, axes=axes, tune={"axes": ["lr"], "seed": 0}, seeds=[0, 1, 2])
+    first = udit_here("grid", str(path), "--dry_run", cwd=tmp_path)
+    assert first.returncode == 0, first.stderr
+    assert [line.split()[2] for line in first.stdout.splitlines() if line.startswith("would run")] == [
+        "adaln-fast/seed0", "adaln-slow/seed0", "cross_attn-fast/seed0", "cross_attn-slow/seed0"]
+    assert "4 cells wait for their group's tuning runs (seed 0)" in first.stdout
+
+    grid = load_grid(path)
+    runs = {r.name: r for r in grid.runs}
+    for cell, top, last in [("adaln-fast", 0.5, 0.9), ("adaln-slow", 0.8, 0.1), ("cross_attn-fast", 0.6, 0.6),
+                            ("cross_attn-slow", 0.6, 0.7)]:
+        fake_finished(runs[f"{cell}/seed0"], grid, {"best-epoch0001-step000010-success1.00.ckpt": top,
+                                                    "last.ckpt": last})
+    # Picked by the protocol's score (the top checkpoints'), not by the last checkpoint's.
+    assert tuning_picks(grid, tuning_scores(grid)) == {
+        "adaln-fast": "not picked", "adaln-slow": "picked",
+        "cross_attn-fast": "picked", "cross_attn-slow": "not picked"}
+    second = udit_here("grid", str(path), "--dry_run", cwd=tmp_path)
+    assert [line.split()[2] for line in second.stdout.splitlines() if line.startswith("would run")] == [
+        "adaln-slow/seed1", "adaln-slow/seed2", "cross_attn-fast/seed1", "cross_attn-fast/seed2"]
+    assert "wait" not in second.stdout
+    one_method = udit_here("grid", str(path), "--cells", "cross_attn", "--seeds", "2", "--dry_run", cwd=tmp_path)
+    assert [line.split()[2] for line in one_method.stdout.splitlines()] == ["cross_attn-fast/seed2"]
+    state = udit_here("grid", str(path), "--status", cwd=tmp_path)
+    assert state.stdout.splitlines()[-1] == ("tiny: 12 runs: 4 done, 0 running, 0 queued, 0 failed, 4 pending, "
+                                             "0 waiting, 4 unpicked")
+    refused = udit_here("grid", str(path), "--seeds", "3", "--dry_run", cwd=tmp_path)
+    assert refused.returncode == 2 and refused.stderr.splitlines() == [
+        f"udit: error: --seeds 3: not seeds of {path}; its seeds are 0, 1, 2"]
 
 
 def test_a_run_continued_after_a_kill_reports_the_minutes_of_all_its_pieces(tmp_path: Path) -> None:

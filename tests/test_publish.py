@@ -16,24 +16,27 @@ from udit.training.publish import publish, verdict, welch95
 ROOT = Path(__file__).resolve().parents[1]
 
 
-def write_grid_csv(folder: Path, name: str, scores: dict[str, list[float]], minutes: float = 2.0) -> None:
+def write_grid_csv(folder: Path, name: str, scores: dict[str, list[float]], minutes: float = 2.0,
+                   tuning: dict[str, tuple[str, str]] | None = None) -> None:
     """A results CSV as udit grid report writes it: per cell and seed, three best checkpoints scoring
-    ``score`` and a last one scoring score - 0.1; and the in-training rollouts beside it."""
+    ``score`` and a last one scoring score - 0.1; and the in-training rollouts beside it. ``tuning``:
+    a tuned grid's cell -> (method, picked | not picked)."""
     folder.mkdir(parents=True, exist_ok=True)
     with open(folder / f"{name}.csv", "w", newline="") as f, open(folder / f"{name}.rollouts.csv", "w",
                                                                    newline="") as r:
         rows, curve = csv.writer(f), csv.writer(r)
         rows.writerow(["grid", "cell", "variant", "seed", "checkpoint", "kind", "step", "success", "block_successes",
-                       "episodes", "train_minutes"])
+                       "episodes", "train_minutes", *(["method", "tuning"] if tuning else [])])
         curve.writerow(["grid", "cell", "seed", "step", "success", "episodes"])
         for cell, per_seed in scores.items():
             for seed, score in enumerate(per_seed):
+                tail = list(tuning[cell]) if tuning else []
                 for i in range(3):
                     rows.writerow([name, cell, cell, seed, f"best-epoch{i:04d}-step{i:06d}-success0.{9 - i}0.ckpt",
-                                   "best", 100 * i, f"{score:.4f}", f"{score:.4f}", 50, f"{minutes:.2f}"])
+                                   "best", 100 * i, f"{score:.4f}", f"{score:.4f}", 50, f"{minutes:.2f}", *tail])
                     curve.writerow([name, cell, seed, 100 * i, f"{score:.4f}", 10])
                 rows.writerow([name, cell, cell, seed, "last.ckpt", "last", 300, f"{score - 0.1:.4f}",
-                               f"{score - 0.1:.4f}", 50, f"{minutes:.2f}"])
+                               f"{score - 0.1:.4f}", 50, f"{minutes:.2f}", *tail])
 
 
 def study(tmp_path: Path) -> Path:
@@ -90,6 +93,45 @@ def test_a_one_seed_cell_shows_the_wilson_interval_over_its_episodes(tmp_path: P
     text = publish(tmp_path / "results.md").read_text()
     # 42 of 50: Wilson's 95% interval is [0.715, 0.917] (a normal approximation would reach 0.942)
     assert "| lift | 0.840 | [0.715, 0.917] (one seed: over its 50 episodes) | 0.740 | 1 | 50 | 2.0 |" in text
+
+
+def test_a_tuned_grid_shows_each_method_at_its_pick_and_every_setting_at_the_tuning_seed(tmp_path: Path) -> None:
+    scores = {"udit-lr1": [0.7], "udit-lr2": [0.8, 0.82, 0.78], "dit-lr1": [0.5, 0.55, 0.45], "dit-lr2": [0.5]}
+    tuning = {"udit-lr1": ("udit", "not picked"), "udit-lr2": ("udit", "picked"), "dit-lr1": ("dit", "picked"),
+              "dit-lr2": ("dit", "not picked")}
+    write_grid_csv(tmp_path / "results", "backbones", scores, tuning=tuning)
+    (tmp_path / "results" / "study.yaml").write_text(yaml.safe_dump({"sections": [
+        {"grid": "backbones", "title": "Backbones", "paper": {"udit": 0.74}, "claims": [["udit", "dit"]]}]}))
+    text = publish(tmp_path / "results.md").read_text()
+    assert "| udit (udit-lr2) | 0.800 | [0.750, 0.850] | 0.700 | 3 | 50 | 2.0 | 0.74 |" in text
+    assert "| dit (dit-lr1) | 0.500 |" in text and "| udit-lr1 |" not in text.split("Tuning:")[0]
+    assert "| Backbones | udit | dit | +0.300 |" in text  # the paper's claims name methods
+    assert "| udit | udit-lr1 | 0.700 | 0.600 | 2.0 | |" in text
+    assert "| udit | udit-lr2 | 0.800 | 0.700 | 2.0 | picked |" in text
+    assert "| dit | dit-lr2 | 0.500 | 0.400 | 2.0 | |" in text
+
+
+def test_publishing_on_another_machine_keeps_the_committed_runs_it_does_not_have(tmp_path: Path) -> None:
+    """Run folders do not travel between machines; the committed CSVs are the record, so publishing
+    a report made elsewhere adds to them and never drops a finished run."""
+    from udit.training.publish import copy_results
+
+    write_grid_csv(tmp_path / "results", "backbones", {"udit": [0.8, 0.82], "dit": [0.5]})  # committed
+    write_grid_csv(tmp_path / "report", "backbones", {"udit": [0.1, 0.6], "act": [0.9]})  # this machine's
+    for name in ("csv", "rollouts.csv"):
+        (tmp_path / "report" / f"backbones.{name}").rename(tmp_path / "report" / ("results.csv" if name == "csv"
+                                                                                   else "rollouts.csv"))
+    # the report's udit/seed0 replaces the committed one (it is the same run, scored again)
+    assert copy_results(tmp_path / "report", "backbones", tmp_path / "results.md") == ["dit/seed0"]
+    rows = list(csv.DictReader((tmp_path / "results" / "backbones.csv").open()))
+    assert [(r["cell"], r["seed"], r["success"]) for r in rows if r["kind"] == "last"] == [
+        ("udit", "0", "0.0000"), ("udit", "1", "0.5000"), ("act", "0", "0.8000"), ("dit", "0", "0.4000")]
+    curves = list(csv.DictReader((tmp_path / "results" / "backbones.rollouts.csv").open()))
+    assert sorted({(r["cell"], r["seed"]) for r in curves}) == [("act", "0"), ("dit", "0"), ("udit", "0"),
+                                                                ("udit", "1")]
+    before = (tmp_path / "results" / "backbones.csv").read_bytes()
+    assert copy_results(tmp_path / "report", "backbones", tmp_path / "results.md") == ["dit/seed0"]
+    assert (tmp_path / "results" / "backbones.csv").read_bytes() == before  # publishing again changes nothing
 
 
 def test_a_page_without_its_layout_is_one_line(tmp_path: Path) -> None:

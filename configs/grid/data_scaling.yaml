@@ -1,16 +1,21 @@
-# Data scaling on a CPU: U-DiT and DiT trained on 10, 50 and 100 scripted Lift demonstrations.
-# 112 are collected so that 100 remain for training after the 10% validation split. 6 cells x 3 seeds.
+# The study's data-scaling table (issue 12): U-DiT against DiT trained on 10 and on 100 scripted Lift
+# demonstrations (112 collected, so 100 remain after the 10% validation split), where the paper
+# reports U-DiT ahead of DiT with 10.
+#   udit grid configs/grid/data_scaling.yaml --jobs 2
+# One recipe for both, fixed before any result of this grid was seen: the pilot's lr 1e-3, 2000 steps.
+# Rollouts (10 episodes) every ~250 steps rank the checkpoints: every 125 epochs of 2 steps with 10
+# demos, every 18 epochs of ~14 steps with 100.
 # The GPU form: configs/grid/paper/data_scaling.yaml.
 name: data_scaling
 base: ../udit.yaml
-flags: [--data.demo_episodes, "112"]
+flags: [--data.demo_episodes, "112", --trainer.max_steps, "2000", --rollout.n_videos, "0"]
 axes:
   backbone:
     udit: [--config, ../cpu/udit.yaml]
     dit: [--config, ../cpu/dit.yaml]
   demos:
-    d10: [--data.n_demos, "10"]
-    d50: [--data.n_demos, "50"]
-    d100: [--data.n_demos, "100"]
+    d10: [--data.n_demos, "10", --rollout.every_n_epochs, "125", --checkpoint.every_n_epochs, "125",
+          --trainer.check_val_every_n_epoch, "25"]
+    d100: [--data.n_demos, "100", --rollout.every_n_epochs, "18"]
 seeds: [0, 1, 2]
-protocol: {episodes: 50, seed_blocks: 2, top_k: 3, n_workers: 2}
+protocol: {episodes: 50, seed_blocks: 1, top_k: 3, n_workers: 2}

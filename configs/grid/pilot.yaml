@@ -8,7 +8,10 @@
 #   udit grid configs/grid/pilot.yaml --jobs 2
 name: pilot
 base: ../udit.yaml
-flags: [--trainer.max_steps, "2000", --best_checkpoints.save_top_k, "1"]
+# No rollout videos: rendering a frame on a CPU costs ~5x the step it shows (a 400-step failure took
+# ~50 s with video, ~6 s without), and it changes no outcome. The first 8 runs (Lift-10, Can, Stack)
+# ran with the default 2 videos a rollout, which only their minutes show.
+flags: [--trainer.max_steps, "2000", --best_checkpoints.save_top_k, "1", --rollout.n_videos, "0"]
 axes:
   task:
     # 10 of the 100 Lift demos (2 steps an epoch)

@@ -34,3 +34,43 @@ sections:
       protocol never scores a checkpoint on the seeds that chose it. Training minutes are wall
       time with two fits sharing the two cores (one thread each), and for PickPlaceCan and
       Stack also beside the test suite, so they are upper bounds.
+  - grid: backbones
+    title: "Backbones at matched parameters (Lift, 10 demonstrations)"
+    text: |
+      `udit grid configs/grid/backbones.yaml --jobs 2`: U-DiT, DiT, DP-U (unet), DP-T
+      (transformer) and ACT, each at U-DiT's 2.78M parameters (`configs/cpu/`), on Lift from 10
+      scripted demonstrations, low-dim, horizon 16. Each method gets the same tuning sweep, fixed
+      before any of its results were seen: learning rate {1e-3, 3e-4} x training length {1000,
+      2000 steps}, at seed 0; each method's pick (its best top-3 score at seed 0) then runs seeds
+      1 and 2. Seed 0 both picks and is reported, which inflates every method alike.
+    paper: {udit: 0.7375, dit: 0.5625, act: 0.55, unet: 0.5125, transformer: 0.4875}
+    paper_note: >-
+      the real arm's mean over its 4 tasks, 20 trials each (table 2). On RLBench the paper gives
+      only the gaps: U-DiT 6 points above DiT, 10 above DP-U and 17 above DP-T (mean of 12 tasks).
+    claims: [[udit, dit], [udit, unet], [udit, transformer], [udit, act], [dit, unet], [dit, transformer]]
+  - grid: ablations
+    title: "Ablations of U-DiT (Lift from 10 demonstrations; Stack for the causal mask)"
+    text: |
+      `udit grid configs/grid/ablations.yaml --jobs 2`: the full model (`adaln`) against the
+      paper's three ablations and FiLM conditioning as an extra, at one recipe fixed before the
+      results (lr 1e-3, 2000 steps: the pilot's); and the full model against the causal mask on
+      Stack, a two-stage task (grasp, then place on the other cube), where the paper finds the
+      causal mask costs most (Stack Fruit 50 to 30, Put Block in Cabinet 65 to 50, against no
+      change on its single-stage tasks).
+    paper: {lift_d10-adaln: 0.7375, lift_d10-cross_attn: 0.475, lift_d10-symmetric: 0.675,
+            lift_d10-causal: 0.65, stack-adaln: 0.50, stack-causal: 0.30}
+    paper_note: >-
+      the real arm's ablation table, mean over its 4 tasks (its symmetric row prints 67.5 where
+      its tasks average 68.75); for the Stack cells, its two-stage Stack Fruit task.
+    claims: [[lift_d10-adaln, lift_d10-cross_attn], [lift_d10-adaln, lift_d10-symmetric],
+             [lift_d10-adaln, lift_d10-causal], [lift_d10-symmetric, lift_d10-cross_attn],
+             [lift_d10-causal, lift_d10-cross_attn], [stack-adaln, stack-causal]]
+  - grid: data_scaling
+    title: "Data scaling: U-DiT against DiT from 10 and 100 demonstrations (Lift)"
+    text: |
+      `udit grid configs/grid/data_scaling.yaml --jobs 2`: U-DiT and DiT from the first 10 and
+      the first 100 of 112 scripted Lift demonstrations, at one recipe for both (lr 1e-3, 2000
+      steps), fixed before the results.
+    paper: {udit-d10: 0.23, dit-d10: 0.18}
+    paper_note: RLBench with 10 demonstrations, mean of 12 tasks (stated in its text; its table's values average 23.07 and 18.3).
+    claims: [[udit-d10, dit-d10], [udit-d100, dit-d100]]

@@ -130,10 +130,12 @@ def grid_main(argv: list[str]) -> None:
     p.add_argument("--cells", nargs="+", metavar="CELL", help="run only these cells (all their seeds), named "
                    "in full (udit-d10) or by an axis value (d10: every cell with it); the report at the end still "
                    "scores every finished run")
+    p.add_argument("--seeds", nargs="+", type=int, metavar="SEED", help="run only these of the grid's seeds")
     a = p.parse_args(argv)
     if a.jobs < 1:
         raise UditError(f"--jobs {a.jobs}: must be at least 1")
     grid = load_grid(a.grid, a.root)
+    whole = grid.runs  # a tuned grid picks over all of it, whatever --cells and --seeds select
     if a.cells:
         names = list(dict.fromkeys(r.cell for r in grid.runs))
         unknown = [c for c in a.cells if not any(c == r.cell or c in r.values.values() for r in grid.runs)]
@@ -141,13 +143,48 @@ def grid_main(argv: list[str]) -> None:
             raise UditError(f"--cells {' '.join(unknown)}: neither a cell of {a.grid} nor an axis value of one; its "
                             f"cells are {', '.join(names)}")
         grid.runs = [r for r in grid.runs if any(c == r.cell or c in r.values.values() for c in a.cells)]
+    if a.seeds:
+        seeds = sorted({r.seed for r in whole})
+        unknown = [s for s in a.seeds if s not in seeds]
+        if unknown:
+            raise UditError(f"--seeds {' '.join(map(str, unknown))}: not seeds of {a.grid}; its seeds are "
+                            f"{', '.join(map(str, seeds))}")
+        grid.runs = [r for r in grid.runs if r.seed in a.seeds]
+    selected = grid.runs
+
+    def picks(cached_only: bool) -> dict[str, str]:
+        from udit.training.report import tuning_picks, tuning_scores
+
+        grid.runs = whole
+        try:
+            return tuning_picks(grid, tuning_scores(grid, cached_only))
+        finally:
+            grid.runs = selected
+
     if a.status:
-        print(status_table(grid))
+        print(status_table(grid, picks(cached_only=True)))
         return
-    run_grid(grid, a.executor, a.jobs, a.dry_run, Slurm(a.partition, a.timeout_min, a.gpus, a.cpus, a.mem_gb))
+    slurm = Slurm(a.partition, a.timeout_min, a.gpus, a.cpus, a.mem_gb)
+    if grid.tune is None:
+        run_grid(grid, a.executor, a.jobs, a.dry_run, slurm)
+    else:
+        # First every cell's tuning seed, then the other seeds of each group's pick, once it is decided.
+        grid.runs = [r for r in selected if r.seed == grid.tune.seed]
+        run_grid(grid, a.executor, a.jobs, a.dry_run, slurm)
+        grid.runs = selected
+        chosen = picks(cached_only=a.dry_run or a.executor == "slurm")
+        grid.runs = [r for r in selected if r.seed != grid.tune.seed and chosen.get(r.cell) == "picked"]
+        waiting = sorted({r.cell for r in selected if r.seed != grid.tune.seed and chosen.get(r.cell) == "undecided"})
+        run_grid(grid, a.executor, a.jobs, a.dry_run, slurm)
+        grid.runs = selected
+        if waiting:
+            print(f"{len(waiting)} cells wait for their group's tuning runs (seed {grid.tune.seed}) to finish and be "
+                  f"scored before their other seeds run: {', '.join(waiting)}; then run "
+                  + (f"udit grid report {a.grid} (it scores them) and " if a.executor == "slurm" else "")
+                  + f"udit grid {a.grid} again")
     if a.dry_run:
         return
-    print(status_table(grid))
+    print(status_table(grid, picks(cached_only=True)))
     if a.executor != "slurm":  # the runs have ended: score what finished (SLURM: udit grid report, later)
         report_main([a.grid, *(["--root", a.root] if a.root else [])])
 
@@ -180,7 +217,9 @@ def report_main(argv: list[str]) -> None:
     print((out / "results.md").read_text().rstrip())
     print(f"report: {out}/results.csv, rollouts.csv, results.md, success_per_cell.png, success_vs_step.png")
     if a.publish:
-        copy_results(out, grid.name, Path(a.publish))
+        kept = copy_results(out, grid.name, Path(a.publish))
+        if kept:
+            print(f"kept {len(kept)} runs of the committed results that this machine does not have: {', '.join(kept)}")
         print(f"wrote {publish(a.publish)}")
 
 

@@ -15,6 +15,7 @@ the runs go::
         causal: [--model.mask=causal]
     cells: cross                       # the cross product (default), or a list of {axis: value}
     seeds: [0, 1, 2]
+    tune: {axes: [mask], seed: 0}      # optional: see below
     root: runs/grid/ablations_cpu      # default: runs/grid/<name>, relative to where udit runs
 
 A run is one cell and one seed, in ``<root>/<cell>/seed<S>`` (``udit fit``'s run directory is the
@@ -23,6 +24,11 @@ folder: ``done.json`` when its fit exited 0 (never run again), ``failed.json`` w
 again next time), ``running.json`` while a process holds it. A run started again continues from its
 own ``last.ckpt`` (``--ckpt_path last``). Runs execute as local processes (``--jobs N``, torch threads
 split between them) or through submitit (its local executor, or SLURM).
+
+``tune`` gives every method the same tuning budget: the cells that differ only in the tuning axes
+(a learning rate, a training length) form a group; each cell runs the tuning seed first, and only the
+group's pick (the highest score under the protocol at that seed; ties keep the cell listed first)
+runs the other seeds. ``udit grid`` does both phases in one command (``udit.training.report`` picks).
 """
 
 from __future__ import annotations
@@ -48,7 +54,7 @@ from udit.errors import UditError
 from udit.sim.collect import pid_alive
 from udit.training.checkpoints import write_json
 
-GRID_KEYS = {"name", "base", "flags", "axes", "cells", "seeds", "root", "protocol"}
+GRID_KEYS = {"name", "base", "flags", "axes", "cells", "seeds", "root", "protocol", "tune"}
 NAME = re.compile(r"[A-Za-z0-9_.]+")
 
 
@@ -85,6 +91,18 @@ class Protocol:
         return [200000 + 10000 * block + i for i in range(self.episodes)]
 
 
+@dataclass(frozen=True)
+class Tune:
+    """The axes each method is tuned over, and the seed whose score picks a cell of each group."""
+
+    axes: tuple[str, ...]
+    seed: int
+
+    def group(self, run: Run) -> tuple[str, ...]:
+        """The run's method: its values on the other axes."""
+        return tuple(v for a, v in run.values.items() if a not in self.axes)
+
+
 @dataclass
 class Grid:
     name: str
@@ -92,6 +110,7 @@ class Grid:
     root: Path
     runs: list[Run] = field(default_factory=list)
     protocol: Protocol = Protocol()
+    tune: Tune | None = None
 
 
 def load_grid(path: str | Path, root: str | Path | None = None) -> Grid:
@@ -140,7 +159,8 @@ def load_grid(path: str | Path, root: str | Path | None = None) -> Grid:
     if len(set(seeds)) != len(seeds):
         raise UditError(f"{path}: seeds lists a seed twice: {seeds}")
     root = Path(root or spec.get("root") or Path("runs") / "grid" / name)
-    grid = Grid(name, path, root, protocol=_protocol(path, spec.get("protocol", {})))
+    grid = Grid(name, path, root, protocol=_protocol(path, spec.get("protocol", {})),
+                tune=_tune(path, spec.get("tune"), axes, seeds))
     for values in _cells(path, axes, spec.get("cells", "cross")):
         cell = "-".join(values.values())
         cell_flags = [f for axis, value in values.items() for f in _flag_list(path, f"axes.{axis}.{value}",
@@ -175,6 +195,21 @@ def _protocol(path: Path, spec: Any) -> Protocol:
         if not (isinstance(value, int) and value >= least) and not (key == "max_steps" and value is None):
             raise UditError(f"{path}: protocol.{key} must be an integer >= {least}, got {value!r}")
     return Protocol(**spec)
+
+
+def _tune(path: Path, spec: Any, axes: dict[str, Any], seeds: list[int]) -> Tune | None:
+    if spec is None:
+        return None
+    if not isinstance(spec, dict) or set(spec) != {"axes", "seed"}:
+        raise UditError(f"{path}: tune must be {{axes: [axis, ...], seed: S}}, got {spec!r}")
+    tuned = spec["axes"]
+    if not isinstance(tuned, list) or not tuned or not all(str(a) in axes for a in tuned):
+        raise UditError(f"{path}: tune.axes must list axes of the grid ({', '.join(axes)}), got {tuned!r}")
+    if len(tuned) == len(axes):
+        raise UditError(f"{path}: tune.axes names every axis; one must be left for the methods compared")
+    if spec["seed"] not in seeds:
+        raise UditError(f"{path}: tune.seed {spec['seed']!r} is not one of the grid's seeds {seeds}")
+    return Tune(tuple(map(str, tuned)), spec["seed"])
 
 
 def _flag_list(path: Path, key: str, value: Any) -> list[str]:
@@ -450,11 +485,18 @@ def check_run(run: Run) -> None:
         raise UditError(f"grid cell {run.cell}: its flags do not parse (the line above says why)") from None
 
 
-def status_table(grid: Grid) -> str:
-    """One line per run and a count of each state, for ``udit grid --status``."""
+def status_table(grid: Grid, picks: dict[str, str] | None = None) -> str:
+    """One line per run and a count of each state, for ``udit grid --status``. In a tuned grid, a
+    run at another seed than the tuning one is "waiting" for its group's pick (``picks``: cell ->
+    picked / not picked / undecided), or "unpicked": not needed."""
     lines, counts = [], {"done": 0, "running": 0, "queued": 0, "failed": 0, "pending": 0}
+    if grid.tune:
+        counts.update(waiting=0, unpicked=0)
     for run in grid.runs:
         state = status(run)
+        if grid.tune and run.seed != grid.tune.seed and state == "pending":
+            pick = (picks or {}).get(run.cell, "undecided")
+            state = {"undecided": "waiting", "not picked": "unpicked"}.get(pick, state)
         counts[state] += 1
         detail = ""
         if state == "failed":

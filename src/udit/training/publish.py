@@ -18,6 +18,10 @@ page's layout, the paper's numbers and the orderings the paper claims are data, 
         paper_note: RLBench, mean over 6 tasks
         claims: [[udit, dit], [dit, unet]]   # the paper's orderings: first above second
 
+A tuned grid (``tune`` in its grid file) is shown one row per method, at the cell its tuning picked,
+and named by the method (``udit``, not ``udit-lr0.001-k2``: ``paper`` and ``claims`` name methods),
+with a second table of every setting's score at the tuning seed.
+
 An ordering is decided by the 95% Welch interval of the difference between the two cells' mean
 scores over training seeds: above zero agrees with the paper, below zero disagrees, and an interval
 holding zero cannot decide it.
@@ -36,7 +40,7 @@ import yaml
 
 from udit.errors import UditError
 from udit.training.grid import Run
-from udit.training.report import cell_table, interval95, plot_cells, plot_curves, read_scored, save_plot
+from udit.training.report import cell_table, interval95, plot_cells, plot_curves, read_scored, run_score, save_plot
 
 
 def folder_of(page: Path) -> Path:
@@ -44,19 +48,48 @@ def folder_of(page: Path) -> Path:
     return page.with_suffix("")
 
 
-def copy_results(report_dir: Path, grid_name: str, page: Path) -> None:
-    """A grid report's CSVs into the page's folder, under the grid's name."""
+def copy_results(report_dir: Path, grid_name: str, page: Path) -> list[str]:
+    """A grid report's CSVs into the page's folder, under the grid's name. The runs the committed CSV
+    holds and the report does not (made on another machine, whose run folders are not here) keep
+    their rows, after the report's; returns their names."""
     folder = folder_of(page)
     folder.mkdir(parents=True, exist_ok=True)
-    shutil.copyfile(report_dir / "results.csv", folder / f"{grid_name}.csv")
-    shutil.copyfile(report_dir / "rollouts.csv", folder / f"{grid_name}.rollouts.csv")
+    kept: dict[str, None] = {}
+    for name, target in (("results.csv", f"{grid_name}.csv"), ("rollouts.csv", f"{grid_name}.rollouts.csv")):
+        source, target_path = report_dir / name, folder / target
+        old = _rows(target_path)[1] if target_path.is_file() else []
+        header, new = _rows(source)
+        ran = {(row["cell"], row["seed"]) for row in new}
+        others = [row for row in old if (row["cell"], row["seed"]) not in ran]
+        if not others:
+            shutil.copyfile(source, target_path)
+            continue
+        if any(set(row) != set(header) for row in others):
+            raise UditError(f"{target_path}: its columns differ from the report's ({source}), so its runs that "
+                            "are not on this machine cannot be kept beside the new ones; move it away first")
+        with open(target_path, "w", newline="") as f:
+            writer = csv.DictWriter(f, header)
+            writer.writeheader()
+            writer.writerows([*new, *others])
+        kept.update({f"{row['cell']}/seed{row['seed']}": None for row in others})
+    return list(kept)
+
+
+def _rows(path: Path) -> tuple[list[str], list[dict[str, str]]]:
+    with open(path, newline="") as f:
+        reader = csv.DictReader(f)
+        return list(reader.fieldnames or []), list(reader)
 
 
 def read_results(path: Path, top_k: int) -> tuple[list[dict[str, Any]], str]:
-    """A committed results CSV as ``cell_table`` rows, and the protocol line that scored it."""
+    """A committed results CSV as ``cell_table`` rows, and the protocol line that scored it. A tuned
+    grid's rows also carry their method, whether the cell is its pick, and its tuning seed's score."""
     runs: dict[str, Run] = {}
+    tuned: dict[str, tuple[str, str]] = {}  # cell -> (method, picked | not picked | undecided)
 
     def run_of(row: dict[str, str]) -> Run:
+        if "tuning" in row:
+            tuned[row["cell"]] = (row["method"], row["tuning"])
         return runs.setdefault(f"{row['cell']}/seed{row['seed']}", Run(row["cell"], {}, int(row["seed"]), Path(), []))
 
     by_run = read_scored(path, run_of)
@@ -64,6 +97,13 @@ def read_results(path: Path, top_k: int) -> tuple[list[dict[str, Any]], str]:
         raise UditError(f"{path}: holds no scored run")
     blocks = len(next(iter(by_run.values()))[0].blocks)
     cells = cell_table(list(runs.values()), top_k, by_run)
+    if tuned:
+        seeds = [{r.seed for r in runs.values() if r.cell == cell} for cell in tuned]
+        seed = min(set.intersection(*seeds))  # the tuning seed: the one every cell ran
+        for c in cells:
+            c["method"], c["tuning"] = tuned[c["cell"]]
+            c["tuning_seed"] = seed
+            c["tuning_score"], c["tuning_last"] = run_score(by_run[f"{c['cell']}/seed{seed}"], top_k)
     episodes = cells[0]["episodes"]
     return cells, f"{blocks} block(s) of {episodes // blocks} episodes per checkpoint"
 
@@ -145,6 +185,20 @@ def publish(page: str | Path) -> Path:
     return page
 
 
+def _tuning_table(cells: list[dict[str, Any]], top_k: int) -> list[str]:
+    """Every cell of a tuned grid at its tuning seed, and which one each method kept."""
+    seed = cells[0]["tuning_seed"]
+    out = ["", f"Tuning: each method's settings at seed {seed}, the same sweep for every method; the highest "
+           f"top-{top_k} score is its pick (a tie keeps the first listed), which alone runs the other seeds.", "",
+           f"| method | setting | top-{top_k} at seed {seed} | last ckpt | train min | |",
+           "|---|---|---:|---:|---:|---|"]
+    for c in cells:
+        mark = {"picked": "picked", "undecided": "tuning not finished"}.get(c["tuning"], "")
+        out.append(f"| {c['method']} | {c['cell']} | {c['tuning_score']:.3f} | {c['tuning_last']:.3f} | "
+                   f"{c['minutes']:.1f} |" + (f" {mark} |" if mark else " |"))
+    return out
+
+
 def _section(section: dict[str, Any], folder: Path, page: Path, summary: list[str]) -> list[str]:
     name, title = str(section["grid"]), str(section.get("title", section["grid"]))
     top_k, planned = int(section.get("top_k", 3)), int(section.get("seeds", 3))
@@ -153,6 +207,9 @@ def _section(section: dict[str, Any], folder: Path, page: Path, summary: list[st
     if not csv_path.is_file():
         return out + [f"Not run yet (no `{folder.name}/{csv_path.name}`).", ""]
     cells, protocol = read_results(csv_path, top_k)
+    tuning = [c for c in cells if "tuning" in c]
+    if tuning:  # the table shows each method at its pick, named by the method; the sweep has its own table
+        cells = [{**c, "cell": c["method"], "setting": c["cell"]} for c in cells if c["tuning"] == "picked"]
     paper = section.get("paper") or {}
     out += [f"Each run's score is the mean of its top {top_k} checkpoints by in-training rollout success, each "
             f"evaluated over {protocol}; mean and 95% t interval over training seeds. Data: "
@@ -163,13 +220,16 @@ def _section(section: dict[str, Any], folder: Path, page: Path, summary: list[st
     for c in cells:
         mean, ci = _mean_ci(c["top"], c["episodes"])
         seeds = str(c["seeds"]) if c["seeds"] >= planned else f"{c['seeds']} of {planned}"
-        row = (f"| {c['cell']} | {mean} | {ci} | {statistics.mean(c['last']):.3f} | {seeds} | {c['episodes']} | "
+        label = f"{c['cell']} ({c['setting']})" if "setting" in c else c["cell"]
+        row = (f"| {label} | {mean} | {ci} | {statistics.mean(c['last']):.3f} | {seeds} | {c['episodes']} | "
                f"{c['minutes']:.1f} |")
         if paper:
             row += f" {paper[c['cell']]} |" if c["cell"] in paper else " |"
         out.append(row)
     if section.get("paper_note"):
         out += ["", f"Paper: {str(section['paper_note']).strip()}"]
+    if tuning:
+        out += _tuning_table(tuning, top_k)
     by_cell = {c["cell"]: c for c in cells}
     for above, below in section.get("claims") or []:
         if above in by_cell and below in by_cell:
@@ -178,9 +238,13 @@ def _section(section: dict[str, Any], folder: Path, page: Path, summary: list[st
             summary.append(f"| {title} | {above} | {below} | {diff:+.3f} | {ci} | {verdict(low, high)} |")
         else:
             summary.append(f"| {title} | {above} | {below} | | | not run yet |")
+    if not cells:
+        return out + ["", "No method has finished its tuning runs yet.", ""]
     save_plot(folder / f"{name}_cells.png", plot_cells, title, top_k, cells)
     out += ["", f"![{title}: per cell]({folder.name}/{name}_cells.png)"]
     by_step = read_curves(folder / f"{name}.rollouts.csv")
+    if tuning:
+        by_step = {c["cell"]: by_step[c["setting"]] for c in cells if c["setting"] in by_step}
     if by_step:
         save_plot(folder / f"{name}_curves.png", plot_curves, title, by_step)
         out.append(f"![{title}: in-training rollouts]({folder.name}/{name}_curves.png)")

@@ -57,8 +57,9 @@ def kept_checkpoints(folder: Path) -> list[tuple[Path, str]]:
     return [*((p, "best") for p in sorted(checkpoints.glob("best-*.ckpt"))), (checkpoints / "last.ckpt", "last")]
 
 
-def evaluate_kept(run: Run, grid: Grid, progress: bool = True) -> list[Scored]:
-    """Every kept checkpoint of a finished run over every seed block, from the cache where it holds."""
+def evaluate_kept(run: Run, grid: Grid, progress: bool = True, cached_only: bool = False) -> list[Scored]:
+    """Every kept checkpoint of a finished run over every seed block, from the cache where it holds
+    (``cached_only``: nothing when an evaluation is not cached)."""
     from udit.sim.evaluate import evaluate
     from udit.training.checkpoints import load_policy
 
@@ -75,6 +76,8 @@ def evaluate_kept(run: Run, grid: Grid, progress: bool = True) -> list[Scored]:
             cache = folder / "eval" / f"{ckpt.stem}-seed{seeds[0]}-n{len(seeds)}-steps{protocol.max_steps}.json"
             record = read_json(cache)
             if record is None or record.get("checkpoint") != stamp:
+                if cached_only:
+                    return []
                 if policy is None:
                     policy = load_policy(ckpt)
                     if not policy.hparams.get("env_args"):
@@ -116,6 +119,34 @@ def _rollout_score(name: str) -> float:
     return float(found.group(1))
 
 
+def tuning_picks(grid: Grid, scored: dict[str, list[Scored]]) -> dict[str, str]:
+    """In a tuned grid, each cell -> "picked", "not picked" or "undecided" (a cell of its group has no
+    scored tuning run yet): the pick of a group is its cell with the highest top-k score at the tuning
+    seed, the first listed on a tie. Decided over the whole grid, never over a --cells selection."""
+    if grid.tune is None:
+        return {}
+    groups: dict[tuple[str, ...], list[Run]] = {}
+    for run in grid.runs:
+        if run.seed == grid.tune.seed:
+            groups.setdefault(grid.tune.group(run), []).append(run)
+    picks = {}
+    for runs in groups.values():
+        if not all(scored.get(r.name) for r in runs):
+            picks.update({r.cell: "undecided" for r in runs})
+            continue
+        best = max(runs, key=lambda r: run_score(scored[r.name], grid.protocol.top_k)[0])  # max keeps the first
+        picks.update({r.cell: "picked" if r is best else "not picked" for r in runs})
+    return picks
+
+
+def tuning_scores(grid: Grid, cached_only: bool = False, progress: bool = True) -> dict[str, list[Scored]]:
+    """The scored tuning runs of a tuned grid that have finished (evaluating what is not cached)."""
+    if grid.tune is None:
+        return {}
+    return {r.name: evaluate_kept(r, grid, progress, cached_only) for r in grid.runs
+            if r.seed == grid.tune.seed and status(r) == "done"}
+
+
 def interval95(values: list[float]) -> float:
     """Half-width of the 95% t interval of the mean over ``values`` (NaN for fewer than two)."""
     if len(values) < 2:
@@ -133,10 +164,11 @@ def report(grid: Grid, progress: bool = True) -> Path:
     out = grid.root / "report"
     out.mkdir(parents=True, exist_ok=True)
     scored = {r.name: evaluate_kept(r, grid, progress) for r in finished}
-    _write_csv(out / "results.csv", grid, scored)
+    picks = tuning_picks(grid, scored)
+    _write_csv(out / "results.csv", grid, scored, picks)
     _write_rollouts_csv(out / "rollouts.csv", grid)
     cells = cell_table(grid.runs, grid.protocol.top_k, scored)
-    (out / "results.md").write_text(_markdown(grid, cells, len(finished)))
+    (out / "results.md").write_text(_markdown(grid, cells, len(finished), picks))
     save_plot(out / "success_per_cell.png", plot_cells, grid.name, grid.protocol.top_k, cells)
     save_plot(out / "success_vs_step.png", plot_curves, grid.name, curves(grid))
     return out
@@ -161,17 +193,20 @@ def read_scored(path: Path, run_of: Any) -> dict[str, list[Scored]]:
     return scored
 
 
-def _write_csv(path: Path, grid: Grid, scored: dict[str, list[Scored]]) -> None:
+def _write_csv(path: Path, grid: Grid, scored: dict[str, list[Scored]], picks: dict[str, str]) -> None:
+    """One row per run and checkpoint; a tuned grid's rows also say whether their cell is its group's pick."""
     axes = list(grid.runs[0].values)
+    tuning = ["method", "tuning"] if grid.tune else []
     with open(path, "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(["grid", "cell", *axes, "seed", "checkpoint", "kind", "step", "success", "block_successes",
-                         "episodes", "train_minutes"])
+                         "episodes", "train_minutes", *tuning])
         for items in scored.values():
             for s in items:
                 writer.writerow([grid.name, s.run.cell, *s.run.values.values(), s.run.seed, s.checkpoint, s.kind,
                                  s.step, f"{s.success:.4f}", ";".join(f"{b:.4f}" for b in s.blocks), s.episodes,
-                                 f"{s.train_minutes:.2f}"])
+                                 f"{s.train_minutes:.2f}",
+                                 *(["-".join(grid.tune.group(s.run)), picks[s.run.cell]] if grid.tune else [])])
 
 
 def rollout_records(run: Run) -> list[dict[str, Any]]:
@@ -216,7 +251,7 @@ def _fmt(values: list[float]) -> tuple[str, str, str]:
     return f"{mean:.3f}", "n/a" if math.isnan(std) else f"{std:.3f}", ci
 
 
-def _markdown(grid: Grid, cells: list[dict[str, Any]], n_finished: int) -> str:
+def _markdown(grid: Grid, cells: list[dict[str, Any]], n_finished: int, picks: dict[str, str]) -> str:
     p = grid.protocol
     lines = [
         f"# {grid.name}",
@@ -225,6 +260,8 @@ def _markdown(grid: Grid, cells: list[dict[str, Any]], n_finished: int) -> str:
         f"success; each checkpoint is evaluated over {p.seed_blocks} seed block(s) of {p.episodes} episodes "
         f"(seeds from 200000), max steps {p.max_steps or 'the task budget'}. Mean, standard deviation and "
         f"95% t interval are over training seeds. {n_finished} of {len(grid.runs)} runs finished.",
+        *([f"Tuned over {', '.join(grid.tune.axes)} at seed {grid.tune.seed}: only each method's pick (marked) "
+           "runs the other seeds."] if grid.tune else []),
         "",
         f"| cell | top-{p.top_k} mean | std | 95% interval | last ckpt mean | seeds | episodes per ckpt | "
         "train min |",
@@ -233,7 +270,8 @@ def _markdown(grid: Grid, cells: list[dict[str, Any]], n_finished: int) -> str:
     for c in cells:
         mean, std, ci = _fmt(c["top"])
         seeds = f"{c['seeds']}" if c["seeds"] == c["of"] else f"{c['seeds']} of {c['of']}"
-        lines.append(f"| {c['cell']} | {mean} | {std} | {ci} | {statistics.mean(c['last']):.3f} | {seeds} | "
+        name = c["cell"] + {"picked": " (picked)", "undecided": " (tuning)"}.get(picks.get(c["cell"], ""), "")
+        lines.append(f"| {name} | {mean} | {std} | {ci} | {statistics.mean(c['last']):.3f} | {seeds} | "
                      f"{c['episodes']} | {c['minutes']:.1f} |")
     return "\n".join(lines) + "\n"
 
