@@ -377,6 +377,46 @@ def test_each_method_runs_its_other_seeds_only_at_the_tuning_pick(tmp_path: Path
         f"udit: error: --seeds 3: not seeds of {path}; its seeds are 0, 1, 2"]
 
 
+@pytest.mark.parametrize("same", [True, False])
+def test_a_last_checkpoint_with_the_weights_of_a_best_one_is_not_evaluated_twice(
+        same: bool, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """The final rollout's best checkpoint and last.ckpt are saved at the same step: the same weights
+    on the same seeds, one evaluation. A last.ckpt with other weights is evaluated for itself."""
+    import json
+
+    import torch
+
+    import udit.training.checkpoints
+    from udit.training.report import evaluate_kept
+
+    grid = load_grid(grid_file(tmp_path))
+    run = grid.runs[0]
+    best = "best-epoch0004-step000010-success1.00.ckpt"
+    fake_finished(run, grid, {best: 0.75})
+    checkpoints = run.folder / "version_0" / "checkpoints"
+    weights = {"w": torch.arange(4.0)}
+    torch.save({"state_dict": weights, "hyper_parameters": {}, "global_step": 10}, checkpoints / best)
+    other = weights if same else {"w": torch.zeros(4)}
+    torch.save({"state_dict": other, "hyper_parameters": {}, "global_step": 10}, checkpoints / "last.ckpt")
+    for cache in (run.folder / "version_0" / "eval").glob("best-*.json"):  # re-stamped: the file was rewritten
+        record = json.loads(cache.read_text())
+        stat = (checkpoints / best).stat()
+        cache.write_text(json.dumps({**record, "checkpoint": {"size": stat.st_size, "mtime_ns": stat.st_mtime_ns}}))
+
+    def no_evaluation(path: Path) -> None:
+        raise AssertionError(f"evaluated {path.name}")
+
+    monkeypatch.setattr(udit.training.checkpoints, "load_policy", no_evaluation)
+    if not same:
+        with pytest.raises(AssertionError, match="evaluated last.ckpt"):
+            evaluate_kept(run, grid, progress=False)
+        return
+    scored = evaluate_kept(run, grid, progress=False)
+    assert [(s.checkpoint, s.blocks) for s in scored] == [(best, [0.75, 0.75]), ("last.ckpt", [0.75, 0.75])]
+    caches = sorted((run.folder / "version_0" / "eval").glob("last-*.json"))
+    assert len(caches) == 2 and all(json.loads(c.read_text())["same_weights_as"] == best for c in caches)
+
+
 def test_a_run_continued_after_a_kill_reports_the_minutes_of_all_its_pieces(tmp_path: Path) -> None:
     import json
 

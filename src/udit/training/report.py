@@ -26,7 +26,7 @@ from typing import Any
 
 from udit.errors import UditError
 from udit.training.checkpoints import write_json
-from udit.training.grid import DONE, Grid, Run, read_json, status
+from udit.training.grid import DONE, Grid, Protocol, Run, read_json, status
 
 
 @dataclass
@@ -70,11 +70,18 @@ def evaluate_kept(run: Run, grid: Grid, progress: bool = True, cached_only: bool
     minutes = (read_json(run.folder / DONE) or {}).get("minutes", math.nan)
     for ckpt, kind in kept_checkpoints(folder):
         stamp = {"size": ckpt.stat().st_size, "mtime_ns": ckpt.stat().st_mtime_ns}
-        blocks, step, policy = [], None, None
+        blocks, step, policy, twin = [], None, None, ""
         for block in range(protocol.seed_blocks):
             seeds = protocol.seeds(block)
-            cache = folder / "eval" / f"{ckpt.stem}-seed{seeds[0]}-n{len(seeds)}-steps{protocol.max_steps}.json"
+            cache = _cache(folder, ckpt.name, seeds, protocol)
             record = read_json(cache)
+            if (record is None or record.get("checkpoint") != stamp) and kind == "last" and not cached_only:
+                twin = _same_weights(ckpt, scored, folder) if twin == "" else twin
+            if (record is None or record.get("checkpoint") != stamp) and twin:
+                # The same weights score the same on the same seeds: their evaluation, not a second one.
+                record = {**read_json(_cache(folder, twin, seeds, protocol)), "checkpoint": stamp,
+                          "same_weights_as": twin}
+                write_json(cache, record)
             if record is None or record.get("checkpoint") != stamp:
                 if cached_only:
                     return []
@@ -93,6 +100,29 @@ def evaluate_kept(run: Run, grid: Grid, progress: bool = True, cached_only: bool
         scored.append(Scored(run, ckpt.name, kind, int(step), blocks, protocol.episodes * protocol.seed_blocks,
                              minutes))
     return scored
+
+
+def _cache(folder: Path, checkpoint: str, seeds: list[int], protocol: Protocol) -> Path:
+    """Where the evaluation of one kept checkpoint on one seed block is kept."""
+    return folder / "eval" / f"{Path(checkpoint).stem}-seed{seeds[0]}-n{len(seeds)}-steps{protocol.max_steps}.json"
+
+
+def _same_weights(last: Path, scored: list[Scored], folder: Path) -> str | None:
+    """The best checkpoint already scored that holds exactly ``last``'s weights (the final rollout's
+    best is saved at the same step as last.ckpt), or None."""
+    import torch
+
+    from udit.training.checkpoints import read_checkpoint
+
+    same_step = [s for s in scored if s.kind == "best" and s.step == _step(last)]
+    if not same_step:
+        return None
+    weights = read_checkpoint(last, mmap=True)["state_dict"]
+    for s in same_step:
+        other = read_checkpoint(folder / "checkpoints" / s.checkpoint, mmap=True)["state_dict"]
+        if other.keys() == weights.keys() and all(torch.equal(other[k], weights[k]) for k in weights):
+            return s.checkpoint
+    return None
 
 
 def _step(ckpt: Path) -> int:
