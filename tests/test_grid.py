@@ -351,10 +351,20 @@ def test_each_method_runs_its_other_seeds_only_at_the_tuning_pick(tmp_path: Path
     assert first.returncode == 0, first.stderr
     assert [line.split()[2] for line in first.stdout.splitlines() if line.startswith("would run")] == [
         "adaln-fast/seed0", "adaln-slow/seed0", "cross_attn-fast/seed0", "cross_attn-slow/seed0"]
-    assert "4 cells wait for their group's tuning runs (seed 0)" in first.stdout
+    assert ("the other seeds of adaln, cross_attn wait for all of the method's tuning runs (seed 0) to be done and "
+            "scored; then run udit grid") in first.stdout
+    waiting = udit_here("grid", str(path), "--status", cwd=tmp_path).stdout.splitlines()
+    assert "waiting  adaln-fast/seed1" in waiting and waiting[-1].endswith("4 pending, 8 waiting, 0 unpicked")
 
     grid = load_grid(path)
     runs = {r.name: r for r in grid.runs}
+    (runs["cross_attn-slow/seed0"].folder).mkdir(parents=True)
+    (runs["cross_attn-slow/seed0"].folder / "failed.json").write_text('{"last_line": "udit: error: loss is NaN"}')
+    blocked = udit_here("grid", str(path), "--seeds", "1", "--dry_run", cwd=tmp_path)
+    assert blocked.stdout.splitlines() == [
+        "the other seeds of adaln, cross_attn wait for all of the method's tuning runs (seed 0) to be done and scored; "
+        "cross_attn-slow/seed0 failed (udit: error: loss is NaN); then run udit grid " f"{path} again"]
+    (runs["cross_attn-slow/seed0"].folder / "failed.json").unlink()
     for cell, top, last in [("adaln-fast", 0.5, 0.9), ("adaln-slow", 0.8, 0.1), ("cross_attn-fast", 0.6, 0.6),
                             ("cross_attn-slow", 0.6, 0.7)]:
         fake_finished(runs[f"{cell}/seed0"], grid, {"best-epoch0001-step000010-success1.00.ckpt": top,
@@ -369,6 +379,10 @@ def test_each_method_runs_its_other_seeds_only_at_the_tuning_pick(tmp_path: Path
     assert "wait" not in second.stdout
     one_method = udit_here("grid", str(path), "--cells", "cross_attn", "--seeds", "2", "--dry_run", cwd=tmp_path)
     assert [line.split()[2] for line in one_method.stdout.splitlines()] == ["cross_attn-fast/seed2"]
+    # one cell of a method: the pick is still made over all of the method's cells
+    assert udit_here("grid", str(path), "--cells", "cross_attn-slow", "--dry_run", cwd=tmp_path).stdout == ""
+    part = udit_here("grid", str(path), "--cells", "adaln-slow", "--seeds", "1", "--dry_run", cwd=tmp_path)
+    assert [line.split()[2] for line in part.stdout.splitlines()] == ["adaln-slow/seed1"]
     state = udit_here("grid", str(path), "--status", cwd=tmp_path)
     assert state.stdout.splitlines()[-1] == ("tiny: 12 runs: 4 done, 0 running, 0 queued, 0 failed, 4 pending, "
                                              "0 waiting, 4 unpicked")

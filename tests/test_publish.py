@@ -26,11 +26,11 @@ def write_grid_csv(folder: Path, name: str, scores: dict[str, list[float]], minu
                                                                    newline="") as r:
         rows, curve = csv.writer(f), csv.writer(r)
         rows.writerow(["grid", "cell", "variant", "seed", "checkpoint", "kind", "step", "success", "block_successes",
-                       "episodes", "train_minutes", *(["method", "tuning"] if tuning else [])])
+                       "episodes", "train_minutes", *(["method", "tuning", "tuning_seed"] if tuning else [])])
         curve.writerow(["grid", "cell", "seed", "step", "success", "episodes"])
         for cell, per_seed in scores.items():
             for seed, score in enumerate(per_seed):
-                tail = list(tuning[cell]) if tuning else []
+                tail = [*tuning[cell], 0] if tuning else []
                 for i in range(3):
                     rows.writerow([name, cell, cell, seed, f"best-epoch{i:04d}-step{i:06d}-success0.{9 - i}0.ckpt",
                                    "best", 100 * i, f"{score:.4f}", f"{score:.4f}", 50, f"{minutes:.2f}", *tail])
@@ -111,18 +111,32 @@ def test_a_tuned_grid_shows_each_method_at_its_pick_and_every_setting_at_the_tun
     assert "| dit | dit-lr2 | 0.500 | 0.400 | 2.0 | |" in text
 
 
+def a_grid(cells: list[str], seeds: int = 3, tune: bool = False):
+    from udit.training.grid import Grid, Run, Tune
+
+    runs = [Run(c, {"backbone": c.split("-")[0], "lr": c.split("-")[-1]}, s, Path(), []) for c in cells
+            for s in range(seeds)]
+    return Grid("backbones", Path("grid.yaml"), Path("runs"), runs, tune=Tune(("lr",), 0) if tune else None)
+
+
+def as_report(folder: Path) -> Path:
+    """A CSV pair written by write_grid_csv, renamed as udit grid report names its own."""
+    (folder / "backbones.csv").rename(folder / "results.csv")
+    (folder / "backbones.rollouts.csv").rename(folder / "rollouts.csv")
+    return folder
+
+
 def test_publishing_on_another_machine_keeps_the_committed_runs_it_does_not_have(tmp_path: Path) -> None:
     """Run folders do not travel between machines; the committed CSVs are the record, so publishing
-    a report made elsewhere adds to them and never drops a finished run."""
+    a report made elsewhere adds to them and never drops a finished run of the grid."""
     from udit.training.publish import copy_results
 
-    write_grid_csv(tmp_path / "results", "backbones", {"udit": [0.8, 0.82], "dit": [0.5]})  # committed
+    write_grid_csv(tmp_path / "results", "backbones", {"udit": [0.8, 0.82], "dit": [0.5], "gone": [0.3]})
     write_grid_csv(tmp_path / "report", "backbones", {"udit": [0.1, 0.6], "act": [0.9]})  # this machine's
-    for name in ("csv", "rollouts.csv"):
-        (tmp_path / "report" / f"backbones.{name}").rename(tmp_path / "report" / ("results.csv" if name == "csv"
-                                                                                   else "rollouts.csv"))
-    # the report's udit/seed0 replaces the committed one (it is the same run, scored again)
-    assert copy_results(tmp_path / "report", "backbones", tmp_path / "results.md") == ["dit/seed0"]
+    report = as_report(tmp_path / "report")
+    grid = a_grid(["udit", "dit", "act"])
+    # the report's udit/seed0 replaces the committed one (the same run, scored again); "gone" left the grid
+    assert copy_results(report, grid, tmp_path / "results.md") == (["dit/seed0"], ["gone/seed0"])
     rows = list(csv.DictReader((tmp_path / "results" / "backbones.csv").open()))
     assert [(r["cell"], r["seed"], r["success"]) for r in rows if r["kind"] == "last"] == [
         ("udit", "0", "0.0000"), ("udit", "1", "0.5000"), ("act", "0", "0.8000"), ("dit", "0", "0.4000")]
@@ -130,8 +144,28 @@ def test_publishing_on_another_machine_keeps_the_committed_runs_it_does_not_have
     assert sorted({(r["cell"], r["seed"]) for r in curves}) == [("act", "0"), ("dit", "0"), ("udit", "0"),
                                                                 ("udit", "1")]
     before = (tmp_path / "results" / "backbones.csv").read_bytes()
-    assert copy_results(tmp_path / "report", "backbones", tmp_path / "results.md") == ["dit/seed0"]
+    assert copy_results(report, grid, tmp_path / "results.md") == (["dit/seed0"], [])
     assert (tmp_path / "results" / "backbones.csv").read_bytes() == before  # publishing again changes nothing
+
+    write_grid_csv(tmp_path / "other", "backbones", {"udit": [0.5]})
+    with open(tmp_path / "other" / "backbones.csv") as f:  # scored under 100 episodes a checkpoint
+        text = f.read().replace(",50,", ",100,")
+    (tmp_path / "other" / "backbones.csv").write_text(text)
+    assert copy_results(as_report(tmp_path / "other"), grid, tmp_path / "results.md") == (
+        [], ["udit/seed1", "act/seed0", "dit/seed0"])
+
+
+def test_merged_tuning_runs_are_picked_over_every_row(tmp_path: Path) -> None:
+    """One machine scored udit's fast setting, another its slow one: neither could pick; the merge can."""
+    from udit.training.publish import copy_results
+
+    grid = a_grid(["udit-fast", "udit-slow"], tune=True)
+    undecided = {"udit-fast": ("udit", "undecided"), "udit-slow": ("udit", "undecided")}
+    write_grid_csv(tmp_path / "results", "backbones", {"udit-fast": [0.6]}, tuning=undecided)
+    write_grid_csv(tmp_path / "report", "backbones", {"udit-slow": [0.7]}, tuning=undecided)
+    copy_results(as_report(tmp_path / "report"), grid, tmp_path / "results.md")
+    rows = list(csv.DictReader((tmp_path / "results" / "backbones.csv").open()))
+    assert {(r["cell"], r["tuning"]) for r in rows} == {("udit-slow", "picked"), ("udit-fast", "not picked")}
 
 
 def test_a_page_without_its_layout_is_one_line(tmp_path: Path) -> None:

@@ -8,6 +8,7 @@ import argparse
 import json
 import logging
 import sys
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -127,7 +128,7 @@ def grid_main(argv: list[str]) -> None:
     p.add_argument("--gpus", type=int, default=1, help="GPUs per SLURM job")
     p.add_argument("--cpus", type=int, default=8, help="CPUs per SLURM job")
     p.add_argument("--mem_gb", type=float, default=None, help="memory per SLURM job")
-    p.add_argument("--cells", nargs="+", metavar="CELL", help="run only these cells (all their seeds), named "
+    p.add_argument("--cells", nargs="+", metavar="CELL", help="run only these cells (their seeds), named "
                    "in full (udit-d10) or by an axis value (d10: every cell with it); the report at the end still "
                    "scores every finished run")
     p.add_argument("--seeds", nargs="+", type=int, metavar="SEED", help="run only these of the grid's seeds")
@@ -135,58 +136,73 @@ def grid_main(argv: list[str]) -> None:
     if a.jobs < 1:
         raise UditError(f"--jobs {a.jobs}: must be at least 1")
     grid = load_grid(a.grid, a.root)
-    whole = grid.runs  # a tuned grid picks over all of it, whatever --cells and --seeds select
+    selected = _selected_runs(grid, a)
+    if a.status:
+        print(status_table(replace(grid, runs=selected), _tuning_picks(grid, cached_only=True)))
+        return
+    slurm = Slurm(a.partition, a.timeout_min, a.gpus, a.cpus, a.mem_gb)
+    if grid.tune is None:
+        run_grid(replace(grid, runs=selected), a.executor, a.jobs, a.dry_run, slurm)
+    else:
+        _run_tuned(grid, selected, a, slurm)
+    if a.dry_run:
+        return
+    print(status_table(replace(grid, runs=selected), _tuning_picks(grid, cached_only=True)))
+    if a.executor != "slurm":  # the runs have ended: score what finished (SLURM: udit grid report, later)
+        report_main([a.grid, *(["--root", a.root] if a.root else [])])
+
+
+def _selected_runs(grid: Any, a: argparse.Namespace) -> list[Any]:
+    """The grid's runs that --cells and --seeds select, each refused in one line when it names none."""
+    runs = grid.runs
     if a.cells:
         names = list(dict.fromkeys(r.cell for r in grid.runs))
         unknown = [c for c in a.cells if not any(c == r.cell or c in r.values.values() for r in grid.runs)]
         if unknown:
             raise UditError(f"--cells {' '.join(unknown)}: neither a cell of {a.grid} nor an axis value of one; its "
                             f"cells are {', '.join(names)}")
-        grid.runs = [r for r in grid.runs if any(c == r.cell or c in r.values.values() for c in a.cells)]
+        runs = [r for r in runs if any(c == r.cell or c in r.values.values() for c in a.cells)]
     if a.seeds:
-        seeds = sorted({r.seed for r in whole})
+        seeds = sorted({r.seed for r in grid.runs})
         unknown = [s for s in a.seeds if s not in seeds]
         if unknown:
             raise UditError(f"--seeds {' '.join(map(str, unknown))}: not seeds of {a.grid}; its seeds are "
                             f"{', '.join(map(str, seeds))}")
-        grid.runs = [r for r in grid.runs if r.seed in a.seeds]
-    selected = grid.runs
+        runs = [r for r in runs if r.seed in a.seeds]
+    return runs
 
-    def picks(cached_only: bool) -> dict[str, str]:
-        from udit.training.report import tuning_picks, tuning_scores
 
-        grid.runs = whole
-        try:
-            return tuning_picks(grid, tuning_scores(grid, cached_only))
-        finally:
-            grid.runs = selected
+def _tuning_picks(grid: Any, cached_only: bool) -> dict[str, str]:
+    """Each cell of a tuned grid: picked, not picked or undecided, over the whole grid (never over what
+    --cells and --seeds select: a method's pick needs every one of its tuning runs)."""
+    from udit.training.report import tuning_picks, tuning_scores
 
-    if a.status:
-        print(status_table(grid, picks(cached_only=True)))
+    return tuning_picks(grid, tuning_scores(grid, cached_only))
+
+
+def _run_tuned(grid: Any, selected: list[Any], a: argparse.Namespace, slurm: Any) -> None:
+    """A tuned grid: first every selected cell's tuning seed, then the other seeds of each method's pick,
+    once all of the method's tuning runs are done and scored (SLURM and --dry_run: from cached scores)."""
+    from udit.training.grid import FAILED, read_json, run_grid, status
+
+    seed = grid.tune.seed
+    for phase in ("tuning", "picks"):
+        if phase == "tuning":
+            runs = [r for r in selected if r.seed == seed]
+        else:
+            chosen = _tuning_picks(grid, cached_only=a.dry_run or a.executor == "slurm")
+            runs = [r for r in selected if r.seed != seed and chosen.get(r.cell) == "picked"]
+        if runs:
+            run_grid(replace(grid, runs=runs), a.executor, a.jobs, a.dry_run, slurm)
+    waiting = {grid.tune.group(r) for r in selected if r.seed != seed and chosen.get(r.cell) == "undecided"}
+    if not waiting:
         return
-    slurm = Slurm(a.partition, a.timeout_min, a.gpus, a.cpus, a.mem_gb)
-    if grid.tune is None:
-        run_grid(grid, a.executor, a.jobs, a.dry_run, slurm)
-    else:
-        # First every cell's tuning seed, then the other seeds of each group's pick, once it is decided.
-        grid.runs = [r for r in selected if r.seed == grid.tune.seed]
-        run_grid(grid, a.executor, a.jobs, a.dry_run, slurm)
-        grid.runs = selected
-        chosen = picks(cached_only=a.dry_run or a.executor == "slurm")
-        grid.runs = [r for r in selected if r.seed != grid.tune.seed and chosen.get(r.cell) == "picked"]
-        waiting = sorted({r.cell for r in selected if r.seed != grid.tune.seed and chosen.get(r.cell) == "undecided"})
-        run_grid(grid, a.executor, a.jobs, a.dry_run, slurm)
-        grid.runs = selected
-        if waiting:
-            print(f"{len(waiting)} cells wait for their group's tuning runs (seed {grid.tune.seed}) to finish and be "
-                  f"scored before their other seeds run: {', '.join(waiting)}; then run "
-                  + (f"udit grid report {a.grid} (it scores them) and " if a.executor == "slurm" else "")
-                  + f"udit grid {a.grid} again")
-    if a.dry_run:
-        return
-    print(status_table(grid, picks(cached_only=True)))
-    if a.executor != "slurm":  # the runs have ended: score what finished (SLURM: udit grid report, later)
-        report_main([a.grid, *(["--root", a.root] if a.root else [])])
+    methods = ", ".join("-".join(g) for g in sorted(waiting))
+    failed = [r for r in grid.runs if r.seed == seed and grid.tune.group(r) in waiting and status(r) == "failed"]
+    print(f"the other seeds of {methods} wait for all of the method's tuning runs (seed {seed}) to be done and scored"
+          + "".join(f"; {r.name} failed ({(read_json(r.folder / FAILED) or {}).get('last_line', '')})" for r in failed)
+          + "; then run " + (f"udit grid report {a.grid} (it scores them) and " if a.executor == "slurm" else "")
+          + f"udit grid {a.grid} again")
 
 
 def report_main(argv: list[str]) -> None:
@@ -217,9 +233,12 @@ def report_main(argv: list[str]) -> None:
     print((out / "results.md").read_text().rstrip())
     print(f"report: {out}/results.csv, rollouts.csv, results.md, success_per_cell.png, success_vs_step.png")
     if a.publish:
-        kept = copy_results(out, grid.name, Path(a.publish))
+        kept, dropped = copy_results(out, grid, Path(a.publish))
         if kept:
             print(f"kept {len(kept)} runs of the committed results that this machine does not have: {', '.join(kept)}")
+        if dropped:
+            print(f"dropped {len(dropped)} runs of the committed results whose cell left the grid or that were scored "
+                  f"under another protocol (git keeps them): {', '.join(dropped)}")
         print(f"wrote {publish(a.publish)}")
 
 

@@ -28,7 +28,8 @@ split between them) or through submitit (its local executor, or SLURM).
 ``tune`` gives every method the same tuning budget: the cells that differ only in the tuning axes
 (a learning rate, a training length) form a group; each cell runs the tuning seed first, and only the
 group's pick (the highest score under the protocol at that seed; ties keep the cell listed first)
-runs the other seeds. ``udit grid`` does both phases in one command (``udit.training.report`` picks).
+runs the other seeds. Run locally, ``udit grid`` does both phases in one command; with SLURM, the
+picks come from ``udit grid report``'s scores, by the next ``udit grid`` (``udit.training.report`` picks).
 """
 
 from __future__ import annotations

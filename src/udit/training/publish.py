@@ -31,7 +31,6 @@ from __future__ import annotations
 
 import csv
 import math
-import shutil
 import statistics
 from pathlib import Path
 from typing import Any
@@ -39,8 +38,17 @@ from typing import Any
 import yaml
 
 from udit.errors import UditError
-from udit.training.grid import Run
-from udit.training.report import cell_table, interval95, plot_cells, plot_curves, read_scored, run_score, save_plot
+from udit.training.grid import Grid, Run
+from udit.training.report import (
+    cell_table,
+    interval95,
+    plot_cells,
+    plot_curves,
+    read_scored,
+    run_score,
+    save_plot,
+    tuning_picks,
+)
 
 
 def folder_of(page: Path) -> Path:
@@ -48,31 +56,42 @@ def folder_of(page: Path) -> Path:
     return page.with_suffix("")
 
 
-def copy_results(report_dir: Path, grid_name: str, page: Path) -> list[str]:
-    """A grid report's CSVs into the page's folder, under the grid's name. The runs the committed CSV
-    holds and the report does not (made on another machine, whose run folders are not here) keep
-    their rows, after the report's; returns their names."""
+def copy_results(report_dir: Path, grid: Grid, page: Path) -> tuple[list[str], list[str]]:
+    """A grid report's CSVs into the page's folder, under the grid's name. Run folders stay on the
+    machine that made them, so the committed CSV is the record: the runs it holds and the report
+    does not (made on another machine) keep their rows, after the report's, unless their cell has
+    left the grid or they were scored under another protocol (those are dropped: git keeps them).
+    A tuned grid's picks are made again over the rows kept and new. Returns (kept, dropped) runs."""
     folder = folder_of(page)
     folder.mkdir(parents=True, exist_ok=True)
-    kept: dict[str, None] = {}
-    for name, target in (("results.csv", f"{grid_name}.csv"), ("rollouts.csv", f"{grid_name}.rollouts.csv")):
-        source, target_path = report_dir / name, folder / target
-        old = _rows(target_path)[1] if target_path.is_file() else []
-        header, new = _rows(source)
-        ran = {(row["cell"], row["seed"]) for row in new}
-        others = [row for row in old if (row["cell"], row["seed"]) not in ran]
-        if not others:
-            shutil.copyfile(source, target_path)
-            continue
-        if any(set(row) != set(header) for row in others):
-            raise UditError(f"{target_path}: its columns differ from the report's ({source}), so its runs that "
-                            "are not on this machine cannot be kept beside the new ones; move it away first")
-        with open(target_path, "w", newline="") as f:
-            writer = csv.DictWriter(f, header)
-            writer.writeheader()
-            writer.writerows([*new, *others])
-        kept.update({f"{row['cell']}/seed{row['seed']}": None for row in others})
-    return list(kept)
+    target, curves_target = folder / f"{grid.name}.csv", folder / f"{grid.name}.rollouts.csv"
+    header, new = _rows(report_dir / "results.csv")
+    old_header, old = _rows(target) if target.is_file() else (header, [])
+    if old and old_header != header:
+        raise UditError(f"{target}: its columns ({', '.join(old_header)}) differ from the report's "
+                        f"({', '.join(header)}), so its runs that are not on this machine cannot be kept beside "
+                        "the new ones")
+    names, episodes = {r.name for r in grid.runs}, {row["episodes"] for row in new}
+    ran = {_run_name(row) for row in new}
+    kept = {_run_name(row): None for row in old if _run_name(row) not in ran}
+    dropped = [name for name in kept if name not in names
+               or any(row["episodes"] not in episodes for row in old if _run_name(row) == name)]
+    kept = {name: None for name in kept if name not in dropped}
+    rows = [*new, *(row for row in old if _run_name(row) in kept)]
+    if grid.tune:  # this machine's picks saw only its own runs: decide them over every row
+        by_name = {r.name: r for r in grid.runs}
+        _write_rows(target, header, rows)
+        picks = tuning_picks(grid, read_scored(target, lambda row: by_name[_run_name(row)]))
+        rows = [{**row, "tuning": picks[row["cell"]]} for row in rows]
+    _write_rows(target, header, rows)
+    curves_header, curves = _rows(report_dir / "rollouts.csv")
+    old_curves = _rows(curves_target)[1] if curves_target.is_file() else []
+    _write_rows(curves_target, curves_header, [*curves, *(row for row in old_curves if _run_name(row) in kept)])
+    return list(kept), dropped
+
+
+def _run_name(row: dict[str, str]) -> str:
+    return f"{row['cell']}/seed{row['seed']}"
 
 
 def _rows(path: Path) -> tuple[list[str], list[dict[str, str]]]:
@@ -81,15 +100,22 @@ def _rows(path: Path) -> tuple[list[str], list[dict[str, str]]]:
         return list(reader.fieldnames or []), list(reader)
 
 
+def _write_rows(path: Path, header: list[str], rows: list[dict[str, str]]) -> None:
+    with open(path, "w", newline="") as f:
+        writer = csv.DictWriter(f, header)
+        writer.writeheader()
+        writer.writerows(rows)
+
+
 def read_results(path: Path, top_k: int) -> tuple[list[dict[str, Any]], str]:
     """A committed results CSV as ``cell_table`` rows, and the protocol line that scored it. A tuned
     grid's rows also carry their method, whether the cell is its pick, and its tuning seed's score."""
     runs: dict[str, Run] = {}
-    tuned: dict[str, tuple[str, str]] = {}  # cell -> (method, picked | not picked | undecided)
+    tuned: dict[str, tuple[str, str, int]] = {}  # cell -> (method, picked | not picked | undecided, tuning seed)
 
     def run_of(row: dict[str, str]) -> Run:
         if "tuning" in row:
-            tuned[row["cell"]] = (row["method"], row["tuning"])
+            tuned[row["cell"]] = (row["method"], row["tuning"], int(row["tuning_seed"]))
         return runs.setdefault(f"{row['cell']}/seed{row['seed']}", Run(row["cell"], {}, int(row["seed"]), Path(), []))
 
     by_run = read_scored(path, run_of)
@@ -97,13 +123,12 @@ def read_results(path: Path, top_k: int) -> tuple[list[dict[str, Any]], str]:
         raise UditError(f"{path}: holds no scored run")
     blocks = len(next(iter(by_run.values()))[0].blocks)
     cells = cell_table(list(runs.values()), top_k, by_run)
-    if tuned:
-        seeds = [{r.seed for r in runs.values() if r.cell == cell} for cell in tuned]
-        seed = min(set.intersection(*seeds))  # the tuning seed: the one every cell ran
-        for c in cells:
-            c["method"], c["tuning"] = tuned[c["cell"]]
-            c["tuning_seed"] = seed
-            c["tuning_score"], c["tuning_last"] = run_score(by_run[f"{c['cell']}/seed{seed}"], top_k)
+    for c in cells:
+        if c["cell"] in tuned:
+            c["method"], c["tuning"], c["tuning_seed"] = tuned[c["cell"]]
+            first = by_run[f"{c['cell']}/seed{c['tuning_seed']}"]
+            c["tuning_score"], c["tuning_last"] = run_score(first, top_k)
+            c["tuning_minutes"] = first[0].train_minutes
     episodes = cells[0]["episodes"]
     return cells, f"{blocks} block(s) of {episodes // blocks} episodes per checkpoint"
 
@@ -195,7 +220,7 @@ def _tuning_table(cells: list[dict[str, Any]], top_k: int) -> list[str]:
     for c in cells:
         mark = {"picked": "picked", "undecided": "tuning not finished"}.get(c["tuning"], "")
         out.append(f"| {c['method']} | {c['cell']} | {c['tuning_score']:.3f} | {c['tuning_last']:.3f} | "
-                   f"{c['minutes']:.1f} |" + (f" {mark} |" if mark else " |"))
+                   f"{c['tuning_minutes']:.1f} |" + (f" {mark} |" if mark else " |"))
     return out
 
 
@@ -210,6 +235,8 @@ def _section(section: dict[str, Any], folder: Path, page: Path, summary: list[st
     tuning = [c for c in cells if "tuning" in c]
     if tuning:  # the table shows each method at its pick, named by the method; the sweep has its own table
         cells = [{**c, "cell": c["method"], "setting": c["cell"]} for c in cells if c["tuning"] == "picked"]
+        if not cells:
+            return out + ["No method has finished its tuning runs yet.", *_tuning_table(tuning, top_k), ""]
     paper = section.get("paper") or {}
     out += [f"Each run's score is the mean of its top {top_k} checkpoints by in-training rollout success, each "
             f"evaluated over {protocol}; mean and 95% t interval over training seeds. Data: "
@@ -238,8 +265,6 @@ def _section(section: dict[str, Any], folder: Path, page: Path, summary: list[st
             summary.append(f"| {title} | {above} | {below} | {diff:+.3f} | {ci} | {verdict(low, high)} |")
         else:
             summary.append(f"| {title} | {above} | {below} | | | not run yet |")
-    if not cells:
-        return out + ["", "No method has finished its tuning runs yet.", ""]
     save_plot(folder / f"{name}_cells.png", plot_cells, title, top_k, cells)
     out += ["", f"![{title}: per cell]({folder.name}/{name}_cells.png)"]
     by_step = read_curves(folder / f"{name}.rollouts.csv")

@@ -70,21 +70,20 @@ def evaluate_kept(run: Run, grid: Grid, progress: bool = True, cached_only: bool
     minutes = (read_json(run.folder / DONE) or {}).get("minutes", math.nan)
     for ckpt, kind in kept_checkpoints(folder):
         stamp = {"size": ckpt.stat().st_size, "mtime_ns": ckpt.stat().st_mtime_ns}
-        blocks, step, policy, twin = [], None, None, ""
-        for block in range(protocol.seed_blocks):
-            seeds = protocol.seeds(block)
-            cache = _cache(folder, ckpt.name, seeds, protocol)
-            record = read_json(cache)
-            if (record is None or record.get("checkpoint") != stamp) and kind == "last" and not cached_only:
-                twin = _same_weights(ckpt, scored, folder) if twin == "" else twin
-            if (record is None or record.get("checkpoint") != stamp) and twin:
-                # The same weights score the same on the same seeds: their evaluation, not a second one.
-                record = {**read_json(_cache(folder, twin, seeds, protocol)), "checkpoint": stamp,
-                          "same_weights_as": twin}
-                write_json(cache, record)
-            if record is None or record.get("checkpoint") != stamp:
-                if cached_only:
-                    return []
+        blocks = [protocol.seeds(b) for b in range(protocol.seed_blocks)]
+        records = [read_json(_cache(folder, ckpt.name, seeds, protocol)) for seeds in blocks]
+        stale = [r is None or r.get("checkpoint") != stamp for r in records]
+        if any(stale) and cached_only:
+            return []
+        # The same weights score the same on the same seeds: a twin's evaluation, not a second one.
+        twin = _same_weights(ckpt, scored, folder) if any(stale) and kind == "last" else None
+        policy = None
+        for b, seeds in enumerate(blocks):
+            if not stale[b]:
+                continue
+            if twin is not None:
+                record = {**read_json(_cache(folder, twin, seeds, protocol)), "same_weights_as": twin}
+            else:
                 if policy is None:
                     policy = load_policy(ckpt)
                     if not policy.hparams.get("env_args"):
@@ -93,12 +92,11 @@ def evaluate_kept(run: Run, grid: Grid, progress: bool = True, cached_only: bool
                     print(f"evaluating {run.name} {ckpt.name}, seeds {seeds[0]}..{seeds[-1]}", flush=True)
                 result = evaluate(policy, policy.hparams["env_args"], seeds, protocol.max_steps,
                                   n_workers=protocol.n_workers)
-                record = {"checkpoint": stamp, "step": _step(ckpt), **result.to_dict()}
-                write_json(cache, record)
-            blocks.append(record["success_rate"])
-            step = record["step"]
-        scored.append(Scored(run, ckpt.name, kind, int(step), blocks, protocol.episodes * protocol.seed_blocks,
-                             minutes))
+                record = {"step": _step(ckpt), **result.to_dict()}
+            records[b] = {**record, "checkpoint": stamp}
+            write_json(_cache(folder, ckpt.name, seeds, protocol), records[b])
+        scored.append(Scored(run, ckpt.name, kind, int(records[0]["step"]), [r["success_rate"] for r in records],
+                             protocol.episodes * protocol.seed_blocks, minutes))
     return scored
 
 
@@ -114,7 +112,8 @@ def _same_weights(last: Path, scored: list[Scored], folder: Path) -> str | None:
 
     from udit.training.checkpoints import read_checkpoint
 
-    same_step = [s for s in scored if s.kind == "best" and s.step == _step(last)]
+    step = _step(last)
+    same_step = [s for s in scored if s.kind == "best" and s.step == step]
     if not same_step:
         return None
     weights = read_checkpoint(last, mmap=True)["state_dict"]
@@ -152,7 +151,8 @@ def _rollout_score(name: str) -> float:
 def tuning_picks(grid: Grid, scored: dict[str, list[Scored]]) -> dict[str, str]:
     """In a tuned grid, each cell -> "picked", "not picked" or "undecided" (a cell of its group has no
     scored tuning run yet): the pick of a group is its cell with the highest top-k score at the tuning
-    seed, the first listed on a tie. Decided over the whole grid, never over a --cells selection."""
+    seed, the first listed on a tie. ``grid`` must hold all of its runs (not a --cells selection):
+    a method's pick needs every one of its cells."""
     if grid.tune is None:
         return {}
     groups: dict[tuple[str, ...], list[Run]] = {}
@@ -226,7 +226,7 @@ def read_scored(path: Path, run_of: Any) -> dict[str, list[Scored]]:
 def _write_csv(path: Path, grid: Grid, scored: dict[str, list[Scored]], picks: dict[str, str]) -> None:
     """One row per run and checkpoint; a tuned grid's rows also say whether their cell is its group's pick."""
     axes = list(grid.runs[0].values)
-    tuning = ["method", "tuning"] if grid.tune else []
+    tuning = ["method", "tuning", "tuning_seed"] if grid.tune else []
     with open(path, "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(["grid", "cell", *axes, "seed", "checkpoint", "kind", "step", "success", "block_successes",
@@ -236,7 +236,8 @@ def _write_csv(path: Path, grid: Grid, scored: dict[str, list[Scored]], picks: d
                 writer.writerow([grid.name, s.run.cell, *s.run.values.values(), s.run.seed, s.checkpoint, s.kind,
                                  s.step, f"{s.success:.4f}", ";".join(f"{b:.4f}" for b in s.blocks), s.episodes,
                                  f"{s.train_minutes:.2f}",
-                                 *(["-".join(grid.tune.group(s.run)), picks[s.run.cell]] if grid.tune else [])])
+                                 *(["-".join(grid.tune.group(s.run)), picks[s.run.cell], grid.tune.seed]
+                                   if grid.tune else [])])
 
 
 def rollout_records(run: Run) -> list[dict[str, Any]]:
