@@ -47,6 +47,7 @@ from udit.training.report import (
     read_scored,
     run_score,
     save_plot,
+    scored_rows,
     tuning_picks,
 )
 
@@ -73,21 +74,19 @@ def copy_results(report_dir: Path, grid: Grid, page: Path) -> tuple[list[str], l
                         "the new ones")
     names, episodes = {r.name for r in grid.runs}, {row["episodes"] for row in new}
     ran = {_run_name(row) for row in new}
-    kept = {_run_name(row): None for row in old if _run_name(row) not in ran}
-    dropped = [name for name in kept if name not in names
-               or any(row["episodes"] not in episodes for row in old if _run_name(row) == name)]
-    kept = {name: None for name in kept if name not in dropped}
+    elsewhere = dict.fromkeys(_run_name(row) for row in old if _run_name(row) not in ran)
+    unfit = {_run_name(row) for row in old if _run_name(row) not in names or row["episodes"] not in episodes}
+    kept, dropped = [n for n in elsewhere if n not in unfit], [n for n in elsewhere if n in unfit]
     rows = [*new, *(row for row in old if _run_name(row) in kept)]
     if grid.tune:  # this machine's picks saw only its own runs: decide them over every row
         by_name = {r.name: r for r in grid.runs}
-        _write_rows(target, header, rows)
-        picks = tuning_picks(grid, read_scored(target, lambda row: by_name[_run_name(row)]))
+        picks = tuning_picks(grid, scored_rows(rows, lambda row: by_name[_run_name(row)]))
         rows = [{**row, "tuning": picks[row["cell"]]} for row in rows]
     _write_rows(target, header, rows)
     curves_header, curves = _rows(report_dir / "rollouts.csv")
     old_curves = _rows(curves_target)[1] if curves_target.is_file() else []
     _write_rows(curves_target, curves_header, [*curves, *(row for row in old_curves if _run_name(row) in kept)])
-    return list(kept), dropped
+    return kept, dropped
 
 
 def _run_name(row: dict[str, str]) -> str:

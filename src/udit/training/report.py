@@ -213,13 +213,18 @@ def load_results(grid: Grid) -> dict[str, list[Scored]]:
 
 def read_scored(path: Path, run_of: Any) -> dict[str, list[Scored]]:
     """A results CSV's rows as scored checkpoints, by run name; ``run_of(row)`` gives each row's run."""
-    scored: dict[str, list[Scored]] = {}
     with open(path, newline="") as f:
-        for row in csv.DictReader(f):
-            run = run_of(row)
-            blocks = [float(b) for b in row["block_successes"].split(";")]
-            scored.setdefault(run.name, []).append(Scored(run, row["checkpoint"], row["kind"], int(row["step"]), blocks,
-                                                          int(row["episodes"]), float(row["train_minutes"])))
+        return scored_rows(list(csv.DictReader(f)), run_of)
+
+
+def scored_rows(rows: list[dict[str, str]], run_of: Any) -> dict[str, list[Scored]]:
+    """Results rows (a CSV's, as dicts) as scored checkpoints, by run name."""
+    scored: dict[str, list[Scored]] = {}
+    for row in rows:
+        run = run_of(row)
+        blocks = [float(b) for b in row["block_successes"].split(";")]
+        scored.setdefault(run.name, []).append(Scored(run, row["checkpoint"], row["kind"], int(row["step"]), blocks,
+                                                      int(row["episodes"]), float(row["train_minutes"])))
     return scored
 
 
