@@ -23,17 +23,22 @@ sections:
       in-training rollouts every ~500 steps) and the last each scored over 50 episodes. A task
       that both methods solve, or neither, cannot show an ordering.
 
-      So far (6 of the 10 runs; NutAssemblySquare and Door are still to run): no task is
-      saturated or at zero, so each can carry an ordering, but with one seed the intervals overlap
-      on every task. Lift with 10 demonstrations gives the largest gap (U-DiT 0.84 against DP-U's
-      0.60 at its best checkpoint, 0.74 at its last) at the lowest cost (15-18 minutes a run, and
-      short successful episodes); PickPlaceCan (0.62 against 0.50 / 0.64) and Stack (0.84 against
-      0.88) show none at this budget. The in-training rollouts (10 episodes) that picked the best
-      checkpoints read 0.1-0.3 higher than the 50 fresh episodes that scored them on Lift and
-      PickPlaceCan: picking the best of a few noisy rollouts inflates them, which is why the
-      protocol never scores a checkpoint on the seeds that chose it. Training minutes are wall
-      time with two fits sharing the two cores (one thread each), and for PickPlaceCan and
-      Stack also beside the test suite, so they are upper bounds.
+      10 of the 12 runs (the two at horizon 32 are still to finish). Lift with 10
+      demonstrations gives the largest gap (U-DiT 0.84 against DP-U's 0.60 at its best
+      checkpoint, 0.74 at its last) at the lowest cost (15-18 minutes a run, and short successful
+      episodes), so it is the study's benchmark. NutAssemblySquare is at zero for both at this
+      budget (no in-training rollout above 0.0; 0.00 and 0.04 over 50 episodes), and Door is at
+      the ceiling (U-DiT 1.00, DP-U 0.92 / 0.96): neither can carry an ordering. PickPlaceCan
+      (0.62 against 0.50 / 0.64) and Stack (0.84 against 0.88) show none at this budget; Stack
+      stays in the ablation table, where the paper's claim is about a two-stage task. With one
+      seed the intervals overlap on every task. The in-training rollouts (10 episodes) that
+      picked the best checkpoints read 0.1-0.3 higher than the 50 fresh episodes that scored
+      them on Lift and PickPlaceCan: picking the best of a few noisy rollouts inflates them,
+      which is why the protocol never scores a checkpoint on the seeds that chose it. Training
+      minutes are wall time with two fits sharing the two cores (one thread each), and for
+      PickPlaceCan, Stack, NutAssemblySquare and Door also beside the test suite, so they are
+      upper bounds; the first 8 runs also rendered 2 rollout videos each time, which only their
+      minutes show.
   - grid: backbones
     title: "Backbones at matched parameters (Lift, 10 demonstrations)"
     text: |
