@@ -45,6 +45,7 @@ from udit.training.report import (
     plot_cells,
     plot_curves,
     read_scored,
+    row_run_name,
     run_score,
     save_plot,
     scored_rows,
@@ -73,24 +74,20 @@ def copy_results(report_dir: Path, grid: Grid, page: Path) -> tuple[list[str], l
                         f"({', '.join(header)}), so its runs that are not on this machine cannot be kept beside "
                         "the new ones")
     names, episodes = {r.name for r in grid.runs}, {row["episodes"] for row in new}
-    ran = {_run_name(row) for row in new}
-    elsewhere = dict.fromkeys(_run_name(row) for row in old if _run_name(row) not in ran)
-    unfit = {_run_name(row) for row in old if _run_name(row) not in names or row["episodes"] not in episodes}
+    ran = {row_run_name(row) for row in new}
+    elsewhere = dict.fromkeys(row_run_name(row) for row in old if row_run_name(row) not in ran)
+    unfit = {row_run_name(row) for row in old if row_run_name(row) not in names or row["episodes"] not in episodes}
     kept, dropped = [n for n in elsewhere if n not in unfit], [n for n in elsewhere if n in unfit]
-    rows = [*new, *(row for row in old if _run_name(row) in kept)]
+    rows = [*new, *(row for row in old if row_run_name(row) in kept)]
     if grid.tune:  # this machine's picks saw only its own runs: decide them over every row
         by_name = {r.name: r for r in grid.runs}
-        picks = tuning_picks(grid, scored_rows(rows, lambda row: by_name[_run_name(row)]))
+        picks = tuning_picks(grid, scored_rows(rows, lambda row: by_name[row_run_name(row)]))
         rows = [{**row, "tuning": picks[row["cell"]]} for row in rows]
     _write_rows(target, header, rows)
     curves_header, curves = _rows(report_dir / "rollouts.csv")
     old_curves = _rows(curves_target)[1] if curves_target.is_file() else []
-    _write_rows(curves_target, curves_header, [*curves, *(row for row in old_curves if _run_name(row) in kept)])
+    _write_rows(curves_target, curves_header, [*curves, *(row for row in old_curves if row_run_name(row) in kept)])
     return kept, dropped
-
-
-def _run_name(row: dict[str, str]) -> str:
-    return f"{row['cell']}/seed{row['seed']}"
 
 
 def _rows(path: Path) -> tuple[list[str], list[dict[str, str]]]:
@@ -115,7 +112,7 @@ def read_results(path: Path, top_k: int) -> tuple[list[dict[str, Any]], str]:
     def run_of(row: dict[str, str]) -> Run:
         if "tuning" in row:
             tuned[row["cell"]] = (row["method"], row["tuning"], int(row["tuning_seed"]))
-        return runs.setdefault(f"{row['cell']}/seed{row['seed']}", Run(row["cell"], {}, int(row["seed"]), Path(), []))
+        return runs.setdefault(row_run_name(row), Run(row["cell"], {}, int(row["seed"]), Path(), []))
 
     by_run = read_scored(path, run_of)
     if not runs:

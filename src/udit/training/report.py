@@ -208,7 +208,12 @@ def load_results(grid: Grid) -> dict[str, list[Scored]]:
     """The scored checkpoints of a report already written (``results.csv``), by run name, for a
     notebook: ``cell_table``, ``plot_cells`` and ``plot_curves`` take them."""
     by_name = {r.name: r for r in grid.runs}
-    return read_scored(grid.root / "report" / "results.csv", lambda row: by_name[f"{row['cell']}/seed{row['seed']}"])
+    return read_scored(grid.root / "report" / "results.csv", lambda row: by_name[row_run_name(row)])
+
+
+def row_run_name(row: dict[str, str]) -> str:
+    """The name of the run a results or rollouts CSV row belongs to (``Run.name``)."""
+    return f"{row['cell']}/seed{row['seed']}"
 
 
 def read_scored(path: Path, run_of: Any) -> dict[str, list[Scored]]:
