@@ -6,15 +6,16 @@
 #   udit grid configs/grid/ablations.yaml --jobs 2      (--cells lift_d10 or --cells stack: one table)
 # Every variant trains at the one recipe fixed before any result of this grid was seen, the one the
 # pilot used: lr 1e-3, 2000 steps (the backbone table sweeps lr and length per method; these are one
-# method's variants, as the paper trains them). Lift: rollouts (10 episodes) every 250 steps rank the
-# checkpoints, last.ckpt every 250; Stack (30 steps an epoch): every 17 epochs (~500 steps).
+# method's variants, as the paper trains them). Rollouts (10 episodes) every ~500 steps rank the
+# checkpoints, 4 a run: Lift every 250 epochs of 2 steps (last.ckpt every 250 steps), Stack every 17
+# epochs of 30 steps.
 # The GPU form, on the paper's two-camera setting: configs/grid/paper/ablations.yaml.
 name: ablations
 base: ../udit.yaml
 flags: [--trainer.max_steps, "2000", --rollout.n_videos, "0"]
 axes:
   task:
-    lift_d10: [--data.n_demos, "10", --rollout.every_n_epochs, "125", --checkpoint.every_n_epochs, "125",
+    lift_d10: [--data.n_demos, "10", --rollout.every_n_epochs, "250", --checkpoint.every_n_epochs, "125",
                --trainer.check_val_every_n_epoch, "25"]
     stack: [--data.demo_task, Stack, --rollout.every_n_epochs, "17"]
   variant:

@@ -3,8 +3,8 @@
 # reports U-DiT ahead of DiT with 10.
 #   udit grid configs/grid/data_scaling.yaml --jobs 2
 # One recipe for both, fixed before any result of this grid was seen: the pilot's lr 1e-3, 2000 steps.
-# Rollouts (10 episodes) every ~250 steps rank the checkpoints: every 125 epochs of 2 steps with 10
-# demos, every 18 epochs of ~14 steps with 100.
+# Rollouts (10 episodes) every ~500 steps rank the checkpoints, 4 a run: every 250 epochs of 2 steps
+# with 10 demos, every 36 epochs of ~14 steps with 100.
 # The GPU form: configs/grid/paper/data_scaling.yaml.
 name: data_scaling
 base: ../udit.yaml
@@ -14,8 +14,8 @@ axes:
     udit: [--config, ../cpu/udit.yaml]
     dit: [--config, ../cpu/dit.yaml]
   demos:
-    d10: [--data.n_demos, "10", --rollout.every_n_epochs, "125", --checkpoint.every_n_epochs, "125",
+    d10: [--data.n_demos, "10", --rollout.every_n_epochs, "250", --checkpoint.every_n_epochs, "125",
           --trainer.check_val_every_n_epoch, "25"]
-    d100: [--data.n_demos, "100", --rollout.every_n_epochs, "18"]
+    d100: [--data.n_demos, "100", --rollout.every_n_epochs, "36"]
 seeds: [0, 1, 2]
 protocol: {episodes: 50, seed_blocks: 1, top_k: 3, n_workers: 2}
