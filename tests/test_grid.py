@@ -59,8 +59,11 @@ def test_an_explicit_cell_list_runs_only_those_cells(tmp_path: Path) -> None:
 
 
 @pytest.mark.parametrize("changes, message", [
-    ({"seed": [0]}, "unknown key(s) seed; a grid file takes axes, base, cells, flags, name, protocol, root, seeds, "
-                    "tune"),
+    ({"seed": [0]}, "unknown key(s) seed; a grid file takes axes, base, cells, flags, name, protocol, reuse, root, "
+                    "seeds, tune"),
+    ({"reuse": "other.yaml"}, "reuse must be a list of grid files, relative to this one; got 'other.yaml'"),
+    ({"reuse": ["other.yaml"]}, "reuse 'other.yaml': no such grid file"),
+    ({"reuse": ["grid.yaml"]}, "reuse 'grid.yaml' names this grid itself"),
     ({"tune": {"axes": ["lr"], "seed": 0}}, "tune.axes must list axes of the grid (block, decoder), got ['lr']"),
     ({"tune": {"axes": ["block", "decoder"], "seed": 0}}, "tune.axes names every axis; one must be left for the"),
     ({"tune": {"axes": ["decoder"], "seed": 5}}, "tune.seed 5 is not one of the grid's seeds [0, 1]"),
@@ -484,3 +487,60 @@ def test_a_failed_runs_last_line_is_its_error_not_wandbs_sign_off(tmp_path: Path
     log.write_text("Traceback (most recent call last):\nRuntimeError: boom\n\x1b[1;34mwandb\x1b[0m: sync\n")
     assert last_words(log, 1) == "RuntimeError: boom"
     assert last_words(tmp_path / "none.log", -9) == "interrupted"
+
+
+def test_a_run_with_the_training_of_a_finished_run_of_a_reused_grid_is_linked_not_trained(
+        tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    from udit.training.grid import share_finished, status_table
+    from udit.training.report import report
+
+    (tmp_path / "a").mkdir()
+    (tmp_path / "b").mkdir()
+    first = load_grid(grid_file(tmp_path / "a", name="first", seeds=[0]))
+    # The second grid spells the same training differently: another flag order, a config that only
+    # names a root directory, its own runs folder and wandb names; its symmetric cells differ in one flag.
+    second_path = grid_file(tmp_path / "b", name="second", seeds=[0, 1], reuse=[str(tmp_path / "a" / "grid.yaml")],
+                            axes={"block": {"adaln": ["--config", str(ROOT / "configs" / "cpu" / "udit.yaml")],
+                                            "cross_attn": ["--model.block=cross_attn"]},
+                                  "decoder": {"asymmetric": ["--model.decoder", "asymmetric"],
+                                              "symmetric": ["--model.decoder=symmetric"]}})
+    second = load_grid(second_path)
+    done = next(r for r in first.runs if r.cell == "adaln-asymmetric")
+    fake_finished(done, first, {"best-epoch0001-step000010-success0.50.ckpt": 0.5, "last.ckpt": 0.75})
+    running = next(r for r in first.runs if r.cell == "cross_attn-asymmetric")  # not finished: trained here
+    running.folder.mkdir(parents=True)
+
+    assert [r.name for r in share_finished(second, second.runs, dry_run=True)] == ["adaln-asymmetric/seed0"]
+    assert not (tmp_path / "b" / "runs").exists()
+    linked = share_finished(second, second.runs)
+    assert [r.name for r in linked] == ["adaln-asymmetric/seed0"]
+    assert f"shared adaln-asymmetric/seed0: the same training as {done.folder}" in capsys.readouterr().out
+    mine = linked[0]
+    assert mine.folder.is_symlink() and mine.folder.resolve() == done.folder.resolve()
+    assert status(mine) == "done"
+    assert [status(r) for r in second.runs].count("done") == 1  # seed 1 and the other cells are trained here
+    assert "done     adaln-asymmetric/seed0  (1.0 min)  (shared: ../../../a/runs/adaln-asymmetric/seed0)" in (
+        status_table(second))
+    assert share_finished(second, second.runs) == []  # linked once; a folder that exists is never replaced
+    # The second grid's report scores the shared run from the evaluations cached beside it.
+    rows = list(csv.DictReader(open(report(second, progress=False) / "results.csv")))
+    assert {(r["cell"], r["seed"], r["checkpoint"], r["success"]) for r in rows} == {
+        ("adaln-asymmetric", "0", "best-epoch0001-step000010-success0.50.ckpt", "0.5000"),
+        ("adaln-asymmetric", "0", "last.ckpt", "0.7500")}
+
+
+def test_the_studys_grids_share_the_backbone_tables_runs_of_the_same_training() -> None:
+    """The ablations' full model on Lift and data scaling's 10-demo cells are the backbone table's
+    U-DiT and DiT at lr 1e-3 and 2000 steps, seed for seed: one set of runs, not two."""
+    from udit.training.grid import training_config
+
+    grids = {name: {r.name: r for r in load_grid(ROOT / "configs" / "grid" / f"{name}.yaml").runs}
+             for name in ("backbones", "ablations", "data_scaling")}
+    same = [("ablations", "lift_d10-adaln", "udit-lr0.001-k2"), ("data_scaling", "udit-d10", "udit-lr0.001-k2"),
+            ("data_scaling", "dit-d10", "dit-lr0.001-k2")]
+    for grid, cell, theirs in same:
+        assert training_config(grids[grid][f"{cell}/seed1"]) == training_config(grids["backbones"][f"{theirs}/seed1"])
+    assert training_config(grids["ablations"]["lift_d10-causal/seed1"]) != training_config(
+        grids["backbones"]["udit-lr0.001-k2/seed1"])
+    assert training_config(grids["ablations"]["lift_d10-adaln/seed0"]) != training_config(
+        grids["backbones"]["udit-lr0.001-k2/seed1"])

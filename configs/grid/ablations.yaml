@@ -9,6 +9,8 @@
 # method's variants, as the paper trains them). Rollouts (10 episodes) every ~500 steps rank the
 # checkpoints, 4 a run: Lift every 250 epochs of 2 steps (last.ckpt every 250 steps), Stack every 17
 # epochs of 30 steps.
+# The full model on Lift is exactly the backbone table's U-DiT at lr 1e-3 and 2000 steps (the same
+# flags and seeds): `reuse` links the runs of it that grid has finished instead of training them again.
 # The GPU form, on the paper's two-camera setting: configs/grid/paper/ablations.yaml.
 name: ablations
 base: ../udit.yaml
@@ -33,6 +35,7 @@ cells:
   - {task: stack, variant: adaln}
   - {task: stack, variant: causal}
 seeds: [0, 1, 2]
+reuse: [backbones.yaml]
 # The best 3 checkpoints by in-training rollout success and the last, each over 50 fresh episodes
 # (seeds 200000 on, never the rollouts' 100000 on); a run's score is the mean of its top 3.
 protocol: {episodes: 50, seed_blocks: 1, top_k: 3, n_workers: 2}

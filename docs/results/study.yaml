@@ -58,7 +58,8 @@ sections:
     text: |
       `udit grid configs/grid/ablations.yaml --jobs 2`: the full model (`adaln`) against the
       paper's three ablations and FiLM conditioning as an extra, at one recipe fixed before the
-      results (lr 1e-3, 2000 steps: the pilot's); and the full model against the causal mask on
+      results (lr 1e-3, 2000 steps: the pilot's); on Lift the full model's runs are the backbone
+      table's U-DiT runs at that recipe, shared (the same training); and the full model against the causal mask on
       Stack, a two-stage task (grasp, then place on the other cube), where the paper finds the
       causal mask costs most (Stack Fruit 50 to 30, Put Block in Cabinet 65 to 50, against no
       change on its single-stage tasks).
@@ -73,9 +74,9 @@ sections:
   - grid: data_scaling
     title: "Data scaling: U-DiT against DiT from 10 and 100 demonstrations (Lift)"
     text: |
-      `udit grid configs/grid/data_scaling.yaml --jobs 2`: U-DiT and DiT from the first 10 and
-      the first 100 of 112 scripted Lift demonstrations, at one recipe for both (lr 1e-3, 2000
-      steps), fixed before the results.
+      `udit grid configs/grid/data_scaling.yaml --jobs 2`: U-DiT and DiT from 10 scripted Lift
+      demonstrations (the backbone table's runs at lr 1e-3 and 2000 steps, shared) and from 100
+      (of 112 collected), at one recipe for both (lr 1e-3, 2000 steps), fixed before the results.
     paper: {udit-d10: 0.23, dit-d10: 0.18}
     paper_note: RLBench with 10 demonstrations, mean of 12 tasks (stated in its text; its table's values average 23.07 and 18.3).
     claims: [[udit-d10, dit-d10], [udit-d100, dit-d100]]

@@ -216,7 +216,13 @@ class Policy(L.LightningModule, abc.ABC):
     def rebuild(cls, hparams: dict[str, Any], state: dict[str, Tensor]) -> Policy:
         """The policy saved as ``hparams`` and ``state`` (a checkpoint, or a copy for a worker process);
         the ``_class_path``-style keys LightningCLI adds to the hyperparameters are not arguments."""
-        policy = cls(**{k: v for k, v in hparams.items() if not k.startswith("_")})
+        args = {k: v for k, v in hparams.items() if not k.startswith("_")}
+        encoder = args.get("obs_encoder_kwargs") or {}
+        if encoder.get("weights"):
+            # A pretrained trunk's file only seeded training: the state dict replaces every weight, and
+            # the file need not exist where the policy is loaded.
+            args["obs_encoder_kwargs"] = {**encoder, "weights": None}
+        policy = cls(**args)
         policy.load_state_dict(state)
         return policy
 

@@ -1,4 +1,13 @@
-"""Checkpoints: loading a udit checkpoint's policy, and evaluating it (``udit eval``)."""
+"""Checkpoints: loading a udit checkpoint's policy, and evaluating it (``udit eval``).
+
+A policy loads from any of three sources, none of which can run code:
+
+- a Lightning checkpoint (``.ckpt``), read with ``torch.load(weights_only=True)``;
+- an exported folder (``udit export``, :mod:`udit.training.export`): ``config.json`` and safetensors
+  files, read with ``json`` and ``safetensors``, never ``torch.load``;
+- a Hugging Face Hub id (``owner/name``, optionally ``@revision``): the same folder, downloaded (or
+  found in the local cache) with ``huggingface_hub``, its other files never fetched.
+"""
 
 from __future__ import annotations
 
@@ -7,11 +16,13 @@ import json
 import os
 import pickle
 import pickletools
+import re
 import warnings
 import zipfile
 from pathlib import Path
 from typing import Any
 
+import safetensors.torch
 import torch
 
 from udit.errors import UditError
@@ -23,26 +34,106 @@ from udit.sim.evaluate import Evaluation, check_video_size, evaluate, write_vide
 
 
 def load_policy(ckpt_path: str | Path, device: str = "cpu") -> Policy:
-    """The policy of a udit checkpoint, of whichever class trained it, in eval mode with its EMA weights.
+    """The policy of a udit checkpoint, exported folder or Hub id, of whichever class trained it, in eval
+    mode with its EMA weights.
 
-    The file is read with ``weights_only=True`` (tensors and plain data only: a pickled payload is
-    refused, never run), and its policy class is looked up among udit's policies, never imported by name.
+    A checkpoint is read with ``weights_only=True`` (tensors and plain data only: a pickled payload is
+    refused, never run), a folder with ``json`` and ``safetensors``; the policy class is looked up among
+    udit's policies, never imported by name.
     """
     path = Path(ckpt_path)
+    if path.is_dir():
+        return _from_folder(path, str(path), device)
+    if not path.exists() and hub_id(str(ckpt_path)):
+        return _from_folder(download(str(ckpt_path)), str(ckpt_path), device)
     checkpoint = read_checkpoint(path, device)
-    # A NaN or inf weight or normaliser range would act as a policy that fails every episode, not as an error.
-    broken = next((k for k, v in checkpoint["state_dict"].items()
-                   if v.is_floating_point() and not bool(torch.isfinite(v).all())), None)
-    if broken is not None:
-        raise UditError(f"{path}: its state_dict['{broken}'] holds NaN or inf; the policy cannot act from it")
     policy_class = policy_class_of(path, checkpoint)
+    return checked_policy(policy_class, checkpoint["hyper_parameters"], checkpoint["state_dict"], str(path), device)
+
+
+def checked_policy(policy_class: type[Policy], hparams: dict[str, Any], state: dict[str, torch.Tensor], where: str,
+             device: str) -> Policy:
+    # A NaN or inf weight or normaliser range would act as a policy that fails every episode, not as an error.
+    broken = next((k for k, v in state.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())), None)
+    if broken is not None:
+        raise UditError(f"{where}: its state_dict['{broken}'] holds NaN or inf; the policy cannot act from it")
     try:
         # The state dict holds the EMA weights: Lightning's WeightAveraging swaps them in when saving.
-        policy = policy_class.rebuild(checkpoint["hyper_parameters"], checkpoint["state_dict"])
-    except (RuntimeError, TypeError, KeyError) as e:
-        raise UditError(f"{path}: its weights do not fit a {policy_class.__name__} built from its own "
+        policy = policy_class.rebuild(hparams, state)
+    except (RuntimeError, TypeError, KeyError, ValueError) as e:
+        raise UditError(f"{where}: its weights do not fit a {policy_class.__name__} built from its own "
                         f"hyperparameters ({str(e).splitlines()[0]})") from None
     return policy.to(device).eval()
+
+
+# ---- exported folders (written by udit.training.export) --------------------------------------------
+
+FORMAT = "udit-policy"  # config.json's "format"; "version" counts changes a reader must know about
+FORMAT_VERSION = 1
+CONFIG, WEIGHTS, NORMALIZER, CARD = "config.json", "model.safetensors", "normalizer.safetensors", "README.md"
+HUB_FILES = [CONFIG, WEIGHTS, NORMALIZER, CARD]  # all a Hub download fetches, whatever else the repo holds
+
+
+def read_folder(folder: Path, where: str | None = None) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
+    """An exported folder's config.json and its state dict (networks and normaliser), each checked;
+    anything else is a one-line error naming the file."""
+    where = where or str(folder)
+    config_path = folder / CONFIG
+    if not config_path.is_file():
+        raise UditError(f"{where}: not an exported udit policy (no {CONFIG}); export one with udit export")
+    try:
+        config = json.loads(config_path.read_text())
+    except (UnicodeDecodeError, json.JSONDecodeError) as e:
+        raise UditError(f"{where}/{CONFIG}: not valid JSON ({e})") from None
+    if not isinstance(config, dict) or config.get("format") != FORMAT:
+        raise UditError(f"{where}/{CONFIG}: not an exported udit policy (its \"format\" is not {FORMAT!r})")
+    version = config.get("version")
+    if not isinstance(version, int) or not 1 <= version <= FORMAT_VERSION:
+        raise UditError(f"{where}/{CONFIG}: format version {version!r}; this udit reads versions 1 to "
+                        f"{FORMAT_VERSION} (a newer udit exported it: upgrade udit)")
+    for key, kind in (("policy_class", str), ("hyper_parameters", dict)):
+        if not isinstance(config.get(key), kind):
+            raise UditError(f"{where}/{CONFIG}: \"{key}\" must be {_a(kind())}, got {_a(config.get(key))}")
+    state: dict[str, torch.Tensor] = {}
+    for name in (WEIGHTS, NORMALIZER):
+        if not (folder / name).is_file():
+            raise UditError(f"{where}: {name} is missing; an exported policy holds {CONFIG}, {WEIGHTS} and "
+                            f"{NORMALIZER}")
+        try:
+            state.update(safetensors.torch.load_file(folder / name, device="cpu"))
+        except Exception as e:  # noqa: BLE001 - safetensors raises SafetensorError, OSError or ValueError by damage
+            raise UditError(f"{where}/{name}: not a readable safetensors file ({str(e).splitlines()[0]})") from None
+    return config, state
+
+
+def _from_folder(folder: Path, where: str, device: str) -> Policy:
+    config, state = read_folder(folder, where)
+    known = policy_classes()
+    name = config["policy_class"]
+    if name not in known:
+        raise UditError(f"{where}/{CONFIG}: its policy_class {name!r} is not one of udit's policies "
+                        f"({', '.join(sorted(c for c in known if c.count('.') > 1))})")
+    return checked_policy(known[name], config["hyper_parameters"], state, where, device)
+
+
+def hub_id(text: str) -> bool:
+    """Whether ``text`` reads as a Hub model id, ``owner/name`` or ``owner/name@revision`` (asked only
+    when no such local path exists)."""
+    return re.fullmatch(r"[A-Za-z0-9][\w.-]*/[\w.-]+(@[\w./-]+)?", text) is not None and not text.endswith(".ckpt")
+
+
+def download(repo: str) -> Path:
+    """The folder of Hub id ``repo`` (``owner/name[@revision]``): from the local cache when it is there
+    (and always with ``HF_HUB_OFFLINE=1``), else from the Hub; only the exported files are fetched."""
+    from huggingface_hub import snapshot_download
+    from huggingface_hub.errors import HfHubHTTPError
+
+    repo_id, _, revision = repo.partition("@")
+    try:
+        return Path(snapshot_download(repo_id, revision=revision or None, allow_patterns=HUB_FILES))
+    except (HfHubHTTPError, OSError, ValueError) as e:  # offline and not cached, no such repo, no network
+        raise UditError(f"{repo}: no such local checkpoint or folder, and not found on the Hub or in its cache "
+                        f"({str(e).splitlines()[0]})") from None
 
 
 def read_checkpoint(path: Path, device: str = "cpu", mmap: bool = False) -> dict[str, Any]:
@@ -191,8 +282,8 @@ def evaluate_checkpoint(
     result = evaluate(policy, env_args, seeds, max_steps, n_workers=n_workers, video=video, progress=True,
                       n_envs=n_envs)
     ckpt = Path(ckpt_path)
-    run_dir = ckpt.parent.parent if ckpt.parent.name == "checkpoints" else ckpt.parent
-    folder = Path(video_dir) if video_dir else run_dir / "videos"
+    local = ckpt.exists()  # else a Hub id: its videos and a rescued result go to the working folder
+    folder = Path(video_dir) if video_dir else (run_folder(ckpt) if local else Path(".")) / "videos"
     sampled = f", {sampling['sampler']} {sampling['num_inference_steps']} steps" if sampling else ""
     print(f"success rate {result.success_rate:.3f} over {len(result.episodes)} episodes in {result.seconds:.1f} s "
           f"({ckpt_path}{sampled})")
@@ -204,7 +295,7 @@ def evaluate_checkpoint(
             write_json(out_path, record)
         except OSError as e:
             # The episodes are done: keep their results beside the checkpoint rather than lose them.
-            rescue = ckpt.with_name(f"{ckpt.stem}_eval_seed{seed}_n{n_episodes}.json")
+            rescue = (ckpt if local else Path(ckpt.name)).with_name(f"{ckpt.stem}_eval_seed{seed}_n{n_episodes}.json")
             write_json(rescue, record)
             raise UditError(f"--out {out_path}: cannot be written ({e.strerror or e}); "
                             f"the results were saved to {rescue}") from None
@@ -213,6 +304,11 @@ def evaluate_checkpoint(
         if e.frames is not None:
             print(f"video: {write_video(folder / f'eval_{ckpt.stem}_seed{e.seed}.mp4', e.frames)}")
     return result
+
+
+def run_folder(ckpt: Path) -> Path:
+    """The run directory a checkpoint was saved in (``<run>/checkpoints/x.ckpt``), else its own folder."""
+    return ckpt.parent.parent if ckpt.parent.name == "checkpoints" else ckpt.parent
 
 
 def check_device(device: str) -> None:

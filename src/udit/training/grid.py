@@ -25,6 +25,10 @@ again next time), ``running.json`` while a process holds it. A run started again
 own ``last.ckpt`` (``--ckpt_path last``). Runs execute as local processes (``--jobs N``, torch threads
 split between them) or through submitit (its local executor, or SLURM).
 
+``reuse: [other_grid.yaml, ...]`` names grids whose finished runs this grid may share: a run whose
+training is exactly one of theirs (the same resolved ``udit fit`` config, apart from where it is
+written and what wandb calls it) is not trained again; its folder becomes a link to that run.
+
 ``tune`` gives every method the same tuning budget: the cells that differ only in the tuning axes
 (a learning rate, a training length) form a group; each cell runs the tuning seed first, and only the
 group's pick (the highest score under the protocol at that seed; ties keep the cell listed first)
@@ -55,7 +59,7 @@ from udit.errors import UditError
 from udit.sim.collect import pid_alive
 from udit.training.checkpoints import write_json
 
-GRID_KEYS = {"name", "base", "flags", "axes", "cells", "seeds", "root", "protocol", "tune"}
+GRID_KEYS = {"name", "base", "flags", "axes", "cells", "seeds", "root", "protocol", "tune", "reuse"}
 NAME = re.compile(r"[A-Za-z0-9_.]+")
 
 
@@ -112,6 +116,7 @@ class Grid:
     runs: list[Run] = field(default_factory=list)
     protocol: Protocol = Protocol()
     tune: Tune | None = None
+    reuse: list[Path] = field(default_factory=list)  # grid files whose finished runs this grid shares
 
 
 def load_grid(path: str | Path, root: str | Path | None = None) -> Grid:
@@ -161,7 +166,7 @@ def load_grid(path: str | Path, root: str | Path | None = None) -> Grid:
         raise UditError(f"{path}: seeds lists a seed twice: {seeds}")
     root = Path(root or spec.get("root") or Path("runs") / "grid" / name)
     grid = Grid(name, path, root, protocol=_protocol(path, spec.get("protocol", {})),
-                tune=_tune(path, spec.get("tune"), axes, seeds))
+                tune=_tune(path, spec.get("tune"), axes, seeds), reuse=_reuse(path, spec.get("reuse", [])))
     for values in _cells(path, axes, spec.get("cells", "cross")):
         cell = "-".join(values.values())
         cell_flags = [f for axis, value in values.items() for f in _flag_list(path, f"axes.{axis}.{value}",
@@ -196,6 +201,18 @@ def _protocol(path: Path, spec: Any) -> Protocol:
         if not (isinstance(value, int) and value >= least) and not (key == "max_steps" and value is None):
             raise UditError(f"{path}: protocol.{key} must be an integer >= {least}, got {value!r}")
     return Protocol(**spec)
+
+
+def _reuse(path: Path, spec: Any) -> list[Path]:
+    if not isinstance(spec, list) or not all(isinstance(g, str) for g in spec):
+        raise UditError(f"{path}: reuse must be a list of grid files, relative to this one; got {spec!r}")
+    others = [path.parent / g for g in spec]
+    for g, other in zip(spec, others):
+        if not other.is_file():
+            raise UditError(f"{path}: reuse {g!r}: no such grid file ({other})")
+        if other.resolve() == path.resolve():
+            raise UditError(f"{path}: reuse {g!r} names this grid itself")
+    return others
 
 
 def _tune(path: Path, spec: Any, axes: dict[str, Any], seeds: list[int]) -> Tune | None:
@@ -424,7 +441,8 @@ def run_grid(grid: Grid, executor: str = "local", jobs: int = 1, dry_run: bool =
     if executor == "slurm" and slurm.gpus_per_node != 1:
         raise UditError(f"--gpus {slurm.gpus_per_node}: a grid run is one SLURM task on one GPU; launch a "
                         "multi-GPU run with srun udit fit ... --trainer.devices N")
-    todo = [r for r in grid.runs if status(r) in ("pending", "failed")]
+    shared = share_finished(grid, [r for r in grid.runs if status(r) == "pending"], dry_run)
+    todo = [r for r in grid.runs if status(r) in ("pending", "failed") and r not in shared]
     threads = slurm.cpus_per_task if executor == "slurm" else max(1, (cores or os.cpu_count() or 1) // max(1, jobs))
     if dry_run:
         for run in todo:
@@ -471,6 +489,54 @@ def run_grid(grid: Grid, executor: str = "local", jobs: int = 1, dry_run: bool =
     return todo
 
 
+# Settings that say where a run is written and what wandb calls it: two runs that differ only in
+# these are the same training.
+NOT_TRAINING = ("config", "trainer.default_root_dir", "wandb.name", "wandb.group", "wandb.tags")
+
+
+def training_config(run: Run) -> dict[str, Any]:
+    """A run's resolved ``udit fit`` config, flat (``model.lr``: value), without :data:`NOT_TRAINING`."""
+    from udit.training.cli import UditCLI
+
+    args = run.args[1:]
+    i = args.index("--ckpt_path")
+    config = UditCLI(args[:i] + args[i + 2:], run=False, instantiate=False).config.as_dict()
+
+    def flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
+        out: dict[str, Any] = {}
+        for k, v in d.items():
+            out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
+        return out
+
+    return {k: v for k, v in flat(config).items() if k not in NOT_TRAINING}
+
+
+def share_finished(grid: Grid, runs: list[Run], dry_run: bool = False) -> list[Run]:
+    """Link each of ``runs`` not started yet whose training equals a finished run of a grid in
+    ``grid.reuse`` to that run's folder (``dry_run``: only say so); the runs linked."""
+    fresh = [r for r in runs if not r.folder.exists() and not r.folder.is_symlink()]
+    if not grid.reuse or not fresh:
+        return []
+    finished = [o for g in grid.reuse for o in load_grid(g).runs if status(o) == "done" and not o.folder.is_symlink()]
+    if not finished:
+        return []
+    theirs = [(o, training_config(o)) for o in finished]
+    shared = []
+    for run in fresh:
+        mine = training_config(run)
+        twin = next((o for o, config in theirs if config == mine), None)
+        if twin is None:
+            continue
+        print(f"{'would share' if dry_run else 'shared'} {run.name}: the same training as {twin.folder}, "
+              "finished there; not run again", flush=True)
+        if not dry_run:
+            run.folder.parent.mkdir(parents=True, exist_ok=True)
+            run.folder.symlink_to(os.path.relpath(twin.folder.resolve(), run.folder.parent.resolve()),
+                                  target_is_directory=True)
+        shared.append(run)
+    return shared
+
+
 def check_run(run: Run) -> None:
     """Parse a run's flags and check its model arguments, as ``udit fit`` would before any work, so a
     bad cell stops the grid before it starts rather than fails later."""
@@ -504,6 +570,8 @@ def status_table(grid: Grid, picks: dict[str, str] | None = None) -> str:
             detail = f"  ({(read_json(run.folder / FAILED) or {}).get('last_line', '')})"
         elif state == "done":
             detail = f"  ({(read_json(run.folder / DONE) or {}).get('minutes', 0):.1f} min)"
+        if run.folder.is_symlink():
+            detail += f"  (shared: {os.readlink(run.folder)})"
         lines.append(f"{state:<8} {run.name}{detail}")
     summary = ", ".join(f"{n} {s}" for s, n in counts.items())
     return "\n".join([*lines, f"{grid.name}: {len(grid.runs)} runs: {summary}"])

@@ -1,0 +1,239 @@
+"""``udit export``: a checkpoint's policy as a folder anyone can load without trusting a pickle.
+
+    DIR/
+      config.json             the format, the policy class and its arguments, how it was trained, its evaluations
+      model.safetensors       the EMA weights of every network
+      normalizer.safetensors  the normaliser's ranges (env units <-> [-1, 1])
+      README.md               the model card
+
+:func:`udit.training.checkpoints.load_policy` reads the folder (or its Hub copy) with ``json`` and
+``safetensors`` only. A Lightning checkpoint also holds the optimiser state, the raw (non-EMA) weights
+and the loops' state; none of it acts, so none of it is exported.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import os
+import shutil
+from pathlib import Path
+from typing import Any
+
+import safetensors.torch
+import torch
+import yaml
+
+from udit.errors import UditError
+from udit.shapes import is_image
+from udit.training.checkpoints import (
+    CARD,
+    CONFIG,
+    FORMAT,
+    FORMAT_VERSION,
+    NORMALIZER,
+    WEIGHTS,
+    checked_policy,
+    policy_class_of,
+    read_checkpoint,
+    run_folder,
+)
+
+NORMALIZER_PREFIX = "normalizer."
+
+
+def export_checkpoint(ckpt_path: str | Path, out: str | Path, evaluations: list[str] | None = None) -> Path:
+    """Write ``ckpt_path``'s policy to the new folder ``out`` (never over an existing one) and return it.
+
+    The folder is written beside ``out`` and renamed into place, so a kill leaves no half folder under
+    its name; it is loaded back and must act exactly as the checkpoint does before it is kept.
+    ``evaluations``: ``udit eval --out`` files of this checkpoint, for the model card.
+    """
+    ckpt, out = Path(ckpt_path), Path(out)
+    if out.exists():
+        raise UditError(f"--out {out}: already exists; choose a new folder")
+    if not out.parent.is_dir():
+        raise UditError(f"--out {out}: its folder {out.parent} does not exist")
+    checkpoint = read_checkpoint(ckpt)
+    policy_class = policy_class_of(ckpt, checkpoint)
+    hparams = {k: v for k, v in checkpoint["hyper_parameters"].items() if not k.startswith("_")}
+    state = checkpoint["state_dict"]
+    original = checked_policy(policy_class, hparams, state, str(ckpt), "cpu")  # refuses NaN weights and misfits
+    config = {
+        "format": FORMAT,
+        "version": FORMAT_VERSION,
+        "policy_class": f"{policy_class.__module__}.{policy_class.__qualname__}",
+        "hyper_parameters": hparams,
+        "training": training_record(ckpt, checkpoint),
+        "evaluations": evaluation_records(ckpt, checkpoint, evaluations or []),
+        "parameters": original.parameter_counts(),
+    }
+    try:
+        text = json.dumps(config, indent=2, allow_nan=False)
+    except (TypeError, ValueError) as e:
+        raise UditError(f"{ckpt}: its hyperparameters are not plain JSON data ({e}); it cannot be exported") from None
+
+    tmp = out.with_name(f".{out.name}.tmp")
+    shutil.rmtree(tmp, ignore_errors=True)  # a folder left by an export that was killed
+    tmp.mkdir()
+    try:
+        (tmp / CONFIG).write_text(text + "\n")
+        # safetensors refuses tensors that share memory or are not contiguous: the saved copies are plain.
+        networks = {k: v.contiguous().clone() for k, v in state.items() if not k.startswith(NORMALIZER_PREFIX)}
+        ranges = {k: v.contiguous().clone() for k, v in state.items() if k.startswith(NORMALIZER_PREFIX)}
+        meta = {"format": FORMAT, "version": str(FORMAT_VERSION)}
+        # As bytes written by Python, so the files get the user's usual permissions (save_file makes them 0600).
+        (tmp / WEIGHTS).write_bytes(safetensors.torch.save(networks, metadata=meta))
+        (tmp / NORMALIZER).write_bytes(safetensors.torch.save(ranges, metadata=meta))
+        (tmp / CARD).write_text(model_card(config, out.name))
+        _check_round_trip(original, tmp)
+        os.replace(tmp, out)
+    except BaseException:
+        shutil.rmtree(tmp, ignore_errors=True)
+        raise
+    return out
+
+
+def _check_round_trip(original: Any, folder: Path) -> None:
+    """The folder, loaded as a user would load it, holds exactly the checkpoint's weights and ranges."""
+    from udit.training.checkpoints import load_policy
+
+    exported = load_policy(folder)
+    mine, theirs = original.state_dict(), exported.state_dict()
+    differ = [k for k in mine if k not in theirs or not bool((mine[k] == theirs[k]).all())]
+    if differ or mine.keys() != theirs.keys():
+        raise UditError(f"the exported policy differs from its checkpoint in {differ[:3]}; nothing was written")
+    # Equal weights act alike only if the arguments read back from JSON (lists for tuples) build the same
+    # policy: one chunk from the same observation and noise must be identical.
+    shapes = original.hparams.get("obs_shapes") or {}
+    obs = {k: torch.zeros(1, original.geometry.n_obs_steps, *s, dtype=torch.uint8 if is_image(s) else torch.float32)
+           for k, s in shapes.items()}
+    a, b = (p.predict_action(obs, torch.Generator().manual_seed(0)) for p in (original, exported))
+    if not torch.equal(a, b):
+        raise UditError("the exported policy acts differently from its checkpoint; nothing was written")
+
+
+def training_record(ckpt: Path, checkpoint: dict[str, Any]) -> dict[str, Any]:
+    """How the policy was trained, from the checkpoint and the run's config.yaml where it is beside it."""
+    record: dict[str, Any] = {"checkpoint": ckpt.name, "step": checkpoint.get("global_step"),
+                              "epoch": checkpoint.get("epoch"),
+                              "lightning_version": checkpoint.get("pytorch-lightning_version")}
+    config_file = run_folder(ckpt) / "config.yaml"
+    try:
+        run = yaml.safe_load(config_file.read_text()) if config_file.is_file() else None
+    except (yaml.YAMLError, UnicodeDecodeError):
+        run = None  # a run's config that cannot be read loses the card a paragraph, not the export
+    if isinstance(run, dict):
+        data, trainer = run.get("data") or {}, run.get("trainer") or {}
+        record.update({"seed": run.get("seed_everything"), "max_steps": trainer.get("max_steps"),
+                       "data": {k: data.get(k) for k in ("path", "obs_keys", "n_demos", "train_filter", "demo_task",
+                                                         "demo_episodes", "demo_seed", "demo_cameras", "action_space")
+                                if k in data}})
+    return record
+
+
+def evaluation_records(ckpt: Path, checkpoint: dict[str, Any], files: list[str]) -> list[dict[str, Any]]:
+    """Every evaluation known to be of this checkpoint's weights, without its per-episode lists: the
+    in-training rollout at its step, ``udit grid report``'s cached protocol evaluations of this very
+    file, and the ``udit eval --out`` files given (each must name this checkpoint)."""
+    summary = ("task", "success_rate", "mean_return", "n_episodes", "n_errors", "max_steps")
+    found: list[dict[str, Any]] = []
+    step, folder = checkpoint.get("global_step"), run_folder(ckpt)
+    rollouts = folder / "rollouts.jsonl"
+    if rollouts.is_file():
+        for line in rollouts.read_text().splitlines():
+            record = _json(line)
+            if isinstance(record, dict) and record.get("step") == step:
+                seeds = [e.get("seed") for e in record.get("episodes", [])]
+                found.append({"kind": "in-training rollout", "step": step, "first_seed": min(seeds, default=None),
+                              **{k: record.get(k) for k in summary}})
+    stamp = {"size": ckpt.stat().st_size, "mtime_ns": ckpt.stat().st_mtime_ns}
+    for cached in sorted((folder / "eval").glob(f"{ckpt.stem}-seed*.json")):
+        record = _json(cached.read_text())
+        if isinstance(record, dict) and record.get("checkpoint") == stamp:  # of this file, not an older one
+            first = cached.stem.removeprefix(f"{ckpt.stem}-seed").split("-")[0]
+            found.append({"kind": "udit grid report", "step": step, "first_seed": int(first),
+                          **{k: record.get(k) for k in summary}})
+    for name in files:
+        path = Path(name)
+        record = _json(path.read_text()) if path.is_file() else None
+        if not isinstance(record, dict) or "success_rate" not in record:
+            raise UditError(f"--evaluation {path}: not a udit eval --out result file")
+        named = Path(str(record.get("ckpt_path", "")))
+        if not (named.is_file() and named.resolve() == ckpt.resolve()):
+            raise UditError(f"--evaluation {path}: evaluates {record.get('ckpt_path')!r}, not {ckpt}")
+        found.append({"kind": "udit eval", "step": step, "first_seed": record.get("seed"),
+                      "sampling": record.get("sampling"), **{k: record.get(k) for k in summary}})
+    return found
+
+
+def _json(text: str) -> Any:
+    try:
+        return json.loads(text)
+    except json.JSONDecodeError:
+        return None
+
+
+def model_card(config: dict[str, Any], name: str) -> str:
+    """The folder's README.md: what the policy is, what it was trained on, how well it did, how to load it."""
+    hp, training = config["hyper_parameters"], config["training"]
+    env = (hp.get("env_args") or {}).get("env_name", "unknown")
+    data = training.get("data") or {}
+    kind = config["policy_class"].rsplit(".", 1)[-1]
+    backbone = hp.get("backbone", "act" if kind == "ACTPolicy" else "")
+    n_params = config["parameters"]["total"]
+    if data.get("path"):
+        source = f"the demonstrations in `{data['path']}`"
+    elif data:
+        source = (f"{data.get('demo_episodes')} scripted {data.get('demo_task')} demonstrations collected by udit "
+                  f"(`udit collect`, seed {data.get('demo_seed')})")
+    else:
+        source = "demonstrations not recorded beside the checkpoint (no run config.yaml was found)"
+    demos = f", {data['n_demos']} of them used for training" if data.get("n_demos") else ""
+    lines = [
+        "---", "library_name: udit", "pipeline_tag: robotics",
+        f"tags: [robotics, diffusion-policy, robosuite, {env}{', ' + backbone if backbone else ''}]", "---", "",
+        f"# {name}", "",
+        f"A {kind} ({'backbone ' + backbone + ', ' if backbone else ''}{n_params / 1e6:.2f}M parameters) for "
+        f"robosuite {env}, exported by udit (`udit export`): EMA weights in "
+        f"`{WEIGHTS}`, the normaliser in `{NORMALIZER}`, every argument in `{CONFIG}`.", "",
+        "## Training", "",
+        f"- data: {source}{demos}; observations {', '.join(data.get('obs_keys') or hp.get('obs_shapes') or [])}",
+        f"- chunk: horizon {hp.get('horizon')}, {hp.get('n_obs_steps')} observation steps, "
+        f"{hp.get('n_action_steps')} actions executed per chunk; action space {hp.get('action_space')}",
+        f"- steps: {training.get('step')} (epoch {training.get('epoch')}) of max_steps {training.get('max_steps')}, "
+        f"seed {training.get('seed')}, lr {hp.get('lr')}",
+        f"- source checkpoint: `{training.get('checkpoint')}`", "",
+        "## Evaluation", "",
+    ]
+    evaluations = config["evaluations"]
+    if evaluations:
+        lines += ["| by | episodes | first seed | success rate |", "|---|---|---|---|"]
+        for e in evaluations:
+            rate = e.get("success_rate")
+            shown = f"{rate:.3f}" if isinstance(rate, (int, float)) and math.isfinite(rate) else "?"
+            lines.append(f"| {e['kind']} | {e.get('n_episodes')} | {e.get('first_seed')} | {shown} |")
+    else:
+        lines.append(f"None recorded with the checkpoint: `udit eval --ckpt_path {name} --n_episodes 50`.")
+    lines += [
+        "", "## Use", "", "```python", "import udit", "",
+        f'policy = udit.load_policy("{name}")  # this folder, or its Hub id', "policy.reset(seed=0)",
+        "action = policy.act(obs)  # obs[key]: one step's array, env units", "```", "",
+        f"`udit eval --ckpt_path {name}` runs it in robosuite. Loading reads JSON and safetensors only.", "",
+    ]
+    return "\n".join(lines)
+
+
+def push_to_hub(folder: Path, repo_id: str, private: bool) -> str:
+    """Upload an exported folder to the Hub model repo ``repo_id`` (created if new); its URL."""
+    from huggingface_hub import HfApi
+    from huggingface_hub.errors import HfHubHTTPError, OfflineModeIsEnabled
+
+    try:
+        api = HfApi()
+        api.create_repo(repo_id, private=private, exist_ok=True)
+        commit = api.upload_folder(folder_path=folder, repo_id=repo_id, commit_message=f"udit export {folder.name}")
+    except (HfHubHTTPError, OfflineModeIsEnabled, OSError, ValueError) as e:
+        raise UditError(f"--push_to_hub {repo_id}: the upload failed ({str(e).splitlines()[0]}); the exported "
+                        f"folder {folder} is complete, push it later with: hf upload {repo_id} {folder}") from None
+    return str(getattr(commit, "commit_url", "") or f"https://huggingface.co/{repo_id}")
