@@ -121,7 +121,7 @@ def test_missing_dataset_is_one_line(tmp_path: Path) -> None:
     result = run_udit("fit", "--data.path", str(tmp_path / "missing.hdf5"))
     assert result.returncode == 2
     assert result.stderr.strip().splitlines() == [
-        f"udit: error: {tmp_path / 'missing.hdf5'}: no such file (expected a robomimic HDF5 dataset)"]
+        f"udit: error: --data.path {tmp_path / 'missing.hdf5'}: no such file (expected a robomimic HDF5 dataset)"]
 
 
 @pytest.mark.parametrize("args, flag, suggestion", [
@@ -145,7 +145,8 @@ def test_the_top_level_help_lists_every_subcommand(flag: str, udit_here: Callabl
     done = udit_here(flag, cwd=ROOT)
     listed = [line.split("  ")[1] for line in done.stdout.splitlines() if line.startswith("  ")]
     assert done.returncode == 0 and done.stderr == ""
-    assert listed == ["fit", "validate", "test", "eval", "export", "collect", "params", "grid", "grid report"]
+    assert listed == ["fit", "validate", "test", "eval", "export", "collect", "data info", "data play", "params",
+                      "grid", "grid report"]
 
 
 def print_config(capsys: pytest.CaptureFixture, *args: str) -> dict:
@@ -237,6 +238,46 @@ def test_sigterm_in_a_rollout_stops_within_one_episode_and_the_run_resumes_to_it
     assert torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] == 30
     assert not stale.exists() and not list((run / "checkpoints").glob("last-v*.ckpt"))
     assert sorted(p.name for p in runs.iterdir()) == ["version_0"]
+
+
+@pytest.mark.slow
+def test_a_final_rollout_cut_short_by_sigterm_runs_on_resume_and_its_checkpoint_ranks_among_the_best(
+        lift_hdf5: Path, tmp_path: Path) -> None:
+    """A run stopped in its last rollout resumes at max_steps, where it trains no further: the rollout
+    it lost runs first and is recorded, and the checkpoint it scored joins the best ones."""
+    runs = tmp_path / "runs"
+    # 5 steps an epoch: rollouts at steps 5 and 10, the one at 10 the final one.
+    args = tiny(lift_hdf5, runs, "--trainer.max_steps", "10", "--rollout.every_n_epochs", "1", "--rollout.n_videos",
+                "0", "--wandb.mode", "disabled", "--best_checkpoints.save_top_k", "3")
+    proc = subprocess.Popen([*UDIT, *args, "--rollout.n_episodes", "20", "--rollout.max_steps", "60"], cwd=ROOT,
+                            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=fresh_env())
+    assert proc.stderr is not None
+    for line in proc.stderr:
+        if line.startswith("rollout at step 10: 20 episodes of Lift"):
+            break
+    time.sleep(2)  # into the final rollout
+    proc.send_signal(signal.SIGTERM)
+    proc.stderr.read()
+    assert proc.wait() == 143
+    run = runs / "version_0"
+    first = json.loads((run / "rollouts.jsonl").read_text())
+    assert first["step"] == 5 and len((run / "rollouts.jsonl").read_text().splitlines()) == 1
+    assert [p.name for p in (run / "checkpoints").glob("best-*")] == [
+        f"best-epoch0000-step000005-success{first['success_rate']:.2f}.ckpt"]
+
+    resume = [*args, "--rollout.n_episodes", "2", "--rollout.max_steps", "20", "--ckpt_path", "last"]
+    result = run_udit(*resume, timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert "rollout at step 10 was cut short before this resume: running it first" in result.stderr
+    records = [json.loads(line) for line in (run / "rollouts.jsonl").read_text().splitlines()]
+    assert [(r["step"], r["epoch"], r["n_episodes"]) for r in records] == [(5, 0, 20), (10, 1, 2)]
+    final = run / "checkpoints" / f"best-epoch0001-step000010-success{records[1]['success_rate']:.2f}.ckpt"
+    assert len(list((run / "checkpoints").glob("best-*"))) == 2
+    assert final.read_bytes() == (run / "checkpoints" / "last.ckpt").read_bytes()  # the weights the rollout ran
+    # Resumed again, nothing is due: no second rollout at step 10.
+    again = run_udit(*resume, timeout=300)
+    assert again.returncode == 0 and "cut short" not in again.stderr
+    assert len((run / "rollouts.jsonl").read_text().splitlines()) == 2
 
 
 @pytest.mark.slow

@@ -52,6 +52,40 @@ def collect_main(argv: list[str]) -> None:
           f"{report['success_rate']:.2f}, mean length {report['mean_length']:.0f}) -> {report['path']}")
 
 
+def data_main(argv: list[str]) -> None:
+    """udit data info FILE: what a robomimic HDF5 file holds; udit data play FILE --demo N --out demo.mp4:
+    one demo's stored simulator states replayed into a video."""
+    p = ToolParser(prog="udit data", description=data_main.__doc__)
+    commands = p.add_subparsers(dest="command", required=True, metavar="{info,play}")
+    info = commands.add_parser("info", help="demos, lengths, keys and shapes, action ranges, filter keys, environment",
+                               description="demos and their lengths, every observation key with its shape and dtype, "
+                                           "the actions' per-dimension range, filter keys, the environment and "
+                                           "whether simulator states are stored")
+    info.add_argument("file", help="a robomimic HDF5 file")
+    info.add_argument("--json", action="store_true", help="print the summary as one JSON object")
+    play = commands.add_parser("play", help="replay a demo's stored states into an mp4",
+                               description="replay a demo's stored simulator states (data/demo_N/states) in its "
+                                           "robosuite environment and film them from one camera")
+    play.add_argument("file", help="a robomimic HDF5 file with states and env_args")
+    play.add_argument("--demo", type=int, default=0, help="replay data/demo_N")
+    play.add_argument("--out", required=True, help="the mp4 to write (an existing file is never overwritten)")
+    play.add_argument("--camera", default="agentview", help="a camera of the environment's scene")
+    play.add_argument("--size", type=int, default=256, help="frame height and width in pixels (even)")
+    play.add_argument("--fps", type=int, default=20, help="frames per second (robomimic's tasks step at 20 Hz)")
+    a = p.parse_args(argv)
+    if a.command == "info":
+        from udit.data.info import dataset_info, format_info
+
+        summary = dataset_info(a.file)
+        print(json.dumps(summary) if a.json else format_info(summary))
+        return
+    from udit.sim.replay import replay
+
+    done = replay(a.file, a.demo, a.out, a.camera, a.size, a.fps)
+    print(f"wrote {done['path']}: {done['frames']} frames of {done['demo']} from {done['camera']} "
+          f"({done['size']} px, {done['fps']} fps)")
+
+
 def eval_main(argv: list[str]) -> None:
     """udit eval: success rate of a checkpoint over seeded robosuite episodes."""
     import torch
@@ -59,7 +93,8 @@ def eval_main(argv: list[str]) -> None:
     from udit.training.checkpoints import evaluate_checkpoint
 
     p = ToolParser(prog="udit eval", description=eval_main.__doc__)
-    p.add_argument("--ckpt_path", required=True)
+    p.add_argument("--ckpt_path", required=True,
+                   help="a checkpoint (.ckpt), a folder from udit export, or a Hub id (owner/name[@revision])")
     p.add_argument("--n_episodes", type=int, default=50)
     p.add_argument("--seed", type=int, default=100000, help="episode i starts from seed + i")
     p.add_argument("--max_steps", type=int, default=None, help="control steps per episode (default: the task's)")
@@ -87,6 +122,29 @@ def eval_main(argv: list[str]) -> None:
     evaluate_checkpoint(a.ckpt_path, a.n_episodes, a.seed, a.max_steps, a.n_workers, a.device, a.out, a.video,
                         a.video_dir, a.video_camera, a.video_size, a.sampler, a.num_inference_steps, a.n_envs,
                         a.timestep_spacing)
+
+
+def export_main(argv: list[str]) -> None:
+    """udit export: a checkpoint's policy as a folder of JSON and safetensors (and a model card) that
+    udit.load_policy and udit eval --ckpt_path read with no pickle; optionally pushed to the Hub."""
+    from udit.training.export import export_checkpoint, push_to_hub
+
+    p = ToolParser(prog="udit export", description=export_main.__doc__)
+    p.add_argument("--ckpt_path", required=True, help="a udit checkpoint (.ckpt)")
+    p.add_argument("--out", required=True, help="the new folder to write (never an existing one)")
+    p.add_argument("--evaluation", nargs="+", default=[], metavar="FILE",
+                   help="udit eval --out results of this checkpoint, for the model card (the run's own rollouts "
+                        "and udit grid report evaluations are found by themselves)")
+    p.add_argument("--push_to_hub", metavar="REPO_ID", help="also upload the folder to this Hub model repo")
+    p.add_argument("--private", action="store_true", help="create the Hub repo private")
+    a = p.parse_args(argv)
+    if a.private and not a.push_to_hub:
+        p.error("--private applies to the Hub repo that --push_to_hub creates; give --push_to_hub REPO_ID")
+    folder = export_checkpoint(a.ckpt_path, a.out, a.evaluation)
+    sizes = ", ".join(f"{f.name} {f.stat().st_size / 1e6:.1f} MB" for f in sorted(folder.glob("*.safetensors")))
+    print(f"exported {a.ckpt_path} -> {folder} ({sizes})")
+    if a.push_to_hub:
+        print(f"pushed to {push_to_hub(folder, a.push_to_hub, a.private)}")
 
 
 def params_main(argv: list[str]) -> None:
@@ -258,14 +316,18 @@ def fit_main(argv: list[str] | None) -> None:
         raise
 
 
-TOOLS = {"collect": collect_main, "eval": eval_main, "params": params_main, "grid": grid_main}
+TOOLS = {"collect": collect_main, "data": data_main, "eval": eval_main, "export": export_main, "params": params_main,
+         "grid": grid_main}
 # For `udit --help`: LightningCLI's own help knows only its subcommands (and predict, which udit's policies lack).
 SUBCOMMANDS = {
     "fit": "train a policy on a robomimic dataset (LightningCLI: --config, --model.*, --data.*, --trainer.*)",
     "validate": "one pass of a checkpoint over the validation split (--ckpt_path)",
     "test": "one pass of a checkpoint over the test split (--ckpt_path)",
     "eval": "success rate of a checkpoint over seeded robosuite episodes",
+    "export": "a checkpoint's policy as a folder of JSON and safetensors, loadable with no pickle (and the Hub)",
     "collect": "scripted-expert demonstrations in robosuite, written as a robomimic HDF5 file",
+    "data info": "what a robomimic HDF5 file holds: demos, lengths, keys and shapes, action ranges, filter keys",
+    "data play": "replay a demo's stored simulator states into an mp4 (--demo N --out demo.mp4)",
     "params": "parameter counts per component and inference FLOPs for a config (udit fit's flags)",
     "grid": "run a grid file's cells x seeds as udit fit runs, resumably (locally or on SLURM)",
     "grid report": "score a grid's finished runs under its protocol: results tables and plots",

@@ -7,6 +7,7 @@ steps before and after the demonstration repeat its edge frame.
 
 from __future__ import annotations
 
+import json
 import os
 import re
 from dataclasses import dataclass
@@ -179,6 +180,64 @@ def read_dataset(path: Path, group: h5py.Group, key: str) -> np.ndarray:
         return dataset[()]
     except OSError as e:
         raise UditError(f"{path}: {group.name.lstrip('/')}/{key} cannot be read ({str(e).splitlines()[0]})") from None
+
+
+def parse_env_args(text: str | bytes, where: str) -> dict[str, Any]:
+    """robomimic's JSON ``env_args``, refused in one line unless it names an env and its kwargs."""
+    try:
+        env_args = json.loads(text)
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise UditError(f"{where} is not valid JSON ({e})") from None
+    return check_env_args(env_args, where)
+
+
+_JSON_KINDS = {list: "a list", str: "a string", int: "a number", float: "a number", bool: "a boolean",
+               type(None): "null"}
+
+
+def check_env_args(env_args: Any, where: str) -> dict[str, Any]:
+    """``env_args``, refused in one line unless it is a dict that names an env and its kwargs."""
+    if not isinstance(env_args, dict):
+        kind = _JSON_KINDS.get(type(env_args), f"a {type(env_args).__name__}")
+        raise UditError(f"{where} must be a JSON object with env_name and env_kwargs, got {kind}")
+    if not isinstance(env_args.get("env_name"), str) or not isinstance(env_args.get("env_kwargs"), dict):
+        raise UditError(f"{where} must hold env_name (a string) and env_kwargs (an object); got keys "
+                        f"{sorted(env_args)}")
+    return env_args
+
+
+# robomimic v1.5's published files, as its download script lays them out under --download_dir:
+# <task>/<dataset type>/<hdf5 type>_v15.hdf5 (the raw file is demo_v15.hdf5). Image files are not
+# hosted: robomimic makes them from the raw file's states (scripts/extract_obs_from_raw_datasets.sh),
+# with done mode 2 (done at success and at the end) for human demos, 0 for machine-generated ones.
+_PUBLISHED_TASKS = {"ph": ("lift", "can", "square", "transport", "tool_hang"),
+                    "mh": ("lift", "can", "square", "transport"), "mg": ("lift", "can"), "paired": ("can",)}
+_HOSTED = {"ph": ("low_dim", "demo"), "mh": ("low_dim", "demo"), "paired": ("low_dim", "demo"),
+           "mg": ("low_dim_sparse", "low_dim_dense", "demo")}
+_EXTRACTED = {"image": "--done_mode 2", "image_sparse": "--done_mode 0", "image_dense": "--done_mode 0 --shaped"}
+_CAMERAS = "--camera_names agentview robot0_eye_in_hand --camera_height 84 --camera_width 84"
+
+
+def published_source(path: Path) -> str | None:
+    """How robomimic makes ``path`` when it is one of robomimic's v1.5 files where its download script
+    puts them (``<dir>/can/ph/low_dim_v15.hdf5``), else None."""
+    match = re.fullmatch(r"(\w+)/(\w+)/(\w+)_v15\.hdf5", "/".join(path.parts[-3:]))
+    if match is None or match[1] not in _PUBLISHED_TASKS.get(match[2], ()):
+        return None
+    task, kind, name = match.groups()
+    root = path.parents[2]
+
+    def download(hdf5_type: str) -> str:
+        return (f"python -m robomimic.scripts.download_datasets --download_dir {root} --tasks {task} "
+                f"--dataset_types {kind} --hdf5_types {hdf5_type}")
+
+    if name in _HOSTED[kind]:
+        return f"robomimic publishes it: {download('raw' if name == 'demo' else name)}"
+    if name not in _EXTRACTED or (name == "image") == (kind == "mg"):  # mg has sparse and dense images only
+        return None
+    return (f"robomimic makes it from the raw demos: {download('raw')}, then python -m "
+            f"robomimic.scripts.dataset_states_to_obs {_EXTRACTED[name]} --dataset {path.parent / 'demo_v15.hdf5'} "
+            f"--output_name {path.name} {_CAMERAS}")
 
 
 def check_action_shape(path: Path, key: str, actions: np.ndarray) -> None:

@@ -49,6 +49,13 @@ def check_folder(path: Path, flag: str) -> None:
         raise UditError(f"{flag} {path}: cannot be written ({e.strerror or e})") from None
 
 
+def check_writable(path: Path, flag: str) -> None:
+    """Refuse, before any work, an output path that exists or whose folder cannot hold a new file."""
+    if path.exists():
+        raise UditError(f"{flag} {path}: file exists; choose another path")
+    check_folder(path, flag)
+
+
 def _check_cameras(task: str, cameras: Sequence[str]) -> None:
     """Refuse a camera the task's scene lacks before any episode (robosuite would fail at the first, in a traceback)."""
     env = make_env(default_env_args(task))

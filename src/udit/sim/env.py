@@ -12,6 +12,7 @@ from typing import Any
 
 import numpy as np
 
+from udit.data.robomimic import check_env_args
 from udit.errors import UditError
 from udit.sim.tasks import get_task
 
@@ -110,40 +111,22 @@ def make_env(env_args: dict[str, Any]) -> Any:
     return robosuite.make(env_args["env_name"], **upgrade_env_args(env_args)["env_kwargs"])
 
 
-def parse_env_args(text: str | bytes, where: str) -> dict[str, Any]:
-    """robomimic's JSON ``env_args``, refused in one line unless it names an env and its kwargs."""
-    try:
-        env_args = json.loads(text)
-    except (json.JSONDecodeError, UnicodeDecodeError) as e:
-        raise UditError(f"{where} is not valid JSON ({e})") from None
-    return check_env_args(env_args, where)
-
-
-_JSON_KINDS = {list: "a list", str: "a string", int: "a number", float: "a number", bool: "a boolean",
-               type(None): "null"}
-
-
-def check_env_args(env_args: Any, where: str) -> dict[str, Any]:
-    """``env_args``, refused in one line unless it is a dict that names an env and its kwargs."""
-    if not isinstance(env_args, dict):
-        kind = _JSON_KINDS.get(type(env_args), f"a {type(env_args).__name__}")
-        raise UditError(f"{where} must be a JSON object with env_name and env_kwargs, got {kind}")
-    if not isinstance(env_args.get("env_name"), str) or not isinstance(env_args.get("env_kwargs"), dict):
-        raise UditError(f"{where} must hold env_name (a string) and env_kwargs (an object); got keys "
-                        f"{sorted(env_args)}")
-    return env_args
-
-
 def check_env(env_args: Any, where: str) -> tuple[str, ...]:
     """Build the environment once, without cameras, so an unknown env_name, robot or controller is a
     one-line error before training rather than a crash at its first rollout; returns its camera names."""
     quiet = copy.deepcopy(check_env_args(env_args, where))
     quiet["env_kwargs"].update(has_renderer=False, has_offscreen_renderer=False, use_camera_obs=False)
+    env = build_env(quiet, where)
+    cameras = tuple(env.sim.model.camera_names)
+    env.close()
+    return cameras
+
+
+def build_env(env_args: dict[str, Any], where: str) -> Any:
+    """:func:`make_env`, with whatever robosuite raises for a bad name or config turned into one line
+    naming ``where`` the env_args came from."""
     try:
-        env = make_env(quiet)
-        cameras = tuple(env.sim.model.camera_names)
-        env.close()
-        return cameras
+        return make_env(env_args)
     except UditError:
         raise
     except Exception as e:  # robosuite raises whatever its parts raise for a bad name or config

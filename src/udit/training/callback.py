@@ -5,6 +5,8 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import os
+import shutil
 import time
 from pathlib import Path
 from typing import Any
@@ -21,6 +23,7 @@ from udit.errors import UditError
 from udit.sim.env import check_env
 from udit.sim.episode import EpisodeResult, VideoSpec
 from udit.sim.evaluate import Evaluation, EvaluationStopped, check_video_size, evaluate, write_video
+from udit.training.checkpoints import load_policy, read_checkpoint
 from udit.training.ema import EMA
 from udit.training.runs import Checkpoints, final_epoch
 
@@ -40,7 +43,8 @@ class RolloutCallback(L.Callback):
     ``n_workers >= 1`` runs the episodes in that many processes, ``n_envs >= 2`` that many
     environments in lockstep in this one, acting for all in one call; ``max_steps`` None is the task's
     step budget. A SIGTERM stops a rollout within one episode and ends the run (the checkpoint
-    callback saves ``last.ckpt``); the rollout it cut short is not re-run on resume.
+    callback saves ``last.ckpt``); resumed from it, the run runs the rollout it cut short again (the
+    final one on the checkpoint's own weights, first thing), so a stop loses no evaluation.
     """
 
     def __init__(
@@ -94,6 +98,30 @@ class RolloutCallback(L.Callback):
     def on_fit_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self._fit_start = time.perf_counter()
         self.check_environment(pl_module.hparams.get("env_args"), getattr(trainer.datamodule, "path", "the dataset"))
+        self._rerun_cut_short(trainer, pl_module)
+
+    def _rerun_cut_short(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
+        """Resumed from a checkpoint saved at the final epoch's end whose rollout never reached
+        rollouts.jsonl (a stop cut it short), run that rollout now: at max_steps the trainer trains no
+        further and calls no epoch-end hook, so it would be lost. (A rollout cut short earlier is run
+        again by the trainer itself, which repeats the end of that epoch one batch later.)"""
+        if self.n_episodes <= 0 or not trainer.ckpt_path or not trainer.log_dir:
+            return
+        ckpt = Path(trainer.ckpt_path)
+        # The trainer's step and epoch are restored after this hook; the checkpoint says what they will be.
+        saved = read_checkpoint(ckpt, mmap=True)
+        step, epoch = int(saved.get("global_step", 0)), int(saved.get("epoch", 0))
+        progress = saved.get("loops", {}).get("fit_loop", {}).get("epoch_progress", {}).get("current", {})
+        at_epoch_end = progress.get("processed", 0) == progress.get("started", -1)  # all the epoch's batches ran
+        final = (trainer.max_steps > 0 and step >= trainer.max_steps) or (
+            (trainer.max_epochs or -1) > 0 and epoch + 1 >= trainer.max_epochs)
+        if step == 0 or not at_epoch_end or not final or step in recorded_steps(Path(trainer.log_dir)):
+            return
+        rank_zero_info(f"rollout at step {step} was cut short before this resume: running it first")
+        record = self.evaluate(trainer, pl_module, load_policy(ckpt, str(pl_module.device)), step, epoch)
+        for best in trainer.callbacks:
+            if isinstance(best, BestCheckpoints):
+                best.adopt(trainer, ckpt, record["success_rate"], step, epoch)
 
     def on_train_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if self.n_episodes <= 0 or trainer.sanity_checking:
@@ -105,21 +133,25 @@ class RolloutCallback(L.Callback):
         if self.n_episodes > 0:
             self.evaluate(trainer, pl_module)
 
-    def evaluate(self, trainer: L.Trainer, pl_module: L.LightningModule) -> dict[str, Any] | None:
-        """Roll out, log and record one evaluation; returns the record on every rank."""
-        if trainer.global_step == self._last_step:
+    def evaluate(self, trainer: L.Trainer, pl_module: L.LightningModule, policy: Any = None, step: int | None = None,
+                 epoch: int | None = None) -> dict[str, Any] | None:
+        """Roll out, log and record one evaluation; returns the record on every rank. ``policy``,
+        ``step`` and ``epoch``: a checkpoint's, for a rollout run before the trainer has restored its own."""
+        resumed = step is not None
+        step = trainer.global_step if step is None else step
+        epoch = trainer.current_epoch if epoch is None else epoch
+        if step == self._last_step:
             return None
-        self._last_step = trainer.global_step
+        self._last_step = step
         env_args = pl_module.hparams.get("env_args")
         if not env_args:  # a test run of a policy from elsewhere: refused when fitting (check_environment)
             raise UditError("rollouts need the policy's env_args, and it has none: run with --rollout.n_episodes 0")
-        policy = _averaged_policy(trainer) or pl_module
+        policy = policy or _averaged_policy(trainer) or pl_module
         seeds = [self.seed + i for i in range(self.n_episodes)][trainer.global_rank :: trainer.world_size]
         # Only rank 0 films, so the videos land in the one process that holds the logger.
         video = VideoSpec(tuple(seeds[: self.n_videos]) if trainer.is_global_zero else (), self.video_camera,
                           self.video_size)
-        rank_zero_info(f"rollout at step {trainer.global_step}: {self.n_episodes} episodes of "
-                       f"{env_args.get('env_name', 'env')}")
+        rank_zero_info(f"rollout at step {step}: {self.n_episodes} episodes of {env_args.get('env_name', 'env')}")
         was_training = policy.training
         policy.eval()
         try:
@@ -139,17 +171,22 @@ class RolloutCallback(L.Callback):
             log.warning(f"rollout seed {e.seed} crashed and counts as a failure: {e.error}")
         filmed = [e for e in mine.episodes if e.frames is not None]
         result = Evaluation.merge(_all_gather(trainer, mine))
-        record = {"step": trainer.global_step, "epoch": trainer.current_epoch,
-                  "minutes": (time.perf_counter() - self._fit_start) / 60, **result.to_dict()}
+        record = {"step": step, "epoch": epoch, "minutes": (time.perf_counter() - self._fit_start) / 60,
+                  **result.to_dict()}
         # Every rank holds the same gathered numbers, so logging them needs no further reduction.
         self.best_success_rate = max(result.success_rate, self.best_success_rate or 0.0)
-        pl_module.log_dict({"rollout/success_rate": result.success_rate,
-                            f"rollout/{result.task}/success_rate": result.success_rate,
-                            "rollout/best_success_rate": self.best_success_rate,  # so the wandb summary keeps it
-                            "rollout/mean_return": result.mean_return}, on_epoch=True)
-        rank_zero_info(f"rollout at step {trainer.global_step}: {result.task} success {result.success_rate:.2f} "
+        metrics = {"rollout/success_rate": result.success_rate,
+                   f"rollout/{result.task}/success_rate": result.success_rate,
+                   "rollout/best_success_rate": self.best_success_rate,  # so the wandb summary keeps it
+                   "rollout/mean_return": result.mean_return}
+        if resumed:  # before training starts, where LightningModule.log is not allowed: straight to the loggers
+            for logger in trainer.loggers:
+                logger.log_metrics(metrics, step=step)
+        else:
+            pl_module.log_dict(metrics, on_epoch=True)
+        rank_zero_info(f"rollout at step {step}: {result.task} success {result.success_rate:.2f} "
                        f"over {len(result.episodes)} episodes")
-        self.evaluated_step = trainer.global_step
+        self.evaluated_step = step
         log_dir = trainer.log_dir  # on every rank: it is a collective broadcast under DDP
         if trainer.is_global_zero and log_dir:
             self._save_videos(trainer, Path(log_dir) / "videos", filmed)
@@ -195,6 +232,42 @@ class BestCheckpoints(ModelCheckpoint):
         fresh = any(c.evaluated_step == trainer.global_step for c in rollouts)
         if fresh and self.save_top_k != 0 and not self._should_skip_saving_checkpoint(trainer):
             self._save_topk_checkpoint(trainer, self._monitor_candidates(trainer))
+
+    def adopt(self, trainer: Any, ckpt: Path, success: float, step: int, epoch: int) -> None:
+        """Rank the checkpoint file ``ckpt`` (saved at ``step``, scored ``success`` by a rollout run on
+        resume) among the best, as if saved after its rollout: a copy of it, since its weights are the
+        ones the rollout ran and the trainer's own state is not restored yet."""
+        if self.save_top_k == 0:
+            return
+        candidates = {self.monitor: torch.tensor(success), "epoch": torch.tensor(epoch), "step": torch.tensor(step)}
+        self._copy_of = ckpt
+        try:
+            self._save_topk_checkpoint(trainer, candidates)
+        finally:
+            self._copy_of = None
+
+    def _save_checkpoint(self, trainer: Any, filepath: str) -> None:
+        source = getattr(self, "_copy_of", None)
+        if source is None:
+            return super()._save_checkpoint(trainer, filepath)
+        if trainer.is_global_zero:
+            tmp = Path(filepath).with_name(f".{Path(filepath).name}.tmp")
+            shutil.copyfile(source, tmp)
+            os.replace(tmp, filepath)
+        trainer.strategy.barrier("BestCheckpoints.adopt")
+        self._last_checkpoint_saved = filepath
+
+
+def recorded_steps(run_dir: Path) -> set[int]:
+    """The steps of the rollouts a run's rollouts.jsonl records (a torn last line, from a kill, counts for none)."""
+    path, steps = run_dir / "rollouts.jsonl", set()
+    if path.is_file():
+        for line in path.read_text().splitlines():
+            try:
+                steps.add(int(json.loads(line)["step"]))
+            except (ValueError, KeyError, TypeError):
+                continue
+    return steps
 
 
 def _all_gather(trainer: L.Trainer, mine: Evaluation) -> list[Evaluation]:

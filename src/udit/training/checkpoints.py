@@ -27,7 +27,7 @@ import torch
 
 from udit.errors import UditError
 from udit.policy import DiffusionPolicy, Policy, policy_classes
-from udit.sim.collect import check_folder
+from udit.sim.collect import check_writable
 from udit.sim.env import check_env
 from udit.sim.episode import VideoSpec
 from udit.sim.evaluate import Evaluation, check_video_size, evaluate, write_video
@@ -340,13 +340,6 @@ def with_sampling(policy: Policy, sampler: str | None, num_inference_steps: int 
     hp = policy.hparams
     return {"objective": hp.objective, "sampler": hp.sampler, "num_inference_steps": hp.num_inference_steps,
             "timestep_spacing": hp.timestep_spacing or getattr(policy.sampler, "config", {}).get("timestep_spacing")}
-
-
-def check_writable(path: Path, flag: str) -> None:
-    """Refuse, before any work, an output path that exists or whose folder cannot hold a new file."""
-    if path.exists():
-        raise UditError(f"{flag} {path}: file exists; choose another path")
-    check_folder(path, flag)
 
 
 def write_json(path: Path, data: dict[str, Any]) -> None:

@@ -23,11 +23,13 @@ from udit.data.robomimic import (
     demo_index,
     get_dataset,
     open_robomimic,
+    parse_env_args,
+    published_source,
     read_dataset,
 )
 from udit.errors import UditError
 from udit.shapes import is_image
-from udit.sim.env import parse_env_args, with_input_type
+from udit.sim.env import with_input_type
 from udit.sim.tasks import TaskName
 
 
@@ -86,7 +88,8 @@ class RobomimicDataModule(L.LightningDataModule):
     ) -> None:
         super().__init__()
         name = f"{demo_task.lower()}_scripted_{demo_episodes}" + (f"_{demo_image_size}px" if demo_cameras else "")
-        self.path = Path(path) if path else Path(demo_dir) / f"{name}.hdf5"
+        # Configs name a dataset's usual place under ~ (configs/robomimic/); the shell expands only flags.
+        self.path = Path(path).expanduser() if path else Path(demo_dir) / f"{name}.hdf5"
         self.demo_cameras, self.demo_image_size, self.demo_workers = demo_cameras, demo_image_size, demo_workers
         self.scripted = path is None
         self.obs_keys = list(obs_keys)
@@ -103,8 +106,12 @@ class RobomimicDataModule(L.LightningDataModule):
 
     def prepare_data(self) -> None:
         """Collect the default scripted dataset when it is missing (a user's path must exist)."""
-        if not self.scripted or self.path.exists():
+        if self.path.exists():
             return
+        if not self.scripted:
+            source = published_source(self.path)
+            raise UditError(f"--data.path {self.path}: no such file (expected a robomimic HDF5 dataset"
+                            + (f"; {source})" if source else ")"))
         if rank_zero_only.rank != 0:
             _wait_for(self.path)  # another process of this run is collecting it
             return
