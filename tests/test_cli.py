@@ -246,8 +246,8 @@ def test_a_final_rollout_cut_short_by_sigterm_runs_on_resume_and_its_checkpoint_
     """A run stopped in its last rollout resumes at max_steps, where it trains no further: the rollout
     it lost runs first and is recorded, and the checkpoint it scored joins the best ones."""
     runs = tmp_path / "runs"
-    # 5 steps an epoch: rollouts at steps 5 and 10, the one at 10 the final one.
-    args = tiny(lift_hdf5, runs, "--trainer.max_steps", "10", "--rollout.every_n_epochs", "1", "--rollout.n_videos",
+    # 5 steps an epoch: the one rollout is the final one, at step 10.
+    args = tiny(lift_hdf5, runs, "--trainer.max_steps", "10", "--rollout.every_n_epochs", "2", "--rollout.n_videos",
                 "0", "--wandb.mode", "disabled", "--best_checkpoints.save_top_k", "3")
     proc = subprocess.Popen([*UDIT, *args, "--rollout.n_episodes", "20", "--rollout.max_steps", "60"], cwd=ROOT,
                             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True, env=fresh_env())
@@ -260,24 +260,22 @@ def test_a_final_rollout_cut_short_by_sigterm_runs_on_resume_and_its_checkpoint_
     proc.stderr.read()
     assert proc.wait() == 143
     run = runs / "version_0"
-    first = json.loads((run / "rollouts.jsonl").read_text())
-    assert first["step"] == 5 and len((run / "rollouts.jsonl").read_text().splitlines()) == 1
-    assert [p.name for p in (run / "checkpoints").glob("best-*")] == [
-        f"best-epoch0000-step000005-success{first['success_rate']:.2f}.ckpt"]
+    assert not (run / "rollouts.jsonl").exists() and not list((run / "checkpoints").glob("best-*"))
+    assert torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] == 10
 
     resume = [*args, "--rollout.n_episodes", "2", "--rollout.max_steps", "20", "--ckpt_path", "last"]
     result = run_udit(*resume, timeout=300)
     assert result.returncode == 0, result.stderr[-2000:]
     assert "rollout at step 10 was cut short before this resume: running it first" in result.stderr
     records = [json.loads(line) for line in (run / "rollouts.jsonl").read_text().splitlines()]
-    assert [(r["step"], r["epoch"], r["n_episodes"]) for r in records] == [(5, 0, 20), (10, 1, 2)]
-    final = run / "checkpoints" / f"best-epoch0001-step000010-success{records[1]['success_rate']:.2f}.ckpt"
-    assert len(list((run / "checkpoints").glob("best-*"))) == 2
-    assert final.read_bytes() == (run / "checkpoints" / "last.ckpt").read_bytes()  # the weights the rollout ran
+    assert [(r["step"], r["epoch"], r["n_episodes"]) for r in records] == [(10, 1, 2)]
+    best = list((run / "checkpoints").glob("best-*"))
+    assert [p.name for p in best] == [f"best-epoch0001-step000010-success{records[0]['success_rate']:.2f}.ckpt"]
+    assert best[0].read_bytes() == (run / "checkpoints" / "last.ckpt").read_bytes()  # the weights the rollout ran
     # Resumed again, nothing is due: no second rollout at step 10.
     again = run_udit(*resume, timeout=300)
     assert again.returncode == 0 and "cut short" not in again.stderr
-    assert len((run / "rollouts.jsonl").read_text().splitlines()) == 2
+    assert len((run / "rollouts.jsonl").read_text().splitlines()) == 1
 
 
 @pytest.mark.slow

@@ -52,7 +52,9 @@ def load_policy(ckpt_path: str | Path, device: str = "cpu") -> Policy:
 
 
 def checked_policy(policy_class: type[Policy], hparams: dict[str, Any], state: dict[str, torch.Tensor], where: str,
-             device: str) -> Policy:
+                   device: str) -> Policy:
+    """``policy_class`` rebuilt from ``hparams`` and ``state`` (read from ``where``), refused in one line
+    when a weight is not finite or the weights do not fit the arguments."""
     # A NaN or inf weight or normaliser range would act as a policy that fails every episode, not as an error.
     broken = next((k for k, v in state.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())), None)
     if broken is not None:
