@@ -6,7 +6,8 @@ nn        networks: the ground only
 policy    the policies and their samplers: nn and the ground, never data or sim
 data      robomimic files: the ground only, never nn or sim
 sim       environments, experts, episodes, evaluation: the ground and data, never training
-training  Lightning glue: everything but the CLI
+training  Lightning glue: everything but serve and the CLI
+serve     the policy server and its client: everything but the CLI (the client: numpy and ZeroMQ only)
 cli       dispatches to everything
 """
 
@@ -27,7 +28,8 @@ ALLOWED = {
     "data": {"ground", "data"},
     "sim": {"ground", "data", "sim"},
     "training": {"ground", "nn", "policy", "data", "sim", "training"},
-    "cli": {"ground", "nn", "policy", "data", "sim", "training", "cli"},
+    "serve": {"ground", "nn", "policy", "data", "sim", "training", "serve"},
+    "cli": {"ground", "nn", "policy", "data", "sim", "training", "serve", "cli"},
 }
 
 
@@ -39,7 +41,7 @@ def layer(module: str) -> str:
     if module == "udit.cli":
         return "cli"
     parts = module.split(".")
-    if len(parts) > 1 and parts[1] in ("nn", "data", "sim", "training"):
+    if len(parts) > 1 and parts[1] in ("nn", "data", "sim", "training", "serve"):
         return parts[1]
     raise AssertionError(f"{module} belongs to no layer: add it to tests/test_layers.py")
 
@@ -95,6 +97,8 @@ def test_the_registry_names_no_module_of_the_package() -> None:
     ("udit/sim/bad.py", "from ..training.ema import EMA\n", "udit.sim.bad (sim) -> udit.training.ema (training)"),
     ("udit/registry.py", "import udit.nn\n", "udit.registry (ground) -> udit.nn (nn)"),
     ("udit/shapes.py", "from udit import policy\n", "udit.shapes (ground) -> udit.policy (policy)"),
+    ("udit/training/bad.py", "from udit.serve.client import PolicyClient\n",
+     "udit.training.bad (training) -> udit.serve.client (serve)"),
 ])
 def test_the_check_fails_on_an_upward_import(module: str, source: str, culprit: str, tmp_path: Path) -> None:
     """A synthetic package tree with one deliberate upward import, at top level, in a function or relative."""

@@ -87,14 +87,17 @@ def data_main(argv: list[str]) -> None:
 
 
 def eval_main(argv: list[str]) -> None:
-    """udit eval: success rate of a checkpoint over seeded robosuite episodes."""
+    """udit eval: success rate of a checkpoint (or of a policy udit serve serves) over seeded robosuite episodes."""
     import torch
 
     from udit.training.checkpoints import evaluate_checkpoint
 
     p = ToolParser(prog="udit eval", description=eval_main.__doc__)
-    p.add_argument("--ckpt_path", required=True,
+    p.add_argument("--ckpt_path",
                    help="a checkpoint (.ckpt), a folder from udit export, or a Hub id (owner/name[@revision])")
+    p.add_argument("--server", metavar="URL", help="instead of --ckpt_path: act through udit serve at "
+                   "tcp://HOST:PORT (the environment is the served policy's)")
+    p.add_argument("--token", help="the --server's token, if it was started with one")
     p.add_argument("--n_episodes", type=int, default=50)
     p.add_argument("--seed", type=int, default=100000, help="episode i starts from seed + i")
     p.add_argument("--max_steps", type=int, default=None, help="control steps per episode (default: the task's)")
@@ -119,9 +122,49 @@ def eval_main(argv: list[str]) -> None:
                    help="which training steps an epsilon sampler visits (trailing: from the noisiest); "
                         "default: the checkpoint's")
     a = p.parse_args(argv)
+    if (a.ckpt_path is None) == (a.server is None):
+        p.error("give exactly one of --ckpt_path (evaluate a checkpoint here) and --server URL (through udit serve)")
+    if a.token is not None and a.server is None:
+        p.error("--token is the --server's: a checkpoint evaluated here needs none")
+    if a.server is not None:
+        _eval_through_server(p, a, argv)
+        return
     evaluate_checkpoint(a.ckpt_path, a.n_episodes, a.seed, a.max_steps, a.n_workers, a.device, a.out, a.video,
                         a.video_dir, a.video_camera, a.video_size, a.sampler, a.num_inference_steps, a.n_envs,
                         a.timestep_spacing)
+
+
+def _eval_through_server(p: ToolParser, a: argparse.Namespace, argv: list[str]) -> None:
+    from udit.serve.evaluate import evaluate_server
+
+    # The served policy samples as the server loaded it, one request at a time: these flags have no say here.
+    local = [f for f in ("--n_workers", "--n_envs", "--device", "--sampler", "--model.sampler", "--num_inference_steps",
+                         "--model.num_inference_steps", "--timestep_spacing", "--model.timestep_spacing")
+             if any(arg == f or arg.startswith(f"{f}=") for arg in argv)]
+    if local:
+        p.error(f"{local[0]} applies to a policy evaluated here, not to --server (set it on udit serve's side)")
+    evaluate_server(a.server, a.token, a.n_episodes, a.seed, a.max_steps, a.out, a.video, a.video_dir,
+                    a.video_camera, a.video_size)
+
+
+def serve_main(argv: list[str]) -> None:
+    """udit serve: a policy behind a ZeroMQ socket, for PolicyClient and udit eval --server (localhost by default)."""
+    import torch
+
+    from udit.serve.server import serve_checkpoint
+
+    p = ToolParser(prog="udit serve", description=serve_main.__doc__)
+    p.add_argument("--ckpt_path", required=True,
+                   help="a checkpoint (.ckpt), a folder from udit export, or a Hub id (owner/name[@revision])")
+    p.add_argument("--host", default="127.0.0.1", help="the address to listen on; any but loopback needs --token")
+    p.add_argument("--port", type=int, default=5555, help="the TCP port (0: a free one, printed)")
+    p.add_argument("--token", help="a secret every request must carry")
+    p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    p.add_argument("--max_message_mb", type=float, default=16.0, help="a larger request is refused")
+    p.add_argument("--max_sessions", type=int, default=1024, help="client sessions kept (the oldest is dropped)")
+    p.add_argument("--threads", type=int, default=1, help="torch threads (1: the arithmetic of in-process udit eval)")
+    a = p.parse_args(argv)
+    serve_checkpoint(a.ckpt_path, a.host, a.port, a.token, a.device, a.max_message_mb, a.max_sessions, a.threads)
 
 
 def export_main(argv: list[str]) -> None:
@@ -317,7 +360,7 @@ def fit_main(argv: list[str] | None) -> None:
 
 
 TOOLS = {"collect": collect_main, "data": data_main, "eval": eval_main, "export": export_main, "params": params_main,
-         "grid": grid_main}
+         "grid": grid_main, "serve": serve_main}
 # For `udit --help`: LightningCLI's own help knows only its subcommands (and predict, which udit's policies lack).
 SUBCOMMANDS = {
     "fit": "train a policy on a robomimic dataset (LightningCLI: --config, --model.*, --data.*, --trainer.*)",
@@ -325,6 +368,7 @@ SUBCOMMANDS = {
     "test": "one pass of a checkpoint over the test split (--ckpt_path)",
     "eval": "success rate of a checkpoint over seeded robosuite episodes",
     "export": "a checkpoint's policy as a folder of JSON and safetensors, loadable with no pickle (and the Hub)",
+    "serve": "serve a policy over ZeroMQ for a robot-side PolicyClient and udit eval --server",
     "collect": "scripted-expert demonstrations in robosuite, written as a robomimic HDF5 file",
     "data info": "what a robomimic HDF5 file holds: demos, lengths, keys and shapes, action ranges, filter keys",
     "data play": "replay a demo's stored simulator states into an mp4 (--demo N --out demo.mp4)",

@@ -251,6 +251,25 @@ def evaluate_checkpoint(
     result and writes it to ``out`` (never over an existing file) in the rollout callback's schema,
     plus the sampling it used. ``sampler``, ``num_inference_steps`` and ``timestep_spacing`` override
     the checkpoint's."""
+    check_evaluation(n_episodes, seed, n_workers, n_envs, n_videos, video_size)
+    check_device(device)
+    policy = load_policy(ckpt_path, device)
+    sampling = with_sampling(policy, sampler, num_inference_steps, timestep_spacing)
+    if out:
+        check_writable(Path(out), "--out")
+    env_args = policy.hparams.get("env_args")
+    if not env_args:
+        raise UditError(f"{ckpt_path}: the checkpoint has no env_args to build its environment")
+    ckpt = Path(ckpt_path)
+    local = ckpt.exists()  # else a Hub id: its videos and a rescued result go to the working folder
+    return evaluate_agent(policy, env_args, str(ckpt_path), ckpt.stem, run_folder(ckpt) if local else Path("."),
+                          ckpt.parent if local else Path("."), n_episodes, seed, max_steps, n_workers, out, n_videos,
+                          video_dir, video_camera, video_size, n_envs,
+                          {"ckpt_path": str(ckpt_path), "seed": seed, "sampling": sampling})
+
+
+def check_evaluation(n_episodes: int, seed: int, n_workers: int, n_envs: int, n_videos: int, video_size: int) -> None:
+    """Refuse ``udit eval`` flags that cannot run, before a policy is loaded or a server asked."""
     if n_episodes < 1:
         raise UditError(f"--n_episodes {n_episodes}: must be at least 1")
     if n_workers < 0:
@@ -266,45 +285,48 @@ def evaluate_checkpoint(
     if n_videos < 0:
         raise UditError(f"--video {n_videos}: must be 0 (no videos) or more")
     check_video_size(video_size, "--video_size")
-    check_device(device)
-    policy = load_policy(ckpt_path, device)
-    sampling = with_sampling(policy, sampler, num_inference_steps, timestep_spacing)
+
+
+def evaluate_agent(
+    agent: Any, env_args: dict[str, Any], source: str, stem: str, folder: Path, rescue_folder: Path,
+    n_episodes: int, seed: int,
+    max_steps: int | None, n_workers: int, out: str | None, n_videos: int, video_dir: str | None,
+    video_camera: str, video_size: int, n_envs: int = 1, record: dict[str, Any] | None = None,
+) -> Evaluation:
+    """The episodes of ``udit eval`` for ``agent`` (a policy, or a client of a served one, named
+    ``source``): printed, written to ``out`` (else rescued to ``rescue_folder``) after ``record``, and
+    filmed to ``video_dir`` (default ``folder/videos``), files named after ``stem``; the caller has
+    checked that ``out`` can be written."""
     out_path = Path(out) if out else None
-    if out_path is not None:
-        check_writable(out_path, "--out")
-    env_args = policy.hparams.get("env_args")
-    if not env_args:
-        raise UditError(f"{ckpt_path}: the checkpoint has no env_args to build its environment")
-    cameras = check_env(env_args, f"{ckpt_path}: its env_args")
+    cameras = check_env(env_args, f"{source}: its env_args")
     if n_videos > 0 and video_camera not in cameras:
         raise UditError(f"--video_camera: {video_camera!r} is not a camera of the checkpoint's "
                         f"{env_args['env_name']}; choose from {', '.join(cameras)}")
     seeds = [seed + i for i in range(n_episodes)]
     video = VideoSpec(tuple(seeds[:n_videos]), video_camera, video_size)
-    result = evaluate(policy, env_args, seeds, max_steps, n_workers=n_workers, video=video, progress=True,
+    result = evaluate(agent, env_args, seeds, max_steps, n_workers=n_workers, video=video, progress=True,
                       n_envs=n_envs)
-    ckpt = Path(ckpt_path)
-    local = ckpt.exists()  # else a Hub id: its videos and a rescued result go to the working folder
-    folder = Path(video_dir) if video_dir else (run_folder(ckpt) if local else Path(".")) / "videos"
+    videos = Path(video_dir) if video_dir else folder / "videos"
+    sampling = (record or {}).get("sampling")
     sampled = f", {sampling['sampler']} {sampling['num_inference_steps']} steps" if sampling else ""
     print(f"success rate {result.success_rate:.3f} over {len(result.episodes)} episodes in {result.seconds:.1f} s "
-          f"({ckpt_path}{sampled})")
+          f"({source}{sampled})")
     if result.errors:
         print(f"{len(result.errors)} episodes crashed and count as failures: seeds {[e.seed for e in result.errors]}")
     if out_path is not None:
-        record = {"ckpt_path": str(ckpt_path), "seed": seed, "sampling": sampling, **result.to_dict()}
+        written = {**(record or {}), **result.to_dict()}
         try:
-            write_json(out_path, record)
+            write_json(out_path, written)
         except OSError as e:
             # The episodes are done: keep their results beside the checkpoint rather than lose them.
-            rescue = (ckpt if local else Path(ckpt.name)).with_name(f"{ckpt.stem}_eval_seed{seed}_n{n_episodes}.json")
-            write_json(rescue, record)
+            rescue = rescue_folder / f"{stem}_eval_seed{seed}_n{n_episodes}.json"
+            write_json(rescue, written)
             raise UditError(f"--out {out_path}: cannot be written ({e.strerror or e}); "
                             f"the results were saved to {rescue}") from None
     # After the results are kept, so a video that cannot be written loses no episode.
     for e in result.episodes:
         if e.frames is not None:
-            print(f"video: {write_video(folder / f'eval_{ckpt.stem}_seed{e.seed}.mp4', e.frames)}")
+            print(f"video: {write_video(videos / f'eval_{stem}_seed{e.seed}.mp4', e.frames)}")
     return result
 
 

@@ -1,0 +1,253 @@
+"""``udit serve``: a trained policy behind a ZeroMQ ROUTER socket, for a robot-side client.
+
+One ROUTER socket serves every client (ZeroMQ routes each reply to the peer that sent the request)
+and the server answers requests one at a time, in arrival order. Messages follow
+:mod:`udit.serve.protocol` (a JSON header, then raw array frames). A request's header holds:
+
+``op``       ``info`` | ``reset`` | ``act``
+``id``       the client's request id, echoed in the reply so it can match replies to requests
+``session``  the client's session id (a string of at most 128 characters; ``reset`` and ``act``)
+``token``    the server's token, when it has one (compared with ``hmac.compare_digest``)
+``seed``     ``reset``: an integer that fixes the session's sampling noise, or null (unseeded)
+``chunk``    ``act``: how many chunks this session has received since its reset (0, 1, ...)
+``span``     ``act``: ``executed`` (default: ``policy.predict_action``, the ``n_action_steps`` env
+             actions to run) or ``future`` (every predicted env action from the present on,
+             ``horizon - n_obs_steps + 1`` of them, for temporal ensembling on the client)
+``arrays``   ``act``: one array per observation key of the policy, ``[n_obs_steps, *shape]``,
+             float32 for low-dimensional keys and uint8 for camera images (``info`` lists them)
+
+A reply's header holds ``id``, ``op``, ``ok`` and, on success, ``server_ms`` (the server's compute
+time) and: for ``info`` an ``info`` object (the format's ``version``, the policy class, ``obs`` {key: {shape, dtype}},
+``n_obs_steps``, ``n_action_steps``, ``horizon``, ``action_dim`` 7, ``env_args``); for ``act``,
+``chunk`` and one array ``action``, float32 ``[n, 7]``. A refused request gets ``ok: false`` and
+``error``, one line naming the problem (``id`` null when the header could not be read), and the
+server goes on serving.
+
+Seeding: ``reset`` with a seed makes the session its own ``torch.Generator`` seeded so, as
+``Policy.reset(seed=...)`` does in-process, and each ``act`` draws the next chunk's noise from it,
+so a client that sends the same windows gets exactly the in-process chunks. ``act`` must carry the
+session's next chunk number: a lost or repeated request would otherwise shift the noise of every
+later chunk without a sign. The newest ``max_sessions`` sessions are kept.
+"""
+
+from __future__ import annotations
+
+import collections
+import hmac
+import ipaddress
+import math
+import time
+from typing import Any
+
+import numpy as np
+import torch
+import zmq
+
+from udit import actions as actions_lib
+from udit.errors import UditError
+from udit.policy import Policy
+from udit.serve.protocol import VERSION, ProtocolError, decode_arrays, decode_header, encode
+
+OPS = ("info", "reset", "act")
+
+
+def is_loopback(host: str) -> bool:
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False  # an interface name or a hostname: it may face a network
+
+
+def check_bind(host: str, token: str | None) -> None:
+    """Refuse to serve beyond this machine without a token: anyone who reaches the port could drive the robot."""
+    if not is_loopback(host) and not token:
+        raise UditError(f"--host {host} is reachable from other machines: give --token SECRET (clients send it), "
+                        "or serve on 127.0.0.1")
+
+
+class PolicyServer:
+    """``policy`` served on ``tcp://host:port`` (port 0: a free port; :attr:`url` says which).
+
+    ``max_message_mb`` bounds a request: a larger one is refused with an error reply, and one over
+    four times the limit is dropped by ZeroMQ itself (``MAXMSGSIZE``) before it is read, which
+    disconnects that client.
+    """
+
+    def __init__(self, policy: Policy, host: str = "127.0.0.1", port: int = 5555, token: str | None = None,
+                 max_message_mb: float = 16.0, max_sessions: int = 1024) -> None:
+        check_bind(host, token)
+        if not max_message_mb > 0:
+            raise UditError(f"--max_message_mb {max_message_mb}: must be a number > 0")
+        if max_sessions < 1:
+            raise UditError(f"--max_sessions {max_sessions}: must be at least 1")
+        if policy.hparams.get("temporal_ensemble") is not None:
+            raise UditError("this ACT policy ensembles its chunks in-process (temporal_ensemble): serve one without it "
+                            "and ensemble on the client, PolicyClient(url, temporal_ensemble=m)")
+        self.policy, self.token = policy.eval(), token
+        self.max_bytes = int(max_message_mb * 2**20)
+        self.max_sessions = max_sessions
+        self.sessions: collections.OrderedDict[str, dict[str, Any]] = collections.OrderedDict()
+        self.n_requests = 0
+        hp, geometry = policy.hparams, policy.geometry
+        self.expected = {k: ([geometry.n_obs_steps, *s], "uint8" if len(s) == 3 else "float32")
+                         for k, s in (hp.obs_shapes or {}).items() if k in policy.obs_encoder.keys}
+        self.info = {"version": VERSION, "policy": type(policy).__name__,
+                     "obs": {k: {"shape": s, "dtype": d} for k, (s, d) in self.expected.items()},
+                     "n_obs_steps": geometry.n_obs_steps, "n_action_steps": geometry.n_action_steps,
+                     "horizon": geometry.horizon, "action_dim": 7, "env_args": hp.get("env_args")}
+        self.socket = zmq.Context.instance().socket(zmq.ROUTER)
+        self.socket.setsockopt(zmq.LINGER, 0)
+        self.socket.setsockopt(zmq.MAXMSGSIZE, 4 * self.max_bytes)
+        try:
+            self.socket.bind(f"tcp://{host}:{port or '*'}")
+        except zmq.ZMQError as e:
+            self.socket.close()
+            raise UditError(f"--host {host} --port {port}: cannot listen there ({e})") from None
+        self.url = self.socket.getsockopt_string(zmq.LAST_ENDPOINT)
+
+    def serve(self, stop: Any = None, poll_ms: int = 100) -> None:
+        """Answer requests until ``stop`` (a ``threading.Event``) is set; it is checked every ``poll_ms``."""
+        while stop is None or not stop.is_set():
+            if not self.socket.poll(poll_ms):
+                continue
+            frames = self.socket.recv_multipart()
+            route, message = frames[:1], frames[1:]
+            if message[:1] == [b""]:  # a REQ client's envelope delimiter: keep it for the reply
+                route, message = frames[:2], frames[2:]
+            self.socket.send_multipart([*route, *self.handle(message)])
+
+    def close(self) -> None:
+        self.socket.close()
+
+    def handle(self, frames: list[bytes]) -> list[bytes]:
+        """One request's frames -> the reply's frames; a bad request is an error reply, never an exception."""
+        self.n_requests += 1
+        header: dict[str, Any] = {}
+        try:
+            size = sum(len(f) for f in frames)
+            if size > self.max_bytes:
+                raise ProtocolError(f"the message is {size / 2**20:.1f} MB, over the server's --max_message_mb "
+                                    f"{self.max_bytes / 2**20:g}")
+            if not frames:
+                raise ProtocolError("the message is empty: expected a JSON header frame")
+            header = decode_header(frames[0])
+            if self.token is not None and not hmac.compare_digest(str(header.get("token", "")).encode(),
+                                                                  self.token.encode()):
+                raise ProtocolError("missing or wrong token: this server needs the token it was started with")
+            op = header.get("op")
+            if op not in OPS:
+                raise ProtocolError(f"unknown op {op!r:.40}: expected one of {', '.join(OPS)}")
+            start = time.perf_counter()
+            reply, arrays = getattr(self, f"_{op}")(header, frames[1:])
+            reply["server_ms"] = (time.perf_counter() - start) * 1e3
+            return encode({"id": _id(header), "op": op, "ok": True, **reply}, arrays)
+        except ProtocolError as e:
+            return encode({"id": _id(header), "op": header.get("op"), "ok": False, "error": str(e)})
+        except Exception as e:  # noqa: BLE001 - the policy failing on one request must not stop the server
+            message = " ".join(str(e).split())
+            return encode({"id": _id(header), "op": header.get("op"), "ok": False,
+                           "error": f"the policy failed: {type(e).__name__}: {message}"})
+
+    def _info(self, header: dict[str, Any], frames: list[bytes]) -> tuple[dict[str, Any], dict]:
+        return {"info": self.info}, {}
+
+    def _session(self, header: dict[str, Any]) -> str:
+        session = header.get("session")
+        if not (isinstance(session, str) and 0 < len(session) <= 128):
+            raise ProtocolError(f"header 'session' must be a string of 1 to 128 characters, got {session!r:.40}")
+        return session
+
+    def _reset(self, header: dict[str, Any], frames: list[bytes]) -> tuple[dict[str, Any], dict]:
+        session, seed = self._session(header), header.get("seed")
+        if seed is not None and not (isinstance(seed, int) and not isinstance(seed, bool) and 0 <= seed < 2**64):
+            raise ProtocolError(f"header 'seed' must be null or an integer in 0..2**64-1, got {seed!r:.40}")
+        # A list of one generator, as Policy.reset_envs makes: the noise is drawn the same way, row by row.
+        generators = None if seed is None else [torch.Generator(device=self.policy.device).manual_seed(seed)]
+        self.sessions.pop(session, None)
+        self.sessions[session] = {"generators": generators, "chunk": 0}
+        while len(self.sessions) > self.max_sessions:
+            self.sessions.popitem(last=False)
+        return {"session": session, "seed": seed}, {}
+
+    def _act(self, header: dict[str, Any], frames: list[bytes]) -> tuple[dict[str, Any], dict]:
+        session = self._session(header)
+        state = self.sessions.get(session)
+        if state is None:
+            raise ProtocolError(f"session {session!r} is unknown: send reset first (the server keeps the newest "
+                                f"{self.max_sessions} sessions)")
+        chunk, span = header.get("chunk"), header.get("span", "executed")
+        if chunk != state["chunk"]:
+            raise ProtocolError(f"header 'chunk' is {chunk!r:.40}, session {session!r} expects {state['chunk']}: a "
+                                "request was lost or repeated, which would shift the noise of later chunks; reset")
+        if span not in ("executed", "future"):
+            raise ProtocolError(f"header 'span' {span!r:.40}: expected executed or future")
+        window = self._window(decode_arrays(header, frames))
+        policy = self.policy
+        try:
+            if span == "executed":
+                action = policy.predict_action(window, state["generators"])
+            else:
+                future = policy.env_chunk(window, state["generators"])[:, policy.geometry.now:]
+                action = actions_lib.to_env(future, policy.hparams.action_space)
+        except Exception:
+            # Its generator may have moved part of a chunk: later chunks would not be in-process ones.
+            del self.sessions[session]
+            raise
+        state["chunk"] += 1
+        self.sessions.move_to_end(session)
+        return {"chunk": chunk}, {"action": action[0].float().cpu().numpy()}
+
+    def _window(self, arrays: dict[str, np.ndarray]) -> dict[str, torch.Tensor]:
+        missing = [k for k in self.expected if k not in arrays]
+        if missing:
+            raise ProtocolError(f"observation is missing key(s) {missing}; the policy uses {list(self.expected)}")
+        extra = [k for k in arrays if k not in self.expected]
+        if extra:
+            raise ProtocolError(f"observation key(s) {extra} are not the policy's; it uses {list(self.expected)}")
+        for key, (shape, dtype) in self.expected.items():
+            got = arrays[key]
+            if list(got.shape) != shape:
+                frames = f" ({got.shape[0]} frames, the policy sees n_obs_steps={shape[0]})" if got.ndim == len(
+                    shape) and list(got.shape[1:]) == shape[1:] else ""
+                raise ProtocolError(f"observation {key!r} has shape {list(got.shape)}, expected {shape}{frames}")
+            if got.dtype.name != dtype:
+                raise ProtocolError(f"observation {key!r} has dtype {got.dtype.name}, expected {dtype}")
+            if dtype == "float32" and not np.isfinite(got).all():
+                raise ProtocolError(f"observation {key!r} holds a non-finite value")
+        return {k: torch.from_numpy(v)[None] for k, v in arrays.items()}
+
+
+def _id(header: dict[str, Any]) -> Any:
+    value = header.get("id")
+    return value if isinstance(value, int | str) and not isinstance(value, bool) else None
+
+
+def serve_checkpoint(ckpt_path: str, host: str, port: int, token: str | None, device: str, max_message_mb: float,
+                     max_sessions: int, threads: int) -> None:
+    """``udit serve``: load ``ckpt_path`` and serve it until SIGINT or SIGTERM."""
+    import signal
+    import threading
+
+    from udit.training.checkpoints import check_device, load_policy
+
+    check_bind(host, token)  # before the checkpoint is read
+    if threads < 1:
+        raise UditError(f"--threads {threads}: must be at least 1")
+    if not math.isfinite(max_message_mb):
+        raise UditError(f"--max_message_mb {max_message_mb}: must be a finite number > 0")
+    check_device(device)
+    # One thread by default, as in-process evaluation acts, so both compute the same arithmetic.
+    torch.set_num_threads(threads)
+    server = PolicyServer(load_policy(ckpt_path, device), host, port, token, max_message_mb, max_sessions)
+    stop = threading.Event()
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        signal.signal(sig, lambda *_: stop.set())
+    print(f"serving {ckpt_path} ({server.info['policy']}) on {server.url}"
+          f"{' (token required)' if token else ''}; Ctrl+C stops", flush=True)
+    try:
+        server.serve(stop)
+    finally:
+        server.close()
+    print(f"stopped after {server.n_requests} requests", flush=True)

@@ -1,0 +1,280 @@
+"""The policy server: ``udit serve`` answers PolicyClient over ZeroMQ with the chunks the policy
+computes in-process, to many clients at once, and keeps serving through malformed requests."""
+
+from __future__ import annotations
+
+import contextlib
+import json
+import subprocess
+import sys
+import threading
+import time
+from collections.abc import Callable, Iterator
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+import zmq
+from test_export import OBS, POLICIES, fitted, observations, save
+
+from udit.errors import UditError
+from udit.policy import ACTPolicy, DiffusionPolicy, Policy
+from udit.serve.client import PolicyClient
+from udit.serve.protocol import encode
+from udit.serve.server import PolicyServer
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+@contextlib.contextmanager
+def served(policy: Policy, **kwargs: object) -> Iterator[PolicyServer]:
+    """``policy`` served on a free loopback port from a thread of this process."""
+    server = PolicyServer(policy, port=0, **kwargs)
+    stop = threading.Event()
+    thread = threading.Thread(target=server.serve, args=(stop,), daemon=True)
+    thread.start()
+    try:
+        yield server
+    finally:
+        stop.set()
+        thread.join()
+        server.close()
+
+
+def small(kind: str) -> Policy:
+    torch.manual_seed(0)
+    return fitted(POLICIES[kind]()).eval()
+
+
+def reply(socket: zmq.Socket, frames: list[bytes]) -> dict:
+    socket.send_multipart(frames)
+    assert socket.poll(5000), "the server did not answer"
+    return json.loads(socket.recv_multipart()[0])
+
+
+def test_the_client_imports_no_torch() -> None:
+    code = "import sys, udit.serve.client; assert 'torch' not in sys.modules, sorted(sys.modules)"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr[-2000:]
+
+
+@pytest.mark.parametrize("kind", ["udit", "act", "image"])
+def test_acting_through_the_server_is_policy_act_exactly(kind: str) -> None:
+    policy = small(kind)
+    obs = observations(policy, 20, seed=1)  # several chunks, so the session's noise must advance as in-process
+    with served(policy) as server, PolicyClient(server.url) as client:
+        for seed in (3, 4):
+            client.reset(seed=seed)
+            remote = np.stack([client.act(o) for o in obs])
+            policy.reset(seed=seed)
+            local = np.stack([policy.act(o) for o in obs])
+            assert remote.dtype == local.dtype and np.array_equal(remote, local)
+        info = client.info
+    assert info["n_obs_steps"] == 2 and info["n_action_steps"] == policy.geometry.n_action_steps
+    assert info["obs"] == {k: {"shape": [2, *s], "dtype": "uint8" if len(s) == 3 else "float32"}
+                           for k, s in policy.hparams.obs_shapes.items()}
+
+
+def test_eight_clients_at_once_each_get_their_own_chunks(capsys: pytest.CaptureFixture) -> None:
+    """The acceptance load test: 8 concurrent clients x 500 requests, each reply matched to its request
+    (its id, the session's chunk number, and the chunk the policy computes in-process for that
+    client's observations and noise)."""
+    torch.manual_seed(0)
+    policy = fitted(DiffusionPolicy(obs_shapes=OBS, width=16, head_dim=8, num_inference_steps=1)).eval()
+    n_clients, n_requests = 8, 500
+    windows = {c: [{k: np.random.default_rng([c, i]).normal(size=(2, *s)).astype(np.float32) for k, s in OBS.items()}
+                   for i in range(n_requests)] for c in range(n_clients)}
+    got: dict[int, list[np.ndarray]] = {}
+    latency: list[float] = []
+    errors: list[BaseException] = []
+
+    def run(c: int, url: str) -> None:
+        try:
+            with PolicyClient(url) as client:
+                client.reset(seed=1000 + c)
+                got[c] = []
+                for i, window in enumerate(windows[c]):
+                    start = time.perf_counter()
+                    got[c].append(client.predict(window))
+                    latency.append(time.perf_counter() - start)
+                    assert client.last_reply["chunk"] == i and client.last_reply["id"] == i + 3  # after info, reset
+        except BaseException as e:  # noqa: BLE001 - raised again in the test's thread
+            errors.append(e)
+
+    previous = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        with served(policy) as server:
+            start = time.perf_counter()
+            threads = [threading.Thread(target=run, args=(c, server.url)) for c in range(n_clients)]
+            for t in threads:
+                t.start()
+            for t in threads:
+                t.join()
+            seconds = time.perf_counter() - start
+        assert not errors, errors[0]
+        for c in range(n_clients):
+            generators = [torch.Generator().manual_seed(1000 + c)]
+            expected = [policy.predict_action({k: torch.from_numpy(v)[None] for k, v in w.items()}, generators)[0]
+                        for w in windows[c]]
+            assert all(np.array_equal(g, e.numpy()) for g, e in zip(got[c], expected, strict=True)), f"client {c}"
+    finally:
+        torch.set_num_threads(previous)
+    p50, p99 = np.percentile(np.array(latency) * 1e3, [50, 99])
+    with capsys.disabled():
+        print(f"\n{n_clients} clients x {n_requests} requests in {seconds:.1f} s: p50 {p50:.2f} ms, p99 {p99:.2f} ms")
+
+
+def test_malformed_requests_get_error_replies_and_the_server_keeps_serving() -> None:
+    policy = small("udit")
+    good = {k: np.zeros((2, *s), np.float32) for k, s in OBS.items()}
+    token = {"token": "s3cret", "session": "raw"}
+
+    def act(arrays: dict[str, np.ndarray], chunk: int = 0, **header: object) -> list[bytes]:
+        return encode({"op": "act", "id": 7, **token, "chunk": chunk, **header}, arrays)
+
+    header = json.dumps({"op": "act", "id": 7, **token, "chunk": 0,
+                         "arrays": [{"key": "object", "dtype": "float32", "shape": [2, 10]}]}).encode()
+    burst = [
+        ([b"\xff\x00 not json"], None, "is not a UTF-8 JSON header"),
+        ([b"[1, 2]"], None, "must be a JSON object, got list"),
+        (encode({"op": "act", "id": 7, "session": "raw"}), 7, "missing or wrong token"),
+        (encode({"op": "act", "id": 7, "session": "raw", "token": "guess"}), 7, "missing or wrong token"),
+        (encode({"op": "launch", "id": 7, **token}), 7, "unknown op 'launch': expected one of info, reset, act"),
+        (encode({"op": "act", "id": 7, **token, "session": "never-reset", "chunk": 0}, good), 7,
+         "session 'never-reset' is unknown: send reset first"),
+        (act({"object": good["object"]}), 7, "observation is missing key(s) ['robot0_eef_pos']"),
+        (act({**good, "gripper": np.zeros((2, 1), np.float32)}), 7, "key(s) ['gripper'] are not the policy's"),
+        (act({**good, "object": np.zeros((2, 9), np.float32)}), 7, "'object' has shape [2, 9], expected [2, 10]"),
+        (act({**good, "object": np.zeros((3, 10), np.float32)}), 7,
+         "'object' has shape [3, 10], expected [2, 10] (3 frames, the policy sees n_obs_steps=2)"),
+        (act({**good, "object": np.zeros((2, 10), np.float64)}), 7, "'object' has dtype float64, expected float32"),
+        (act({**good, "object": np.full((2, 10), np.nan, np.float32)}), 7, "'object' holds a non-finite value"),
+        ([header, b"\x00" * 7], 7, "array 'object': float32 [2, 10] is 80 bytes, its frame holds 7"),
+        ([header], 7, "header 'arrays' lists 1 arrays but the message has 0 array frames"),
+        ([header.replace(b'"float32"', b'"object"'), b"\x00" * 80], 7, "dtype 'object' is not one of"),
+        (act(good, chunk=5), 7, "header 'chunk' is 5, session 'raw' expects 0: a request was lost or repeated"),
+        (act({**good, "object": np.zeros((2, 10, 40000), np.float32)}), None, "over the server's --max_message_mb 1"),
+    ]
+    with served(policy, token="s3cret", max_message_mb=1) as server:
+        raw = zmq.Context.instance().socket(zmq.DEALER)
+        raw.setsockopt(zmq.LINGER, 0)
+        raw.connect(server.url)
+        assert reply(raw, encode({"op": "reset", "id": 1, **token, "seed": 5}))["ok"]
+        for frames, request_id, error in burst:
+            answer = reply(raw, frames)
+            assert answer["ok"] is False and error in answer["error"], (error, answer)
+            assert answer["id"] == request_id and "\n" not in answer["error"]
+        raw.close()
+        # The session survived the burst: its first chunk is still chunk 0 of seed 5's noise.
+        with PolicyClient(server.url, token="s3cret") as client:
+            client.session = "raw"
+            chunk = client.predict(good)
+        expected = policy.predict_action({k: torch.from_numpy(v)[None] for k, v in good.items()},
+                                         [torch.Generator().manual_seed(5)])[0].numpy()
+        assert np.array_equal(chunk, expected)
+
+
+def test_tokens_and_binds(udit_here: Callable, tmp_path: Path) -> None:
+    policy = small("act")
+    with pytest.raises(UditError, match=r"^--host 0\.0\.0\.0 is reachable from other machines: give --token"):
+        PolicyServer(policy, host="0.0.0.0", port=0)
+    ckpt = save(policy, tmp_path / "p.ckpt")
+    done = udit_here("serve", "--ckpt_path", str(ckpt), "--host", "0.0.0.0", cwd=tmp_path)
+    assert done.returncode == 2 and done.stderr.splitlines() == [
+        "udit: error: --host 0.0.0.0 is reachable from other machines: give --token SECRET (clients send it), "
+        "or serve on 127.0.0.1"]
+    with served(policy, token="s3cret") as server:
+        for token in (None, "s3cre", "s3cret!"):
+            with pytest.raises(UditError, match="info refused: missing or wrong token"):
+                PolicyClient(server.url, token=token)
+        with PolicyClient(server.url, token="s3cret") as client:
+            client.reset(seed=0)
+            assert client.act(observations(policy, 1, seed=0)[0]).shape == (7,)
+    with pytest.raises(UditError, match=r"no reply to request 1 in 0\.2 s \(is udit serve running there\?\)"):
+        PolicyClient(server.url, timeout_s=0.2)  # that server has stopped
+
+
+def test_prefetch_conditions_each_later_chunk_one_step_earlier() -> None:
+    policy = small("udit")
+    obs = observations(policy, 20, seed=2)
+    n = policy.geometry.n_action_steps
+    with served(policy) as server, PolicyClient(server.url, prefetch=True) as client:
+        client.reset(seed=9)
+        remote = np.stack([client.act(o) for o in obs])
+    # As documented: chunk 0 from the window at step 0; chunk j >= 1 from the window ending at step
+    # j * n - 1, the observation the previous chunk's last action was chosen for; the same noise.
+    generators = [torch.Generator().manual_seed(9)]
+    padded = [obs[0], *obs]  # the first observation fills the whole window
+
+    def window(end: int) -> dict[str, torch.Tensor]:
+        return {k: torch.from_numpy(np.stack([padded[end][k], padded[end + 1][k]]))[None] for k in OBS}
+
+    chunks = [policy.predict_action(window(0 if j == 0 else j * n - 1), generators)[0].numpy() for j in range(3)]
+    assert np.array_equal(remote, np.concatenate(chunks)[:20])
+    policy.reset(seed=9)
+    assert np.array_equal(remote[:n], np.stack([policy.act(o) for o in obs[:n]]))  # the first chunk is exact
+
+
+def test_temporal_ensembling_on_the_client_is_acts_own() -> None:
+    torch.manual_seed(0)
+    ensembled = fitted(ACTPolicy(obs_shapes=OBS, width=32, n_heads=2, ff_dim=64, enc_layers=1, dec_layers=1,
+                                 n_action_steps=1, temporal_ensemble=0.01)).eval()
+    with pytest.raises(UditError, match=r"ensembles its chunks in-process .* PolicyClient\(url, temporal_ensemble=m\)"):
+        PolicyServer(ensembled, port=0)
+    plain = ACTPolicy(**{**dict(ensembled.hparams), "temporal_ensemble": None}).eval()
+    plain.load_state_dict(ensembled.state_dict())
+    obs = observations(plain, 20, seed=3)
+    with served(plain) as server, PolicyClient(server.url, temporal_ensemble=0.01) as client:
+        client.reset(seed=0)
+        remote = np.stack([client.act(o) for o in obs])
+    ensembled.reset(seed=0)
+    local = np.stack([ensembled.act(o) for o in obs])
+    assert np.allclose(remote, local, rtol=0, atol=1e-5)
+    plain.reset(seed=0)
+    assert not np.allclose(remote[1:], np.stack([plain.act(o) for o in obs])[1:], atol=1e-4)  # it did average
+    with pytest.raises(UditError, match="temporal_ensemble requests a chunk at every step: it does not combine"):
+        PolicyClient("tcp://127.0.0.1:1", prefetch=True, temporal_ensemble=0.01)
+
+
+@pytest.mark.parametrize("args, error", [
+    ([], "give exactly one of --ckpt_path (evaluate a checkpoint here) and --server URL (through udit serve)"),
+    (["--ckpt_path", "x.ckpt", "--server", "tcp://127.0.0.1:5555"], "give exactly one of --ckpt_path"),
+    (["--ckpt_path", "x.ckpt", "--token", "s3cret"], "--token is the --server's: a checkpoint evaluated here needs"),
+    (["--server", "tcp://127.0.0.1:5555", "--n_workers", "2"],
+     "--n_workers applies to a policy evaluated here, not to --server (set it on udit serve's side)"),
+])
+def test_udit_eval_takes_a_checkpoint_or_a_server(args: list[str], error: str, udit_here: Callable,
+                                                  tmp_path: Path) -> None:
+    done = udit_here("eval", *args, cwd=tmp_path)
+    assert done.returncode == 2 and len(done.stderr.splitlines()) == 1 and error in done.stderr
+
+
+@pytest.mark.slow
+def test_udit_eval_through_udit_serve_gives_the_in_process_episodes(tmp_path: Path, udit_here: Callable) -> None:
+    from udit.sim.env import default_env_args
+
+    torch.manual_seed(0)
+    policy = fitted(DiffusionPolicy(obs_shapes=OBS, width=16, head_dim=8, num_inference_steps=2,
+                                    env_args=default_env_args("Lift")))
+    ckpt = save(policy, tmp_path / "lift.ckpt")
+    server = subprocess.Popen([sys.executable, "-m", "udit.cli", "serve", "--ckpt_path", str(ckpt), "--port", "0",
+                               "--device", "cpu"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    try:
+        banner = server.stdout.readline()
+        assert banner.startswith(f"serving {ckpt} (DiffusionPolicy) on tcp://127.0.0.1:"), server.stderr.read()
+        url = banner.split(" on ")[1].split(";")[0]
+        results = {}
+        for source in (["--ckpt_path", str(ckpt), "--device", "cpu"], ["--server", url]):
+            out = tmp_path / f"{source[0][2:]}.json"
+            done = udit_here("eval", *source, "--n_episodes", "3", "--max_steps", "30", "--out", str(out),
+                             cwd=tmp_path)
+            assert done.returncode == 0, done.stderr
+            results[source[0]] = json.loads(out.read_text())["episodes"]
+    finally:
+        server.terminate()  # SIGTERM: it stops cleanly
+        rest, err = server.communicate(timeout=30)
+    assert server.returncode == 0 and rest.startswith("stopped after ") and "Traceback" not in err, err
+    strip = {k: [{f: e[f] for f in ("seed", "success", "return", "length")} for e in r] for k, r in results.items()}
+    assert strip["--ckpt_path"] == strip["--server"] and [e["length"] for e in strip["--server"]] == [30, 30, 30]
