@@ -123,11 +123,23 @@ def test_the_model_card_names_the_data_steps_and_evaluations_of_a_real_run(tmp_p
     stamp = {"size": ckpt.stat().st_size, "mtime_ns": ckpt.stat().st_mtime_ns}
     (run / "eval").mkdir()
     (run / "eval" / "last-seed200000-n50-stepsNone.json").write_text(
-        json.dumps({"checkpoint": stamp, "step": 7, "success_rate": 0.62, "n_episodes": 50}))
+        json.dumps({"checkpoint": stamp, "step": 7, "success_rate": 0.62, "n_episodes": 50, "max_steps": 400}))
     (run / "eval" / "last-seed300000-n50-stepsNone.json").write_text(  # of an older last.ckpt: left out
         json.dumps({"checkpoint": {**stamp, "size": 1}, "step": 5, "success_rate": 0.1, "n_episodes": 50}))
+    sampling = {"objective": "epsilon", "sampler": "ddim", "num_inference_steps": 10, "timestep_spacing": "leading"}
     mine = tmp_path / "eval.json"
-    mine.write_text(json.dumps({"ckpt_path": str(ckpt), "seed": 500, "success_rate": 0.9, "n_episodes": 10}))
+    mine.write_text(json.dumps({"ckpt_path": str(ckpt), "checkpoint": stamp, "seed": 500, "sampling": sampling,
+                                "success_rate": 0.9, "n_episodes": 10, "max_steps": 400}))
+    # Of an earlier last.ckpt, or sampled otherwise than the exported policy samples: refused, naming why.
+    earlier = tmp_path / "earlier.json"
+    earlier.write_text(json.dumps({**json.loads(mine.read_text()), "checkpoint": {**stamp, "mtime_ns": 1}}))
+    with pytest.raises(UditError, match=r"^--evaluation .*earlier.json: evaluates an earlier version of .*last.ckpt"):
+        export_checkpoint(ckpt, tmp_path / "refused", [str(earlier)])
+    fewer = tmp_path / "fewer.json"
+    fewer.write_text(json.dumps({**json.loads(mine.read_text()), "sampling": {**sampling, "num_inference_steps": 2}}))
+    with pytest.raises(UditError, match=r"^--evaluation .*fewer.json: sampled with .*'num_inference_steps': 2"):
+        export_checkpoint(ckpt, tmp_path / "refused", [str(fewer)])
+    assert not (tmp_path / "refused").exists()
     folder = export_checkpoint(ckpt, tmp_path / "lift_udit", [str(mine)])
     config = json.loads((folder / "config.json").read_text())
     assert config["training"]["seed"] == 3 and config["training"]["data"]["n_demos"] == 10
@@ -137,7 +149,8 @@ def test_the_model_card_names_the_data_steps_and_evaluations_of_a_real_run(tmp_p
     assert card.startswith("---\nlibrary_name: udit\n")
     assert "100 scripted Lift demonstrations collected by udit (`udit collect`, seed 0), 10 of them" in card
     assert "steps: 7 (epoch 3) of max_steps 7, seed 3" in card
-    assert "| udit grid report | 50 | 200000 | 0.620 |" in card and "| udit eval | 10 | 500 | 0.900 |" in card
+    assert "| udit grid report | 50 | 200000 | 400 | 0.620 |" in card
+    assert "| udit eval | 10 | 500 | 400 | 0.900 |" in card
     assert 'udit.load_policy("lift_udit")' in card
 
 
@@ -262,7 +275,7 @@ def test_udit_eval_of_an_exported_run_gives_the_checkpoints_episodes(lift_hdf5: 
     done = udit_here("export", "--ckpt_path", str(ckpt), "--out", "lift", cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     card = (tmp_path / "lift" / "README.md").read_text()
-    assert "steps: 4 (epoch" in card and f"the demonstrations in `{lift_hdf5}`" in card
+    assert "steps: 4 (epoch" in card and f"the demonstrations in `{lift_hdf5.name}`" in card
     assert "| in-training rollout | 1 | 100000 |" in card
     results = {}
     for source in (str(ckpt), "lift"):

@@ -489,6 +489,18 @@ def test_a_failed_runs_last_line_is_its_error_not_wandbs_sign_off(tmp_path: Path
     assert last_words(tmp_path / "none.log", -9) == "interrupted"
 
 
+def wrote_config(run, *changed: str) -> None:
+    """The config.yaml a finished run's fit would have written, with ``changed`` flags applied after its own."""
+    import json
+
+    from udit.training.cli import UditCLI
+
+    args = run.args[1:]
+    i = args.index("--ckpt_path")
+    config = UditCLI([*args[:i], *args[i + 2:], *changed], run=False, instantiate=False).config.as_dict()
+    (run.folder / "version_0" / "config.yaml").write_text(yaml.safe_dump(json.loads(json.dumps(config, default=str))))
+
+
 def test_a_run_with_the_training_of_a_finished_run_of_a_reused_grid_is_linked_not_trained(
         tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     from udit.training.grid import share_finished, status_table
@@ -507,8 +519,13 @@ def test_a_run_with_the_training_of_a_finished_run_of_a_reused_grid_is_linked_no
     second = load_grid(second_path)
     done = next(r for r in first.runs if r.cell == "adaln-asymmetric")
     fake_finished(done, first, {"best-epoch0001-step000010-success0.50.ckpt": 0.5, "last.ckpt": 0.75})
+    wrote_config(done)
     running = next(r for r in first.runs if r.cell == "cross_attn-asymmetric")  # not finished: trained here
     running.folder.mkdir(parents=True)
+    # Finished, but its grid file was edited after it ran: what it trained with is what counts.
+    edited = next(r for r in first.runs if r.cell == "adaln-symmetric")
+    fake_finished(edited, first, {"last.ckpt": 0.5})
+    wrote_config(edited, "--model.lr", "0.0003")
 
     assert [r.name for r in share_finished(second, second.runs, dry_run=True)] == ["adaln-asymmetric/seed0"]
     assert not (tmp_path / "b" / "runs").exists()

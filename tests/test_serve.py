@@ -243,7 +243,8 @@ def test_temporal_ensembling_on_the_client_is_acts_own() -> None:
     (["--ckpt_path", "x.ckpt", "--server", "tcp://127.0.0.1:5555"], "give exactly one of --ckpt_path"),
     (["--ckpt_path", "x.ckpt", "--token", "s3cret"], "--token is the --server's: a checkpoint evaluated here needs"),
     (["--server", "tcp://127.0.0.1:5555", "--n_workers", "2"],
-     "--n_workers applies to a policy evaluated here, not to --server (set it on udit serve's side)"),
+     "--n_workers applies to a policy evaluated here, not to --server (the server samples as its checkpoint was "
+     "trained and answers one request at a time)"),
 ])
 def test_udit_eval_takes_a_checkpoint_or_a_server(args: list[str], error: str, udit_here: Callable,
                                                   tmp_path: Path) -> None:

@@ -142,7 +142,8 @@ def _eval_through_server(p: ToolParser, a: argparse.Namespace, argv: list[str]) 
                          "--model.num_inference_steps", "--timestep_spacing", "--model.timestep_spacing")
              if any(arg == f or arg.startswith(f"{f}=") for arg in argv)]
     if local:
-        p.error(f"{local[0]} applies to a policy evaluated here, not to --server (set it on udit serve's side)")
+        p.error(f"{local[0]} applies to a policy evaluated here, not to --server (the server samples as its "
+                "checkpoint was trained and answers one request at a time)")
     evaluate_server(a.server, a.token, a.n_episodes, a.seed, a.max_steps, a.out, a.video, a.video_dir,
                     a.video_camera, a.video_size)
 

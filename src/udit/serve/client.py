@@ -83,8 +83,12 @@ class PolicyClient:
     def reset(self, env: Any = None, seed: int | None = None) -> None:
         """Start an episode; ``seed`` fixes the server-side sampling noise of the whole episode
         (``env`` is unused, as in ``Policy.reset``)."""
-        if self._pending is not None:
-            self._receive(self._pending)  # a prefetched chunk of the last episode: dropped
+        pending, self._pending = self._pending, None
+        if pending is not None:
+            try:
+                self._receive(pending)  # a prefetched chunk of the last episode: dropped, and so is its error
+            except UditError:
+                pass
         self.request("reset", seed=seed)
         self._reset_state()
 
@@ -95,7 +99,8 @@ class PolicyClient:
             return self._ensembled()
         if not self._queue:
             if self._pending is not None:
-                chunk, self._pending = self._chunk(self._receive(self._pending)), None
+                pending, self._pending = self._pending, None  # cleared first: a failed receive must not stick
+                chunk = self._chunk(self._receive(pending))
             else:
                 chunk = self._chunk(self.request("act", self.window(), chunk=self._chunks_received))
             self._queue.extend(chunk)

@@ -25,4 +25,6 @@ def evaluate_server(url: str, token: str | None, n_episodes: int, seed: int, max
             raise UditError(f"--server {url}: the served policy has no env_args to build its environment")
         return evaluate_agent(client, env_args, client.url, "server", Path("."), Path("."), n_episodes, seed,
                               max_steps, 0, out, n_videos, video_dir, video_camera, video_size,
-                              record={"server": client.url, "policy": client.info.get("policy"), "seed": seed})
+                              record={"server": client.url, "policy": client.info.get("policy"),
+                                      "ckpt_path": client.info.get("source"), "seed": seed,
+                                      "sampling": client.info.get("sampling")})

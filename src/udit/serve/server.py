@@ -18,7 +18,8 @@ and the server answers requests one at a time, in arrival order. Messages follow
 
 A reply's header holds ``id``, ``op``, ``ok`` and, on success, ``server_ms`` (the server's compute
 time) and: for ``info`` an ``info`` object (the format's ``version``, the policy class, ``obs`` {key: {shape, dtype}},
-``n_obs_steps``, ``n_action_steps``, ``horizon``, ``action_dim`` 7, ``env_args``); for ``act``,
+``n_obs_steps``, ``n_action_steps``, ``horizon``, ``action_dim`` 7, ``env_args``, and from ``udit serve``
+the ``source`` it loaded and the ``sampling`` it samples with); for ``act``,
 ``chunk`` and one array ``action``, float32 ``[n, 7]``. A refused request gets ``ok: false`` and
 ``error``, one line naming the problem (``id`` null when the header could not be read), and the
 server goes on serving.
@@ -47,6 +48,7 @@ from udit import actions as actions_lib
 from udit.errors import UditError
 from udit.policy import Policy
 from udit.serve.protocol import VERSION, ProtocolError, decode_arrays, decode_header, encode
+from udit.shapes import is_image
 
 OPS = ("info", "reset", "act")
 
@@ -91,7 +93,7 @@ class PolicyServer:
         self.sessions: collections.OrderedDict[str, dict[str, Any]] = collections.OrderedDict()
         self.n_requests = 0
         hp, geometry = policy.hparams, policy.geometry
-        self.expected = {k: ([geometry.n_obs_steps, *s], "uint8" if len(s) == 3 else "float32")
+        self.expected = {k: ([geometry.n_obs_steps, *s], "uint8" if is_image(s) else "float32")
                          for k, s in (hp.obs_shapes or {}).items() if k in policy.obs_encoder.keys}
         self.info = {"version": VERSION, "policy": type(policy).__name__,
                      "obs": {k: {"shape": s, "dtype": d} for k, (s, d) in self.expected.items()},
@@ -230,7 +232,7 @@ def serve_checkpoint(ckpt_path: str, host: str, port: int, token: str | None, de
     import signal
     import threading
 
-    from udit.training.checkpoints import check_device, load_policy
+    from udit.training.checkpoints import check_device, load_policy, with_sampling
 
     check_bind(host, token)  # before the checkpoint is read
     if threads < 1:
@@ -240,7 +242,10 @@ def serve_checkpoint(ckpt_path: str, host: str, port: int, token: str | None, de
     check_device(device)
     # One thread by default, as in-process evaluation acts, so both compute the same arithmetic.
     torch.set_num_threads(threads)
-    server = PolicyServer(load_policy(ckpt_path, device), host, port, token, max_message_mb, max_sessions)
+    policy = load_policy(ckpt_path, device)
+    server = PolicyServer(policy, host, port, token, max_message_mb, max_sessions)
+    # So a result made through the server says what it evaluated, as udit eval --out does in-process.
+    server.info.update(source=str(ckpt_path), sampling=with_sampling(policy, None, None))
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())

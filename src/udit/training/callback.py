@@ -25,7 +25,7 @@ from udit.sim.episode import EpisodeResult, VideoSpec
 from udit.sim.evaluate import Evaluation, EvaluationStopped, check_video_size, evaluate, write_video
 from udit.training.checkpoints import load_policy, read_checkpoint
 from udit.training.ema import EMA
-from udit.training.runs import Checkpoints, final_epoch
+from udit.training.runs import ROLLOUTS, Checkpoints, final_epoch, read_rollouts
 
 log = logging.getLogger(__name__)
 
@@ -115,7 +115,8 @@ class RolloutCallback(L.Callback):
         at_epoch_end = progress.get("processed", 0) == progress.get("started", -1)  # all the epoch's batches ran
         final = (trainer.max_steps > 0 and step >= trainer.max_steps) or (
             (trainer.max_epochs or -1) > 0 and epoch + 1 >= trainer.max_epochs)
-        if step == 0 or not at_epoch_end or not final or step in recorded_steps(Path(trainer.log_dir)):
+        recorded = {r["step"] for r in read_rollouts(Path(trainer.log_dir))}
+        if step == 0 or not at_epoch_end or not final or step in recorded:
             return
         rank_zero_info(f"rollout at step {step} was cut short before this resume: running it first")
         record = self.evaluate(trainer, pl_module, load_policy(ckpt, str(pl_module.device)), step, epoch)
@@ -189,21 +190,21 @@ class RolloutCallback(L.Callback):
         self.evaluated_step = step
         log_dir = trainer.log_dir  # on every rank: it is a collective broadcast under DDP
         if trainer.is_global_zero and log_dir:
-            self._save_videos(trainer, Path(log_dir) / "videos", filmed)
+            self._save_videos(trainer, Path(log_dir) / "videos", filmed, step)
             if trainer.state.fn == "fit":
-                with open(Path(log_dir) / "rollouts.jsonl", "a") as f:
+                with open(Path(log_dir) / ROLLOUTS, "a") as f:
                     f.write(json.dumps(record) + "\n")
         return record
 
-    def _save_videos(self, trainer: L.Trainer, folder: Path, episodes: list[EpisodeResult]) -> None:
+    def _save_videos(self, trainer: L.Trainer, folder: Path, episodes: list[EpisodeResult], step: int) -> None:
         if not episodes:
             return
-        paths = [write_video(folder / f"step{trainer.global_step:07d}_seed{e.seed}.mp4", e.frames) for e in episodes]
+        paths = [write_video(folder / f"step{step:07d}_seed{e.seed}.mp4", e.frames) for e in episodes]
         captions = [f"seed {e.seed}: {'success' if e.success else 'failure'}" for e in episodes]
         for logger in trainer.loggers:
             if isinstance(logger, WandbLogger):
-                logger.log_video("rollout/video", [str(p) for p in paths], step=trainer.global_step,
-                                 caption=captions, format=["mp4"] * len(paths))
+                logger.log_video("rollout/video", [str(p) for p in paths], step=step, caption=captions,
+                                 format=["mp4"] * len(paths))
 
 
 class BestCheckpoints(ModelCheckpoint):
@@ -258,16 +259,7 @@ class BestCheckpoints(ModelCheckpoint):
         self._last_checkpoint_saved = filepath
 
 
-def recorded_steps(run_dir: Path) -> set[int]:
-    """The steps of the rollouts a run's rollouts.jsonl records (a torn last line, from a kill, counts for none)."""
-    path, steps = run_dir / "rollouts.jsonl", set()
-    if path.is_file():
-        for line in path.read_text().splitlines():
-            try:
-                steps.add(int(json.loads(line)["step"]))
-            except (ValueError, KeyError, TypeError):
-                continue
-    return steps
+
 
 
 def _all_gather(trainer: L.Trainer, mine: Evaluation) -> list[Evaluation]:

@@ -265,7 +265,17 @@ def evaluate_checkpoint(
     return evaluate_agent(policy, env_args, str(ckpt_path), ckpt.stem, run_folder(ckpt) if local else Path("."),
                           ckpt.parent if local else Path("."), n_episodes, seed, max_steps, n_workers, out, n_videos,
                           video_dir, video_camera, video_size, n_envs,
-                          {"ckpt_path": str(ckpt_path), "seed": seed, "sampling": sampling})
+                          {"ckpt_path": str(ckpt_path), "checkpoint": file_stamp(ckpt), "seed": seed,
+                           "sampling": sampling})
+
+
+def file_stamp(path: Path) -> dict[str, int] | None:
+    """Which version of a checkpoint file a result is of (last.ckpt is rewritten as training goes on):
+    its size and modification time; None for a folder or a Hub id."""
+    if not path.is_file():
+        return None
+    stat = path.stat()
+    return {"size": stat.st_size, "mtime_ns": stat.st_mtime_ns}
 
 
 def check_evaluation(n_episodes: int, seed: int, n_workers: int, n_envs: int, n_videos: int, video_size: int) -> None:

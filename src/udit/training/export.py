@@ -17,6 +17,7 @@ import json
 import math
 import os
 import shutil
+import tempfile
 from pathlib import Path
 from typing import Any
 
@@ -34,10 +35,14 @@ from udit.training.checkpoints import (
     NORMALIZER,
     WEIGHTS,
     checked_policy,
+    file_stamp,
+    load_policy,
     policy_class_of,
     read_checkpoint,
     run_folder,
+    with_sampling,
 )
+from udit.training.runs import read_rollouts
 
 NORMALIZER_PREFIX = "normalizer."
 
@@ -65,7 +70,7 @@ def export_checkpoint(ckpt_path: str | Path, out: str | Path, evaluations: list[
         "policy_class": f"{policy_class.__module__}.{policy_class.__qualname__}",
         "hyper_parameters": hparams,
         "training": training_record(ckpt, checkpoint),
-        "evaluations": evaluation_records(ckpt, checkpoint, evaluations or []),
+        "evaluations": evaluation_records(ckpt, checkpoint, evaluations or [], with_sampling(original, None, None)),
         "parameters": original.parameter_counts(),
     }
     try:
@@ -73,9 +78,7 @@ def export_checkpoint(ckpt_path: str | Path, out: str | Path, evaluations: list[
     except (TypeError, ValueError) as e:
         raise UditError(f"{ckpt}: its hyperparameters are not plain JSON data ({e}); it cannot be exported") from None
 
-    tmp = out.with_name(f".{out.name}.tmp")
-    shutil.rmtree(tmp, ignore_errors=True)  # a folder left by an export that was killed
-    tmp.mkdir()
+    tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))  # its own, whatever else is there
     try:
         (tmp / CONFIG).write_text(text + "\n")
         # safetensors refuses tensors that share memory or are not contiguous: the saved copies are plain.
@@ -87,7 +90,12 @@ def export_checkpoint(ckpt_path: str | Path, out: str | Path, evaluations: list[
         (tmp / NORMALIZER).write_bytes(safetensors.torch.save(ranges, metadata=meta))
         (tmp / CARD).write_text(model_card(config, out.name))
         _check_round_trip(original, tmp)
-        os.replace(tmp, out)
+        tmp.chmod(0o777 & ~_umask())  # mkdtemp makes it private; the folder is meant to be shared
+        try:
+            os.rename(tmp, out)
+        except OSError:
+            raise UditError(f"--out {out}: appeared while the export was written (another export?); "
+                            "nothing of this one was kept") from None
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -96,8 +104,6 @@ def export_checkpoint(ckpt_path: str | Path, out: str | Path, evaluations: list[
 
 def _check_round_trip(original: Any, folder: Path) -> None:
     """The folder, loaded as a user would load it, holds exactly the checkpoint's weights and ranges."""
-    from udit.training.checkpoints import load_policy
-
     exported = load_policy(folder)
     mine, theirs = original.state_dict(), exported.state_dict()
     differ = [k for k in mine if k not in theirs or not bool((mine[k] == theirs[k]).all())]
@@ -113,6 +119,12 @@ def _check_round_trip(original: Any, folder: Path) -> None:
         raise UditError("the exported policy acts differently from its checkpoint; nothing was written")
 
 
+def _umask() -> int:
+    mask = os.umask(0)
+    os.umask(mask)
+    return mask
+
+
 def training_record(ckpt: Path, checkpoint: dict[str, Any]) -> dict[str, Any]:
     """How the policy was trained, from the checkpoint and the run's config.yaml where it is beside it."""
     record: dict[str, Any] = {"checkpoint": ckpt.name, "step": checkpoint.get("global_step"),
@@ -125,29 +137,29 @@ def training_record(ckpt: Path, checkpoint: dict[str, Any]) -> dict[str, Any]:
         run = None  # a run's config that cannot be read loses the card a paragraph, not the export
     if isinstance(run, dict):
         data, trainer = run.get("data") or {}, run.get("trainer") or {}
-        record.update({"seed": run.get("seed_everything"), "max_steps": trainer.get("max_steps"),
-                       "data": {k: data.get(k) for k in ("path", "obs_keys", "n_demos", "train_filter", "demo_task",
-                                                         "demo_episodes", "demo_seed", "demo_cameras", "action_space")
-                                if k in data}})
+        kept = {k: data.get(k) for k in ("path", "obs_keys", "n_demos", "train_filter", "demo_task", "demo_episodes",
+                                        "demo_seed", "demo_cameras", "action_space") if k in data}
+        if kept.get("path"):
+            kept["path"] = Path(str(kept["path"])).name  # the file's name: a shared card shows no local folders
+        record.update({"seed": run.get("seed_everything"), "max_steps": trainer.get("max_steps"), "data": kept})
     return record
 
 
-def evaluation_records(ckpt: Path, checkpoint: dict[str, Any], files: list[str]) -> list[dict[str, Any]]:
+def evaluation_records(ckpt: Path, checkpoint: dict[str, Any], files: list[str],
+                       sampling: dict[str, Any] | None) -> list[dict[str, Any]]:
     """Every evaluation known to be of this checkpoint's weights, without its per-episode lists: the
-    in-training rollout at its step, ``udit grid report``'s cached protocol evaluations of this very
-    file, and the ``udit eval --out`` files given (each must name this checkpoint)."""
+    in-training rollout at its step (the last one, should a resumed run have recorded the step twice),
+    ``udit grid report``'s cached protocol evaluations of this very file, and the ``udit eval --out``
+    files given (each must be of this file as it is now, sampled as the policy samples: ``sampling``)."""
     summary = ("task", "success_rate", "mean_return", "n_episodes", "n_errors", "max_steps")
     found: list[dict[str, Any]] = []
     step, folder = checkpoint.get("global_step"), run_folder(ckpt)
-    rollouts = folder / "rollouts.jsonl"
-    if rollouts.is_file():
-        for line in rollouts.read_text().splitlines():
-            record = _json(line)
-            if isinstance(record, dict) and record.get("step") == step:
-                seeds = [e.get("seed") for e in record.get("episodes", [])]
-                found.append({"kind": "in-training rollout", "step": step, "first_seed": min(seeds, default=None),
-                              **{k: record.get(k) for k in summary}})
-    stamp = {"size": ckpt.stat().st_size, "mtime_ns": ckpt.stat().st_mtime_ns}
+    at_step = [r for r in read_rollouts(folder) if r.get("step") == step]
+    if at_step:
+        seeds = [e.get("seed") for e in at_step[-1].get("episodes", [])]
+        found.append({"kind": "in-training rollout", "step": step, "first_seed": min(seeds, default=None),
+                      **{k: at_step[-1].get(k) for k in summary}})
+    stamp = file_stamp(ckpt)
     for cached in sorted((folder / "eval").glob(f"{ckpt.stem}-seed*.json")):
         record = _json(cached.read_text())
         if isinstance(record, dict) and record.get("checkpoint") == stamp:  # of this file, not an older one
@@ -162,8 +174,14 @@ def evaluation_records(ckpt: Path, checkpoint: dict[str, Any], files: list[str])
         named = Path(str(record.get("ckpt_path", "")))
         if not (named.is_file() and named.resolve() == ckpt.resolve()):
             raise UditError(f"--evaluation {path}: evaluates {record.get('ckpt_path')!r}, not {ckpt}")
+        if record.get("checkpoint") != stamp:  # last.ckpt is rewritten as training goes on
+            raise UditError(f"--evaluation {path}: evaluates an earlier version of {ckpt} (its size and time "
+                            "differ from the file's now, or it does not record them); evaluate it again")
+        if record.get("sampling") != sampling:
+            raise UditError(f"--evaluation {path}: sampled with {record.get('sampling')}, the exported policy "
+                            f"samples with {sampling}")
         found.append({"kind": "udit eval", "step": step, "first_seed": record.get("seed"),
-                      "sampling": record.get("sampling"), **{k: record.get(k) for k in summary}})
+                      **{k: record.get(k) for k in summary}})
     return found
 
 
@@ -208,11 +226,12 @@ def model_card(config: dict[str, Any], name: str) -> str:
     ]
     evaluations = config["evaluations"]
     if evaluations:
-        lines += ["| by | episodes | first seed | success rate |", "|---|---|---|---|"]
+        lines += ["| by | episodes | first seed | steps per episode | success rate |", "|---|---|---|---|---|"]
         for e in evaluations:
             rate = e.get("success_rate")
             shown = f"{rate:.3f}" if isinstance(rate, (int, float)) and math.isfinite(rate) else "?"
-            lines.append(f"| {e['kind']} | {e.get('n_episodes')} | {e.get('first_seed')} | {shown} |")
+            lines.append(f"| {e['kind']} | {e.get('n_episodes')} | {e.get('first_seed')} | {e.get('max_steps')} | "
+                         f"{shown} |")
     else:
         lines.append(f"None recorded with the checkpoint: `udit eval --ckpt_path {name} --n_episodes 50`.")
     lines += [
@@ -227,13 +246,11 @@ def model_card(config: dict[str, Any], name: str) -> str:
 def push_to_hub(folder: Path, repo_id: str, private: bool) -> str:
     """Upload an exported folder to the Hub model repo ``repo_id`` (created if new); its URL."""
     from huggingface_hub import HfApi
-    from huggingface_hub.errors import HfHubHTTPError, OfflineModeIsEnabled
-
     try:
         api = HfApi()
         api.create_repo(repo_id, private=private, exist_ok=True)
         commit = api.upload_folder(folder_path=folder, repo_id=repo_id, commit_message=f"udit export {folder.name}")
-    except (HfHubHTTPError, OfflineModeIsEnabled, OSError, ValueError) as e:
+    except Exception as e:  # noqa: BLE001 - HTTP, proxy, auth and offline errors alike: the folder is complete
         raise UditError(f"--push_to_hub {repo_id}: the upload failed ({str(e).splitlines()[0]}); the exported "
                         f"folder {folder} is complete, push it later with: hf upload {repo_id} {folder}") from None
     return str(getattr(commit, "commit_url", "") or f"https://huggingface.co/{repo_id}")

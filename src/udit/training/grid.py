@@ -489,38 +489,65 @@ def run_grid(grid: Grid, executor: str = "local", jobs: int = 1, dry_run: bool =
     return todo
 
 
-# Settings that say where a run is written and what wandb calls it: two runs that differ only in
-# these are the same training.
-NOT_TRAINING = ("config", "trainer.default_root_dir", "wandb.name", "wandb.group", "wandb.tags")
+# Settings that say where a run is written and what wandb calls it, or that a run's config.yaml holds
+# only once it ran (its checkpoint folder, the checkpoint it continued) or never (what udit fit links
+# from the model's chunk and from the dataset, which the settings compared already fix): two runs
+# that differ only in these are the same training.
+NOT_TRAINING = ("config", "trainer.default_root_dir", "wandb.name", "wandb.group", "wandb.tags",
+                "checkpoint.dirpath", "ckpt_path", "data.horizon", "data.n_obs_steps", "data.n_action_steps",
+                "model.init_args.action_dim", "model.init_args.action_space", "model.init_args.obs_shapes",
+                "model.init_args.env_args")
 
 
-def training_config(run: Run) -> dict[str, Any]:
-    """A run's resolved ``udit fit`` config, flat (``model.lr``: value), without :data:`NOT_TRAINING`."""
-    from udit.training.cli import UditCLI
-
-    args = run.args[1:]
-    i = args.index("--ckpt_path")
-    config = UditCLI(args[:i] + args[i + 2:], run=False, instantiate=False).config.as_dict()
-
+def _training(config: dict[str, Any]) -> dict[str, Any]:
+    """A resolved ``udit fit`` config, flat (``model.init_args.lr``: value) and as YAML holds it (tuples as
+    lists), without :data:`NOT_TRAINING`."""
     def flat(d: dict[str, Any], prefix: str = "") -> dict[str, Any]:
         out: dict[str, Any] = {}
         for k, v in d.items():
             out.update(flat(v, f"{prefix}{k}.") if isinstance(v, dict) else {f"{prefix}{k}": v})
         return out
 
-    return {k: v for k, v in flat(config).items() if k not in NOT_TRAINING}
+    plain = json.loads(json.dumps(config, default=str))
+    return {k: v for k, v in flat(plain).items() if k not in NOT_TRAINING}
+
+
+def training_config(run: Run) -> dict[str, Any]:
+    """What a run will train with: its flags resolved as ``udit fit`` resolves them (see :func:`_training`)."""
+    from udit.training.cli import UditCLI
+
+    args = run.args[1:]
+    i = args.index("--ckpt_path")
+    return _training(UditCLI(args[:i] + args[i + 2:], run=False, instantiate=False).config.as_dict())
+
+
+def run_dir(run: Run) -> Path | None:
+    """The run's ``version_N`` holding its ``last.ckpt`` (the newest, if a run was restarted from scratch)."""
+    found = sorted(run.folder.glob("*/checkpoints/last.ckpt"), key=lambda p: p.stat().st_mtime)
+    return found[-1].parent.parent if found else None
+
+
+def trained_config(run: Run) -> dict[str, Any] | None:
+    """What a finished run trained with: the config.yaml its fit wrote (not its grid file as it reads now,
+    which may have been edited since), or None where there is none to read."""
+    folder = run_dir(run)
+    try:
+        saved = yaml.safe_load((folder / "config.yaml").read_text()) if folder else None
+    except (OSError, yaml.YAMLError, UnicodeDecodeError):
+        return None
+    return _training(saved) if isinstance(saved, dict) else None
 
 
 def share_finished(grid: Grid, runs: list[Run], dry_run: bool = False) -> list[Run]:
-    """Link each of ``runs`` not started yet whose training equals a finished run of a grid in
-    ``grid.reuse`` to that run's folder (``dry_run``: only say so); the runs linked."""
+    """Link each of ``runs`` not started yet whose training equals what a finished run of a grid in
+    ``grid.reuse`` trained with to that run's folder (``dry_run``: only say so); the runs linked."""
     fresh = [r for r in runs if not r.folder.exists() and not r.folder.is_symlink()]
     if not grid.reuse or not fresh:
         return []
     finished = [o for g in grid.reuse for o in load_grid(g).runs if status(o) == "done" and not o.folder.is_symlink()]
-    if not finished:
+    theirs = [(o, config) for o in finished if (config := trained_config(o)) is not None]
+    if not theirs:
         return []
-    theirs = [(o, training_config(o)) for o in finished]
     shared = []
     for run in fresh:
         mine = training_config(run)
@@ -531,8 +558,11 @@ def share_finished(grid: Grid, runs: list[Run], dry_run: bool = False) -> list[R
               "finished there; not run again", flush=True)
         if not dry_run:
             run.folder.parent.mkdir(parents=True, exist_ok=True)
-            run.folder.symlink_to(os.path.relpath(twin.folder.resolve(), run.folder.parent.resolve()),
-                                  target_is_directory=True)
+            try:
+                run.folder.symlink_to(os.path.relpath(twin.folder.resolve(), run.folder.parent.resolve()),
+                                      target_is_directory=True)
+            except FileExistsError:  # another udit grid of this grid got there first: its folder stands
+                continue
         shared.append(run)
     return shared
 

@@ -16,7 +16,6 @@ finished, evaluates only what is new. Written to ``<root>/report/``:
 from __future__ import annotations
 
 import csv
-import json
 import math
 import re
 import statistics
@@ -25,8 +24,9 @@ from pathlib import Path
 from typing import Any
 
 from udit.errors import UditError
-from udit.training.checkpoints import write_json
-from udit.training.grid import DONE, Grid, Protocol, Run, read_json, status
+from udit.training.checkpoints import file_stamp, write_json
+from udit.training.grid import DONE, Grid, Protocol, Run, read_json, run_dir, status
+from udit.training.runs import read_rollouts
 
 
 @dataclass
@@ -46,12 +46,6 @@ class Scored:
         return sum(self.blocks) / len(self.blocks)
 
 
-def run_dir(run: Run) -> Path | None:
-    """The run's ``version_N`` holding its ``last.ckpt`` (the newest, if a run was restarted from scratch)."""
-    found = sorted(run.folder.glob("*/checkpoints/last.ckpt"), key=lambda p: p.stat().st_mtime)
-    return found[-1].parent.parent if found else None
-
-
 def kept_checkpoints(folder: Path) -> list[tuple[Path, str]]:
     checkpoints = folder / "checkpoints"
     return [*((p, "best") for p in sorted(checkpoints.glob("best-*.ckpt"))), (checkpoints / "last.ckpt", "last")]
@@ -69,7 +63,7 @@ def evaluate_kept(run: Run, grid: Grid, progress: bool = True, cached_only: bool
     protocol, scored = grid.protocol, []
     minutes = (read_json(run.folder / DONE) or {}).get("minutes", math.nan)
     for ckpt, kind in kept_checkpoints(folder):
-        stamp = {"size": ckpt.stat().st_size, "mtime_ns": ckpt.stat().st_mtime_ns}
+        stamp = file_stamp(ckpt)
         blocks = [protocol.seeds(b) for b in range(protocol.seed_blocks)]
         records = [read_json(_cache(folder, ckpt.name, seeds, protocol)) for seeds in blocks]
         stale = [r is None or r.get("checkpoint") != stamp for r in records]
@@ -252,11 +246,7 @@ def _write_csv(path: Path, grid: Grid, scored: dict[str, list[Scored]], picks: d
 
 def rollout_records(run: Run) -> list[dict[str, Any]]:
     """The run's in-training rollouts (``rollouts.jsonl``), oldest first; none before its first."""
-    folder = run_dir(run)
-    log = folder / "rollouts.jsonl" if folder else None
-    if log is None or not log.is_file():
-        return []
-    return [json.loads(line) for line in log.read_text().splitlines() if line.strip()]
+    return read_rollouts(run_dir(run))
 
 
 def _write_rollouts_csv(path: Path, grid: Grid) -> None:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import netrc
 import os
 import re
@@ -19,6 +20,23 @@ from lightning.pytorch.utilities.rank_zero import rank_zero_info, rank_zero_only
 from udit.errors import UditError
 
 WANDB_ID_FILE = "wandb_run_id"
+ROLLOUTS = "rollouts.jsonl"  # one line per in-training rollout (udit.training.callback)
+
+
+def read_rollouts(run_dir: Path | None) -> list[dict[str, Any]]:
+    """The records of a run directory's rollouts.jsonl, oldest first (a line torn by a kill counts for none)."""
+    path = Path(run_dir) / ROLLOUTS if run_dir else None
+    if path is None or not path.is_file():
+        return []
+    records = []
+    for line in path.read_text().splitlines():
+        try:
+            record = json.loads(line)
+        except json.JSONDecodeError:
+            continue
+        if isinstance(record, dict) and isinstance(record.get("step"), int):
+            records.append(record)
+    return records
 
 
 class AtomicCheckpointIO(TorchCheckpointIO):
