@@ -10,7 +10,9 @@
 #                 epochs, of up to 400 steps (500 for mh, set there); the best 5 checkpoints kept
 # Where udit differs: Diffusion Policy validates on a random 2% of the demos and also rolls out 6
 # episodes from training-demo states; udit validates on the file's mask/valid (robomimic's 10%) and
-# rolls out from seeds only. The network is the base's CPU-sized U-DiT (2.78M parameters); add
+# rolls out from seeds only; it samples with the base's DDIM in 10 steps where Diffusion Policy
+# sampled with DDPM in 100 (--model.sampler ddpm --model.num_inference_steps 100 for theirs).
+# The network is the base's CPU-sized U-DiT (2.78M parameters); add
 # --model.width 256 --model.depth "[2, 2, 3]" --model.head_dim 64 for the paper's 94.6M.
 # Not a run of its own: its data.path is a placeholder that each config beside it replaces.
 base: ../udit.yaml
