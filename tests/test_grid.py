@@ -539,6 +539,13 @@ def test_a_run_with_the_training_of_a_finished_run_of_a_reused_grid_is_linked_no
     assert "done     adaln-asymmetric/seed0  (1.0 min)  (shared: ../../../a/runs/adaln-asymmetric/seed0)" in (
         status_table(second))
     assert share_finished(second, second.runs) == []  # linked once; a folder that exists is never replaced
+    # A link whose run was deleted since stops the grid in one line, before any run starts.
+    dangling = next(r for r in second.runs if r.name == "adaln-symmetric/seed1")
+    dangling.folder.parent.mkdir(parents=True, exist_ok=True)
+    dangling.folder.symlink_to(tmp_path / "gone")
+    with pytest.raises(UditError, match=r"adaln-symmetric/seed1: a link to the shared run .*gone, which no longer"):
+        run_grid(second)
+    dangling.folder.unlink()
     # The second grid's report scores the shared run from the evaluations cached beside it.
     rows = list(csv.DictReader(open(report(second, progress=False) / "results.csv")))
     assert {(r["cell"], r["seed"], r["checkpoint"], r["success"]) for r in rows} == {

@@ -441,6 +441,10 @@ def run_grid(grid: Grid, executor: str = "local", jobs: int = 1, dry_run: bool =
     if executor == "slurm" and slurm.gpus_per_node != 1:
         raise UditError(f"--gpus {slurm.gpus_per_node}: a grid run is one SLURM task on one GPU; launch a "
                         "multi-GPU run with srun udit fit ... --trainer.devices N")
+    dangling = next((r for r in grid.runs if r.folder.is_symlink() and not r.folder.exists()), None)
+    if dangling is not None:
+        raise UditError(f"{dangling.folder}: a link to the shared run {os.readlink(dangling.folder)}, which no longer "
+                        "exists; remove the link to train the run here")
     shared = share_finished(grid, [r for r in grid.runs if status(r) == "pending"], dry_run)
     todo = [r for r in grid.runs if status(r) in ("pending", "failed") and r not in shared]
     threads = slurm.cpus_per_task if executor == "slurm" else max(1, (cores or os.cpu_count() or 1) // max(1, jobs))
