@@ -376,6 +376,14 @@ def with_sampling(policy: Policy, sampler: str | None, num_inference_steps: int 
             "timestep_spacing": hp.timestep_spacing or getattr(policy.sampler, "config", {}).get("timestep_spacing")}
 
 
+def read_json(path: Path) -> Any:
+    """A JSON file's content, or None where it is missing, unreadable or not JSON."""
+    try:
+        return json.loads(path.read_text())
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+        return None
+
+
 def write_json(path: Path, data: dict[str, Any]) -> None:
     """Write ``data`` as JSON through a temporary file, so a kill never leaves a torn one."""
     path.parent.mkdir(parents=True, exist_ok=True)

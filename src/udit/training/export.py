@@ -23,7 +23,6 @@ from typing import Any
 
 import safetensors.torch
 import torch
-import yaml
 
 from udit.errors import UditError
 from udit.shapes import is_image
@@ -39,10 +38,11 @@ from udit.training.checkpoints import (
     load_policy,
     policy_class_of,
     read_checkpoint,
+    read_json,
     run_folder,
     with_sampling,
 )
-from udit.training.runs import read_rollouts
+from udit.training.runs import read_rollouts, read_run_config
 
 NORMALIZER_PREFIX = "normalizer."
 
@@ -130,12 +130,8 @@ def training_record(ckpt: Path, checkpoint: dict[str, Any]) -> dict[str, Any]:
     record: dict[str, Any] = {"checkpoint": ckpt.name, "step": checkpoint.get("global_step"),
                               "epoch": checkpoint.get("epoch"),
                               "lightning_version": checkpoint.get("pytorch-lightning_version")}
-    config_file = run_folder(ckpt) / "config.yaml"
-    try:
-        run = yaml.safe_load(config_file.read_text()) if config_file.is_file() else None
-    except (yaml.YAMLError, UnicodeDecodeError):
-        run = None  # a run's config that cannot be read loses the card a paragraph, not the export
-    if isinstance(run, dict):
+    run = read_run_config(run_folder(ckpt))  # none to read loses the card a paragraph, not the export
+    if run is not None:
         data, trainer = run.get("data") or {}, run.get("trainer") or {}
         kept = {k: data.get(k) for k in ("path", "obs_keys", "n_demos", "train_filter", "demo_task", "demo_episodes",
                                         "demo_seed", "demo_cameras", "action_space") if k in data}
@@ -161,14 +157,14 @@ def evaluation_records(ckpt: Path, checkpoint: dict[str, Any], files: list[str],
                       **{k: at_step[-1].get(k) for k in summary}})
     stamp = file_stamp(ckpt)
     for cached in sorted((folder / "eval").glob(f"{ckpt.stem}-seed*.json")):
-        record = _json(cached.read_text())
+        record = read_json(cached)
         if isinstance(record, dict) and record.get("checkpoint") == stamp:  # of this file, not an older one
             first = cached.stem.removeprefix(f"{ckpt.stem}-seed").split("-")[0]
             found.append({"kind": "udit grid report", "step": step, "first_seed": int(first),
                           **{k: record.get(k) for k in summary}})
     for name in files:
         path = Path(name)
-        record = _json(path.read_text()) if path.is_file() else None
+        record = read_json(path)
         if not isinstance(record, dict) or "success_rate" not in record:
             raise UditError(f"--evaluation {path}: not a udit eval --out result file")
         named = Path(str(record.get("ckpt_path", "")))
@@ -183,13 +179,6 @@ def evaluation_records(ckpt: Path, checkpoint: dict[str, Any], files: list[str],
         found.append({"kind": "udit eval", "step": step, "first_seed": record.get("seed"),
                       **{k: record.get(k) for k in summary}})
     return found
-
-
-def _json(text: str) -> Any:
-    try:
-        return json.loads(text)
-    except json.JSONDecodeError:
-        return None
 
 
 def model_card(config: dict[str, Any], name: str) -> str:

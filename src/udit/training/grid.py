@@ -57,7 +57,8 @@ import yaml
 
 from udit.errors import UditError
 from udit.sim.collect import pid_alive
-from udit.training.checkpoints import write_json
+from udit.training.checkpoints import read_json, write_json
+from udit.training.runs import read_run_config
 
 GRID_KEYS = {"name", "base", "flags", "axes", "cells", "seeds", "root", "protocol", "tune", "reuse"}
 NAME = re.compile(r"[A-Za-z0-9_.]+")
@@ -307,13 +308,6 @@ def _slurm_job_waiting(job_id: str) -> bool:
     return out.returncode == 0 and bool(out.stdout.strip())
 
 
-def read_json(path: Path) -> dict[str, Any] | None:
-    try:
-        return json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
-        return None
-
-
 def _holder_alive(holder: dict[str, Any]) -> bool:
     """Whether the process that marked a run running, or the fit it started, still runs. A SLURM
     job's mark is checked with squeue; another host's without a job id is trusted."""
@@ -534,12 +528,8 @@ def run_dir(run: Run) -> Path | None:
 def trained_config(run: Run) -> dict[str, Any] | None:
     """What a finished run trained with: the config.yaml its fit wrote (not its grid file as it reads now,
     which may have been edited since), or None where there is none to read."""
-    folder = run_dir(run)
-    try:
-        saved = yaml.safe_load((folder / "config.yaml").read_text()) if folder else None
-    except (OSError, yaml.YAMLError, UnicodeDecodeError):
-        return None
-    return _training(saved) if isinstance(saved, dict) else None
+    saved = read_run_config(run_dir(run))
+    return _training(saved) if saved is not None else None
 
 
 def share_finished(grid: Grid, runs: list[Run], dry_run: bool = False) -> list[Run]:

@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 from urllib.parse import urlparse
 
+import yaml
 from lightning.pytorch.callbacks import ModelCheckpoint
 from lightning.pytorch.plugins.io import TorchCheckpointIO
 from lightning.pytorch.utilities.exceptions import SIGTERMException
@@ -21,6 +22,17 @@ from udit.errors import UditError
 
 WANDB_ID_FILE = "wandb_run_id"
 ROLLOUTS = "rollouts.jsonl"  # one line per in-training rollout (udit.training.callback)
+
+
+def read_run_config(run_dir: Path | None) -> dict[str, Any] | None:
+    """The config.yaml ``udit fit`` wrote in a run directory (what the run trained with), or None where
+    there is none to read."""
+    path = Path(run_dir) / "config.yaml" if run_dir else None
+    try:
+        config = yaml.safe_load(path.read_text()) if path is not None and path.is_file() else None
+    except (OSError, UnicodeDecodeError, yaml.YAMLError):
+        return None
+    return config if isinstance(config, dict) else None
 
 
 def read_rollouts(run_dir: Path | None) -> list[dict[str, Any]]:
