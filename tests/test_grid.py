@@ -568,3 +568,64 @@ def test_the_studys_grids_share_the_backbone_tables_runs_of_the_same_training() 
         grids["backbones"]["udit-lr0.001-k2/seed1"])
     assert training_config(grids["ablations"]["lift_d10-adaln/seed0"]) != training_config(
         grids["backbones"]["udit-lr0.001-k2/seed1"])
+
+
+PERTURB_AXIS = {"normal": [], "dark": ["lighting=dark"], "mess": ["distractors=2:similar", "table=red"]}
+
+
+def test_a_perturb_axis_evaluates_one_training_under_each_condition(tmp_path: Path, capsys) -> None:
+    path = grid_file(tmp_path, axes={"block": {"adaln": [], "cross_attn": ["--model.block=cross_attn"]},
+                                     "perturb": PERTURB_AXIS})
+    grid = load_grid(path)
+    # (grid_file's YAML lists keys sorted: dark, mess, normal)
+    assert [r.cell for r in grid.runs if r.seed == 0] == [
+        "adaln-dark", "adaln-mess", "adaln-normal", "cross_attn-dark", "cross_attn-mess", "cross_attn-normal"]
+    adaln = [r for r in grid.runs if r.training == "adaln" and r.seed == 1]
+    assert [r.perturb for r in adaln] == [("lighting=dark",), ("distractors=2:similar", "table=red"), ()]
+    # One training: the same folder and the same udit fit arguments, whatever the condition.
+    assert {r.folder for r in adaln} == {tmp_path / "runs" / "adaln" / "seed1"}
+    assert all(r.args == adaln[0].args for r in adaln) and "tiny/adaln/seed1" in adaln[0].args
+    todo = run_grid(grid, dry_run=True)
+    assert [r.name for r in todo] == ["adaln-dark/seed0", "adaln-dark/seed1", "cross_attn-dark/seed0",
+                                      "cross_attn-dark/seed1"]
+    assert capsys.readouterr().out.count("would run") == 4
+
+
+@pytest.mark.parametrize("axes, tune, message", [
+    ({"block": {"adaln": []}, "perturb": {"dim": ["lighting=dim"]}}, None,
+     "axes.perturb.dim: --perturb lighting=dim: expected normal, weak, dark"),
+    ({"block": {"adaln": []}, "perturb": {"dark": "lighting=dark"}}, None, "must be a list of conditions"),
+    ({"perturb": {"dark": ["lighting=dark"]}}, None, "axes has only perturb"),
+    ({"block": {"adaln": [], "film": ["--model.block=film"]}, "perturb": {"dark": ["lighting=dark"]}},
+     {"axes": ["perturb"], "seed": 0}, "a robustness condition is evaluated, not tuned"),
+])
+def test_a_bad_perturb_axis_is_one_line_naming_the_key(axes, tune, message: str, tmp_path: Path) -> None:
+    with pytest.raises(UditError, match=message) as info:
+        load_grid(grid_file(tmp_path, axes=axes, tune=tune))
+    assert "\n" not in str(info.value) and str(tmp_path / "grid.yaml") in str(info.value)
+
+
+@pytest.mark.slow
+def test_a_perturbed_grid_trains_once_and_reports_each_condition(lift_hdf5: Path, tmp_path: Path) -> None:
+    import json
+
+    path = grid_file(tmp_path, lift_hdf5, seeds=[0], protocol={"episodes": 2, "seed_blocks": 1, "top_k": 3,
+                                                               "max_steps": 20},
+                     axes={"block": {"adaln": []}, "perturb": {"normal": [], "boxes": ["distractors=2:box"]}})
+    done = subprocess.run([sys.executable, "-m", "udit.cli", "grid", str(path)], cwd=tmp_path, capture_output=True,
+                          text=True, timeout=600)
+    assert done.returncode == 0, done.stderr[-2000:]
+    grid = load_grid(path)
+    assert [status(r) for r in grid.runs] == ["done", "done"] and completed_fits(grid.runs[0].folder) == 1
+    assert sorted(p.name for p in (tmp_path / "runs").iterdir()) == ["adaln", "report"]  # one training folder
+    cached = sorted(p.name for p in grid.runs[0].folder.glob("version_*/eval/*.json"))
+    assert len(cached) == 4 and sum("distractors=2_box" in n for n in cached) == 2  # 2 checkpoints x 2 conditions
+    under = [json.loads(p.read_text()) for p in grid.runs[0].folder.glob("version_*/eval/*distractors*.json")]
+    assert all(r["perturb"] == ["distractors=2:box"] for r in under)
+    rows = list(csv.DictReader((tmp_path / "runs" / "report" / "results.csv").open()))
+    assert [(r["cell"], r["perturb"]) for r in rows if r["kind"] == "last"] == [("adaln-boxes", "boxes"),
+                                                                                  ("adaln-normal", "normal")]
+    table = (tmp_path / "runs" / "report" / "results.md").read_text()
+    assert "| training | boxes (distractors=2:box) | normal (unperturbed) |" in table and "| adaln | " in table
+    curves = list(csv.DictReader((tmp_path / "runs" / "report" / "rollouts.csv").open()))
+    assert [r["cell"] for r in curves] == ["adaln"]  # the one training's rollouts, once

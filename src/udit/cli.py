@@ -121,6 +121,13 @@ def eval_main(argv: list[str]) -> None:
                    choices=["leading", "linspace", "trailing"],
                    help="which training steps an epsilon sampler visits (trailing: from the noisiest); "
                         "default: the checkpoint's")
+    p.add_argument("--perturb", action="append", metavar="KIND=VALUE",
+                   help="evaluate under a robustness condition; repeat (or join with +) to combine: "
+                        "lighting=normal|weak|dark|F, distractors=N[:random|similar|COLOUR][:box|cylinder|ball], "
+                        "table=COLOUR|random, floor=COLOUR|random, camera=small|large|METRES")
+    p.add_argument("--contact_sheet", metavar="PNG",
+                   help="first write the first frame of each --perturb condition and of the unperturbed scene, "
+                        "from each camera, to this image")
     a = p.parse_args(argv)
     if (a.ckpt_path is None) == (a.server is None):
         p.error("give exactly one of --ckpt_path (evaluate a checkpoint here) and --server URL (through udit serve)")
@@ -131,7 +138,7 @@ def eval_main(argv: list[str]) -> None:
         return
     evaluate_checkpoint(a.ckpt_path, a.n_episodes, a.seed, a.max_steps, a.n_workers, a.device, a.out, a.video,
                         a.video_dir, a.video_camera, a.video_size, a.sampler, a.num_inference_steps, a.n_envs,
-                        a.timestep_spacing)
+                        a.timestep_spacing, a.perturb, a.contact_sheet)
 
 
 def _eval_through_server(p: ToolParser, a: argparse.Namespace, argv: list[str]) -> None:
@@ -145,7 +152,7 @@ def _eval_through_server(p: ToolParser, a: argparse.Namespace, argv: list[str]) 
         p.error(f"{local[0]} applies to a policy evaluated here, not to --server (the server samples as its "
                 "checkpoint was trained and answers one request at a time)")
     evaluate_server(a.server, a.token, a.n_episodes, a.seed, a.max_steps, a.out, a.video, a.video_dir,
-                    a.video_camera, a.video_size)
+                    a.video_camera, a.video_size, perturb=a.perturb, contact_sheet=a.contact_sheet)
 
 
 def serve_main(argv: list[str]) -> None:

@@ -108,7 +108,17 @@ def make_env(env_args: dict[str, Any]) -> Any:
     robosuite = _robosuite()
     global RENDERER_CREATED
     RENDERER_CREATED |= renders(env_args)
-    return robosuite.make(env_args["env_name"], **upgrade_env_args(env_args)["env_kwargs"])
+    kwargs = upgrade_env_args(env_args)["env_kwargs"]
+    if not env_args.get("perturb"):
+        return robosuite.make(env_args["env_name"], **kwargs)
+    from robosuite.environments.base import REGISTERED_ENVS
+
+    from udit.sim.perturb import parse, perturbed_class
+
+    conditions = parse(env_args["perturb"])
+    if env_args["env_name"] not in REGISTERED_ENVS:
+        raise UditError(f"env_name {env_args['env_name']!r} is not a robosuite environment")
+    return perturbed_class(REGISTERED_ENVS[env_args["env_name"]])(udit_perturbations=conditions, **kwargs)
 
 
 def check_env(env_args: Any, where: str) -> tuple[str, ...]:
@@ -189,6 +199,8 @@ def reset(env: Any, seed: int) -> dict[str, np.ndarray]:
     rng = np.random.default_rng(seed)
     # Robot joint noise draws from env.rng; the object sampler holds its own reference.
     env.rng = rng
+    if hasattr(env, "udit_perturbations"):
+        env.udit_seed = seed  # a robustness condition draws its scene from the seed (udit.sim.perturb)
     if getattr(env, "placement_initializer", None) is not None:
         _seed_sampler(env.placement_initializer, rng)
     return observation(env.reset())

@@ -84,6 +84,8 @@ class _SimulatorFailure(Exception):
 def _simulate(call: Any, *args: Any) -> Any:
     try:
         return call(*args)
+    except UditError:
+        raise  # udit's own refusal (a condition that cannot be set up), not the simulator's
     except Exception as e:  # noqa: BLE001 - an unstable simulation must not stop training or a study
         raise _SimulatorFailure(f"{type(e).__name__}: {e}") from e
 

@@ -29,13 +29,16 @@ class Task:
     # judged like published numbers), and the same for the others, where the experts need 90-130.
     max_steps: int = 400
     success: Callable[[Any], bool] = robosuite_success
+    # The object a ``distractors=N:similar`` condition copies the look of (udit.sim.perturb); None
+    # where no distractor can stand clear of the task (Door's narrow table is the door's).
+    look_like: str | None = None
 
 
 TASKS: dict[str, Task] = {t.name: t for t in (
-    Task("Lift", LiftExpert),
-    Task("PickPlaceCan", PickPlaceCanExpert),
-    Task("NutAssemblySquare", NutAssemblySquareExpert),
-    Task("Stack", StackExpert),
+    Task("Lift", LiftExpert, look_like="cube"),
+    Task("PickPlaceCan", PickPlaceCanExpert, look_like="Can"),
+    Task("NutAssemblySquare", NutAssemblySquareExpert, look_like="SquareNut"),
+    Task("Stack", StackExpert, look_like="cubeA"),
     Task("Door", DoorExpert),
 )}
 TaskName = Literal["Lift", "PickPlaceCan", "NutAssemblySquare", "Stack", "Door"]
@@ -64,3 +67,17 @@ def step_budget(env_name: str, max_steps: int | None) -> int:
 def success_check(env_name: str) -> Callable[[Any], bool]:
     """The task's success check; robosuite's own for a task outside the table."""
     return TASKS[env_name].success if env_name in TASKS else robosuite_success
+
+
+def has_room_for_distractors(env_name: str) -> bool:
+    return env_name not in TASKS or TASKS[env_name].look_like is not None
+
+
+def look_alike(env: Any, env_name: str) -> Any:
+    """The robosuite object of env's task whose look similar distractors copy: the table's
+    ``look_like``, or the first object of a task outside the table."""
+    objects = env.model.mujoco_objects
+    named = [o for o in objects if env_name in TASKS and o.name == TASKS[env_name].look_like]
+    if not (named or objects):
+        raise UditError(f"{env_name} has no object for distractors to look like")
+    return (named or objects)[0]

@@ -23,6 +23,8 @@ from udit.errors import UditError
 from udit.sim.env import check_env
 from udit.sim.episode import EpisodeResult, VideoSpec
 from udit.sim.evaluate import Evaluation, EvaluationStopped, check_video_size, evaluate, write_video
+from udit.sim.perturb import check_applies, perturbed
+from udit.sim.perturb import parse as parse_perturbations
 from udit.training.checkpoints import load_policy, read_checkpoint
 from udit.training.ema import EMA
 from udit.training.runs import ROLLOUTS, Checkpoints, final_epoch, read_rollouts
@@ -45,14 +47,25 @@ class RolloutCallback(L.Callback):
     step budget. A SIGTERM stops a rollout within one episode and ends the run (the checkpoint
     callback saves ``last.ckpt``); resumed from it, the run runs the rollout it cut short again (the
     final one on the checkpoint's own weights, first thing), so a stop loses no evaluation.
+
+    ``perturb`` adds robustness conditions (:mod:`udit.sim.perturb`; ``+`` joins perturbations into
+    one): each rollout then also runs the same seeds under each, logged as
+    ``rollout/<condition>/success_rate`` and kept in the record under ``conditions``. Checkpoints are
+    ranked by the unperturbed success alone, so adding conditions never changes which are kept.
     """
 
     def __init__(
         self, every_n_epochs: NonNegativeInt = 50, n_episodes: NonNegativeInt = 10, seed: NonNegativeInt = 100000,
         max_steps: PositiveInt | None = None, n_workers: NonNegativeInt = 0, n_envs: PositiveInt = 1,
         n_videos: NonNegativeInt = 2, video_camera: str = "agentview", video_size: PositiveInt = 128,
+        perturb: list[str] | None = None,
     ) -> None:
         self.check_arguments(n_workers, n_envs, video_size if n_videos else None)
+        # Canonical text of each condition; a bad one is refused here, before any data is read.
+        self.perturb = ["+".join(p.spec for p in parse_perturbations(c)) for c in (perturb or [])]
+        if n_episodes == 0 and self.perturb:
+            raise UditError("--rollout.perturb adds conditions to rollouts, and --rollout.n_episodes 0 turns "
+                            "rollouts off: give episodes or drop the conditions")
         self.every_n_epochs, self.n_episodes, self.seed, self.max_steps = every_n_epochs, n_episodes, seed, max_steps
         self.n_workers, self.n_envs = n_workers, n_envs
         self._checked_env: dict[str, Any] | None = None
@@ -90,6 +103,8 @@ class RolloutCallback(L.Callback):
             cameras = check_env(env_args, f"{dataset}: data.attrs['env_args']")
         except UditError as e:
             raise UditError(f"{e}; {need}") from None
+        for condition in self.perturb:
+            check_applies(perturbed(env_args, condition), f"{dataset}'s policy")
         if self.n_videos and self.video_camera not in cameras:
             raise UditError(f"--rollout.video_camera: {self.video_camera!r} is not a camera of "
                             f"{env_args['env_name']}; choose from {', '.join(cameras)}")
@@ -153,6 +168,45 @@ class RolloutCallback(L.Callback):
         video = VideoSpec(tuple(seeds[: self.n_videos]) if trainer.is_global_zero else (), self.video_camera,
                           self.video_size)
         rank_zero_info(f"rollout at step {step}: {self.n_episodes} episodes of {env_args.get('env_name', 'env')}")
+        mine = self._rollout(trainer, policy, env_args, seeds, video)
+        conditions = {c: self._rollout(trainer, policy, perturbed(env_args, c), seeds, VideoSpec())
+                      for c in self.perturb}
+        for e in mine.errors:  # on the rank that ran it
+            log.warning(f"rollout seed {e.seed} crashed and counts as a failure: {e.error}")
+        filmed = [e for e in mine.episodes if e.frames is not None]
+        result = Evaluation.merge(_all_gather(trainer, mine))
+        under = {c: Evaluation.merge(_all_gather(trainer, e)) for c, e in conditions.items()}
+        record = {"step": step, "epoch": epoch, "minutes": (time.perf_counter() - self._fit_start) / 60,
+                  **result.to_dict()}
+        if under:
+            record["conditions"] = {c: e.to_dict() for c, e in under.items()}
+        # Every rank holds the same gathered numbers, so logging them needs no further reduction.
+        self.best_success_rate = max(result.success_rate, self.best_success_rate or 0.0)
+        metrics = {"rollout/success_rate": result.success_rate,
+                   f"rollout/{result.task}/success_rate": result.success_rate,
+                   "rollout/best_success_rate": self.best_success_rate,  # so the wandb summary keeps it
+                   "rollout/mean_return": result.mean_return}
+        metrics.update({f"rollout/{c}/success_rate": e.success_rate for c, e in under.items()})
+        if resumed:  # before training starts, where LightningModule.log is not allowed: straight to the loggers
+            for logger in trainer.loggers:
+                logger.log_metrics(metrics, step=step)
+        else:
+            pl_module.log_dict(metrics, on_epoch=True)
+        rank_zero_info(f"rollout at step {step}: {result.task} success {result.success_rate:.2f} "
+                       f"over {len(result.episodes)} episodes"
+                       + "".join(f", {e.success_rate:.2f} under {c}" for c, e in under.items()))
+        self.evaluated_step = step
+        log_dir = trainer.log_dir  # on every rank: it is a collective broadcast under DDP
+        if trainer.is_global_zero and log_dir:
+            self._save_videos(trainer, Path(log_dir) / "videos", filmed, step)
+            if trainer.state.fn == "fit":
+                with open(Path(log_dir) / ROLLOUTS, "a") as f:
+                    f.write(json.dumps(record) + "\n")
+        return record
+
+    def _rollout(self, trainer: L.Trainer, policy: Any, env_args: dict[str, Any], seeds: list[int],
+                 video: VideoSpec) -> Evaluation:
+        """This rank's episodes; a stop on any rank (a SIGTERM) ends the run on every rank."""
         was_training = policy.training
         policy.eval()
         try:
@@ -168,33 +222,7 @@ class RolloutCallback(L.Callback):
         stopped = mine is None or trainer.received_sigterm
         if trainer.strategy.reduce_boolean_decision(stopped, all=False) or mine is None:
             raise SIGTERMException
-        for e in mine.errors:  # on the rank that ran it
-            log.warning(f"rollout seed {e.seed} crashed and counts as a failure: {e.error}")
-        filmed = [e for e in mine.episodes if e.frames is not None]
-        result = Evaluation.merge(_all_gather(trainer, mine))
-        record = {"step": step, "epoch": epoch, "minutes": (time.perf_counter() - self._fit_start) / 60,
-                  **result.to_dict()}
-        # Every rank holds the same gathered numbers, so logging them needs no further reduction.
-        self.best_success_rate = max(result.success_rate, self.best_success_rate or 0.0)
-        metrics = {"rollout/success_rate": result.success_rate,
-                   f"rollout/{result.task}/success_rate": result.success_rate,
-                   "rollout/best_success_rate": self.best_success_rate,  # so the wandb summary keeps it
-                   "rollout/mean_return": result.mean_return}
-        if resumed:  # before training starts, where LightningModule.log is not allowed: straight to the loggers
-            for logger in trainer.loggers:
-                logger.log_metrics(metrics, step=step)
-        else:
-            pl_module.log_dict(metrics, on_epoch=True)
-        rank_zero_info(f"rollout at step {step}: {result.task} success {result.success_rate:.2f} "
-                       f"over {len(result.episodes)} episodes")
-        self.evaluated_step = step
-        log_dir = trainer.log_dir  # on every rank: it is a collective broadcast under DDP
-        if trainer.is_global_zero and log_dir:
-            self._save_videos(trainer, Path(log_dir) / "videos", filmed, step)
-            if trainer.state.fn == "fit":
-                with open(Path(log_dir) / ROLLOUTS, "a") as f:
-                    f.write(json.dumps(record) + "\n")
-        return record
+        return mine
 
     def _save_videos(self, trainer: L.Trainer, folder: Path, episodes: list[EpisodeResult], step: int) -> None:
         if not episodes:

@@ -31,6 +31,8 @@ from udit.sim.collect import check_writable
 from udit.sim.env import check_env
 from udit.sim.episode import VideoSpec
 from udit.sim.evaluate import Evaluation, check_video_size, evaluate, write_video
+from udit.sim.perturb import check_applies, condition_name, perturbed, write_contact_sheet
+from udit.sim.perturb import parse as parse_perturbations
 
 
 def load_policy(ckpt_path: str | Path, device: str = "cpu") -> Policy:
@@ -245,13 +247,14 @@ def evaluate_checkpoint(
     ckpt_path: str, n_episodes: int, seed: int, max_steps: int | None, n_workers: int, device: str,
     out: str | None, n_videos: int, video_dir: str | None, video_camera: str, video_size: int,
     sampler: str | None = None, num_inference_steps: int | None = None, n_envs: int = 1,
-    timestep_spacing: str | None = None,
+    timestep_spacing: str | None = None, perturb: list[str] | None = None, contact_sheet: str | None = None,
 ) -> Evaluation:
     """``udit eval``: the checkpoint's policy over seeds ``seed .. seed + n_episodes - 1``; prints the
     result and writes it to ``out`` (never over an existing file) in the rollout callback's schema,
     plus the sampling it used. ``sampler``, ``num_inference_steps`` and ``timestep_spacing`` override
-    the checkpoint's."""
-    check_evaluation(n_episodes, seed, n_workers, n_envs, n_videos, video_size)
+    the checkpoint's. ``perturb``: the robustness condition to evaluate under (:mod:`udit.sim.perturb`);
+    ``contact_sheet``: a PNG of its first frames, written before the episodes."""
+    check_evaluation(n_episodes, seed, n_workers, n_envs, n_videos, video_size, perturb, contact_sheet)
     check_device(device)
     policy = load_policy(ckpt_path, device)
     sampling = with_sampling(policy, sampler, num_inference_steps, timestep_spacing)
@@ -266,7 +269,7 @@ def evaluate_checkpoint(
                           ckpt.parent if local else Path("."), n_episodes, seed, max_steps, n_workers, out, n_videos,
                           video_dir, video_camera, video_size, n_envs,
                           {"ckpt_path": str(ckpt_path), "checkpoint": file_stamp(ckpt), "seed": seed,
-                           "sampling": sampling})
+                           "sampling": sampling}, perturb, contact_sheet)
 
 
 def file_stamp(path: Path) -> dict[str, int] | None:
@@ -278,8 +281,15 @@ def file_stamp(path: Path) -> dict[str, int] | None:
     return {"size": stat.st_size, "mtime_ns": stat.st_mtime_ns}
 
 
-def check_evaluation(n_episodes: int, seed: int, n_workers: int, n_envs: int, n_videos: int, video_size: int) -> None:
+def check_evaluation(n_episodes: int, seed: int, n_workers: int, n_envs: int, n_videos: int, video_size: int,
+                     perturb: list[str] | None = None, contact_sheet: str | None = None) -> None:
     """Refuse ``udit eval`` flags that cannot run, before a policy is loaded or a server asked."""
+    parse_perturbations(perturb)
+    if contact_sheet is not None:
+        if not perturb:
+            raise UditError("--contact_sheet shows the --perturb condition beside the unperturbed scene: "
+                            "give --perturb too")
+        check_writable(Path(contact_sheet), "--contact_sheet")
     if n_episodes < 1:
         raise UditError(f"--n_episodes {n_episodes}: must be at least 1")
     if n_workers < 0:
@@ -302,25 +312,34 @@ def evaluate_agent(
     n_episodes: int, seed: int,
     max_steps: int | None, n_workers: int, out: str | None, n_videos: int, video_dir: str | None,
     video_camera: str, video_size: int, n_envs: int = 1, record: dict[str, Any] | None = None,
+    perturb: list[str] | None = None, contact_sheet: str | None = None,
 ) -> Evaluation:
     """The episodes of ``udit eval`` for ``agent`` (a policy, or a client of a served one, named
     ``source``): printed, written to ``out`` (else rescued to ``rescue_folder``) after ``record``, and
     filmed to ``video_dir`` (default ``folder/videos``), files named after ``stem``; the caller has
-    checked that ``out`` can be written."""
+    checked that ``out`` can be written. ``perturb``: evaluate under that robustness condition, which
+    the record names; ``contact_sheet``: first write a PNG of it (and of each of its parts) beside the
+    unperturbed scene."""
     out_path = Path(out) if out else None
     cameras = check_env(env_args, f"{source}: its env_args")
     if n_videos > 0 and video_camera not in cameras:
         raise UditError(f"--video_camera: {video_camera!r} is not a camera of the checkpoint's "
                         f"{env_args['env_name']}; choose from {', '.join(cameras)}")
+    env_args = perturbed(env_args, perturb)
+    check_applies(env_args, source)
+    record = {**(record or {}), "perturb": env_args.get("perturb", [])}
     seeds = [seed + i for i in range(n_episodes)]
+    if contact_sheet:
+        write_contact_sheet(Path(contact_sheet), env_args, seeds[0])
     video = VideoSpec(tuple(seeds[:n_videos]), video_camera, video_size)
     result = evaluate(agent, env_args, seeds, max_steps, n_workers=n_workers, video=video, progress=True,
                       n_envs=n_envs)
     videos = Path(video_dir) if video_dir else folder / "videos"
     sampling = (record or {}).get("sampling")
     sampled = f", {sampling['sampler']} {sampling['num_inference_steps']} steps" if sampling else ""
+    condition = f", under {condition_name(env_args)}" if env_args.get("perturb") else ""
     print(f"success rate {result.success_rate:.3f} over {len(result.episodes)} episodes in {result.seconds:.1f} s "
-          f"({source}{sampled})")
+          f"({source}{sampled}{condition})")
     if result.errors:
         print(f"{len(result.errors)} episodes crashed and count as failures: seeds {[e.seed for e in result.errors]}")
     if out_path is not None:

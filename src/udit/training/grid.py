@@ -29,6 +29,16 @@ split between them) or through submitit (its local executor, or SLURM).
 training is exactly one of theirs (the same resolved ``udit fit`` config, apart from where it is
 written and what wandb calls it) is not trained again; its folder becomes a link to that run.
 
+An axis named ``perturb`` holds robustness conditions (``udit.sim.perturb``), not flags::
+
+    perturb:
+      normal: []                       # the unperturbed scene
+      dark: [lighting=dark]
+      distractors: [distractors=3:similar, table=random]   # a list combines them into one condition
+
+It is evaluation only: the cells that differ only in it share one training (one run folder, named
+by the other axes' values), and ``udit grid report`` scores each of them under its own condition.
+
 ``tune`` gives every method the same tuning budget: the cells that differ only in the tuning axes
 (a learning rate, a training length) form a group; each cell runs the tuning seed first, and only the
 group's pick (the highest score under the protocol at that seed; ties keep the cell listed first)
@@ -61,6 +71,7 @@ from udit.training.checkpoints import read_json, write_json
 from udit.training.runs import read_run_config
 
 GRID_KEYS = {"name", "base", "flags", "axes", "cells", "seeds", "root", "protocol", "tune", "reuse"}
+PERTURB = "perturb"  # the axis of robustness conditions: evaluated, never trained
 NAME = re.compile(r"[A-Za-z0-9_.]+")
 
 
@@ -73,10 +84,16 @@ class Run:
     seed: int
     folder: Path
     args: list[str]  # udit fit's arguments, "fit" first
+    perturb: tuple[str, ...] = ()  # the robustness condition the report evaluates it under (a perturb axis)
 
     @property
     def name(self) -> str:
         return f"{self.cell}/seed{self.seed}"
+
+    @property
+    def training(self) -> str:
+        """The cell whose training this run is (itself, unless a perturb axis shares one over conditions)."""
+        return self.folder.parent.name
 
 
 @dataclass(frozen=True)
@@ -158,8 +175,16 @@ def load_grid(path: str | Path, root: str | Path | None = None) -> Grid:
         for value, value_flags in values.items():
             if not NAME.fullmatch(str(value)):
                 raise UditError(f"{path}: axes.{axis}.{value}: a value name may hold only letters, digits, '_' and '.'")
-            _flag_list(path, f"axes.{axis}.{value}", value_flags)
+            if axis == PERTURB:
+                _conditions(path, value, value_flags)
+            else:
+                _flag_list(path, f"axes.{axis}.{value}", value_flags)
     axes = {str(axis): {str(value): flags for value, flags in values.items()} for axis, values in axes.items()}
+    if PERTURB in axes and len(axes) == 1:
+        raise UditError(f"{path}: axes has only {PERTURB}, which evaluates runs; add an axis that trains them "
+                        "(one value with [] trains the base config as it is)")
+    if PERTURB in axes and spec.get("tune") is not None and PERTURB in (spec["tune"] or {}).get("axes", []):
+        raise UditError(f"{path}: tune.axes names {PERTURB}: a robustness condition is evaluated, not tuned")
     seeds = spec.get("seeds", [0])
     if not isinstance(seeds, list) or not seeds or not all(isinstance(s, int) and s >= 0 for s in seeds):
         raise UditError(f"{path}: seeds must be a list of integers >= 0, got {seeds!r}")
@@ -170,26 +195,42 @@ def load_grid(path: str | Path, root: str | Path | None = None) -> Grid:
                 tune=_tune(path, spec.get("tune"), axes, seeds), reuse=_reuse(path, spec.get("reuse", [])))
     for values in _cells(path, axes, spec.get("cells", "cross")):
         cell = "-".join(values.values())
-        cell_flags = [f for axis, value in values.items() for f in _flag_list(path, f"axes.{axis}.{value}",
-                                                                             axes[axis][value])]
+        # The runs of one training, whatever the condition they are evaluated under, share its folder.
+        training = "-".join(v for a, v in values.items() if a != PERTURB)
+        conditions = _conditions(path, values[PERTURB], axes[PERTURB][values[PERTURB]]) if PERTURB in values else ()
+        cell_flags = [f for axis, value in values.items() if axis != PERTURB
+                      for f in _flag_list(path, f"axes.{axis}.{value}", axes[axis][value])]
         # Configs first (the base's, then a cell's), then the grid's flags, then the cell's: a cell's
         # --config must not undo a grid-wide flag (it re-applies its own base), and a cell's flag is
         # the most specific of all.
         cell_configs, cell_flags = _split_configs(cell_flags)
+        tags = [f"{a}={v}" for a, v in values.items() if a != PERTURB]
         for seed in seeds:
-            folder = root / cell / f"seed{seed}"
+            folder = root / training / f"seed{seed}"
             args = ["fit", *[a for b in bases for a in ("--config", str(path.parent / b))], *cell_configs, *flags,
                     *cell_flags,
                     "--seed_everything", str(seed), "--trainer.default_root_dir", str(folder),
-                    "--wandb.name", f"{name}/{cell}/seed{seed}", "--wandb.group", name,
-                    "--wandb.tags", json.dumps([*(f"{a}={v}" for a, v in values.items()), f"seed={seed}"]),
+                    "--wandb.name", f"{name}/{training}/seed{seed}", "--wandb.group", name,
+                    "--wandb.tags", json.dumps([*tags, f"seed={seed}"]),
                     "--ckpt_path", "last"]
-            grid.runs.append(Run(cell, dict(values), seed, folder, args))
+            grid.runs.append(Run(cell, dict(values), seed, folder, args, conditions))
     names = [r.cell for r in grid.runs]
     twice = sorted({n for n in names if names.count(n) > len(seeds)})
     if twice:
         raise UditError(f"{path}: cells lists {', '.join(twice)} more than once")
     return grid
+
+
+def _conditions(path: Path, value: str, spec: Any) -> tuple[str, ...]:
+    """A perturb axis value: a list of perturbations, [] for the unperturbed scene, checked."""
+    from udit.sim.perturb import parse
+
+    if not isinstance(spec, list) or not all(isinstance(v, str) for v in spec):
+        raise UditError(f"{path}: axes.{PERTURB}.{value} must be a list of conditions, e.g. [lighting=dark]")
+    try:
+        return tuple(p.spec for p in parse(spec))
+    except UditError as e:
+        raise UditError(f"{path}: axes.{PERTURB}.{value}: {e}") from None
 
 
 def _protocol(path: Path, spec: Any) -> Protocol:
@@ -277,6 +318,15 @@ def _cells(path: Path, axes: dict[str, dict[str, Any]], cells: Any) -> list[dict
                 raise UditError(f"{path}: cells[{i}].{axis}: {value!r} is not one of {', '.join(map(str, axes[axis]))}")
         out.append({axis: str(cell[axis]) for axis in axes})
     return out
+
+
+def trainings(runs: list[Run]) -> list[Run]:
+    """The first of ``runs`` of each training folder: the runs to train (a perturb axis gives one
+    training several runs, one per condition)."""
+    first: dict[Path, Run] = {}
+    for run in runs:
+        first.setdefault(run.folder, run)
+    return list(first.values())
 
 
 # ---- the state of a run, on disk --------------------------------------------------------------------
@@ -439,8 +489,9 @@ def run_grid(grid: Grid, executor: str = "local", jobs: int = 1, dry_run: bool =
     if dangling is not None:
         raise UditError(f"{dangling.folder}: a link to the shared run {os.readlink(dangling.folder)}, which no longer "
                         "exists; remove the link to train the run here")
-    shared = share_finished(grid, [r for r in grid.runs if status(r) == "pending"], dry_run)
-    todo = [r for r in grid.runs if status(r) in ("pending", "failed") and r not in shared]
+    trained = trainings(grid.runs)
+    shared = share_finished(grid, [r for r in trained if status(r) == "pending"], dry_run)
+    todo = [r for r in trained if status(r) in ("pending", "failed") and r not in shared]
     threads = slurm.cpus_per_task if executor == "slurm" else max(1, (cores or os.cpu_count() or 1) // max(1, jobs))
     if dry_run:
         for run in todo:

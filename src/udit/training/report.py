@@ -6,10 +6,11 @@ and ``last.ckpt``) is evaluated over the protocol's seed blocks; a run's score i
 cached beside the checkpoint they score (``<run>/eval/``), so a report run again, or after more runs
 finished, evaluates only what is new. Written to ``<root>/report/``:
 
-- ``results.csv``: one row per run and checkpoint;
+- ``results.csv``: one row per run and checkpoint (a grid with a ``perturb`` axis: per condition,
+  each scored under its own, the cached evaluation named after it);
 - ``rollouts.csv``: one row per run and in-training rollout (the curves);
 - ``results.md``: per cell, mean, standard deviation and 95% interval over seeds, seeds, episodes
-  and training minutes;
+  and training minutes (with a ``perturb`` axis, also a table of each training under each condition);
 - ``success_per_cell.png`` and ``success_vs_step.png`` (from each run's ``rollouts.jsonl``).
 """
 
@@ -24,8 +25,9 @@ from pathlib import Path
 from typing import Any
 
 from udit.errors import UditError
+from udit.sim.perturb import check_applies, condition_name, perturbed
 from udit.training.checkpoints import file_stamp, write_json
-from udit.training.grid import DONE, Grid, Protocol, Run, read_json, run_dir, status
+from udit.training.grid import DONE, PERTURB, Grid, Protocol, Run, read_json, run_dir, status, trainings
 from udit.training.runs import read_rollouts
 
 
@@ -65,7 +67,7 @@ def evaluate_kept(run: Run, grid: Grid, progress: bool = True, cached_only: bool
     for ckpt, kind in kept_checkpoints(folder):
         stamp = file_stamp(ckpt)
         blocks = [protocol.seeds(b) for b in range(protocol.seed_blocks)]
-        records = [read_json(_cache(folder, ckpt.name, seeds, protocol)) for seeds in blocks]
+        records = [read_json(_cache(folder, ckpt.name, seeds, protocol, run.perturb)) for seeds in blocks]
         stale = [r is None or r.get("checkpoint") != stamp for r in records]
         if any(stale) and cached_only:
             return []
@@ -76,27 +78,31 @@ def evaluate_kept(run: Run, grid: Grid, progress: bool = True, cached_only: bool
             if not stale[b]:
                 continue
             if twin is not None:
-                record = {**read_json(_cache(folder, twin, seeds, protocol)), "same_weights_as": twin}
+                record = {**read_json(_cache(folder, twin, seeds, protocol, run.perturb)), "same_weights_as": twin}
             else:
                 if policy is None:
                     policy = load_policy(ckpt)
                     if not policy.hparams.get("env_args"):
                         raise UditError(f"{ckpt}: the checkpoint has no env_args to build its environment")
+                    env_args = perturbed(policy.hparams["env_args"], run.perturb)
+                    check_applies(env_args, f"grid cell {run.cell}'s policy")
                 if progress:
-                    print(f"evaluating {run.name} {ckpt.name}, seeds {seeds[0]}..{seeds[-1]}", flush=True)
-                result = evaluate(policy, policy.hparams["env_args"], seeds, protocol.max_steps,
-                                  n_workers=protocol.n_workers)
-                record = {"step": _step(ckpt), **result.to_dict()}
+                    under = f" under {condition_name(env_args)}" if run.perturb else ""
+                    print(f"evaluating {run.name} {ckpt.name}, seeds {seeds[0]}..{seeds[-1]}{under}", flush=True)
+                result = evaluate(policy, env_args, seeds, protocol.max_steps, n_workers=protocol.n_workers)
+                record = {"step": _step(ckpt), "perturb": list(run.perturb), **result.to_dict()}
             records[b] = {**record, "checkpoint": stamp}
-            write_json(_cache(folder, ckpt.name, seeds, protocol), records[b])
+            write_json(_cache(folder, ckpt.name, seeds, protocol, run.perturb), records[b])
         scored.append(Scored(run, ckpt.name, kind, int(records[0]["step"]), [r["success_rate"] for r in records],
                              protocol.episodes * protocol.seed_blocks, minutes))
     return scored
 
 
-def _cache(folder: Path, checkpoint: str, seeds: list[int], protocol: Protocol) -> Path:
-    """Where the evaluation of one kept checkpoint on one seed block is kept."""
-    return folder / "eval" / f"{Path(checkpoint).stem}-seed{seeds[0]}-n{len(seeds)}-steps{protocol.max_steps}.json"
+def _cache(folder: Path, checkpoint: str, seeds: list[int], protocol: Protocol, perturb: tuple[str, ...] = ()) -> Path:
+    """Where the evaluation of one kept checkpoint on one seed block (under a condition) is kept."""
+    under = "-" + re.sub(r"[^A-Za-z0-9=+.]", "_", "+".join(perturb)) if perturb else ""
+    stem = f"{Path(checkpoint).stem}-seed{seeds[0]}-n{len(seeds)}-steps{protocol.max_steps}"
+    return folder / "eval" / f"{stem}{under}.json"
 
 
 def _same_weights(last: Path, scored: list[Scored], folder: Path) -> str | None:
@@ -253,9 +259,9 @@ def _write_rollouts_csv(path: Path, grid: Grid) -> None:
     with open(path, "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(["grid", "cell", "seed", "step", "success", "episodes"])
-        for run in (r for r in grid.runs if status(r) == "done"):
+        for run in (r for r in trainings(grid.runs) if status(r) == "done"):
             for record in rollout_records(run):
-                writer.writerow([grid.name, run.cell, run.seed, record["step"], f"{record['success_rate']:.4f}",
+                writer.writerow([grid.name, run.training, run.seed, record["step"], f"{record['success_rate']:.4f}",
                                  record["n_episodes"]])
 
 
@@ -304,7 +310,26 @@ def _markdown(grid: Grid, cells: list[dict[str, Any]], n_finished: int, picks: d
         name = c["cell"] + {"picked": " (picked)", "undecided": " (tuning)"}.get(picks.get(c["cell"], ""), "")
         lines.append(f"| {name} | {mean} | {std} | {ci} | {statistics.mean(c['last']):.3f} | {seeds} | "
                      f"{c['episodes']} | {c['minutes']:.1f} |")
+    if grid.runs and PERTURB in grid.runs[0].values:
+        lines += ["", *robustness_table(grid.runs, cells, p.top_k)]
     return "\n".join(lines) + "\n"
+
+
+def robustness_table(runs: list[Run], cells: list[dict[str, Any]], top_k: int) -> list[str]:
+    """Markdown lines: a row per training, a column per condition of the perturb axis, each the
+    top-k mean and standard deviation over seeds (blank where nothing is scored yet)."""
+    where = {r.cell: (r.training, r.values[PERTURB]) for r in runs}
+    conditions = list(dict.fromkeys(r.values[PERTURB] for r in runs))
+    spelled = {r.values[PERTURB]: "+".join(r.perturb) or "unperturbed" for r in runs}
+    table: dict[str, dict[str, str]] = {training: {} for training, _ in where.values()}
+    for c in cells:
+        training, condition = where[c["cell"]]
+        mean, std, _ = _fmt(c["top"])
+        table[training][condition] = f"{mean} ± {std}" if std != "n/a" else mean
+    return [f"Top-{top_k} success under each condition (mean ± std over seeds):", "",
+            "| training | " + " | ".join(f"{c} ({spelled[c]})" for c in conditions) + " |",
+            "|---|" + "---|" * len(conditions),
+            *(f"| {t} | " + " | ".join(row.get(c, "") for c in conditions) + " |" for t, row in table.items())]
 
 
 def save_plot(path: Path, plot: Any, *args: Any) -> None:
@@ -338,9 +363,9 @@ def plot_cells(ax: Any, title: str, top_k: int, cells: list[dict[str, Any]]) -> 
 def curves(grid: Grid) -> dict[str, dict[int, list[float]]]:
     """Per cell, each in-training rollout step's success rates over the finished seeds."""
     out: dict[str, dict[int, list[float]]] = {}
-    for run in (r for r in grid.runs if status(r) == "done"):
+    for run in (r for r in trainings(grid.runs) if status(r) == "done"):
         for record in rollout_records(run):
-            out.setdefault(run.cell, {}).setdefault(record["step"], []).append(record["success_rate"])
+            out.setdefault(run.training, {}).setdefault(record["step"], []).append(record["success_rate"])
     return out
 
 

@@ -1,0 +1,258 @@
+"""Robustness conditions (udit.sim.perturb): the paper's weak light, darkness, similar-coloured
+distractors and changed table, as seeded perturbations of the simulated scene. Each one must change
+what the cameras see, leave the physics alone (distractors aside, which start clear of everything),
+and give the same scene for the same seed every time, or a robustness table measures noise."""
+
+from __future__ import annotations
+
+import json
+
+import mujoco
+import numpy as np
+import pytest
+
+from udit.errors import UditError
+from udit.sim.env import default_env_args, make_env, reset
+from udit.sim.episode import run_episode
+from udit.sim.evaluate import episodes_in_workers
+from udit.sim.experts import LiftExpert
+from udit.sim.perturb import (
+    DISTRACTOR_CLEARANCE,
+    check_applies,
+    contact_sheet,
+    parse,
+    perturbed,
+    support_geom,
+)
+
+CAMERAS = ["agentview", "robot0_eye_in_hand"]
+CONDITIONS = ["lighting=weak", "lighting=dark", "lighting=0.6", "distractors=3", "distractors=2:similar:box",
+              "distractors=1:blue:ball", "table=random", "table=green", "floor=red", "camera=small", "camera=0.04"]
+# Conditions that change every camera's first frame (distractors may stand outside the wrist view).
+EVERY_CAMERA = [c for c in CONDITIONS if not c.startswith(("distractors", "floor"))]
+
+
+def image_args(task: str = "Lift", size: int = 48) -> dict:
+    return default_env_args(task, cameras=CAMERAS, image_size=size)
+
+
+def first_frames(env_args: dict, seed: int) -> dict[str, np.ndarray]:
+    env = make_env(env_args)
+    try:
+        obs = reset(env, seed)
+        return {c: obs[f"{c}_image"] for c in CAMERAS}
+    finally:
+        env.close()
+
+
+def rollout_states(env_args: dict, seed: int, n_steps: int = 12) -> tuple[dict[str, np.ndarray], list[float]]:
+    """The robot's and task objects' joint positions after n_steps fixed random actions, and the rewards."""
+    env = make_env(env_args)
+    try:
+        reset(env, seed)
+        actions = np.random.default_rng(7).uniform(-0.6, 0.6, size=(n_steps, 7))
+        rewards = [float(env.step(a)[1]) for a in actions]
+        return joint_positions(env), rewards
+    finally:
+        env.close()
+
+
+def joint_positions(env) -> dict[str, np.ndarray]:
+    """qpos of every joint that is not a distractor's, by name."""
+    m, d = env.sim.model._model, env.sim.data._data
+    out = {}
+    for j in range(m.njnt):
+        name = mujoco.mj_id2name(m, mujoco.mjtObj.mjOBJ_JOINT, j)
+        if name and not name.startswith("udit_distractor"):
+            size = {0: 7, 1: 4}.get(int(m.jnt_type[j]), 1)
+            out[name] = d.qpos[m.jnt_qposadr[j]: m.jnt_qposadr[j] + size].copy()
+    return out
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("condition", CONDITIONS)
+def test_each_condition_changes_the_camera_images_and_repeats_exactly(condition: str) -> None:
+    plain = first_frames(image_args(), 11)
+    once = first_frames(perturbed(image_args(), [condition]), 11)
+    twice = first_frames(perturbed(image_args(), [condition]), 11)
+    changed = {c: float(np.abs(once[c].astype(int) - plain[c].astype(int)).mean()) for c in CAMERAS}
+    assert changed["agentview"] > 0.5, changed
+    if condition in EVERY_CAMERA:
+        assert min(changed.values()) > 0.5, changed
+    for c in CAMERAS:
+        np.testing.assert_array_equal(once[c], twice[c])
+    # Another seed draws another scene (lighting jitter, colours, poses); a fixed colour may repeat.
+    if condition in ("lighting=weak", "distractors=3", "table=random", "camera=small"):
+        other = first_frames(perturbed(image_args(), [condition]), 12)
+        assert not np.array_equal(other["agentview"], once["agentview"])
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("condition", ["lighting=dark", "table=random", "floor=red", "camera=large",
+                                       "lighting=weak+table=blue+camera=small"])
+def test_visual_conditions_leave_the_physics_of_the_scene_alone(condition: str) -> None:
+    states, rewards = rollout_states(image_args(size=32), 5)
+    perturbed_states, perturbed_rewards = rollout_states(perturbed(image_args(size=32), [condition]), 5)
+    assert perturbed_states.keys() == states.keys()
+    for name, qpos in states.items():
+        np.testing.assert_array_equal(perturbed_states[name], qpos, err_msg=name)
+    assert perturbed_rewards == rewards
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("task", ["Lift", "Stack", "PickPlaceCan", "NutAssemblySquare"])
+def test_distractors_start_clear_of_everything_and_leave_the_task_scene_where_it_was(task: str) -> None:
+    args = default_env_args(task)
+    plain, env = make_env(args), make_env(perturbed(args, ["distractors=4"]))
+    try:
+        m, d = env.sim.model._model, env.sim.data._data
+        support = support_geom(env)
+        own = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, g) for o in env.udit_distractors for g in o.contact_geoms]
+        for seed in range(12 if task == "Lift" else 6):
+            reset(plain, seed)
+            reset(env, seed)
+            # The robot and the task objects start exactly where they start without distractors.
+            start = joint_positions(plain)
+            for name, qpos in joint_positions(env).items():
+                np.testing.assert_array_equal(qpos, start[name], err_msg=f"{name}, seed {seed}")
+            # No distractor touches anything but the surface it stands on, nor comes within the clearance.
+            for c in d.contact[: d.ncon]:
+                pair = {int(c.geom1), int(c.geom2)}
+                if pair & set(own):
+                    assert pair - set(own) <= {support}, f"seed {seed}: distractor touches geom {pair - set(own)}"
+            for g in own:
+                for o in range(m.ngeom):
+                    if o == support or o in own or m.geom_type[o] == mujoco.mjtGeom.mjGEOM_PLANE:
+                        continue
+                    if m.geom_contype[o] | m.geom_conaffinity[o]:
+                        # distmax = the clearance: it reports the clearance for a pair farther apart
+                        # (with a larger distmax MuJoCo's box-box distance can report 0 for 12 cm).
+                        gap = mujoco.mj_geomDistance(m, d, g, o, DISTRACTOR_CLEARANCE, None)
+                        assert gap >= DISTRACTOR_CLEARANCE - 1e-9, f"seed {seed}: {gap:.4f} m from geom {o}"
+            # And they stand on the surface (within the millimetre they are dropped from), in reach.
+            for obj in env.udit_distractors:
+                body = m.body(obj.root_body)
+                assert d.xpos[body.id][2] > d.geom_xpos[support][2]
+    finally:
+        plain.close()
+        env.close()
+
+
+@pytest.mark.slow
+def test_similar_distractors_wear_the_task_objects_material() -> None:
+    env = make_env(perturbed(image_args(), ["distractors=3:similar"]))
+    try:
+        reset(env, 0)
+        m = env.sim.model._model
+        cube = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, env.cube.visual_geoms[0])
+        for obj in env.udit_distractors:
+            for name in obj.visual_geoms:
+                g = mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_GEOM, name)
+                assert m.geom_matid[g] == m.geom_matid[cube] >= 0
+    finally:
+        env.close()
+
+
+@pytest.mark.slow
+def test_the_same_seed_and_condition_give_the_same_outcomes_in_any_process() -> None:
+    # Lift's scripted expert, whose path to the cube distractors may block: the episodes seeded alike
+    # end alike, here and in worker processes, each with its own perturbed environment.
+    args = perturbed(default_env_args("Lift"), ["distractors=5:box"])
+    seeds = [0, 1, 2]
+    env = make_env(args)
+    try:
+        here = [run_episode(LiftExpert(), env, "Lift", s, 150) for s in seeds]
+        again = [run_episode(LiftExpert(), env, "Lift", s, 150) for s in reversed(seeds)][::-1]
+    finally:
+        env.close()
+    workers = list(episodes_in_workers(LiftExpert, args, seeds, 150, n_workers=2, start_method="spawn"))
+    outcome = [(e.success, e.length, e.total_reward) for e in here]
+    assert [(e.success, e.length, e.total_reward) for e in again] == outcome
+    assert [(e.success, e.length, e.total_reward) for e in workers] == outcome
+
+
+@pytest.mark.slow
+def test_contact_sheet_shows_every_condition_from_every_camera() -> None:
+    size, conditions = 40, [["lighting=dark"], ["distractors=3"], ["table=blue", "camera=small"]]
+    sheet = contact_sheet(image_args(size=size), conditions, seed=3, size=size)
+    label = (sheet.shape[0] - 4 * size) // 5
+    assert sheet.shape == (label + 4 * (size + label), 2 * size, 3)
+    rows = [sheet[label + r * (size + label) + label: label + (r + 1) * (size + label)] for r in range(4)]
+    for r, condition in enumerate([[], *conditions]):
+        env = make_env(perturbed(image_args(size=size), condition))
+        try:
+            reset(env, 3)
+            from udit.sim.env import render
+
+            expected = np.concatenate([render(env, c, size) for c in CAMERAS], axis=1)
+        finally:
+            env.close()
+        np.testing.assert_array_equal(rows[r], expected, err_msg=str(condition))
+        if r:
+            assert np.abs(rows[r].astype(int) - rows[0].astype(int)).mean() > 0.5, condition
+
+
+@pytest.mark.parametrize("spec, message", [
+    ("lighting", "expected kind=value"),
+    ("lights=weak", "unknown kind 'lights'"),
+    ("lighting=dim", "expected normal, weak, dark or an intensity factor"),
+    ("lighting=3", "intensity factor in (0, 2]"),
+    ("camera=far", "small, large or a shift in metres"),
+    ("distractors=0", "N in 1..10"),
+    ("distractors=two", "N in 1..10"),
+    ("distractors=2:mauve", "unknown colour 'mauve'"),
+    ("table=mauve", "unknown colour 'mauve'"),
+    ("table=similar", "unknown colour 'similar'"),
+    ("lighting=weak+lighting=dark", "lighting is given twice"),
+])
+def test_a_bad_condition_is_one_line_naming_it(spec: str, message: str) -> None:
+    with pytest.raises(UditError, match=message.replace("(", r"\(").replace(")", r"\)")) as info:
+        parse([spec])
+    assert "\n" not in str(info.value)
+
+
+def test_conditions_are_recorded_canonically_and_combine() -> None:
+    args = perturbed(default_env_args("Lift"), ["lighting = weak", "distractors=2:box+table=red"])
+    assert args["perturb"] == ["lighting=weak", "distractors=2:box", "table=red"]
+    assert "perturb" not in perturbed(args, None)  # no condition: the plain env_args
+    assert [p.kind for p in parse(args["perturb"])] == ["lighting", "distractors", "table"]
+
+
+def test_a_visual_condition_is_refused_for_a_policy_that_sees_no_camera() -> None:
+    low_dim = default_env_args("Lift")
+    for spec in ["lighting=dark", "table=red", "floor=blue", "camera=small"]:
+        with pytest.raises(UditError, match="observes no camera"):
+            check_applies(perturbed(low_dim, [spec]), "the checkpoint")
+    check_applies(perturbed(low_dim, ["distractors=3"]), "the checkpoint")  # physical: it applies
+    with pytest.raises(UditError, match="Door's table has no room"):
+        check_applies(perturbed(default_env_args("Door"), ["distractors=1"]), "the checkpoint")
+    check_applies(perturbed(image_args(), ["lighting=dark"]), "the checkpoint")
+
+
+@pytest.mark.slow
+def test_rollouts_add_perturbed_evaluations_on_the_same_seeds(lift_hdf5, tmp_path) -> None:
+    from test_cli import tiny
+
+    from udit.training.cli import UditCLI
+
+    runs = tmp_path / "runs"
+    cli = UditCLI(tiny(lift_hdf5, runs, "--trainer.max_steps", "4", "--rollout.n_episodes", "2",
+                       "--rollout.max_steps", "12", "--rollout.n_videos", "0", "--wandb.mode", "disabled",
+                       "--rollout.perturb", "[distractors=3, distractors=2:similar:box]"))
+    record = json.loads((runs / "version_0" / "rollouts.jsonl").read_text().splitlines()[-1])
+    assert list(record["conditions"]) == ["distractors=3", "distractors=2:similar:box"]
+    for condition in record["conditions"].values():
+        assert [e["seed"] for e in condition["episodes"]] == [e["seed"] for e in record["episodes"]]
+    logged = set(cli.trainer.logged_metrics)
+    assert {"rollout/distractors=3/success_rate", "rollout/distractors=2:similar:box/success_rate"} <= logged
+
+
+def test_fit_refuses_a_rollout_condition_its_policy_cannot_see_before_training(lift_hdf5, tmp_path, capsys) -> None:
+    from udit.cli import main
+
+    with pytest.raises(SystemExit) as exit_info:
+        main(["fit", "--data.path", str(lift_hdf5), "--trainer.default_root_dir", str(tmp_path),
+              "--rollout.perturb", "[lighting=dark]", "--wandb.mode", "disabled"])
+    assert exit_info.value.code != 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert "lighting=dark: changes only camera images" in err[-1] and not (tmp_path / "version_0").exists()
