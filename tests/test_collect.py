@@ -315,3 +315,35 @@ def test_camera_demos_collected_in_worker_processes_are_the_ones_one_process_wri
             for key in ("actions", "actions_abs", "states", "obs/agentview_image", "obs/object"):
                 assert np.array_equal(a[f"data/{name}/{key}"][()], b[f"data/{name}/{key}"][()]), (name, key)
         assert list(a["mask"]) == list(b["mask"])
+
+
+def _collect_once(out: str) -> bool:
+    from udit.sim.collect import collect_once
+
+    return collect_once("Lift", 2, Path(out), progress=False)
+
+
+@pytest.mark.slow
+def test_runs_that_need_the_same_scripted_file_at_once_collect_it_once(tmp_path: Path) -> None:
+    # Two grid runs starting together on the default dataset: one collects, the other waits for it.
+    import multiprocessing as mp
+
+    out = tmp_path / "lift_scripted_2.hdf5"
+    with mp.get_context("spawn").Pool(2) as pool:
+        collected = pool.map(_collect_once, [str(out)] * 2)
+    assert sorted(collected) == [False, True]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [out.name]  # no claim or partial file left
+    with h5py.File(out) as f:
+        assert len(f["data"]) >= 1
+
+
+def test_a_claim_left_by_a_dead_collector_is_taken_over(tmp_path: Path) -> None:
+    import socket
+    import subprocess
+    import sys
+
+    out = tmp_path / "lift_scripted_1.hdf5"
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
+    (tmp_path / f".{out.name}.collecting").write_text(f"{socket.gethostname()} {dead.stdout.strip()}")
+    assert collect_module.collect_once("Lift", 1, out, progress=False)
+    assert out.is_file() and not (tmp_path / f".{out.name}.collecting").exists()

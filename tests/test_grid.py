@@ -249,7 +249,7 @@ def test_the_shipped_grids_run_only_cells_udit_fit_accepts(tmp_path: Path) -> No
     grids = sorted((ROOT / "configs" / "grid").rglob("*.yaml"))
     assert [g.relative_to(ROOT / "configs" / "grid").as_posix() for g in grids] == [
         "ablations.yaml", "backbones.yaml", "data_scaling.yaml", "paper/ablations.yaml", "paper/backbones.yaml",
-        "paper/data_scaling.yaml", "pilot.yaml"]
+        "paper/data_scaling.yaml", "pilot.yaml", "robustness.yaml"]
     cells = {}
     for path in grids:
         grid = load_grid(path, root=tmp_path / path.stem)
@@ -267,6 +267,10 @@ def test_the_shipped_grids_run_only_cells_udit_fit_accepts(tmp_path: Path) -> No
     assert cells["pilot.yaml"] == [f"{t}-{b}" for t in ("can", "door", "lift_d10", "lift_d10_h32", "square", "stack")
                                    for b in ("udit", "unet")]
     assert load_grid(grids[3]).protocol.episodes == 100 and load_grid(grids[3]).protocol.seed_blocks == 3
+    conditions = ["normal", "weak_light", "dark", "distractors", "similar_distractors", "table", "camera"]
+    assert cells["robustness.yaml"] == sorted(f"{b}-{c}" for b in ("udit", "unet") for c in conditions)
+    robustness = load_grid(grids[-1], root=tmp_path / "robustness")
+    assert sorted({r.training for r in robustness.runs}) == ["udit", "unet"]  # trained once per backbone and seed
 
 
 def test_a_cells_config_does_not_undo_the_grids_flags() -> None:

@@ -148,6 +148,34 @@ def _check_space(path: Path, demo: Any, n_written: int) -> None:
                         f"{needed / 2**20:.1f} MiB needed); free some space and collect again (nothing was kept)")
 
 
+def collect_once(task: str, n_episodes: int, out: Path, **kwargs: Any) -> bool:
+    """:func:`collect` to ``out`` unless it exists, or another process is collecting it: then wait for
+    that one. A scripted dataset is the same file whoever collects it, so the runs of a grid that
+    start together on one file collect it once. The claim is a lock file naming host and pid; a
+    claim whose process on this host has died is taken over. Returns whether this process collected it."""
+    lock = out.with_name(f".{out.name}.collecting")
+    me = f"{socket.gethostname()} {os.getpid()}"
+    while not out.exists():
+        try:
+            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
+        except FileExistsError:
+            host, _, pid = (lock.read_text() if lock.exists() else "").partition(" ")
+            if host == socket.gethostname() and pid and not pid_alive(pid):
+                lock.unlink(missing_ok=True)  # its collector died: take the claim over
+            else:
+                time.sleep(1.0)
+            continue
+        try:
+            os.write(fd, me.encode())
+            os.close(fd)
+            if not out.exists():
+                collect(task, n_episodes, out, **kwargs)
+                return True
+        finally:
+            lock.unlink(missing_ok=True)
+    return False
+
+
 def collect(
     task: str,
     n_episodes: int,

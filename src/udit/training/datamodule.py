@@ -115,10 +115,10 @@ class RobomimicDataModule(L.LightningDataModule):
         if rank_zero_only.rank != 0:
             _wait_for(self.path)  # another process of this run is collecting it
             return
-        from udit.sim.collect import collect
+        from udit.sim.collect import collect_once
 
-        collect(self.demo_task, self.demo_episodes, self.path, seed=self.demo_seed, cameras=self.demo_cameras,
-                image_size=self.demo_image_size, n_workers=self.demo_workers)
+        collect_once(self.demo_task, self.demo_episodes, self.path, seed=self.demo_seed, cameras=self.demo_cameras,
+                     image_size=self.demo_image_size, n_workers=self.demo_workers)
 
     def _read_meta(self) -> dict[str, Any]:
         if self._meta is None:
