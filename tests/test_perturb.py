@@ -219,14 +219,15 @@ def test_conditions_are_recorded_canonically_and_combine() -> None:
 
 
 def test_a_visual_condition_is_refused_for_a_policy_that_sees_no_camera() -> None:
-    low_dim = default_env_args("Lift")
-    for spec in ["lighting=dark", "table=red", "floor=blue", "camera=small"]:
-        with pytest.raises(UditError, match="observes no camera"):
-            check_applies(perturbed(low_dim, [spec]), "the checkpoint")
-    check_applies(perturbed(low_dim, ["distractors=3"]), "the checkpoint")  # physical: it applies
+    # Whatever the environment renders: a low-dim policy of a camera dataset sees no image either.
+    for env_args in (default_env_args("Lift"), image_args()):
+        for spec in ["lighting=dark", "table=red", "floor=blue", "camera=small"]:
+            with pytest.raises(UditError, match="acts on no camera image"):
+                check_applies(perturbed(env_args, [spec]), "the checkpoint", [])
+        check_applies(perturbed(env_args, ["distractors=3"]), "the checkpoint", [])  # physical: it applies
     with pytest.raises(UditError, match="Door's table has no room"):
-        check_applies(perturbed(default_env_args("Door"), ["distractors=1"]), "the checkpoint")
-    check_applies(perturbed(image_args(), ["lighting=dark"]), "the checkpoint")
+        check_applies(perturbed(default_env_args("Door"), ["distractors=1"]), "the checkpoint", [])
+    check_applies(perturbed(image_args(), ["lighting=dark"]), "the checkpoint", ["agentview_image"])
 
 
 @pytest.mark.slow

@@ -39,7 +39,7 @@ from udit.nn.act import ACTTransformer
 from udit.normalizer import Normalizer
 from udit.registry import Knob
 from udit.samplers import TIMESTEP_SPACINGS
-from udit.shapes import lowdim_dims
+from udit.shapes import is_image, lowdim_dims
 
 Generators = torch.Generator | list[torch.Generator] | None
 
@@ -153,6 +153,11 @@ class Policy(L.LightningModule, abc.ABC):
                                 f"the model expects {self.hparams.action_dim}")
             if not bool(self.normalizer.fitted):
                 self.normalizer.fit(datamodule.stats())
+
+    @property
+    def camera_keys(self) -> list[str]:
+        """The camera images among the observations the policy acts on (``agentview_image``, ...)."""
+        return [k for k in self.obs_encoder.keys if is_image(self.hparams.obs_shapes[k])]
 
     def condition(self, obs: dict[str, Tensor]) -> Tensor:
         """Raw observations [B, To, ...] -> encoder features [B, To, D] (low-dim keys normalised here)."""

@@ -76,6 +76,8 @@ class PolicyClient:
             self.socket.close()
             raise
         self.n_obs_steps = self.info["n_obs_steps"]
+        # The server sends images as uint8 and everything else as float32 (udit.serve.protocol).
+        self.camera_keys = [k for k, spec in self.info["obs"].items() if spec["dtype"] == "uint8"]
         self._reset_state()
 
     # ---- the agent contract -----------------------------------------------------------------------

@@ -148,23 +148,20 @@ def perturbed(env_args: dict[str, Any], specs: Sequence[str] | str | None) -> di
     return {**clean, "perturb": [p.spec for p in parts]} if parts else clean
 
 
-def check_applies(env_args: dict[str, Any], where: str) -> None:
-    """Refuse a condition that cannot take effect: a visual one for an environment whose observations
-    hold no camera image (it would change nothing the policy sees, and a robustness row that was not
-    perturbed must not exist), distractors where the task leaves them no room."""
+def check_applies(env_args: dict[str, Any], where: str, camera_keys: Sequence[str]) -> None:
+    """Refuse a condition that cannot take effect: a visual one for a policy that acts on no camera
+    image (``camera_keys`` empty: it would change nothing the policy sees, and a robustness row that
+    was not perturbed must not exist), distractors where the task leaves them no room."""
     from udit.sim.tasks import has_room_for_distractors
 
     parts = parse(env_args.get("perturb"))
     name = env_args.get("env_name")
     if any(p.kind == "distractors" for p in parts) and not has_room_for_distractors(name):
         raise UditError(f"--perturb distractors: {name}'s table has no room for them clear of the task")
-    kwargs = env_args.get("env_kwargs", {})
-    if kwargs.get("use_camera_obs") and kwargs.get("camera_names"):
-        return
     visual = [p.spec for p in parts if p.visual]
-    if visual:
-        raise UditError(f"--perturb {visual[0]}: changes only camera images, and {where} observes no camera "
-                        "(a low-dim policy); only distractors=N changes its scene")
+    if visual and not camera_keys:
+        raise UditError(f"--perturb {visual[0]}: changes only camera images, and {where} acts on no camera "
+                        "image (a low-dim policy); only distractors=N changes its scene")
 
 
 # ---- the perturbed environment --------------------------------------------------------------------

@@ -91,7 +91,7 @@ class RolloutCallback(L.Callback):
     def load_state_dict(self, state_dict: dict[str, Any]) -> None:
         self.best_success_rate = state_dict.get("best_success_rate")
 
-    def check_environment(self, env_args: dict[str, Any] | None, dataset: Any) -> None:
+    def check_environment(self, env_args: dict[str, Any] | None, dataset: Any, camera_keys: list[str]) -> None:
         """With rollouts on, the dataset's env_args must build an environment: checked once, before the
         first training step (the CLI calls it before the Trainer is even made), not at the first rollout."""
         if self.n_episodes <= 0 or (env_args and self._checked_env == env_args):
@@ -104,7 +104,7 @@ class RolloutCallback(L.Callback):
         except UditError as e:
             raise UditError(f"{e}; {need}") from None
         for condition in self.perturb:
-            check_applies(perturbed(env_args, condition), f"{dataset}'s policy")
+            check_applies(perturbed(env_args, condition), f"the policy of {dataset}", camera_keys)
         if self.n_videos and self.video_camera not in cameras:
             raise UditError(f"--rollout.video_camera: {self.video_camera!r} is not a camera of "
                             f"{env_args['env_name']}; choose from {', '.join(cameras)}")
@@ -112,7 +112,8 @@ class RolloutCallback(L.Callback):
 
     def on_fit_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         self._fit_start = time.perf_counter()
-        self.check_environment(pl_module.hparams.get("env_args"), getattr(trainer.datamodule, "path", "the dataset"))
+        self.check_environment(pl_module.hparams.get("env_args"), getattr(trainer.datamodule, "path", "the dataset"),
+                               getattr(pl_module, "camera_keys", []))
         self._rerun_cut_short(trainer, pl_module)
 
     def _rerun_cut_short(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:

@@ -326,7 +326,7 @@ def evaluate_agent(
         raise UditError(f"--video_camera: {video_camera!r} is not a camera of the checkpoint's "
                         f"{env_args['env_name']}; choose from {', '.join(cameras)}")
     env_args = perturbed(env_args, perturb)
-    check_applies(env_args, source)
+    check_applies(env_args, source, getattr(agent, "camera_keys", []))
     record = {**(record or {}), "perturb": env_args.get("perturb", [])}
     seeds = [seed + i for i in range(n_episodes)]
     if contact_sheet:

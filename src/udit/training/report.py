@@ -85,7 +85,7 @@ def evaluate_kept(run: Run, grid: Grid, progress: bool = True, cached_only: bool
                     if not policy.hparams.get("env_args"):
                         raise UditError(f"{ckpt}: the checkpoint has no env_args to build its environment")
                     env_args = perturbed(policy.hparams["env_args"], run.perturb)
-                    check_applies(env_args, f"grid cell {run.cell}'s policy")
+                    check_applies(env_args, f"grid cell {run.cell}'s policy", policy.camera_keys)
                 if progress:
                     under = f" under {condition_name(env_args)}" if run.perturb else ""
                     print(f"evaluating {run.name} {ckpt.name}, seeds {seeds[0]}..{seeds[-1]}{under}", flush=True)
