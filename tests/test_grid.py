@@ -633,3 +633,15 @@ def test_a_perturbed_grid_trains_once_and_reports_each_condition(lift_hdf5: Path
     assert "| training | boxes (distractors=2:box) | normal (unperturbed) |" in table and "| adaln | " in table
     curves = list(csv.DictReader((tmp_path / "runs" / "report" / "rollouts.csv").open()))
     assert [r["cell"] for r in curves] == ["adaln"]  # the one training's rollouts, once
+    assert {r["condition"] for r in rows} == {"distractors=2:box", ""}
+
+    # Published from the CSV alone: the same table of each training under each condition.
+    (tmp_path / "page").mkdir()
+    (tmp_path / "page" / "study.yaml").write_text(yaml.safe_dump({"title": "Tiny", "sections": [
+        {"grid": "tiny", "title": "Robustness", "seeds": 1, "top_k": 3}]}))
+    published = subprocess.run([sys.executable, "-m", "udit.cli", "grid", "report", str(path), "--publish",
+                                str(tmp_path / "page.md"), "--wandb.mode", "disabled"], cwd=tmp_path,
+                               capture_output=True, text=True, timeout=300)
+    assert published.returncode == 0 and "evaluating" not in published.stdout, published.stderr[-2000:]
+    page = (tmp_path / "page.md").read_text()
+    assert "| training | boxes (distractors=2:box) | normal (unperturbed) |" in page and "| adaln | " in page

@@ -38,13 +38,14 @@ from typing import Any
 import yaml
 
 from udit.errors import UditError
-from udit.training.grid import Grid, Run
+from udit.training.grid import PERTURB, Grid, Run
 from udit.training.report import (
     cell_table,
     interval95,
     plot_cells,
     plot_curves,
     read_scored,
+    robustness_table,
     row_run_name,
     run_score,
     save_plot,
@@ -108,10 +109,15 @@ def read_results(path: Path, top_k: int) -> tuple[list[dict[str, Any]], str]:
     grid's rows also carry their method, whether the cell is its pick, and its tuning seed's score."""
     runs: dict[str, Run] = {}
     tuned: dict[str, tuple[str, str, int]] = {}  # cell -> (method, picked | not picked | undecided, tuning seed)
+    perturbed: dict[str, dict[str, str]] = {}  # cell -> its training, perturb axis value and condition
 
     def run_of(row: dict[str, str]) -> Run:
         if "tuning" in row:
             tuned[row["cell"]] = (row["method"], row["tuning"], int(row["tuning_seed"]))
+        if "condition" in row:
+            axes = list(row)[list(row).index("cell") + 1: list(row).index("seed")]
+            training = "-".join(row[a] for a in axes if a != PERTURB)
+            perturbed[row["cell"]] = {"training": training, "perturb": row[PERTURB], "condition": row["condition"]}
         return runs.setdefault(row_run_name(row), Run(row["cell"], {}, int(row["seed"]), Path(), []))
 
     by_run = read_scored(path, run_of)
@@ -120,6 +126,7 @@ def read_results(path: Path, top_k: int) -> tuple[list[dict[str, Any]], str]:
     blocks = len(next(iter(by_run.values()))[0].blocks)
     cells = cell_table(list(runs.values()), top_k, by_run)
     for c in cells:
+        c.update(perturbed.get(c["cell"], {}))
         if c["cell"] in tuned:
             c["method"], c["tuning"], c["tuning_seed"] = tuned[c["cell"]]
             first = by_run[f"{c['cell']}/seed{c['tuning_seed']}"]
@@ -253,6 +260,8 @@ def _section(section: dict[str, Any], folder: Path, page: Path, summary: list[st
         out += ["", f"Paper: {str(section['paper_note']).strip()}"]
     if tuning:
         out += _tuning_table(tuning, top_k)
+    if cells and "perturb" in cells[0]:
+        out += ["", *robustness_table(cells, top_k)]
     by_cell = {c["cell"]: c for c in cells}
     for above, below in section.get("claims") or []:
         if above in by_cell and below in by_cell:

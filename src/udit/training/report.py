@@ -237,17 +237,20 @@ def _write_csv(path: Path, grid: Grid, scored: dict[str, list[Scored]], picks: d
     """One row per run and checkpoint; a tuned grid's rows also say whether their cell is its group's pick."""
     axes = list(grid.runs[0].values)
     tuning = ["method", "tuning", "tuning_seed"] if grid.tune else []
+    # A perturb axis names its conditions; the perturbations they are, for the page made from the CSV.
+    conditions = ["condition"] if PERTURB in axes else []
     with open(path, "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(["grid", "cell", *axes, "seed", "checkpoint", "kind", "step", "success", "block_successes",
-                         "episodes", "train_minutes", *tuning])
+                         "episodes", "train_minutes", *tuning, *conditions])
         for items in scored.values():
             for s in items:
                 writer.writerow([grid.name, s.run.cell, *s.run.values.values(), s.run.seed, s.checkpoint, s.kind,
                                  s.step, f"{s.success:.4f}", ";".join(f"{b:.4f}" for b in s.blocks), s.episodes,
                                  f"{s.train_minutes:.2f}",
                                  *(["-".join(grid.tune.group(s.run)), picks[s.run.cell], grid.tune.seed]
-                                   if grid.tune else [])])
+                                   if grid.tune else []),
+                                 *(["+".join(s.run.perturb)] if conditions else [])])
 
 
 def rollout_records(run: Run) -> list[dict[str, Any]]:
@@ -311,25 +314,31 @@ def _markdown(grid: Grid, cells: list[dict[str, Any]], n_finished: int, picks: d
         lines.append(f"| {name} | {mean} | {std} | {ci} | {statistics.mean(c['last']):.3f} | {seeds} | "
                      f"{c['episodes']} | {c['minutes']:.1f} |")
     if grid.runs and PERTURB in grid.runs[0].values:
-        lines += ["", *robustness_table(grid.runs, cells, p.top_k)]
+        lines += ["", *robustness_table(with_conditions(cells, grid.runs), p.top_k)]
     return "\n".join(lines) + "\n"
 
 
-def robustness_table(runs: list[Run], cells: list[dict[str, Any]], top_k: int) -> list[str]:
-    """Markdown lines: a row per training, a column per condition of the perturb axis, each the
-    top-k mean and standard deviation over seeds (blank where nothing is scored yet)."""
-    where = {r.cell: (r.training, r.values[PERTURB]) for r in runs}
-    conditions = list(dict.fromkeys(r.values[PERTURB] for r in runs))
-    spelled = {r.values[PERTURB]: "+".join(r.perturb) or "unperturbed" for r in runs}
-    table: dict[str, dict[str, str]] = {training: {} for training, _ in where.values()}
+def robustness_table(cells: list[dict[str, Any]], top_k: int) -> list[str]:
+    """Markdown lines: a row per training, a column per condition of a perturb axis, each the top-k
+    mean and standard deviation over seeds (blank where nothing is scored yet); ``cells`` carry their
+    ``training``, ``perturb`` (the axis value) and ``condition`` (its perturbations)."""
+    conditions = list(dict.fromkeys(c["perturb"] for c in cells))
+    spelled = {c["perturb"]: c["condition"] or "unperturbed" for c in cells}
+    table: dict[str, dict[str, str]] = {c["training"]: {} for c in cells}
     for c in cells:
-        training, condition = where[c["cell"]]
         mean, std, _ = _fmt(c["top"])
-        table[training][condition] = f"{mean} ± {std}" if std != "n/a" else mean
+        table[c["training"]][c["perturb"]] = f"{mean} ± {std}" if std != "n/a" else mean
     return [f"Top-{top_k} success under each condition (mean ± std over seeds):", "",
             "| training | " + " | ".join(f"{c} ({spelled[c]})" for c in conditions) + " |",
             "|---|" + "---|" * len(conditions),
             *(f"| {t} | " + " | ".join(row.get(c, "") for c in conditions) + " |" for t, row in table.items())]
+
+
+def with_conditions(cells: list[dict[str, Any]], runs: list[Run]) -> list[dict[str, Any]]:
+    """``cell_table`` rows of a grid with a perturb axis, each with its training and condition."""
+    by_cell = {r.cell: r for r in runs}
+    return [{**c, "training": by_cell[c["cell"]].training, "perturb": by_cell[c["cell"]].values[PERTURB],
+             "condition": "+".join(by_cell[c["cell"]].perturb)} for c in cells]
 
 
 def save_plot(path: Path, plot: Any, *args: Any) -> None:
