@@ -266,16 +266,23 @@ def test_udit_eval_through_udit_serve_gives_the_in_process_episodes(tmp_path: Pa
         banner = server.stdout.readline()
         assert banner.startswith(f"serving {ckpt} (DiffusionPolicy) on tcp://127.0.0.1:"), server.stderr.read()
         url = banner.split(" on ")[1].split(";")[0]
-        results = {}
+        results, conditions = {}, {}
         for source in (["--ckpt_path", str(ckpt), "--device", "cpu"], ["--server", url]):
-            out = tmp_path / f"{source[0][2:]}.json"
-            done = udit_here("eval", *source, "--n_episodes", "3", "--max_steps", "30", "--out", str(out),
-                             cwd=tmp_path)
-            assert done.returncode == 0, done.stderr
-            results[source[0]] = json.loads(out.read_text())["episodes"]
+            # And under a robustness condition: the environment is built here in both cases, perturbed alike.
+            for perturb in ([], ["--perturb", "distractors=2"]):
+                out = tmp_path / f"{source[0][2:]}{len(perturb)}.json"
+                done = udit_here("eval", *source, "--n_episodes", "3", "--max_steps", "30", "--out", str(out),
+                                 *perturb, cwd=tmp_path)
+                assert done.returncode == 0, done.stderr
+                result = json.loads(out.read_text())
+                results[source[0] + " ".join(perturb)] = result["episodes"]
+                conditions[source[0] + " ".join(perturb)] = result["perturb"]
     finally:
         server.terminate()  # SIGTERM: it stops cleanly
         rest, err = server.communicate(timeout=30)
     assert server.returncode == 0 and rest.startswith("stopped after ") and "Traceback" not in err, err
     strip = {k: [{f: e[f] for f in ("seed", "success", "return", "length")} for e in r] for k, r in results.items()}
     assert strip["--ckpt_path"] == strip["--server"] and [e["length"] for e in strip["--server"]] == [30, 30, 30]
+    assert strip["--ckpt_path--perturb distractors=2"] == strip["--server--perturb distractors=2"]
+    assert conditions == {"--ckpt_path": [], "--server": [], "--ckpt_path--perturb distractors=2": ["distractors=2"],
+                          "--server--perturb distractors=2": ["distractors=2"]}
