@@ -124,6 +124,9 @@ def test_the_model_card_names_the_data_steps_and_evaluations_of_a_real_run(tmp_p
     (run / "eval").mkdir()
     (run / "eval" / "last-seed200000-n50-stepsNone.json").write_text(
         json.dumps({"checkpoint": stamp, "step": 7, "success_rate": 0.62, "n_episodes": 50, "max_steps": 400}))
+    (run / "eval" / "last-seed200000-n50-stepsNone-lighting=dark.json").write_text(  # a robustness condition
+        json.dumps({"checkpoint": stamp, "step": 7, "success_rate": 0.2, "n_episodes": 50, "max_steps": 400,
+                    "perturb": ["lighting=dark"]}))
     (run / "eval" / "last-seed300000-n50-stepsNone.json").write_text(  # of an older last.ckpt: left out
         json.dumps({"checkpoint": {**stamp, "size": 1}, "step": 5, "success_rate": 0.1, "n_episodes": 50}))
     sampling = {"objective": "epsilon", "sampler": "ddim", "num_inference_steps": 10, "timestep_spacing": "leading"}
@@ -143,14 +146,16 @@ def test_the_model_card_names_the_data_steps_and_evaluations_of_a_real_run(tmp_p
     folder = export_checkpoint(ckpt, tmp_path / "lift_udit", [str(mine)])
     config = json.loads((folder / "config.json").read_text())
     assert config["training"]["seed"] == 3 and config["training"]["data"]["n_demos"] == 10
-    assert [(e["kind"], e["first_seed"], e["success_rate"]) for e in config["evaluations"]] == [
-        ("in-training rollout", 100000, 0.75), ("udit grid report", 200000, 0.62), ("udit eval", 500, 0.9)]
+    assert [(e["kind"], e["condition"], e["first_seed"], e["success_rate"]) for e in config["evaluations"]] == [
+        ("in-training rollout", "none", 100000, 0.75), ("udit grid report", "lighting=dark", 200000, 0.2),
+        ("udit grid report", "none", 200000, 0.62), ("udit eval", "none", 500, 0.9)]
     card = (folder / "README.md").read_text()
     assert card.startswith("---\nlibrary_name: udit\n")
     assert "100 scripted Lift demonstrations collected by udit (`udit collect`, seed 0), 10 of them" in card
     assert "steps: 7 (epoch 3) of max_steps 7, seed 3" in card
-    assert "| udit grid report | 50 | 200000 | 400 | 0.620 |" in card
-    assert "| udit eval | 10 | 500 | 400 | 0.900 |" in card
+    assert "| udit grid report | none | 50 | 200000 | 400 | 0.620 |" in card
+    assert "| udit grid report | lighting=dark | 50 | 200000 | 400 | 0.200 |" in card
+    assert "| udit eval | none | 10 | 500 | 400 | 0.900 |" in card
     assert 'udit.load_policy("lift_udit")' in card
 
 
@@ -276,7 +281,7 @@ def test_udit_eval_of_an_exported_run_gives_the_checkpoints_episodes(lift_hdf5: 
     assert done.returncode == 0, done.stderr
     card = (tmp_path / "lift" / "README.md").read_text()
     assert "steps: 4 (epoch" in card and f"the demonstrations in `{lift_hdf5.name}`" in card
-    assert "| in-training rollout | 1 | 100000 |" in card
+    assert "| in-training rollout | none | 1 | 100000 |" in card
     results = {}
     for source in (str(ckpt), "lift"):
         out = tmp_path / f"{Path(source).stem}.json"

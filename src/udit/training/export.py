@@ -146,22 +146,30 @@ def evaluation_records(ckpt: Path, checkpoint: dict[str, Any], files: list[str],
     """Every evaluation known to be of this checkpoint's weights, without its per-episode lists: the
     in-training rollout at its step (the last one, should a resumed run have recorded the step twice),
     ``udit grid report``'s cached protocol evaluations of this very file, and the ``udit eval --out``
-    files given (each must be of this file as it is now, sampled as the policy samples: ``sampling``)."""
+    files given (each must be of this file as it is now, sampled as the policy samples: ``sampling``).
+    Each names the robustness condition it ran under (``none``: the unperturbed scene), so a score in
+    the dark is never shown as the policy's score."""
     summary = ("task", "success_rate", "mean_return", "n_episodes", "n_errors", "max_steps")
+
+    def condition(record: dict[str, Any]) -> str:
+        return "+".join(record.get("perturb") or []) or "none"
     found: list[dict[str, Any]] = []
     step, folder = checkpoint.get("global_step"), run_folder(ckpt)
     at_step = [r for r in read_rollouts(folder) if r.get("step") == step]
     if at_step:
         seeds = [e.get("seed") for e in at_step[-1].get("episodes", [])]
         found.append({"kind": "in-training rollout", "step": step, "first_seed": min(seeds, default=None),
-                      **{k: at_step[-1].get(k) for k in summary}})
+                      "condition": "none", **{k: at_step[-1].get(k) for k in summary}})
+        for name, under in (at_step[-1].get("conditions") or {}).items():  # --rollout.perturb's, same seeds
+            found.append({"kind": "in-training rollout", "step": step, "first_seed": min(seeds, default=None),
+                          "condition": name, **{k: under.get(k) for k in summary}})
     stamp = file_stamp(ckpt)
     for cached in sorted((folder / "eval").glob(f"{ckpt.stem}-seed*.json")):
         record = read_json(cached)
         if isinstance(record, dict) and record.get("checkpoint") == stamp:  # of this file, not an older one
             first = cached.stem.removeprefix(f"{ckpt.stem}-seed").split("-")[0]
             found.append({"kind": "udit grid report", "step": step, "first_seed": int(first),
-                          **{k: record.get(k) for k in summary}})
+                          "condition": condition(record), **{k: record.get(k) for k in summary}})
     for name in files:
         path = Path(name)
         record = read_json(path)
@@ -177,7 +185,7 @@ def evaluation_records(ckpt: Path, checkpoint: dict[str, Any], files: list[str],
             raise UditError(f"--evaluation {path}: sampled with {record.get('sampling')}, the exported policy "
                             f"samples with {sampling}")
         found.append({"kind": "udit eval", "step": step, "first_seed": record.get("seed"),
-                      **{k: record.get(k) for k in summary}})
+                      "condition": condition(record), **{k: record.get(k) for k in summary}})
     return found
 
 
@@ -215,12 +223,13 @@ def model_card(config: dict[str, Any], name: str) -> str:
     ]
     evaluations = config["evaluations"]
     if evaluations:
-        lines += ["| by | episodes | first seed | steps per episode | success rate |", "|---|---|---|---|---|"]
+        lines += ["| by | condition | episodes | first seed | steps per episode | success rate |",
+                  "|---|---|---|---|---|---|"]
         for e in evaluations:
             rate = e.get("success_rate")
             shown = f"{rate:.3f}" if isinstance(rate, (int, float)) and math.isfinite(rate) else "?"
-            lines.append(f"| {e['kind']} | {e.get('n_episodes')} | {e.get('first_seed')} | {e.get('max_steps')} | "
-                         f"{shown} |")
+            lines.append(f"| {e['kind']} | {e.get('condition', 'none')} | {e.get('n_episodes')} | "
+                         f"{e.get('first_seed')} | {e.get('max_steps')} | {shown} |")
     else:
         lines.append(f"None recorded with the checkpoint: `udit eval --ckpt_path {name} --n_episodes 50`.")
     lines += [
