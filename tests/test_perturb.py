@@ -257,3 +257,42 @@ def test_fit_refuses_a_rollout_condition_its_policy_cannot_see_before_training(l
     assert exit_info.value.code != 0
     err = capsys.readouterr().err.strip().splitlines()
     assert "lighting=dark: changes only camera images" in err[-1] and not (tmp_path / "version_0").exists()
+
+
+@pytest.mark.slow
+def test_udit_eval_draws_the_contact_sheet_and_evaluates_under_the_condition(tmp_path, udit_here) -> None:
+    import imageio.v3 as iio
+    import torch
+    from test_export import OBS, fitted, save
+
+    from udit.policy import DiffusionPolicy
+
+    torch.manual_seed(0)
+    image = fitted(DiffusionPolicy(obs_shapes={"agentview_image": [32, 32, 3], "robot0_eef_pos": [3]},
+                                   obs_encoder="small_cnn", obs_encoder_kwargs={"crop": 28}, width=16, head_dim=8,
+                                   num_inference_steps=2,
+                                   env_args=default_env_args("Lift", cameras=["agentview"], image_size=32)))
+    ckpt = save(image, tmp_path / "image.ckpt")
+    # The picture alone: no episode runs, and --out (which would hold nothing) is refused.
+    done = udit_here("eval", "--ckpt_path", str(ckpt), "--n_episodes", "0", "--perturb", "lighting=dark",
+                     "--perturb", "distractors=2", "--contact_sheet", "sheet.png", cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    sheet = iio.imread(tmp_path / "sheet.png")
+    assert sheet.shape[1] == 160 and "4 conditions x 1 cameras" in done.stdout  # none, dark, distractors, both
+    refused = udit_here("eval", "--ckpt_path", str(ckpt), "--n_episodes", "0", "--perturb", "lighting=dark",
+                        "--contact_sheet", "other.png", "--out", "r.json", cwd=tmp_path)
+    assert refused.returncode == 2 and "--n_episodes 0 runs no episode" in refused.stderr
+    assert not (tmp_path / "other.png").exists()
+
+    done = udit_here("eval", "--ckpt_path", str(ckpt), "--n_episodes", "2", "--max_steps", "8", "--perturb",
+                     "lighting=weak+camera=small", "--out", "weak.json", cwd=tmp_path)
+    assert done.returncode == 0 and "under lighting=weak+camera=small" in done.stdout, done.stderr
+    assert json.loads((tmp_path / "weak.json").read_text())["perturb"] == ["lighting=weak", "camera=small"]
+
+    low_dim = save(fitted(DiffusionPolicy(obs_shapes=OBS, width=16, head_dim=8,
+                                          env_args=default_env_args("Lift", cameras=["agentview"], image_size=32))),
+                   tmp_path / "low_dim.ckpt")
+    refused = udit_here("eval", "--ckpt_path", str(low_dim), "--n_episodes", "1", "--perturb", "table=red",
+                        cwd=tmp_path)
+    assert refused.returncode == 2 and refused.stderr.count("\n") == 1
+    assert "--perturb table=red: changes only camera images" in refused.stderr and "acts on no camera" in refused.stderr

@@ -127,7 +127,7 @@ def eval_main(argv: list[str]) -> None:
                         "table=COLOUR|random, floor=COLOUR|random, camera=small|large|METRES")
     p.add_argument("--contact_sheet", metavar="PNG",
                    help="first write the first frame of each --perturb condition and of the unperturbed scene, "
-                        "from each camera, to this image")
+                        "from each camera, to this image (with --n_episodes 0: only that)")
     a = p.parse_args(argv)
     if (a.ckpt_path is None) == (a.server is None):
         p.error("give exactly one of --ckpt_path (evaluate a checkpoint here) and --server URL (through udit serve)")

@@ -248,13 +248,14 @@ def evaluate_checkpoint(
     out: str | None, n_videos: int, video_dir: str | None, video_camera: str, video_size: int,
     sampler: str | None = None, num_inference_steps: int | None = None, n_envs: int = 1,
     timestep_spacing: str | None = None, perturb: list[str] | None = None, contact_sheet: str | None = None,
-) -> Evaluation:
+) -> Evaluation | None:
     """``udit eval``: the checkpoint's policy over seeds ``seed .. seed + n_episodes - 1``; prints the
     result and writes it to ``out`` (never over an existing file) in the rollout callback's schema,
     plus the sampling it used. ``sampler``, ``num_inference_steps`` and ``timestep_spacing`` override
     the checkpoint's. ``perturb``: the robustness condition to evaluate under (:mod:`udit.sim.perturb`);
-    ``contact_sheet``: a PNG of its first frames, written before the episodes."""
-    check_evaluation(n_episodes, seed, n_workers, n_envs, n_videos, video_size, perturb, contact_sheet)
+    ``contact_sheet``: a PNG of its first frames, written before the episodes (``n_episodes`` 0: that
+    alone, and None is returned)."""
+    check_evaluation(n_episodes, seed, n_workers, n_envs, n_videos, video_size, perturb, contact_sheet, out)
     check_device(device)
     policy = load_policy(ckpt_path, device)
     sampling = with_sampling(policy, sampler, num_inference_steps, timestep_spacing)
@@ -282,7 +283,8 @@ def file_stamp(path: Path) -> dict[str, int] | None:
 
 
 def check_evaluation(n_episodes: int, seed: int, n_workers: int, n_envs: int, n_videos: int, video_size: int,
-                     perturb: list[str] | None = None, contact_sheet: str | None = None) -> None:
+                     perturb: list[str] | None = None, contact_sheet: str | None = None,
+                     out: str | None = None) -> None:
     """Refuse ``udit eval`` flags that cannot run, before a policy is loaded or a server asked."""
     parse_perturbations(perturb)
     if contact_sheet is not None:
@@ -290,8 +292,12 @@ def check_evaluation(n_episodes: int, seed: int, n_workers: int, n_envs: int, n_
             raise UditError("--contact_sheet shows the --perturb condition beside the unperturbed scene: "
                             "give --perturb too")
         check_writable(Path(contact_sheet), "--contact_sheet")
-    if n_episodes < 1:
-        raise UditError(f"--n_episodes {n_episodes}: must be at least 1")
+    if n_episodes < 1 and not (n_episodes == 0 and contact_sheet):
+        raise UditError(f"--n_episodes {n_episodes}: must be at least 1 (0 only with --contact_sheet: the "
+                        "picture alone)")
+    if n_episodes == 0 and (out or n_videos):
+        raise UditError(f"{'--out' if out else '--video'}: --n_episodes 0 runs no episode, so there is nothing "
+                        f"to {'write' if out else 'film'}")
     if n_workers < 0:
         raise UditError(f"--n_workers {n_workers}: must be 0 (this process) or more")
     if n_envs < 1:
@@ -313,7 +319,7 @@ def evaluate_agent(
     max_steps: int | None, n_workers: int, out: str | None, n_videos: int, video_dir: str | None,
     video_camera: str, video_size: int, n_envs: int = 1, record: dict[str, Any] | None = None,
     perturb: list[str] | None = None, contact_sheet: str | None = None,
-) -> Evaluation:
+) -> Evaluation | None:
     """The episodes of ``udit eval`` for ``agent`` (a policy, or a client of a served one, named
     ``source``): printed, written to ``out`` (else rescued to ``rescue_folder``) after ``record``, and
     filmed to ``video_dir`` (default ``folder/videos``), files named after ``stem``; the caller has
@@ -330,7 +336,9 @@ def evaluate_agent(
     record = {**(record or {}), "perturb": env_args.get("perturb", [])}
     seeds = [seed + i for i in range(n_episodes)]
     if contact_sheet:
-        write_contact_sheet(Path(contact_sheet), env_args, seeds[0])
+        write_contact_sheet(Path(contact_sheet), env_args, seed)
+        if not seeds:
+            return None
     video = VideoSpec(tuple(seeds[:n_videos]), video_camera, video_size)
     result = evaluate(agent, env_args, seeds, max_steps, n_workers=n_workers, video=video, progress=True,
                       n_envs=n_envs)
