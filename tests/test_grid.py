@@ -645,3 +645,11 @@ def test_a_perturbed_grid_trains_once_and_reports_each_condition(lift_hdf5: Path
     assert published.returncode == 0 and "evaluating" not in published.stdout, published.stderr[-2000:]
     page = (tmp_path / "page.md").read_text()
     assert "| training | boxes (distractors=2:box) | normal (unperturbed) |" in page and "| adaln | " in page
+    # And a picture of every condition: the unperturbed scene and the boxes, one row each.
+    import imageio.v3 as iio
+
+    sheet = iio.imread(tmp_path / "runs" / "report" / "conditions.png")
+    assert sheet.shape[0] > 2 * 160 and sheet.shape[1] == 160  # low-dim Lift: agentview only
+    assert (tmp_path / "page" / "tiny_conditions.png").read_bytes() == (
+        tmp_path / "runs" / "report" / "conditions.png").read_bytes()
+    assert "![Robustness: the conditions](page/tiny_conditions.png)" in page

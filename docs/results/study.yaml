@@ -80,3 +80,25 @@ sections:
     paper: {udit-d10: 0.23, dit-d10: 0.18}
     paper_note: RLBench with 10 demonstrations, mean of 12 tasks (stated in its text; its table's values average 23.07 and 18.3).
     claims: [[udit-d10, dit-d10], [udit-d100, dit-d100]]
+  - grid: robustness
+    title: "Robustness: two-camera U-DiT against DP-U under light, distractors, table and camera changes (Lift)"
+    top_k: 1
+    text: |
+      `udit grid configs/grid/robustness.yaml --jobs 2`: U-DiT and DP-U from Lift's two cameras
+      (`configs/udit_image.yaml`, `configs/cpu/dp_unet_image.yaml`: CPU-sized camera encoders, one
+      recipe for both, fixed before the results), each trained once in the unperturbed scene; every
+      condition then scores the same checkpoint (the best by in-training rollouts) over the same 50
+      seeds. The conditions are the simulated counterparts of the paper's real-arm tests
+      (`udit.sim.perturb`): weak light (0.35 of every light) and darkness (0.12), three distractors
+      of random colours and three of the cube's own material (the paper's "similar colours"), a
+      re-coloured table (its "changed table background") and cameras moved 2 cm and turned 2
+      degrees. `udit eval --perturb ... --contact_sheet` draws each condition's first frame.
+    paper: {udit-normal: 1.0, udit-weak_light: 0.7, udit-dark: 0.1, unet-normal: 1.0, unet-weak_light: 0.3,
+            unet-dark: 0.0}
+    paper_note: >-
+      the real arm's light table (Stack Block and Close Laptop Lid, 5 trials each per lighting level,
+      pooled: U-DiT 4/5 + 3/5 in weak light, 0/5 + 1/5 in darkness; DP-U 2/5 + 1/5 and 0/5 + 0/5). Its
+      distractor tests report no numbers: comparable in light clutter, U-DiT "slightly better" with
+      distractors of similar colour, neither succeeding with the changed table background.
+    claims: [[udit-weak_light, unet-weak_light], [udit-dark, unet-dark],
+             [udit-similar_distractors, unet-similar_distractors]]

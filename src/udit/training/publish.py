@@ -31,6 +31,7 @@ from __future__ import annotations
 
 import csv
 import math
+import shutil
 import statistics
 from pathlib import Path
 from typing import Any
@@ -40,6 +41,7 @@ import yaml
 from udit.errors import UditError
 from udit.training.grid import PERTURB, Grid, Run
 from udit.training.report import (
+    CONDITIONS,
     cell_table,
     interval95,
     plot_cells,
@@ -88,6 +90,8 @@ def copy_results(report_dir: Path, grid: Grid, page: Path) -> tuple[list[str], l
     curves_header, curves = _rows(report_dir / "rollouts.csv")
     old_curves = _rows(curves_target)[1] if curves_target.is_file() else []
     _write_rows(curves_target, curves_header, [*curves, *(row for row in old_curves if row_run_name(row) in kept)])
+    if (report_dir / CONDITIONS).is_file():  # a perturb grid's picture of its conditions
+        shutil.copyfile(report_dir / CONDITIONS, folder / f"{grid.name}_{CONDITIONS}")
     return kept, dropped
 
 
@@ -262,6 +266,9 @@ def _section(section: dict[str, Any], folder: Path, page: Path, summary: list[st
         out += _tuning_table(tuning, top_k)
     if cells and "perturb" in cells[0]:
         out += ["", *robustness_table(cells, top_k)]
+        if (folder / f"{name}_{CONDITIONS}").is_file():
+            out += ["", "What each condition looks like (the first frame of the first evaluation seed):", "",
+                    f"![{title}: the conditions]({folder.name}/{name}_{CONDITIONS})"]
     by_cell = {c["cell"]: c for c in cells}
     for above, below in section.get("claims") or []:
         if above in by_cell and below in by_cell:

@@ -11,7 +11,9 @@ finished, evaluates only what is new. Written to ``<root>/report/``:
 - ``rollouts.csv``: one row per run and in-training rollout (the curves);
 - ``results.md``: per cell, mean, standard deviation and 95% interval over seeds, seeds, episodes
   and training minutes (with a ``perturb`` axis, also a table of each training under each condition);
-- ``success_per_cell.png`` and ``success_vs_step.png`` (from each run's ``rollouts.jsonl``).
+- ``success_per_cell.png`` and ``success_vs_step.png`` (from each run's ``rollouts.jsonl``);
+- with a ``perturb`` axis, ``conditions.png``: the first frame of the protocol's first seed under
+  every condition, from each camera the policies observe (a contact sheet).
 """
 
 from __future__ import annotations
@@ -201,7 +203,28 @@ def report(grid: Grid, progress: bool = True) -> Path:
     (out / "results.md").write_text(_markdown(grid, cells, len(finished), picks))
     save_plot(out / "success_per_cell.png", plot_cells, grid.name, grid.protocol.top_k, cells)
     save_plot(out / "success_vs_step.png", plot_curves, grid.name, curves(grid))
+    if PERTURB in grid.runs[0].values:
+        conditions_sheet(out / CONDITIONS, grid, finished)
     return out
+
+
+CONDITIONS = "conditions.png"
+
+
+def conditions_sheet(path: Path, grid: Grid, finished: list[Run]) -> None:
+    """The contact sheet of a perturb grid's conditions, in the environment its first finished run
+    was evaluated in (every run of such a grid evaluates in the scene its data was recorded in)."""
+    import imageio.v3 as iio
+
+    from udit.sim.perturb import contact_sheet
+    from udit.training.checkpoints import read_checkpoint
+
+    folder = next((d for d in map(run_dir, finished) if d is not None), None)
+    if folder is None:
+        return
+    env_args = read_checkpoint(folder / "checkpoints" / "last.ckpt", mmap=True)["hyper_parameters"]["env_args"]
+    conditions = [list(c) for c in dict.fromkeys(r.perturb for r in grid.runs) if c]
+    iio.imwrite(path, contact_sheet(env_args, conditions, grid.protocol.seeds(0)[0]), extension=".png")
 
 
 def load_results(grid: Grid) -> dict[str, list[Scored]]:
