@@ -328,22 +328,26 @@ def test_runs_that_need_the_same_scripted_file_at_once_collect_it_once(tmp_path:
     # Two grid runs starting together on the default dataset: one collects, the other waits for it.
     import multiprocessing as mp
 
-    out = tmp_path / "lift_scripted_2.hdf5"
+    out = tmp_path / "data" / "lift_scripted_2.hdf5"  # its folder made on the way, as a fresh clone's data/
     with mp.get_context("spawn").Pool(2) as pool:
         collected = pool.map(_collect_once, [str(out)] * 2)
     assert sorted(collected) == [False, True]
-    assert sorted(p.name for p in tmp_path.iterdir()) == [out.name]  # no claim or partial file left
+    assert sorted(p.name for p in out.parent.iterdir()) == [f".{out.name}.lock", out.name]  # no partial file
     with h5py.File(out) as f:
         assert len(f["data"]) >= 1
 
 
-def test_a_claim_left_by_a_dead_collector_is_taken_over(tmp_path: Path) -> None:
-    import socket
+def test_a_claim_held_by_a_dead_collector_holds_nobody_up(tmp_path: Path) -> None:
     import subprocess
     import sys
 
     out = tmp_path / "lift_scripted_1.hdf5"
-    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"], capture_output=True, text=True)
-    (tmp_path / f".{out.name}.collecting").write_text(f"{socket.gethostname()} {dead.stdout.strip()}")
+    # A collector killed while it held the claim: the kernel released its lock with it.
+    holder = subprocess.Popen([sys.executable, "-c", "import fcntl, sys, time; f = open(sys.argv[1], 'a'); "
+                               "fcntl.flock(f, fcntl.LOCK_EX); print('locked', flush=True); time.sleep(60)",
+                               str(tmp_path / f".{out.name}.lock")], stdout=subprocess.PIPE, text=True)
+    assert holder.stdout.readline().strip() == "locked"
+    holder.kill()
+    holder.wait()
     assert collect_module.collect_once("Lift", 1, out, progress=False)
-    assert out.is_file() and not (tmp_path / f".{out.name}.collecting").exists()
+    assert out.is_file()

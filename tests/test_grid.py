@@ -590,9 +590,22 @@ def test_a_perturb_axis_evaluates_one_training_under_each_condition(tmp_path: Pa
     assert {r.folder for r in adaln} == {tmp_path / "runs" / "adaln" / "seed1"}
     assert all(r.args == adaln[0].args for r in adaln) and "tiny/adaln/seed1" in adaln[0].args
     todo = run_grid(grid, dry_run=True)
-    assert [r.name for r in todo] == ["adaln-dark/seed0", "adaln-dark/seed1", "cross_attn-dark/seed0",
-                                      "cross_attn-dark/seed1"]
+    assert [r.training_name for r in todo] == ["adaln/seed0", "adaln/seed1", "cross_attn/seed0", "cross_attn/seed1"]
     assert capsys.readouterr().out.count("would run") == 4
+    from udit.training.grid import status_table
+
+    table = status_table(grid).splitlines()
+    assert table[0] == "pending  adaln/seed0" and len(table) == 5
+    assert table[-1] == ("tiny: 4 runs (each scored under 3 conditions): 0 done, 0 running, 0 queued, 0 failed, "
+                         "4 pending")
+
+
+def test_a_visual_condition_of_a_cell_that_sees_no_camera_stops_the_grid_before_training(tmp_path: Path) -> None:
+    path = grid_file(tmp_path, axes={"block": {"adaln": []}, "perturb": {"dark": ["lighting=dark"]}})
+    with pytest.raises(UditError, match=r"grid cell adaln-dark: axes.perturb lighting=dark: changes only camera "
+                                        r"images, and grid cell adaln acts on no camera image"):
+        run_grid(load_grid(path))
+    assert not (tmp_path / "runs").exists()
 
 
 @pytest.mark.parametrize("axes, tune, message", [
@@ -601,7 +614,7 @@ def test_a_perturb_axis_evaluates_one_training_under_each_condition(tmp_path: Pa
     ({"block": {"adaln": []}, "perturb": {"dark": "lighting=dark"}}, None, "must be a list of conditions"),
     ({"perturb": {"dark": ["lighting=dark"]}}, None, "axes has only perturb"),
     ({"block": {"adaln": [], "film": ["--model.block=film"]}, "perturb": {"dark": ["lighting=dark"]}},
-     {"axes": ["perturb"], "seed": 0}, "a robustness condition is evaluated, not tuned"),
+     {"axes": ["block"], "seed": 0}, "a grid with a perturb axis is not tuned"),
 ])
 def test_a_bad_perturb_axis_is_one_line_naming_the_key(axes, tune, message: str, tmp_path: Path) -> None:
     with pytest.raises(UditError, match=message) as info:
@@ -612,6 +625,8 @@ def test_a_bad_perturb_axis_is_one_line_naming_the_key(axes, tune, message: str,
 @pytest.mark.slow
 def test_a_perturbed_grid_trains_once_and_reports_each_condition(lift_hdf5: Path, tmp_path: Path) -> None:
     import json
+
+    from udit.sim.perturb import SCENE_VERSION
 
     path = grid_file(tmp_path, lift_hdf5, seeds=[0], protocol={"episodes": 2, "seed_blocks": 1, "top_k": 3,
                                                                "max_steps": 20},
@@ -625,7 +640,7 @@ def test_a_perturbed_grid_trains_once_and_reports_each_condition(lift_hdf5: Path
     cached = sorted(p.name for p in grid.runs[0].folder.glob("version_*/eval/*.json"))
     assert len(cached) == 4 and sum("distractors=2_box" in n for n in cached) == 2  # 2 checkpoints x 2 conditions
     under = [json.loads(p.read_text()) for p in grid.runs[0].folder.glob("version_*/eval/*distractors*.json")]
-    assert all(r["perturb"] == ["distractors=2:box"] for r in under)
+    assert all(r["perturb"] == ["distractors=2:box"] and r["scene"] == SCENE_VERSION for r in under)
     rows = list(csv.DictReader((tmp_path / "runs" / "report" / "results.csv").open()))
     assert [(r["cell"], r["perturb"]) for r in rows if r["kind"] == "last"] == [("adaln-boxes", "boxes"),
                                                                                   ("adaln-normal", "normal")]
@@ -653,3 +668,32 @@ def test_a_perturbed_grid_trains_once_and_reports_each_condition(lift_hdf5: Path
     assert (tmp_path / "page" / "tiny_conditions.png").read_bytes() == (
         tmp_path / "runs" / "report" / "conditions.png").read_bytes()
     assert "![Robustness: the conditions](page/tiny_conditions.png)" in page
+
+
+def test_a_cached_evaluation_counts_only_for_its_condition_and_scene_version(tmp_path: Path) -> None:
+    import json
+
+    from udit.sim.perturb import SCENE_VERSION
+    from udit.training.report import _cache, evaluate_kept
+
+    grid = load_grid(grid_file(tmp_path, axes={"block": {"adaln": []}, "perturb": PERTURB_AXIS}))
+    dark = next(r for r in grid.runs if r.cell == "adaln-dark" and r.seed == 0)
+    folder = dark.folder / "version_0"
+    (folder / "checkpoints").mkdir(parents=True)
+    ckpt = folder / "checkpoints" / "last.ckpt"
+    ckpt.write_bytes(b"weights")
+    stamp = {"size": ckpt.stat().st_size, "mtime_ns": ckpt.stat().st_mtime_ns}
+    (dark.folder / "done.json").write_text(json.dumps({"exit": 0, "minutes": 1.0}))
+
+    def cached(**record) -> list:
+        for block in range(grid.protocol.seed_blocks):
+            path = _cache(folder, "last.ckpt", grid.protocol.seeds(block), grid.protocol, dark.perturb)
+            path.parent.mkdir(exist_ok=True)
+            path.write_text(json.dumps({"checkpoint": stamp, "step": 10, "success_rate": 0.5, **record}))
+        return evaluate_kept(dark, grid, progress=False, cached_only=True)
+
+    assert cached(perturb=["lighting=dark"], scene=SCENE_VERSION)  # this condition, this scene: scored
+    assert not cached(perturb=["lighting=dark"], scene=SCENE_VERSION - 1)  # drawn by older code: again
+    assert not cached(perturb=["lighting=weak"], scene=SCENE_VERSION)  # another condition's record
+    normal = next(r for r in grid.runs if r.cell == "adaln-normal" and r.seed == 0)
+    assert not evaluate_kept(normal, grid, progress=False, cached_only=True)  # its own evaluation is not there

@@ -204,6 +204,11 @@ def test_contact_sheet_shows_every_condition_from_every_camera() -> None:
     ("table=mauve", "unknown colour 'mauve'"),
     ("table=similar", "unknown colour 'similar'"),
     ("lighting=weak+lighting=dark", "lighting is given twice"),
+    ("distractors=3:red:blue", "one colour for the distractors, got red and blue"),
+    ("distractors=3:box:ball", "one shape for the distractors, got box and ball"),
+    ("", "an empty perturbation"),
+    ("+", "an empty perturbation"),
+    ("lighting=weak+", "an empty perturbation"),
 ])
 def test_a_bad_condition_is_one_line_naming_it(spec: str, message: str) -> None:
     with pytest.raises(UditError, match=message.replace("(", r"\(").replace(")", r"\)")) as info:
@@ -216,6 +221,13 @@ def test_conditions_are_recorded_canonically_and_combine() -> None:
     assert args["perturb"] == ["lighting=weak", "distractors=2:box", "table=red"]
     assert "perturb" not in perturbed(args, None)  # no condition: the plain env_args
     assert [p.kind for p in parse(args["perturb"])] == ["lighting", "distractors", "table"]
+    # One condition, one text (its draws are seeded by it): spellings of the same condition agree.
+    same = [["lighting=0.35", "lighting=.35", "lighting=weak"], ["camera=0.02", "camera=small"],
+            ["lighting=0.5", "lighting=.50"], ["distractors=03:box:red", "distractors=3:red:box"],
+            ["distractors=3:random:mixed", "distractors=3"]]
+    for spellings in same:
+        assert len({parse(s)[0].spec for s in spellings}) == 1, spellings
+    assert parse("distractors=3:box:red")[0].spec == "distractors=3:red:box"
 
 
 def test_a_visual_condition_is_refused_for_a_policy_that_sees_no_camera() -> None:

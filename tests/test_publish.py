@@ -194,3 +194,45 @@ def test_the_published_page_is_what_its_committed_csvs_make(tmp_path: Path) -> N
     committed = {p.relative_to(docs): p.read_bytes() for p in [docs / "results.md", *(docs / "results").glob("*.png")]}
     assert sorted(made) == sorted(committed)
     assert made == committed
+
+
+def write_perturb_csv(folder: Path, rows: list[tuple[str, str, int, float]], name: str = "robustness") -> None:
+    """A perturb grid's results CSV (training, condition value, seed, score) and its rollouts, as the
+    report writes them: one training's rollouts once, under the training's name."""
+    folder.mkdir(parents=True, exist_ok=True)
+    spelled = {"normal": "", "dark": "lighting=dark"}
+    with open(folder / f"{name}.csv", "w", newline="") as f, open(folder / f"{name}.rollouts.csv", "w",
+                                                                   newline="") as r:
+        out, curve = csv.writer(f), csv.writer(r)
+        out.writerow(["grid", "cell", "backbone", "perturb", "seed", "checkpoint", "kind", "step", "success",
+                      "block_successes", "episodes", "train_minutes", "training", "condition"])
+        curve.writerow(["grid", "cell", "seed", "step", "success", "episodes"])
+        for training, condition, seed, score in rows:
+            out.writerow([name, f"{training}-{condition}", training, condition, seed, "last.ckpt", "last", 300,
+                          score, score, 50, 1.0, training, spelled[condition]])
+        for training, seed in dict.fromkeys((t, s) for t, _, s, _ in rows):
+            curve.writerow([name, training, seed, 300, 0.5, 10])
+
+
+def test_publishing_a_perturb_grid_keeps_other_machines_trainings_and_drops_changed_conditions(tmp_path: Path) -> None:
+    from udit.training.grid import Grid, Run
+    from udit.training.publish import copy_results
+
+    runs = [Run(f"{t}-{c}", {"backbone": t, "perturb": c}, s, Path(t) / f"seed{s}", [],
+                ("lighting=dark",) if c == "dark" else (), t) for t in ("udit", "unet") for c in ("normal", "dark")
+            for s in (0, 1)]
+    grid = Grid("robustness", Path("grid.yaml"), Path("runs"), runs)
+    # Committed from another machine: seed 1 of both trainings, udit's dark row under an older condition.
+    write_perturb_csv(tmp_path / "results", [("udit", "normal", 1, 0.9), ("udit", "dark", 1, 0.4),
+                                             ("unet", "normal", 1, 0.8), ("unet", "dark", 1, 0.2)])
+    committed = tmp_path / "results" / "robustness.csv"
+    committed.write_text(committed.read_text().replace("udit-dark,udit,dark,1,last.ckpt,last,300,0.4,0.4,50,1.0,udit,"
+                                                       "lighting=dark", "udit-dark,udit,dark,1,last.ckpt,last,300,"
+                                                       "0.4,0.4,50,1.0,udit,lighting=0.05"))
+    write_perturb_csv(tmp_path / "report", [("udit", "normal", 0, 0.7), ("udit", "dark", 0, 0.3)])
+    (tmp_path / "report" / "robustness.csv").rename(tmp_path / "report" / "results.csv")
+    (tmp_path / "report" / "robustness.rollouts.csv").rename(tmp_path / "report" / "rollouts.csv")
+    kept, dropped = copy_results(tmp_path / "report", grid, tmp_path / "results.md")
+    assert kept == ["udit-normal/seed1", "unet-normal/seed1", "unet-dark/seed1"] and dropped == ["udit-dark/seed1"]
+    curves = list(csv.DictReader((tmp_path / "results" / "robustness.rollouts.csv").open()))
+    assert [(r["cell"], r["seed"]) for r in curves] == [("udit", "0"), ("udit", "1"), ("unet", "1")]

@@ -151,29 +151,28 @@ def _check_space(path: Path, demo: Any, n_written: int) -> None:
 def collect_once(task: str, n_episodes: int, out: Path, **kwargs: Any) -> bool:
     """:func:`collect` to ``out`` unless it exists, or another process is collecting it: then wait for
     that one. A scripted dataset is the same file whoever collects it, so the runs of a grid that
-    start together on one file collect it once. The claim is a lock file naming host and pid; a
-    claim whose process on this host has died is taken over. Returns whether this process collected it."""
-    lock = out.with_name(f".{out.name}.collecting")
-    me = f"{socket.gethostname()} {os.getpid()}"
-    while not out.exists():
+    start together on one file collect it once. The claim is an exclusive ``flock`` on a hidden lock
+    file beside ``out`` (left there: removing it would let a newcomer lock a fresh file while a
+    waiter holds the old one); the kernel releases it when its holder dies, so a killed collector
+    holds nobody up. Returns whether this process collected the file."""
+    check_folder(out, "--data.demo_dir")
+    try:
+        import fcntl
+    except ImportError:  # Windows: no flock; one collector at a time is then the user's to arrange
+        if out.exists():
+            return False
+        collect(task, n_episodes, out, **kwargs)
+        return True
+    with open(out.with_name(f".{out.name}.lock"), "a") as lock:
         try:
-            fd = os.open(lock, os.O_CREAT | os.O_EXCL | os.O_WRONLY)
-        except FileExistsError:
-            host, _, pid = (lock.read_text() if lock.exists() else "").partition(" ")
-            if host == socket.gethostname() and pid and not pid_alive(pid):
-                lock.unlink(missing_ok=True)  # its collector died: take the claim over
-            else:
-                time.sleep(1.0)
-            continue
-        try:
-            os.write(fd, me.encode())
-            os.close(fd)
-            if not out.exists():
-                collect(task, n_episodes, out, **kwargs)
-                return True
-        finally:
-            lock.unlink(missing_ok=True)
-    return False
+            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except BlockingIOError:
+            print(f"waiting for another process collecting {out}", flush=True)
+            fcntl.flock(lock, fcntl.LOCK_EX)
+        if out.exists():
+            return False
+        collect(task, n_episodes, out, **kwargs)
+        return True
 
 
 def collect(

@@ -26,6 +26,7 @@ import udit.sim.env as sim_env
 from udit.errors import UditError
 from udit.sim.env import make_env, renders, with_renderer
 from udit.sim.episode import Agent, EpisodeResult, VideoSpec, run_episode, run_episodes
+from udit.sim.perturb import check_applies
 from udit.sim.tasks import step_budget
 
 
@@ -90,10 +91,13 @@ def evaluate(
     ``start_method`` (fork, forkserver, spawn) overrides the choice made by :func:`_context`.
     ``stop`` is asked before each episode (with ``n_envs``: each step), and twice a second while
     workers run: when it says True, the evaluation ends at once (workers are terminated) with
-    :class:`EvaluationStopped`.
+    :class:`EvaluationStopped`. ``env_args["perturb"]`` (:mod:`udit.sim.perturb`) evaluates under
+    that robustness condition, refused if the agent's ``camera_keys`` cannot see it.
     """
     task = env_args.get("env_name", "env")
     max_steps = step_budget(task, max_steps)
+    if env_args.get("perturb"):  # whoever calls: a condition the agent cannot see is never scored
+        check_applies(env_args, f"the {type(agent).__name__}", getattr(agent, "camera_keys", []))
     if n_envs < 1:
         raise UditError(f"n_envs {n_envs}: must be at least 1")
     if n_envs > 1 and n_workers > 0:

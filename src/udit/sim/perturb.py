@@ -10,10 +10,12 @@ task object's colour and a changed table; these are their simulated counterparts
   on the task's table or bin, never touching anything but the surface they stand on; COLOUR is
   ``random`` (default: a palette colour per object and seed), ``similar`` (the task object's own
   material, the paper's hardest case) or a palette colour.
-- ``table=COLOUR|random`` and ``floor=COLOUR|random``: the surface's material tinted that colour.
+- ``table=COLOUR|random`` and ``floor=COLOUR|random``: the surface's material tinted that colour
+  (``random``: a palette colour per seed, never white or gray, which would look like the original).
 - ``camera=small|large|M``: every observed camera moved M metres (small 0.02, large 0.05) in a
   seeded direction and turned by M x 100 degrees about a seeded axis; a camera mounted on the robot
-  (the wrist camera) moves a quarter as far, as a wrist mount has millimetres to give, not a room.
+  (the wrist camera) moves a quarter as far, and turns as far, as a wrist mount has millimetres to
+  give, not a room.
 
 Several may be combined (``lighting=weak+distractors=3``). A condition is part of the env_args
 (``env_args["perturb"]``, a list of canonical strings), so every path that builds an environment from
@@ -36,6 +38,9 @@ import numpy as np
 
 from udit.errors import UditError
 
+# Which scene a condition's text draws: cached evaluations record it, and one of another version is
+# evaluated again. Raise it with any change to what a condition does (its draws, its defaults).
+SCENE_VERSION = 1
 LIGHTING = {"normal": 1.0, "weak": 0.35, "dark": 0.12}
 LIGHTING_JITTER = 0.15
 CAMERA_SHIFT = {"small": 0.02, "large": 0.05}
@@ -74,70 +79,85 @@ class Perturbation:
         return self.kind in VISUAL_KINDS
 
 
-def _number(text: str, spec: str, what: str, low: float, high: float) -> float:
+def _number(text: str, flag: str, spec: str, what: str, low: float, high: float) -> float:
     try:
         value = float(text)
     except ValueError:
         value = float("nan")
     if not low < value <= high:
-        raise UditError(f"--perturb {spec}: expected {what}, got {text!r}")
+        raise UditError(f"{flag} {spec}: expected {what}, got {text!r}")
     return value
 
 
-def _colour(text: str, spec: str, allowed: Iterable[str]) -> str:
+def _level(value: str, names: dict[str, float], flag: str, spec: str, what: str, high: float) -> tuple[str, float]:
+    """A named level or a number, and its canonical text (a number that is a named level is its name)."""
+    level = names[value] if value in names else _number(value, flag, spec, f"{', '.join(names)} or {what}", 0.0, high)
+    name = next((n for n, v in names.items() if v == level), f"{level:g}")
+    return name, level
+
+
+def _colour(text: str, flag: str, spec: str, allowed: Iterable[str]) -> str:
     if text not in allowed:
-        raise UditError(f"--perturb {spec}: unknown colour {text!r}; choose from {', '.join(allowed)}")
+        raise UditError(f"{flag} {spec}: unknown colour {text!r}; choose from {', '.join(allowed)}")
     return text
 
 
-def parse_one(text: str) -> Perturbation:
-    """``kind=value`` -> a :class:`Perturbation`, or a one-line error naming what was expected."""
+def parse_one(text: str, flag: str = "--perturb") -> Perturbation:
+    """``kind=value`` -> a :class:`Perturbation` whose ``spec`` is canonical (one text per condition:
+    its draws are seeded by it), or a one-line error naming ``flag`` and what was expected."""
     spec = text.strip()
     kind, sep, value = spec.partition("=")
     kind, value = kind.strip(), value.strip()
     if not sep or not value:
-        raise UditError(f"--perturb {spec!r}: expected kind=value with kind one of {', '.join(KINDS)}")
+        raise UditError(f"{flag} {spec!r}: expected kind=value with kind one of {', '.join(KINDS)}")
     if kind not in KINDS:
-        raise UditError(f"--perturb {spec}: unknown kind {kind!r}; choose from {', '.join(KINDS)}")
-    canonical = f"{kind}={value}"
+        raise UditError(f"{flag} {spec}: unknown kind {kind!r}; choose from {', '.join(KINDS)}")
+    given = f"{kind}={value}"
     if kind == "lighting":
-        level = LIGHTING[value] if value in LIGHTING else _number(
-            value, canonical, f"{', '.join(LIGHTING)} or an intensity factor in (0, 2]", 0.0, 2.0)
-        return Perturbation(kind, canonical, level=level)
+        name, level = _level(value, LIGHTING, flag, given, "an intensity factor in (0, 2]", 2.0)
+        return Perturbation(kind, f"lighting={name}", level=level)
     if kind == "camera":
-        level = CAMERA_SHIFT[value] if value in CAMERA_SHIFT else _number(
-            value, canonical, f"{', '.join(CAMERA_SHIFT)} or a shift in metres in (0, 0.2]", 0.0, 0.2)
-        return Perturbation(kind, canonical, level=level)
+        name, level = _level(value, CAMERA_SHIFT, flag, given, "a shift in metres in (0, 0.2]", 0.2)
+        return Perturbation(kind, f"camera={name}", level=level)
     if kind in ("table", "floor"):
-        return Perturbation(kind, canonical, colour=_colour(value, canonical, ["random", *PALETTE]))
+        return Perturbation(kind, given, colour=_colour(value, flag, given, ["random", *PALETTE]))
     count_text, *options = value.split(":")
     if not count_text.isdigit() or not 1 <= int(count_text) <= MAX_DISTRACTORS:
-        raise UditError(f"--perturb {canonical}: expected distractors=N[:colour][:shape] with N in "
+        raise UditError(f"{flag} {given}: expected distractors=N[:colour][:shape] with N in "
                         f"1..{MAX_DISTRACTORS}, got {count_text!r}")
-    colour, shape = "random", "mixed"
-    for option in options:
-        if option in (*SHAPES, "mixed"):
-            shape = option
-        else:
-            colour = _colour(option, canonical, ["random", "similar", *PALETTE, *SHAPES, "mixed"])
-    return Perturbation(kind, canonical, count=int(count_text), colour=colour, shape=shape)
+    shapes = [o for o in options if o in (*SHAPES, "mixed")]
+    colours = [_colour(o, flag, given, ["random", "similar", *PALETTE, *SHAPES, "mixed"])
+               for o in options if o not in shapes]
+    if len(shapes) > 1 or len(colours) > 1:
+        twice = "shape" if len(shapes) > 1 else "colour"
+        raise UditError(f"{flag} {given}: one {twice} for the distractors, got {' and '.join(shapes or colours)}")
+    colour, shape = (colours or ["random"])[0], (shapes or ["mixed"])[0]
+    # Canonical: the count, then a colour and a shape where they are not the defaults.
+    canonical = ":".join([str(int(count_text)), *([colour] if colour != "random" else []),
+                          *([shape] if shape != "mixed" else [])])
+    return Perturbation(kind, f"distractors={canonical}", count=int(count_text), colour=colour, shape=shape)
 
 
-def parse(specs: Sequence[str] | str | None) -> list[Perturbation]:
-    """One condition from ``--perturb`` values (each may join several with ``+``); a kind at most once."""
+def parse(specs: Sequence[str] | str | None, flag: str = "--perturb") -> list[Perturbation]:
+    """One condition from ``flag``'s values (each may join several with ``+``); a kind at most once,
+    and no empty part (an empty list is the unperturbed scene)."""
     if specs is None:
         return []
     texts = [specs] if isinstance(specs, str) else list(specs)
-    parts = [parse_one(t) for text in texts for t in text.split("+") if t.strip()]
+    if any(not t.strip() for text in texts for t in str(text).split("+")):
+        raise UditError(f"{flag} {'+'.join(map(str, texts))!r}: an empty perturbation; expected kind=value, "
+                        f"kind one of {', '.join(KINDS)}")
+    parts = [parse_one(t, flag) for text in texts for t in str(text).split("+")]
     kinds = [p.kind for p in parts]
     twice = sorted({k for k in kinds if kinds.count(k) > 1})
     if twice:
-        raise UditError(f"--perturb: {twice[0]} is given twice in one condition ({' + '.join(p.spec for p in parts)})")
+        raise UditError(f"{flag}: {twice[0]} is given twice in one condition ({' + '.join(p.spec for p in parts)})")
     return parts
 
 
 def condition_name(env_args: dict[str, Any]) -> str:
-    """The env_args' condition as one string (``none`` when unperturbed), for tables and file names."""
+    """The condition of env_args (or of a result record, which names it the same way) as one string,
+    ``none`` when unperturbed, for tables and file names."""
     return "+".join(env_args.get("perturb") or []) or "none"
 
 
@@ -148,20 +168,34 @@ def perturbed(env_args: dict[str, Any], specs: Sequence[str] | str | None) -> di
     return {**clean, "perturb": [p.spec for p in parts]} if parts else clean
 
 
-def check_applies(env_args: dict[str, Any], where: str, camera_keys: Sequence[str]) -> None:
+def check_applies(env_args: dict[str, Any], where: str, camera_keys: Sequence[str], flag: str = "--perturb") -> None:
     """Refuse a condition that cannot take effect: a visual one for a policy that acts on no camera
     image (``camera_keys`` empty: it would change nothing the policy sees, and a robustness row that
     was not perturbed must not exist), distractors where the task leaves them no room."""
     from udit.sim.tasks import has_room_for_distractors
 
-    parts = parse(env_args.get("perturb"))
+    parts = parse(env_args.get("perturb"), flag)
     name = env_args.get("env_name")
     if any(p.kind == "distractors" for p in parts) and not has_room_for_distractors(name):
-        raise UditError(f"--perturb distractors: {name}'s table has no room for them clear of the task")
+        raise UditError(f"{flag} distractors: {name}'s table has no room for them clear of the task")
     visual = [p.spec for p in parts if p.visual]
     if visual and not camera_keys:
-        raise UditError(f"--perturb {visual[0]}: changes only camera images, and {where} acts on no camera "
+        raise UditError(f"{flag} {visual[0]}: changes only camera images, and {where} acts on no camera "
                         "image (a low-dim policy); only distractors=N changes its scene")
+
+
+def check_builds(env_args: dict[str, Any], seed: int, flag: str = "--perturb") -> None:
+    """Build env_args' perturbed scene once, without cameras, and reset it at ``seed``: a condition the
+    task's model cannot take (no table material, no room) is one line now, not at the first rollout."""
+    from udit.sim.env import build_env, reset
+
+    quiet = {**env_args, "env_kwargs": {**env_args["env_kwargs"], "has_renderer": False,
+                                        "has_offscreen_renderer": False, "use_camera_obs": False}}
+    env = build_env(quiet, f"{flag} {condition_name(env_args)}")
+    try:
+        reset(env, seed)
+    finally:
+        env.close()
 
 
 # ---- the perturbed environment --------------------------------------------------------------------
@@ -286,7 +320,9 @@ class _Scene:
             m.cam_quat[cam] = quat
 
     def _tint(self, surface: str, part: Perturbation, rng: np.random.Generator) -> None:
-        name = list(PALETTE)[rng.integers(len(PALETTE))] if part.colour == "random" else part.colour
+        # A random surface colour is never white or gray, which would look like the original table and floor.
+        choices = [c for c in PALETTE if c not in ("white", "gray")]
+        name = choices[rng.integers(len(choices))] if part.colour == "random" else part.colour
         for mat in self.surfaces[surface]:
             self.model.mat_rgba[mat, :3] = PALETTE[name]
 
@@ -366,13 +402,13 @@ def place_distractors(env: Any, objects: list[Any], rng: np.random.Generator) ->
         return
     m, d = env.sim.model._model, env.sim.data._data
     support = support_geom(env)
-    centre, half = d.geom_xpos[support], m.geom_size[support]
     own = {g for obj in objects for g in _geom_ids(m, obj.contact_geoms)}
     # Every geom that collides, but the surface, the distractors themselves and the floor's plane.
     plane = mujoco.mjtGeom.mjGEOM_PLANE
     others = [g for g in range(m.ngeom) if g != support and g not in own and m.geom_type[g] != plane
               and m.geom_contype[g] | m.geom_conaffinity[g]]
     mujoco.mj_kinematics(m, d)
+    centre, half = d.geom_xpos[support].copy(), m.geom_size[support]
     low, high = _world_boxes(m, d, others)
     for obj in objects:
         geoms = _geom_ids(m, obj.contact_geoms)
@@ -420,7 +456,9 @@ def contact_sheet(env_args: dict[str, Any], conditions: Sequence[Sequence[str]],
     from udit.sim.env import make_env, render, reset, with_renderer
 
     kwargs = env_args["env_kwargs"]
-    cameras = list(cameras or (kwargs.get("camera_names") if kwargs.get("use_camera_obs") else None) or ["agentview"])
+    observed = kwargs.get("camera_names") if kwargs.get("use_camera_obs") else None
+    observed = [observed] if isinstance(observed, str) else observed  # robosuite takes one name as a str
+    cameras = list(cameras or observed or ["agentview"])
     rows = [[], *[list(c) for c in conditions if list(c)]]
     tiles = []
     for condition in rows:

@@ -23,7 +23,7 @@ from udit.errors import UditError
 from udit.sim.env import check_env
 from udit.sim.episode import EpisodeResult, VideoSpec
 from udit.sim.evaluate import Evaluation, EvaluationStopped, check_video_size, evaluate, write_video
-from udit.sim.perturb import check_applies, perturbed
+from udit.sim.perturb import check_applies, check_builds, perturbed
 from udit.sim.perturb import parse as parse_perturbations
 from udit.training.checkpoints import load_policy, read_checkpoint
 from udit.training.ema import EMA
@@ -62,7 +62,7 @@ class RolloutCallback(L.Callback):
     ) -> None:
         self.check_arguments(n_workers, n_envs, video_size if n_videos else None)
         # Canonical text of each condition; a bad one is refused here, before any data is read.
-        self.perturb = ["+".join(p.spec for p in parse_perturbations(c)) for c in (perturb or [])]
+        self.perturb = ["+".join(p.spec for p in parse_perturbations(c, "--rollout.perturb")) for c in (perturb or [])]
         if n_episodes == 0 and self.perturb:
             raise UditError("--rollout.perturb adds conditions to rollouts, and --rollout.n_episodes 0 turns "
                             "rollouts off: give episodes or drop the conditions")
@@ -104,7 +104,8 @@ class RolloutCallback(L.Callback):
         except UditError as e:
             raise UditError(f"{e}; {need}") from None
         for condition in self.perturb:
-            check_applies(perturbed(env_args, condition), f"the policy of {dataset}", camera_keys)
+            check_applies(perturbed(env_args, condition), f"the policy of {dataset}", camera_keys, "--rollout.perturb")
+            check_builds(perturbed(env_args, condition), self.seed, "--rollout.perturb")
         if self.n_videos and self.video_camera not in cameras:
             raise UditError(f"--rollout.video_camera: {self.video_camera!r} is not a camera of "
                             f"{env_args['env_name']}; choose from {', '.join(cameras)}")

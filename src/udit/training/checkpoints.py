@@ -31,7 +31,7 @@ from udit.sim.collect import check_writable
 from udit.sim.env import check_env
 from udit.sim.episode import VideoSpec
 from udit.sim.evaluate import Evaluation, check_video_size, evaluate, write_video
-from udit.sim.perturb import check_applies, condition_name, perturbed, write_contact_sheet
+from udit.sim.perturb import check_applies, check_builds, condition_name, perturbed, write_contact_sheet
 from udit.sim.perturb import parse as parse_perturbations
 
 
@@ -333,6 +333,8 @@ def evaluate_agent(
                         f"{env_args['env_name']}; choose from {', '.join(cameras)}")
     env_args = perturbed(env_args, perturb)
     check_applies(env_args, source, getattr(agent, "camera_keys", []))
+    if perturb:
+        check_builds(env_args, seed)
     record = {**(record or {}), "perturb": env_args.get("perturb", [])}
     seeds = [seed + i for i in range(n_episodes)]
     if contact_sheet:

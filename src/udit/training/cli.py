@@ -16,7 +16,6 @@ from lightning.pytorch.utilities.exceptions import MisconfigurationException, SI
 from udit import registry
 from udit.errors import UditError, flag_suggestion
 from udit.policy import DiffusionPolicy, Policy, policy_classes
-from udit.shapes import is_image
 from udit.training.callback import BestCheckpoints, RolloutCallback
 from udit.training.checkpoints import check_resume
 from udit.training.datamodule import RobomimicDataModule
@@ -248,8 +247,7 @@ class UditCLI(LightningCLI):
             self.datamodule.setup("fit")
         rollout = self.section(self.config_init, "rollout")
         if self.subcommand == "fit" and isinstance(rollout, RolloutCallback):
-            cameras = [k for k, shape in self.datamodule.obs_shapes.items() if is_image(shape)]
-            rollout.check_environment(self.datamodule.env_args, self.datamodule.path, cameras)
+            rollout.check_environment(self.datamodule.env_args, self.datamodule.path, self.model.camera_keys)
         config = self.section(self.config_init, "trainer", default={})
         plugins = config.get("plugins") or []
         plugins = list(plugins) if isinstance(plugins, list) else [plugins]

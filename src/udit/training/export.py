@@ -26,6 +26,7 @@ import torch
 
 from udit.errors import UditError
 from udit.shapes import is_image
+from udit.sim.perturb import condition_name
 from udit.training.checkpoints import (
     CARD,
     CONFIG,
@@ -150,9 +151,6 @@ def evaluation_records(ckpt: Path, checkpoint: dict[str, Any], files: list[str],
     Each names the robustness condition it ran under (``none``: the unperturbed scene), so a score in
     the dark is never shown as the policy's score."""
     summary = ("task", "success_rate", "mean_return", "n_episodes", "n_errors", "max_steps")
-
-    def condition(record: dict[str, Any]) -> str:
-        return "+".join(record.get("perturb") or []) or "none"
     found: list[dict[str, Any]] = []
     step, folder = checkpoint.get("global_step"), run_folder(ckpt)
     at_step = [r for r in read_rollouts(folder) if r.get("step") == step]
@@ -169,7 +167,7 @@ def evaluation_records(ckpt: Path, checkpoint: dict[str, Any], files: list[str],
         if isinstance(record, dict) and record.get("checkpoint") == stamp:  # of this file, not an older one
             first = cached.stem.removeprefix(f"{ckpt.stem}-seed").split("-")[0]
             found.append({"kind": "udit grid report", "step": step, "first_seed": int(first),
-                          "condition": condition(record), **{k: record.get(k) for k in summary}})
+                          "condition": condition_name(record), **{k: record.get(k) for k in summary}})
     for name in files:
         path = Path(name)
         record = read_json(path)
@@ -185,7 +183,7 @@ def evaluation_records(ckpt: Path, checkpoint: dict[str, Any], files: list[str],
             raise UditError(f"--evaluation {path}: sampled with {record.get('sampling')}, the exported policy "
                             f"samples with {sampling}")
         found.append({"kind": "udit eval", "step": step, "first_seed": record.get("seed"),
-                      "condition": condition(record), **{k: record.get(k) for k in summary}})
+                      "condition": condition_name(record), **{k: record.get(k) for k in summary}})
     return found
 
 

@@ -85,6 +85,7 @@ class Run:
     folder: Path
     args: list[str]  # udit fit's arguments, "fit" first
     perturb: tuple[str, ...] = ()  # the robustness condition the report evaluates it under (a perturb axis)
+    trained_as: str = ""  # a perturb axis's cells share the training of this name (its folder's)
 
     @property
     def name(self) -> str:
@@ -93,7 +94,12 @@ class Run:
     @property
     def training(self) -> str:
         """The cell whose training this run is (itself, unless a perturb axis shares one over conditions)."""
-        return self.folder.parent.name
+        return self.trained_as or self.cell
+
+    @property
+    def training_name(self) -> str:
+        """``name`` of the training: what is trained, linked, submitted or listed by ``--status``."""
+        return f"{self.training}/seed{self.seed}"
 
 
 @dataclass(frozen=True)
@@ -183,8 +189,10 @@ def load_grid(path: str | Path, root: str | Path | None = None) -> Grid:
     if PERTURB in axes and len(axes) == 1:
         raise UditError(f"{path}: axes has only {PERTURB}, which evaluates runs; add an axis that trains them "
                         "(one value with [] trains the base config as it is)")
-    if PERTURB in axes and spec.get("tune") is not None and PERTURB in (spec["tune"] or {}).get("axes", []):
-        raise UditError(f"{path}: tune.axes names {PERTURB}: a robustness condition is evaluated, not tuned")
+    if PERTURB in axes and spec.get("tune") is not None:
+        # Picks made per condition would tune on the test condition itself.
+        raise UditError(f"{path}: a grid with a {PERTURB} axis is not tuned: tune its methods in a grid without "
+                        "one, and evaluate their picks under the conditions here")
     seeds = spec.get("seeds", [0])
     if not isinstance(seeds, list) or not seeds or not all(isinstance(s, int) and s >= 0 for s in seeds):
         raise UditError(f"{path}: seeds must be a list of integers >= 0, got {seeds!r}")
@@ -213,7 +221,8 @@ def load_grid(path: str | Path, root: str | Path | None = None) -> Grid:
                     "--wandb.name", f"{name}/{training}/seed{seed}", "--wandb.group", name,
                     "--wandb.tags", json.dumps([*tags, f"seed={seed}"]),
                     "--ckpt_path", "last"]
-            grid.runs.append(Run(cell, dict(values), seed, folder, args, conditions))
+            grid.runs.append(Run(cell, dict(values), seed, folder, args, conditions,
+                                 training if PERTURB in values else ""))
     names = [r.cell for r in grid.runs]
     twice = sorted({n for n in names if names.count(n) > len(seeds)})
     if twice:
@@ -495,12 +504,14 @@ def run_grid(grid: Grid, executor: str = "local", jobs: int = 1, dry_run: bool =
     threads = slurm.cpus_per_task if executor == "slurm" else max(1, (cores or os.cpu_count() or 1) // max(1, jobs))
     if dry_run:
         for run in todo:
-            print(f"would run {run.name} ({executor}): udit {' '.join(run.args)}")
+            print(f"would run {run.training_name} ({executor}): udit {' '.join(run.args)}")
         if executor == "slurm":
             print(f"each as one SLURM job: {', '.join(f'{k}={v}' for k, v in vars(slurm).items())}")
         return todo
-    for run in {r.cell: r for r in todo}.values():
+    for run in {r.training: r for r in todo}.values():
         check_run(run)  # one seed per cell: the seeds differ only in --seed_everything
+    for run in {r.cell: r for r in grid.runs if r.perturb}.values():
+        check_conditions(run)
     if executor == "local":
         start = lambda r: run_one(r.args, str(r.folder), threads)  # noqa: E731
     else:
@@ -515,7 +526,7 @@ def run_grid(grid: Grid, executor: str = "local", jobs: int = 1, dry_run: bool =
                 job = ex.submit(run_one, run.args, str(run.folder), threads)
                 run.folder.mkdir(parents=True, exist_ok=True)
                 write_json(run.folder / QUEUED, {"slurm_job_id": job.job_id, "submitted": time.time()})
-                print(f"submitted {run.name}: SLURM job {job.job_id}")
+                print(f"submitted {run.training_name}: SLURM job {job.job_id}")
             return todo
         ex.update_parameters(timeout_min=slurm.timeout_min)
 
@@ -523,7 +534,7 @@ def run_grid(grid: Grid, executor: str = "local", jobs: int = 1, dry_run: bool =
             try:
                 ex.submit(run_one, run.args, str(run.folder), threads).result()
             except Exception as e:  # submitit's own failure (a timeout): the run is marked failed, the grid goes on
-                print(f"{run.name}: {' '.join(str(e).split())[:300]}", file=sys.stderr)
+                print(f"{run.training_name}: {' '.join(str(e).split())[:300]}", file=sys.stderr)
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _stop_fits) if main_thread else None
     try:
@@ -599,7 +610,7 @@ def share_finished(grid: Grid, runs: list[Run], dry_run: bool = False) -> list[R
         twin = next((o for o, config in theirs if config == mine), None)
         if twin is None:
             continue
-        print(f"{'would share' if dry_run else 'shared'} {run.name}: the same training as {twin.folder}, "
+        print(f"{'would share' if dry_run else 'shared'} {run.training_name}: the same training as {twin.folder}, "
               "finished there; not run again", flush=True)
         if not dry_run:
             run.folder.parent.mkdir(parents=True, exist_ok=True)
@@ -610,6 +621,23 @@ def share_finished(grid: Grid, runs: list[Run], dry_run: bool = False) -> list[R
                 continue
         shared.append(run)
     return shared
+
+
+def check_conditions(run: Run) -> None:
+    """Refuse, before any training, a condition of a perturb axis that the cell's policy could not see
+    (a visual one for a cell that observes no camera: its ``data.obs_keys`` hold no ``<camera>_image``)."""
+    from udit.sim.perturb import check_applies
+    from udit.training.cli import UditCLI
+
+    args = run.args[1:]
+    i = args.index("--ckpt_path")
+    keys = UditCLI(args[:i] + args[i + 2:], run=False, instantiate=False).config.as_dict()["data"]["obs_keys"]
+    # udit.sim.env names every camera observation <camera>_image, as robomimic's files do.
+    cameras = [k for k in keys if str(k).endswith("_image")]
+    try:
+        check_applies({"perturb": list(run.perturb)}, f"grid cell {run.training}", cameras, f"axes.{PERTURB}")
+    except UditError as e:
+        raise UditError(f"grid cell {run.cell}: {e}") from None
 
 
 def check_run(run: Run) -> None:
@@ -634,7 +662,8 @@ def status_table(grid: Grid, picks: dict[str, str] | None = None) -> str:
     lines, counts = [], {"done": 0, "running": 0, "queued": 0, "failed": 0, "pending": 0}
     if grid.tune:
         counts.update(waiting=0, unpicked=0)
-    for run in grid.runs:
+    trained = trainings(grid.runs)
+    for run in trained:  # a perturb axis's conditions share one training: listed once
         state = status(run)
         if grid.tune and run.seed != grid.tune.seed and state == "pending":
             pick = (picks or {}).get(run.cell, "undecided")
@@ -647,6 +676,8 @@ def status_table(grid: Grid, picks: dict[str, str] | None = None) -> str:
             detail = f"  ({(read_json(run.folder / DONE) or {}).get('minutes', 0):.1f} min)"
         if run.folder.is_symlink():
             detail += f"  (shared: {os.readlink(run.folder)})"
-        lines.append(f"{state:<8} {run.name}{detail}")
+        lines.append(f"{state:<8} {run.training_name}{detail}")
     summary = ", ".join(f"{n} {s}" for s, n in counts.items())
-    return "\n".join([*lines, f"{grid.name}: {len(grid.runs)} runs: {summary}"])
+    each = len(grid.runs) // len(trained) if trained else 0
+    scored = f" (each scored under {each} conditions)" if each > 1 else ""
+    return "\n".join([*lines, f"{grid.name}: {len(trained)} runs{scored}: {summary}"])

@@ -77,9 +77,12 @@ def copy_results(report_dir: Path, grid: Grid, page: Path) -> tuple[list[str], l
                         f"({', '.join(header)}), so its runs that are not on this machine cannot be kept beside "
                         "the new ones")
     names, episodes = {r.name for r in grid.runs}, {row["episodes"] for row in new}
+    conditions = {r.cell: "+".join(r.perturb) for r in grid.runs}
     ran = {row_run_name(row) for row in new}
     elsewhere = dict.fromkeys(row_run_name(row) for row in old if row_run_name(row) not in ran)
-    unfit = {row_run_name(row) for row in old if row_run_name(row) not in names or row["episodes"] not in episodes}
+    # Unfit: a cell that left the grid, another protocol, or (a perturb axis) another condition now.
+    unfit = {row_run_name(row) for row in old if row_run_name(row) not in names or row["episodes"] not in episodes
+             or row.get("condition", "") != conditions.get(row["cell"], "")}
     kept, dropped = [n for n in elsewhere if n not in unfit], [n for n in elsewhere if n in unfit]
     rows = [*new, *(row for row in old if row_run_name(row) in kept)]
     if grid.tune:  # this machine's picks saw only its own runs: decide them over every row
@@ -89,7 +92,10 @@ def copy_results(report_dir: Path, grid: Grid, page: Path) -> tuple[list[str], l
     _write_rows(target, header, rows)
     curves_header, curves = _rows(report_dir / "rollouts.csv")
     old_curves = _rows(curves_target)[1] if curves_target.is_file() else []
-    _write_rows(curves_target, curves_header, [*curves, *(row for row in old_curves if row_run_name(row) in kept)])
+    # A rollout row belongs to a training (a perturb axis shares one over its conditions' cells).
+    kept_trainings = {r.training_name for r in grid.runs if r.name in kept}
+    _write_rows(curves_target, curves_header,
+                [*curves, *(row for row in old_curves if row_run_name(row) in kept_trainings)])
     if (report_dir / CONDITIONS).is_file():  # a perturb grid's picture of its conditions
         shutil.copyfile(report_dir / CONDITIONS, folder / f"{grid.name}_{CONDITIONS}")
     return kept, dropped
@@ -119,9 +125,8 @@ def read_results(path: Path, top_k: int) -> tuple[list[dict[str, Any]], str]:
         if "tuning" in row:
             tuned[row["cell"]] = (row["method"], row["tuning"], int(row["tuning_seed"]))
         if "condition" in row:
-            axes = list(row)[list(row).index("cell") + 1: list(row).index("seed")]
-            training = "-".join(row[a] for a in axes if a != PERTURB)
-            perturbed[row["cell"]] = {"training": training, "perturb": row[PERTURB], "condition": row["condition"]}
+            perturbed[row["cell"]] = {"training": row["training"], "perturb": row[PERTURB],
+                                      "condition": row["condition"]}
         return runs.setdefault(row_run_name(row), Run(row["cell"], {}, int(row["seed"]), Path(), []))
 
     by_run = read_scored(path, run_of)

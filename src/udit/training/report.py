@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from udit.errors import UditError
-from udit.sim.perturb import check_applies, condition_name, perturbed
+from udit.sim.perturb import SCENE_VERSION, check_applies, condition_name, perturbed
 from udit.training.checkpoints import file_stamp, write_json
 from udit.training.grid import DONE, PERTURB, Grid, Protocol, Run, read_json, run_dir, status, trainings
 from udit.training.runs import read_rollouts
@@ -70,7 +70,8 @@ def evaluate_kept(run: Run, grid: Grid, progress: bool = True, cached_only: bool
         stamp = file_stamp(ckpt)
         blocks = [protocol.seeds(b) for b in range(protocol.seed_blocks)]
         records = [read_json(_cache(folder, ckpt.name, seeds, protocol, run.perturb)) for seeds in blocks]
-        stale = [r is None or r.get("checkpoint") != stamp for r in records]
+        stale = [r is None or r.get("checkpoint") != stamp or r.get("perturb", []) != list(run.perturb)
+                 or (run.perturb and r.get("scene") != SCENE_VERSION) for r in records]
         if any(stale) and cached_only:
             return []
         # The same weights score the same on the same seeds: a twin's evaluation, not a second one.
@@ -93,6 +94,8 @@ def evaluate_kept(run: Run, grid: Grid, progress: bool = True, cached_only: bool
                     print(f"evaluating {run.name} {ckpt.name}, seeds {seeds[0]}..{seeds[-1]}{under}", flush=True)
                 result = evaluate(policy, env_args, seeds, protocol.max_steps, n_workers=protocol.n_workers)
                 record = {"step": _step(ckpt), "perturb": list(run.perturb), **result.to_dict()}
+                if run.perturb:
+                    record["scene"] = SCENE_VERSION
             records[b] = {**record, "checkpoint": stamp}
             write_json(_cache(folder, ckpt.name, seeds, protocol, run.perturb), records[b])
         scored.append(Scored(run, ckpt.name, kind, int(records[0]["step"]), [r["success_rate"] for r in records],
@@ -261,7 +264,7 @@ def _write_csv(path: Path, grid: Grid, scored: dict[str, list[Scored]], picks: d
     axes = list(grid.runs[0].values)
     tuning = ["method", "tuning", "tuning_seed"] if grid.tune else []
     # A perturb axis names its conditions; the perturbations they are, for the page made from the CSV.
-    conditions = ["condition"] if PERTURB in axes else []
+    conditions = ["training", "condition"] if PERTURB in axes else []
     with open(path, "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(["grid", "cell", *axes, "seed", "checkpoint", "kind", "step", "success", "block_successes",
@@ -273,7 +276,7 @@ def _write_csv(path: Path, grid: Grid, scored: dict[str, list[Scored]], picks: d
                                  f"{s.train_minutes:.2f}",
                                  *(["-".join(grid.tune.group(s.run)), picks[s.run.cell], grid.tune.seed]
                                    if grid.tune else []),
-                                 *(["+".join(s.run.perturb)] if conditions else [])])
+                                 *([s.run.training, "+".join(s.run.perturb)] if conditions else [])])
 
 
 def rollout_records(run: Run) -> list[dict[str, Any]]:

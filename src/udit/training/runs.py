@@ -217,7 +217,9 @@ def wandb_logger(run_dir: Path, project: str, name: str | None, mode: str, group
     else:
         run_id = uuid.uuid4().hex[:8]
         id_file.write_text(run_id)
-    kwargs = {"mode": "disabled"} if mode == "disabled" else {}
+    # The mode goes to wandb.init itself: Lightning's offline flag only sets WANDB_MODE, which wandb
+    # reads once per process, so after a disabled run a later offline one would try to log in.
+    kwargs = {"mode": mode}
     return WandbLogger(project=project, name=name or run_dir.parent.name, save_dir=str(run_dir), group=group,
                        tags=list(tags) or None, offline=mode == "offline", id=run_id, resume="allow", **kwargs)
 
