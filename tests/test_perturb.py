@@ -69,10 +69,15 @@ def joint_positions(env) -> dict[str, np.ndarray]:
     return out
 
 
+@pytest.fixture(scope="module")
+def plain() -> dict[str, np.ndarray]:
+    """The unperturbed scene's first frames at seed 11, which every condition is compared with."""
+    return first_frames(image_args(), 11)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("condition", CONDITIONS)
-def test_each_condition_changes_the_camera_images_and_repeats_exactly(condition: str) -> None:
-    plain = first_frames(image_args(), 11)
+def test_each_condition_changes_the_camera_images_and_repeats_exactly(condition: str, plain: dict) -> None:
     once = first_frames(perturbed(image_args(), [condition]), 11)
     twice = first_frames(perturbed(image_args(), [condition]), 11)
     changed = {c: float(np.abs(once[c].astype(int) - plain[c].astype(int)).mean()) for c in CAMERAS}
@@ -88,15 +93,15 @@ def test_each_condition_changes_the_camera_images_and_repeats_exactly(condition:
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("condition", ["lighting=dark", "table=random", "floor=red", "camera=large",
-                                       "lighting=weak+table=blue+camera=small"])
-def test_visual_conditions_leave_the_physics_of_the_scene_alone(condition: str) -> None:
+def test_visual_conditions_leave_the_physics_of_the_scene_alone() -> None:
     states, rewards = rollout_states(image_args(size=32), 5)
-    perturbed_states, perturbed_rewards = rollout_states(perturbed(image_args(size=32), [condition]), 5)
-    assert perturbed_states.keys() == states.keys()
-    for name, qpos in states.items():
-        np.testing.assert_array_equal(perturbed_states[name], qpos, err_msg=name)
-    assert perturbed_rewards == rewards
+    for condition in ["lighting=dark", "table=random", "floor=red", "camera=large",
+                      "lighting=weak+table=blue+camera=small"]:
+        perturbed_states, perturbed_rewards = rollout_states(perturbed(image_args(size=32), [condition]), 5)
+        assert perturbed_states.keys() == states.keys()
+        for name, qpos in states.items():
+            np.testing.assert_array_equal(perturbed_states[name], qpos, err_msg=f"{condition}: {name}")
+        assert perturbed_rewards == rewards, condition
 
 
 @pytest.mark.slow
