@@ -282,7 +282,9 @@ class _Scene:
         self.cameras = [mujoco.mj_name2id(m, mujoco.mjtObj.mjOBJ_CAMERA, c) for c in names]
         self.camera_pose = (m.cam_pos.copy(), m.cam_quat.copy())
         self.mat_rgba = m.mat_rgba.copy()
-        self.surfaces = {"table": _surface_material(m, env, "table"), "floor": _surface_material(m, env, "floor")}
+        # Only the surfaces a condition tints are looked up: an arena without one takes the other conditions.
+        kinds = {p.kind for p in self.parts}
+        self.surfaces = {s: _surface_material(m, env, s) for s in ("table", "floor") if s in kinds}
         self.distractors = getattr(env, "udit_distractors", [])
 
     def apply(self, env: Any, seed: int) -> None:
