@@ -141,7 +141,13 @@ def test_a_stop_ends_an_evaluation_within_one_episode_and_leaves_no_worker(n_wor
 
 
 @pytest.mark.parametrize("flags, message", [
-    (["--n_episodes", "0"], "--n_episodes 0: must be at least 1"),
+    (["--n_episodes", "0"], "--n_episodes 0: must be at least 1 (0 only with --contact_sheet: the picture alone)"),
+    (["--n_episodes", "-3", "--perturb", "lighting=dark", "--contact_sheet", "s.png"],
+     "--n_episodes -3: must be at least 1 (0 only with --contact_sheet: the picture alone)"),
+    (["--perturb", "lighting=dim"], "--perturb lighting=dim: expected normal, weak, dark or an intensity factor in "
+                                    "(0, 2], got 'dim'"),
+    (["--contact_sheet", "s.png"], "--contact_sheet shows the --perturb condition beside the unperturbed scene: "
+                                   "give --perturb too"),
     (["--n_workers", "-1"], "--n_workers -1: must be 0 (this process) or more"),
     (["--out", "afile/r.json"], "--out afile/r.json: afile is a file, not a folder"),
     (["--out", "afile"], "--out afile: file exists; choose another path"),
