@@ -27,7 +27,7 @@ from pathlib import Path
 from typing import Any
 
 from udit.errors import UditError
-from udit.sim.perturb import SCENE_VERSION, check_applies, condition_name, perturbed
+from udit.sim.perturb import SCENE_VERSION, condition_name, perturbed
 from udit.training.checkpoints import file_stamp, write_json
 from udit.training.grid import DONE, PERTURB, Grid, Protocol, Run, read_json, run_dir, status, trainings
 from udit.training.runs import read_rollouts
@@ -87,8 +87,8 @@ def evaluate_kept(run: Run, grid: Grid, progress: bool = True, cached_only: bool
                     policy = load_policy(ckpt)
                     if not policy.hparams.get("env_args"):
                         raise UditError(f"{ckpt}: the checkpoint has no env_args to build its environment")
+                    # evaluate() refuses a condition the policy cannot see
                     env_args = perturbed(policy.hparams["env_args"], run.perturb)
-                    check_applies(env_args, f"grid cell {run.cell}'s policy", policy.camera_keys)
                 if progress:
                     under = f" under {condition_name(env_args)}" if run.perturb else ""
                     print(f"evaluating {run.name} {ckpt.name}, seeds {seeds[0]}..{seeds[-1]}{under}", flush=True)
