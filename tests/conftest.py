@@ -12,6 +12,13 @@ import pytest
 os.environ.setdefault("WANDB_SILENT", "true")
 os.environ.setdefault("MUJOCO_GL", "egl")
 
+# Under pytest-xdist (README's test command) the workers share the machine's cores. Each worker's
+# torch, and every udit process its tests start, takes its share of them, as `udit grid --jobs`
+# splits them, instead of every worker's thread pool spinning on all of them.
+_workers = int(os.environ.get("PYTEST_XDIST_WORKER_COUNT", "1"))
+if _workers > 1:
+    os.environ.setdefault("OMP_NUM_THREADS", str(max(1, (os.cpu_count() or 1) // _workers)))
+
 
 @pytest.fixture(scope="session")
 def lift_hdf5(tmp_path_factory: pytest.TempPathFactory) -> Path:

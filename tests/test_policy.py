@@ -78,6 +78,22 @@ def test_ablations_build_and_act(dm: RobomimicDataModule, overrides: dict) -> No
     assert policy.predict_action({k: v[:1] for k, v in batch["obs"].items()}).shape == (1, 8, 7)
 
 
+@pytest.mark.parametrize("overrides", [{}, {"sampler": "ddpm", "num_inference_steps": 7},
+                                       {"sampler": "dpmsolver++", "num_inference_steps": 4},
+                                       {"objective": "flow", "sampler": "euler", "num_inference_steps": 3},
+                                       {"backbone": "dit", "depth": [2], "num_inference_steps": 5}])
+def test_a_chunks_flops_extended_from_two_steps_are_the_whole_chunks(dm: RobomimicDataModule,
+                                                                     overrides: dict) -> None:
+    """udit params counts one and two sampling steps and extends them; counting the whole chunk
+    (the base class, which runs it) gives the same number, encoder and every step's condition included."""
+    from udit.policy import Policy
+
+    policy = small_policy(dm, **overrides)
+    whole = Policy.inference_flops(policy)["per_chunk"]
+    assert policy.inference_flops()["per_chunk"] == whole
+    assert policy.hparams.num_inference_steps == overrides.get("num_inference_steps", 10)  # left as it was
+
+
 def test_ema_decay_warms_up_then_caps() -> None:
     assert ema_decay(0) == 0.0
     assert 0.9 < ema_decay(100) < ema_decay(1000) < 0.9999

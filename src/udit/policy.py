@@ -481,11 +481,24 @@ class DiffusionPolicy(Policy):
         return conditions
 
     def inference_flops(self) -> dict[str, int]:
-        """Also one noise prediction's FLOPs: a chunk costs ``num_inference_steps`` of them."""
+        """Also one noise prediction's FLOPs: a chunk costs ``num_inference_steps`` of them.
+
+        Each sampling step adds the same FLOPs (one noise prediction and its step's condition), so
+        the chunk is counted at one and at two steps and extended to ``num_inference_steps``:
+        counting it whole runs the network K times, about a minute for the paper's 255.6M DP-U at
+        DDPM's 100 steps on a 2-core CPU."""
         from torch.utils.flop_counter import FlopCounterMode
 
-        flops = super().inference_flops()
         hp = self.hparams
+        steps = hp.num_inference_steps
+        try:
+            hp.num_inference_steps = 1
+            one = super().inference_flops()["per_chunk"]
+            hp.num_inference_steps = 2
+            two = super().inference_flops()["per_chunk"]
+        finally:
+            hp.num_inference_steps = steps
+        flops = {"per_chunk": one + (steps - 1) * (two - one)}
         cond = torch.zeros(1, hp.n_obs_steps, self.obs_encoder.output_dim)
         with torch.no_grad(), FlopCounterMode(display=False) as counter:
             self.noise_net(torch.zeros(1, hp.horizon, hp.action_dim), torch.zeros(1, dtype=torch.long), cond)
