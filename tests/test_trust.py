@@ -382,6 +382,9 @@ def test_a_full_disk_in_fit_is_one_line_and_leaves_no_torn_checkpoint(lift_hdf5:
         f"udit: error: {tmp_path}/runs/version_0/checkpoints/epoch0000-step000005.ckpt: cannot be written (No space "
         "left on device) at step 5; training stopped and no checkpoint was saved")
     assert list(tmp_path.iterdir()) == []  # neither the torn temporary file nor the run directory is left
+    import wandb
+
+    assert wandb.run is None  # closed: a next fit in this process logs under its own name, not this one's
 
 
 def udit_process(*args: str, cwd: Path) -> subprocess.CompletedProcess:

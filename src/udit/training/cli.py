@@ -228,9 +228,14 @@ class UditCLI(LightningCLI):
         if self._instantiate:
             super().instantiate_classes()
 
-    def after_fit(self) -> None:
-        # Close the wandb run, so a later fit in the same process (a notebook) starts its own.
-        finish_wandb(self.trainer)
+    def fit(self, **kwargs: Any) -> None:
+        # Close the wandb run however the fit ends (done, refused, a full disk, SIGTERM), so a later
+        # fit in the same process (a notebook) starts its own: wandb hands an open run to the next
+        # WandbLogger, which would log under the failed fit's name, group and tags.
+        try:
+            self.trainer.fit(**kwargs)
+        finally:
+            finish_wandb(self.trainer)
 
     def section(self, config: Any, key: str, default: Any = None) -> Any:
         """``config[key]`` of the running subcommand (LightningCLI's own helper for this is private)."""
