@@ -69,7 +69,11 @@ def test_an_explicit_cell_list_runs_only_those_cells(tmp_path: Path) -> None:
     ({"tune": {"axes": ["decoder"], "seed": 5}}, "tune.seed 5 is not one of the grid's seeds [0, 1]"),
     ({"tune": ["decoder"]}, "tune must be {axes: [axis, ...], seed: S}, got ['decoder']"),
     ({"protocol": {"episodes": 0}}, "protocol.episodes must be an integer >= 1, got 0"),
-    ({"protocol": {"blocks": 3}}, "protocol takes episodes, seed_blocks, top_k, max_steps, n_workers; got ['blocks']"),
+    ({"protocol": {"episodes": True}}, "protocol.episodes must be an integer >= 1, got True"),
+    ({"protocol": {"last": "no"}}, "protocol.last must be true or false, got 'no'"),
+    ({"protocol": {"last": 0}}, "protocol.last must be true or false, got 0"),
+    ({"protocol": {"blocks": 3}}, "protocol takes episodes, seed_blocks, top_k, max_steps, n_workers, last; "
+                                  "got ['blocks']"),
     ({"base": "nope.yaml"}, "base 'nope.yaml': no such config"),
     ({"axes": {"block": []}}, "axes.block must map each value name to a list of flags"),
     ({"axes": {"block": {"a": "--model.block=film"}}}, "axes.block.a must be a list of udit fit flags"),
@@ -344,6 +348,43 @@ def fake_finished(run, grid, successes: dict[str, float]) -> None:
             cache = folder / "eval" / f"{ckpt.stem}-seed{seeds[0]}-n{len(seeds)}-steps{grid.protocol.max_steps}.json"
             cache.write_text(json.dumps({"checkpoint": stamp, "step": 10, "success_rate": success}))
     (run.folder / "done.json").write_text(json.dumps({"exit": 0, "minutes": 1.0}))
+
+
+def test_a_protocol_without_the_last_checkpoint_scores_the_top_ones_alone(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """protocol last: false evaluates only the best checkpoints (a run without any still scores its
+    last), and the tables say the last checkpoint was not scored instead of printing a number."""
+    import udit.training.checkpoints
+    from udit.training.report import cell_table, evaluate_kept, report, run_score
+
+    grid = load_grid(grid_file(tmp_path, protocol={"episodes": 2, "seed_blocks": 2, "top_k": 3, "last": False}))
+    assert grid.protocol.last is False
+    with_best, without = grid.runs[0], next(r for r in grid.runs if r.cell != grid.runs[0].cell)
+    fake_finished(with_best, grid, {"best-epoch0001-step000010-success1.00.ckpt": 0.5})
+    (with_best.folder / "version_0" / "checkpoints" / "last.ckpt").write_bytes(b"weights, never evaluated")
+    fake_finished(without, grid, {"last.ckpt": 0.25})
+
+    def no_evaluation(path: Path) -> None:
+        raise AssertionError(f"evaluated {path.name}")
+
+    monkeypatch.setattr(udit.training.checkpoints, "load_policy", no_evaluation)
+    scored = {r.name: evaluate_kept(r, grid, progress=False) for r in (with_best, without)}
+    assert [s.checkpoint for s in scored[with_best.name]] == ["best-epoch0001-step000010-success1.00.ckpt"]
+    assert [s.checkpoint for s in scored[without.name]] == ["last.ckpt"]
+    top, last = run_score(scored[with_best.name], grid.protocol.top_k)
+    assert top == 0.5 and last != last  # NaN: not scored, not a number
+    assert run_score(scored[without.name], grid.protocol.top_k) == (0.25, 0.25)
+
+    folder = report(grid, progress=False)
+    rows = list(csv.DictReader(open(folder / "results.csv")))
+    assert [(r["cell"], r["checkpoint"]) for r in rows] == [
+        (with_best.cell, "best-epoch0001-step000010-success1.00.ckpt"), (without.cell, "last.ckpt")]
+    page = (folder / "results.md").read_text()
+    assert "the last checkpoint is not scored (protocol last: false)" in page
+    assert f"| {with_best.cell} | 0.500 | n/a | n/a (one seed) | n/a | 1 of 2 | 4 | 1.0 |" in page
+    assert f"| {without.cell} | 0.250 | n/a | n/a (one seed) | 0.250 | 1 of 2 | 4 | 1.0 |" in page
+    cells = cell_table(grid.runs, 3, scored)
+    assert [c["top"] for c in cells] == [[0.5], [0.25]]
 
 
 def test_each_method_runs_its_other_seeds_only_at_the_tuning_pick(tmp_path: Path, udit_here: Callable) -> None:

@@ -17,10 +17,11 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 def write_grid_csv(folder: Path, name: str, scores: dict[str, list[float]], minutes: float = 2.0,
-                   tuning: dict[str, tuple[str, str]] | None = None) -> None:
+                   tuning: dict[str, tuple[str, str]] | None = None, last: bool = True) -> None:
     """A results CSV as udit grid report writes it: per cell and seed, three best checkpoints scoring
-    ``score`` and a last one scoring score - 0.1; and the in-training rollouts beside it. ``tuning``:
-    a tuned grid's cell -> (method, picked | not picked)."""
+    ``score`` and a last one scoring score - 0.1 (none for ``last`` False: a protocol with
+    ``last: false``); and the in-training rollouts beside it. ``tuning``: a tuned grid's cell ->
+    (method, picked | not picked)."""
     folder.mkdir(parents=True, exist_ok=True)
     with open(folder / f"{name}.csv", "w", newline="") as f, open(folder / f"{name}.rollouts.csv", "w",
                                                                    newline="") as r:
@@ -35,8 +36,9 @@ def write_grid_csv(folder: Path, name: str, scores: dict[str, list[float]], minu
                     rows.writerow([name, cell, cell, seed, f"best-epoch{i:04d}-step{i:06d}-success0.{9 - i}0.ckpt",
                                    "best", 100 * i, f"{score:.4f}", f"{score:.4f}", 50, f"{minutes:.2f}", *tail])
                     curve.writerow([name, cell, seed, 100 * i, f"{score:.4f}", 10])
-                rows.writerow([name, cell, cell, seed, "last.ckpt", "last", 300, f"{score - 0.1:.4f}",
-                               f"{score - 0.1:.4f}", 50, f"{minutes:.2f}", *tail])
+                if last:
+                    rows.writerow([name, cell, cell, seed, "last.ckpt", "last", 300, f"{score - 0.1:.4f}",
+                                   f"{score - 0.1:.4f}", 50, f"{minutes:.2f}", *tail])
 
 
 def study(tmp_path: Path) -> Path:
@@ -93,6 +95,14 @@ def test_a_one_seed_cell_shows_the_wilson_interval_over_its_episodes(tmp_path: P
     text = publish(tmp_path / "results.md").read_text()
     # 42 of 50: Wilson's 95% interval is [0.715, 0.917] (a normal approximation would reach 0.942)
     assert "| lift | 0.840 | [0.715, 0.917] (one seed: over its 50 episodes) | 0.740 | 1 | 50 | 2.0 |" in text
+
+
+def test_a_grid_that_scored_no_last_checkpoint_says_so_instead_of_a_number(tmp_path: Path) -> None:
+    write_grid_csv(tmp_path / "results", "pilot", {"lift": [0.84]}, last=False)
+    (tmp_path / "results" / "study.yaml").write_text(yaml.safe_dump({"sections": [{"grid": "pilot", "seeds": 1}]}))
+    text = publish(tmp_path / "results.md").read_text()
+    assert "each evaluated over 1 block(s) of 50 episodes per checkpoint (the last checkpoint is not scored);" in text
+    assert "| lift | 0.840 | [0.715, 0.917] (one seed: over its 50 episodes) | n/a | 1 | 50 | 2.0 |" in text
 
 
 def test_a_tuned_grid_shows_each_method_at_its_pick_and_every_setting_at_the_tuning_seed(tmp_path: Path) -> None:

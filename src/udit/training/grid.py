@@ -115,6 +115,9 @@ class Protocol:
     top_k: int = 3
     max_steps: int | None = None  # None: the task's step budget
     n_workers: int = 0
+    # False: the top_k alone are scored, and last.ckpt only for a run that kept no best checkpoint
+    # (a robustness grid, whose table is the top-k under each condition, halves its evaluations).
+    last: bool = True
 
     def seeds(self, block: int) -> list[int]:
         return [200000 + 10000 * block + i for i in range(self.episodes)]
@@ -243,13 +246,18 @@ def _conditions(path: Path, value: str, spec: Any) -> tuple[str, ...]:
 
 
 def _protocol(path: Path, spec: Any) -> Protocol:
-    fields = {f: getattr(Protocol(), f) for f in ("episodes", "seed_blocks", "top_k", "max_steps", "n_workers")}
+    fields = {f: getattr(Protocol(), f) for f in ("episodes", "seed_blocks", "top_k", "max_steps", "n_workers", "last")}
     if not isinstance(spec, dict) or set(spec) - set(fields):
         unknown = sorted(set(spec) - set(fields)) if isinstance(spec, dict) else spec
         raise UditError(f"{path}: protocol takes {', '.join(fields)}; got {unknown}")
     for key, value in spec.items():
+        if key == "last":
+            if not isinstance(value, bool):
+                raise UditError(f"{path}: protocol.last must be true or false, got {value!r}")
+            continue
         least = 0 if key == "n_workers" else 1
-        if not (isinstance(value, int) and value >= least) and not (key == "max_steps" and value is None):
+        whole = isinstance(value, int) and not isinstance(value, bool)  # YAML's true is no count
+        if not (whole and value >= least) and not (key == "max_steps" and value is None):
             raise UditError(f"{path}: protocol.{key} must be an integer >= {least}, got {value!r}")
     return Protocol(**spec)
 

@@ -44,6 +44,7 @@ from udit.training.report import (
     CONDITIONS,
     cell_table,
     interval95,
+    last_mean,
     plot_cells,
     plot_curves,
     read_scored,
@@ -231,7 +232,7 @@ def _tuning_table(cells: list[dict[str, Any]], top_k: int) -> list[str]:
            "|---|---|---:|---:|---:|---|"]
     for c in cells:
         mark = {"picked": "picked", "undecided": "tuning not finished"}.get(c["tuning"], "")
-        out.append(f"| {c['method']} | {c['cell']} | {c['tuning_score']:.3f} | {c['tuning_last']:.3f} | "
+        out.append(f"| {c['method']} | {c['cell']} | {c['tuning_score']:.3f} | {last_mean([c['tuning_last']])} | "
                    f"{c['tuning_minutes']:.1f} |" + (f" {mark} |" if mark else " |"))
     return out
 
@@ -250,8 +251,10 @@ def _section(section: dict[str, Any], folder: Path, page: Path, summary: list[st
         if not cells:
             return out + ["No method has finished its tuning runs yet.", *_tuning_table(tuning, top_k), ""]
     paper = section.get("paper") or {}
+    unscored = all(math.isnan(v) for c in cells for v in c["last"])  # a protocol with last: false
     out += [f"Each run's score is the mean of its top {top_k} checkpoints by in-training rollout success, each "
-            f"evaluated over {protocol}; mean and 95% t interval over training seeds. Data: "
+            f"evaluated over {protocol}{' (the last checkpoint is not scored)' if unscored else ''}; mean and 95% "
+            "t interval over training seeds. Data: "
             f"[`{csv_path.name}`]({folder.name}/{csv_path.name}).", "",
             f"| cell | top-{top_k} mean | 95% interval | last ckpt mean | seeds | episodes per ckpt | train min "
             f"(this CPU) |" + (" paper |" if paper else ""),
@@ -260,7 +263,7 @@ def _section(section: dict[str, Any], folder: Path, page: Path, summary: list[st
         mean, ci = _mean_ci(c["top"], c["episodes"])
         seeds = str(c["seeds"]) if c["seeds"] >= planned else f"{c['seeds']} of {planned}"
         label = f"{c['cell']} ({c['setting']})" if "setting" in c else c["cell"]
-        row = (f"| {label} | {mean} | {ci} | {statistics.mean(c['last']):.3f} | {seeds} | {c['episodes']} | "
+        row = (f"| {label} | {mean} | {ci} | {last_mean(c['last'])} | {seeds} | {c['episodes']} | "
                f"{c['minutes']:.1f} |")
         if paper:
             row += f" {paper[c['cell']]} |" if c["cell"] in paper else " |"

@@ -50,9 +50,11 @@ class Scored:
         return sum(self.blocks) / len(self.blocks)
 
 
-def kept_checkpoints(folder: Path) -> list[tuple[Path, str]]:
+def kept_checkpoints(folder: Path, last: bool = True) -> list[tuple[Path, str]]:
+    """The best checkpoints, and last.ckpt where ``last`` (the protocol's) or there is no best one."""
     checkpoints = folder / "checkpoints"
-    return [*((p, "best") for p in sorted(checkpoints.glob("best-*.ckpt"))), (checkpoints / "last.ckpt", "last")]
+    best = [(p, "best") for p in sorted(checkpoints.glob("best-*.ckpt"))]
+    return best + ([(checkpoints / "last.ckpt", "last")] if last or not best else [])
 
 
 def evaluate_kept(run: Run, grid: Grid, progress: bool = True, cached_only: bool = False) -> list[Scored]:
@@ -66,7 +68,7 @@ def evaluate_kept(run: Run, grid: Grid, progress: bool = True, cached_only: bool
         return []
     protocol, scored = grid.protocol, []
     minutes = (read_json(run.folder / DONE) or {}).get("minutes", math.nan)
-    for ckpt, kind in kept_checkpoints(folder):
+    for ckpt, kind in kept_checkpoints(folder, protocol.last):
         stamp = file_stamp(ckpt)
         blocks = [protocol.seeds(b) for b in range(protocol.seed_blocks)]
         records = [read_json(_cache(folder, ckpt.name, seeds, protocol, run.perturb)) for seeds in blocks]
@@ -136,14 +138,21 @@ def _step(ckpt: Path) -> int:
 
 
 def run_score(scored: list[Scored], top_k: int) -> tuple[float, float]:
-    """(mean eval success of the top ``top_k`` kept checkpoints, the last checkpoint's). Top by
-    in-training rollout success, which chose them; without best checkpoints, the last alone."""
+    """(mean eval success of the top ``top_k`` kept checkpoints, the last checkpoint's: NaN where a
+    protocol with ``last: false`` did not score it). Top by in-training rollout success, which chose
+    them; without best checkpoints, the last alone."""
     best = [s for s in scored if s.kind == "best"]
     # best-...-successX.XX[-vN]: the rollout score that ranked them; ties keep the earlier step.
     best.sort(key=lambda s: (-_rollout_score(s.checkpoint), s.step))
-    last = next(s for s in scored if s.kind == "last")
+    last = next((s for s in scored if s.kind == "last"), None)
     chosen = best[:top_k] or [last]
-    return sum(s.success for s in chosen) / len(chosen), last.success
+    return sum(s.success for s in chosen) / len(chosen), math.nan if last is None else last.success
+
+
+def last_mean(values: list[float]) -> str:
+    """The table's last-checkpoint column: the mean, or n/a where the protocol did not score it."""
+    mean = statistics.mean(values)
+    return "n/a" if math.isnan(mean) else f"{mean:.3f}"
 
 
 def _rollout_score(name: str) -> float:
@@ -324,7 +333,9 @@ def _markdown(grid: Grid, cells: list[dict[str, Any]], n_finished: int, picks: d
         "",
         f"Each run's score is the mean evaluation success of its top {p.top_k} checkpoints by in-training rollout "
         f"success; each checkpoint is evaluated over {p.seed_blocks} seed block(s) of {p.episodes} episodes "
-        f"(seeds from 200000), max steps {p.max_steps or 'the task budget'}. Mean, standard deviation and "
+        f"(seeds from 200000), max steps {p.max_steps or 'the task budget'}"
+        + ("" if p.last else "; the last checkpoint is not scored (protocol last: false)")
+        + ". Mean, standard deviation and "
         f"95% t interval are over training seeds. {n_finished} of {len(grid.runs)} runs finished.",
         *([f"Tuned over {', '.join(grid.tune.axes)} at seed {grid.tune.seed}: only each method's pick (marked) "
            "runs the other seeds."] if grid.tune else []),
@@ -337,7 +348,7 @@ def _markdown(grid: Grid, cells: list[dict[str, Any]], n_finished: int, picks: d
         mean, std, ci = _fmt(c["top"])
         seeds = f"{c['seeds']}" if c["seeds"] == c["of"] else f"{c['seeds']} of {c['of']}"
         name = c["cell"] + {"picked": " (picked)", "undecided": " (tuning)"}.get(picks.get(c["cell"], ""), "")
-        lines.append(f"| {name} | {mean} | {std} | {ci} | {statistics.mean(c['last']):.3f} | {seeds} | "
+        lines.append(f"| {name} | {mean} | {std} | {ci} | {last_mean(c['last'])} | {seeds} | "
                      f"{c['episodes']} | {c['minutes']:.1f} |")
     if grid.runs and PERTURB in grid.runs[0].values:
         lines += ["", *robustness_table(with_conditions(cells, grid.runs), p.top_k)]
@@ -387,7 +398,9 @@ def plot_cells(ax: Any, title: str, top_k: int, cells: list[dict[str, Any]]) -> 
     means = [statistics.mean(c["top"]) for c in cells]
     errors = [0.0 if math.isnan(interval95(c["top"])) else interval95(c["top"]) for c in cells]
     ax.bar(x, means, yerr=errors, capsize=4, color="tab:blue", label=f"top-{top_k} mean")
-    ax.scatter(x, [statistics.mean(c["last"]) for c in cells], color="black", zorder=3, label="last checkpoint")
+    lasts = [statistics.mean(c["last"]) for c in cells]
+    if not all(math.isnan(v) for v in lasts):  # a protocol with last: false scores none
+        ax.scatter(x, lasts, color="black", zorder=3, label="last checkpoint")
     ax.set_xticks(list(x), [c["cell"] for c in cells], rotation=30, ha="right")
     ax.set_ylim(0, 1.05)
     ax.set_ylabel("success rate")
