@@ -387,6 +387,38 @@ def test_a_protocol_without_the_last_checkpoint_scores_the_top_ones_alone(
     assert [c["top"] for c in cells] == [[0.5], [0.25]]
 
 
+def test_a_cached_report_shows_the_runs_already_evaluated_and_evaluates_nothing(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture) -> None:
+    """udit grid report --cached: what a grid has scored so far, while it still evaluates the rest
+    (a study in pieces publishes each finished cell); a run not yet evaluated is left out."""
+    import torch
+
+    import udit.training.checkpoints
+    from udit.cli import report_main
+
+    path = grid_file(tmp_path)
+    grid = load_grid(path)
+    scored, unscored = grid.runs[0], next(r for r in grid.runs if r.cell != grid.runs[0].cell)
+    fake_finished(scored, grid, {"best-epoch0001-step000010-success1.00.ckpt": 0.5, "last.ckpt": 0.25})
+    fake_finished(unscored, grid, {})
+    torch.save({"state_dict": {}, "hyper_parameters": {}}, unscored.folder / "version_0" / "checkpoints" / "last.ckpt")
+
+    def no_evaluation(path: Path) -> None:
+        raise AssertionError(f"evaluated {path.name}")
+
+    monkeypatch.setattr(udit.training.checkpoints, "load_policy", no_evaluation)
+    report_main([str(path), "--cached", "--wandb.mode", "disabled"])
+    rows = list(csv.DictReader(open(grid.root / "report" / "results.csv")))
+    assert {(r["cell"], r["seed"]) for r in rows} == {(scored.cell, "0")}
+    assert "1 of 8 runs finished and scored" in capsys.readouterr().out
+    with pytest.raises(AssertionError, match="evaluated last.ckpt"):  # without --cached, it evaluates
+        report_main([str(path), "--wandb.mode", "disabled"])
+    (scored.folder / "done.json").unlink()
+    with pytest.raises(UditError, match="no finished run has its evaluations cached yet; run udit grid report "
+                                        "without --cached"):
+        report_main([str(path), "--cached", "--wandb.mode", "disabled"])
+
+
 def test_each_method_runs_its_other_seeds_only_at_the_tuning_pick(tmp_path: Path, udit_here: Callable) -> None:
     """The same tuning budget for every method: each cell's seed 0 first, then seeds 1 and 2 of each
     method's best cell at seed 0 alone (a tie keeps the cell listed first)."""

@@ -330,14 +330,18 @@ def report_main(argv: list[str]) -> None:
                    "(study.yaml) and plots are in the folder of the same name")
     p.add_argument("--wandb.mode", dest="wandb_mode", choices=["auto", "online", "offline", "disabled"],
                    default="auto", help="the table and plots as a wandb run of the grid's group")
+    p.add_argument("--cached", action="store_true", help="evaluate nothing: report the runs whose evaluations "
+                   "are all cached (what is done while a grid still evaluates the rest)")
     a = p.parse_args(argv)
     if a.grid is None:
         if a.publish is None:
             p.error("name a grid file, or --publish PAGE to rewrite a results page from its CSVs")
+        if a.cached:
+            p.error("--cached: reports a grid's cached evaluations; name the grid file")
         print(f"wrote {publish(a.publish)}")
         return
     grid = load_grid(a.grid, a.root)
-    out = report(grid)
+    out = report(grid, cached_only=a.cached)
     log_to_wandb(grid, out, a.wandb_mode)
     print((out / "results.md").read_text().rstrip())
     print(f"report: {out}/results.csv, rollouts.csv, results.md, success_per_cell.png, success_vs_step.png")

@@ -200,14 +200,21 @@ def interval95(values: list[float]) -> float:
     return float(stats.t.ppf(0.975, len(values) - 1) * statistics.stdev(values) / math.sqrt(len(values)))
 
 
-def report(grid: Grid, progress: bool = True) -> Path:
-    """Evaluate what is new, then write the tables and plots; returns the report folder."""
+def report(grid: Grid, progress: bool = True, cached_only: bool = False) -> Path:
+    """Evaluate what is new, then write the tables and plots; returns the report folder.
+    ``cached_only``: evaluate nothing, and leave out a finished run whose evaluations are not all
+    cached yet (a report of what is done while a grid still evaluates the rest)."""
     finished = [r for r in grid.runs if status(r) == "done"]
     if not finished:
         raise UditError(f"{grid.path}: no run of the grid has finished yet (udit grid {grid.path} --status)")
+    scored = {r.name: evaluate_kept(r, grid, progress, cached_only) for r in finished}
+    scored = {name: s for name, s in scored.items() if s}
+    if not scored:
+        raise UditError(f"{grid.path}: no finished run has its evaluations cached yet; run udit grid report "
+                        "without --cached to evaluate them")
+    finished = [r for r in finished if r.name in scored]
     out = grid.root / "report"
     out.mkdir(parents=True, exist_ok=True)
-    scored = {r.name: evaluate_kept(r, grid, progress) for r in finished}
     picks = tuning_picks(grid, scored)
     _write_csv(out / "results.csv", grid, scored, picks)
     _write_rollouts_csv(out / "rollouts.csv", grid)
@@ -336,7 +343,7 @@ def _markdown(grid: Grid, cells: list[dict[str, Any]], n_finished: int, picks: d
         f"(seeds from 200000), max steps {p.max_steps or 'the task budget'}"
         + ("" if p.last else "; the last checkpoint is not scored (protocol last: false)")
         + ". Mean, standard deviation and "
-        f"95% t interval are over training seeds. {n_finished} of {len(grid.runs)} runs finished.",
+        f"95% t interval are over training seeds. {n_finished} of {len(grid.runs)} runs finished and scored.",
         *([f"Tuned over {', '.join(grid.tune.axes)} at seed {grid.tune.seed}: only each method's pick (marked) "
            "runs the other seeds."] if grid.tune else []),
         "",
