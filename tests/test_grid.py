@@ -743,6 +743,35 @@ def test_a_perturbed_grid_trains_once_and_reports_each_condition(lift_hdf5: Path
     assert "![Robustness: the conditions](page/tiny_conditions.png)" in page
 
 
+def test_a_perturb_grid_is_evaluated_condition_by_condition_and_reported_in_grid_order(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every training under one condition before the next: a report stopped part way (or read with
+    --cached) compares the trainings on the conditions it has, not one training on all of them."""
+    import json
+
+    import udit.training.report
+    from udit.training.report import Scored
+
+    grid = load_grid(grid_file(tmp_path, seeds=[0], axes={"block": {"adaln": [], "cross_attn": []},
+                                                          "perturb": PERTURB_AXIS}))
+    for run in grid.runs:
+        run.folder.mkdir(parents=True, exist_ok=True)
+        (run.folder / "done.json").write_text(json.dumps({"exit": 0, "minutes": 1.0}))
+    evaluated = []
+
+    def evaluate_kept(run, grid, progress=True, cached_only=False):
+        evaluated.append(run.cell)
+        return [Scored(run, "last.ckpt", "last", 10, [0.5, 0.5], 4)]
+
+    monkeypatch.setattr(udit.training.report, "evaluate_kept", evaluate_kept)
+    monkeypatch.setattr(udit.training.report, "conditions_sheet", lambda *args: None)
+    folder = udit.training.report.report(grid, progress=False)
+    assert evaluated == ["adaln-dark", "cross_attn-dark", "adaln-mess", "cross_attn-mess", "adaln-normal",
+                         "cross_attn-normal"]
+    rows = list(csv.DictReader(open(folder / "results.csv")))
+    assert [r["cell"] for r in rows] == [r.cell for r in grid.runs]  # the CSV keeps the grid's order
+
+
 def test_a_cached_evaluation_counts_only_for_its_condition_and_scene_version(tmp_path: Path) -> None:
     import json
 

@@ -207,8 +207,11 @@ def report(grid: Grid, progress: bool = True, cached_only: bool = False) -> Path
     finished = [r for r in grid.runs if status(r) == "done"]
     if not finished:
         raise UditError(f"{grid.path}: no run of the grid has finished yet (udit grid {grid.path} --status)")
-    scored = {r.name: evaluate_kept(r, grid, progress, cached_only) for r in finished}
-    scored = {name: s for name, s in scored.items() if s}
+    # A perturb grid evaluates condition by condition, every training under one before the next, so
+    # a report stopped part way (or read with --cached) compares the trainings on the same conditions.
+    order = sorted(finished, key=lambda r: _condition_index(grid, r))
+    by_name = {r.name: evaluate_kept(r, grid, progress, cached_only) for r in order}
+    scored = {r.name: by_name[r.name] for r in finished if by_name[r.name]}
     if not scored:
         raise UditError(f"{grid.path}: no finished run has its evaluations cached yet; run udit grid report "
                         "without --cached to evaluate them")
@@ -228,6 +231,14 @@ def report(grid: Grid, progress: bool = True, cached_only: bool = False) -> Path
 
 
 CONDITIONS = "conditions.png"
+
+
+def _condition_index(grid: Grid, run: Run) -> int:
+    """Where the run's perturb value comes in its axis (0 for a grid without one)."""
+    if PERTURB not in run.values:
+        return 0
+    values = list(dict.fromkeys(r.values[PERTURB] for r in grid.runs))
+    return values.index(run.values[PERTURB])
 
 
 def conditions_sheet(path: Path, grid: Grid, finished: list[Run]) -> None:
