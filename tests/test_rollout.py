@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import contextlib
 import threading
 from collections.abc import Callable
 from pathlib import Path
@@ -152,3 +153,52 @@ def test_a_worker_that_cannot_build_its_policy_is_one_error_not_a_hang(start_met
                                         r"\(ValueError: invalid literal for int\(\) with base 10: 'not a policy'\)$"):
         list(episodes_in_workers(broken, default_env_args("Lift"), [0, 1, 2], 5, n_workers=2,
                                  start_method=start_method))
+
+
+KILLED_MIDWAY = """
+import multiprocessing as mp, sys
+from udit.sim.env import default_env_args
+from udit.sim.evaluate import episodes_in_workers
+from udit.sim.experts import LiftExpert
+episodes = episodes_in_workers(LiftExpert, default_env_args("Lift"), list(range(40)), 400, n_workers=2,
+                               start_method=sys.argv[1])
+next(episodes)
+print(*(p.pid for p in mp.active_children()), flush=True)
+sys.stdin.read()
+"""
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("start_method", ["fork", "forkserver"])
+def test_workers_end_with_a_killed_evaluation_and_print_nothing(start_method: str) -> None:
+    """An evaluation killed while its workers run episodes (a SIGTERM to udit eval or udit grid
+    report alone, a SIGKILL) takes its workers with it at once: none finishes its episode into a
+    closed pipe and prints the pool's traceback, and none is left holding a core."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    proc = subprocess.Popen([sys.executable, "-c", KILLED_MIDWAY, start_method], stdin=subprocess.PIPE,
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    workers = [int(pid) for pid in proc.stdout.readline().split()]
+    assert len(workers) >= 2, proc.stderr.read()
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=30)
+
+    def alive(pid: int) -> bool:
+        try:
+            return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
+        except OSError:
+            return False
+
+    deadline = time.monotonic() + 10  # an episode takes longer; the signal does not wait for it
+    while any(alive(pid) for pid in workers) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not any(alive(pid) for pid in workers)
+    proc.stdin.close()
+    assert "Traceback" not in proc.stderr.read()
+    for pid in workers:
+        with contextlib.suppress(ProcessLookupError):
+            os.kill(pid, signal.SIGKILL)

@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import functools
 import multiprocessing as mp
+import os
 import signal
 import threading
 import time
@@ -209,6 +210,18 @@ def _single_threaded() -> None:
     # A forked worker inherits the trainer's SIGTERM handler, which only sets a flag: the pool's
     # terminate() (a SIGTERM) must end it, and a SIGTERM to every process (SLURM) must not hang it.
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    # And the death of the process that asked for the episodes (a kill of udit eval or udit grid
+    # report, by any signal) ends the worker at once, instead of the worker finishing its episode
+    # into a closed pipe and printing the pool's traceback. (Not the kernel's parent-death signal:
+    # a forkserver's worker is the server's child, and the server outlives the parent by seconds.)
+    parent = mp.parent_process()
+    if parent is not None:
+        threading.Thread(target=_end_with, args=(parent,), name="udit-end-with-parent", daemon=True).start()
+
+
+def _end_with(parent: Any) -> None:
+    parent.join()  # returns when the parent's end of the sentinel pipe closes: the parent is gone
+    os.kill(os.getpid(), signal.SIGTERM)  # the default action: this worker ends, silently
 
 
 def _init_worker(make_agent: Callable[[], Agent], env_args: dict[str, Any], run: dict[str, Any]) -> None:
