@@ -313,3 +313,37 @@ def test_udit_eval_draws_the_contact_sheet_and_evaluates_under_the_condition(tmp
                         cwd=tmp_path)
     assert refused.returncode == 2 and refused.stderr.count("\n") == 1
     assert "--perturb table=red: changes only camera images" in refused.stderr and "acts on no camera" in refused.stderr
+
+
+# What the conditions draw (lights, materials, camera poses, every joint after reset) at two seeds,
+# as one digest per SCENE_VERSION. Cached robustness evaluations record the version they were drawn
+# in and are reused while it holds, so a change to what a condition does must come with a new one.
+SCENE_DIGESTS = {1: "6411ad86e09c73dcc81bb4c20f81e39e48c477c54f6a3a5d4154e324f70308c3"}
+
+
+def scene_digest() -> str:
+    import hashlib
+
+    digest = hashlib.sha256()
+    for condition in CONDITIONS:
+        env = make_env(perturbed(image_args(size=16), [condition]))
+        try:
+            for seed in (0, 1):
+                reset(env, seed)
+                m, d = env.sim.model._model, env.sim.data._data
+                for values in (m.light_diffuse, m.light_specular, m.light_ambient, m.vis.headlight.diffuse,
+                               m.cam_pos, m.cam_quat, m.mat_rgba, m.geom_rgba, d.qpos):
+                    # rounded, so the digest is the scene's and not the last bit of its arithmetic
+                    digest.update((np.round(np.asarray(values, np.float64), 4) + 0.0).tobytes())
+        finally:
+            env.close()
+    return digest.hexdigest()
+
+
+@pytest.mark.slow
+def test_a_change_to_what_the_conditions_draw_comes_with_a_new_scene_version() -> None:
+    from udit.sim.perturb import SCENE_VERSION
+
+    assert scene_digest() == SCENE_DIGESTS.get(SCENE_VERSION), (
+        "the scenes the conditions draw have changed: raise udit.sim.perturb.SCENE_VERSION (evaluations "
+        "cached under the old one are then made again) and record the new digest in SCENE_DIGESTS")

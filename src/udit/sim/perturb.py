@@ -39,7 +39,8 @@ import numpy as np
 from udit.errors import UditError
 
 # Which scene a condition's text draws: cached evaluations record it, and one of another version is
-# evaluated again. Raise it with any change to what a condition does (its draws, its defaults).
+# evaluated again. Raise it with any change to what a condition does (its draws, its defaults); a
+# test holds a digest of the scenes per version, and fails on a change that keeps the old one.
 SCENE_VERSION = 1
 LIGHTING = {"normal": 1.0, "weak": 0.35, "dark": 0.12}
 LIGHTING_JITTER = 0.15
