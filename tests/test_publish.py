@@ -89,6 +89,23 @@ def test_the_welch_interval_of_a_difference() -> None:
     assert verdict(*welch95([0.5], [0.4])[1:]) == "undecided (fewer than 2 seeds)"
 
 
+def test_two_one_seed_cells_are_ordered_by_the_interval_of_their_episodes(tmp_path: Path) -> None:
+    """A study run at one training seed (the robustness grid) still decides what its episodes can:
+    the difference of two success rates by Newcombe's interval, said to be over episodes only."""
+    from udit.training.publish import newcombe95
+
+    # Newcombe (1998), Table II, example (a): 56/70 against 48/80, method 10: [0.0524, 0.3339]
+    diff, low, high = newcombe95(56 / 70, 70, 48 / 80, 80)
+    assert (diff, low, high) == (pytest.approx(0.2), pytest.approx(0.0524, abs=1e-4), pytest.approx(0.3339, abs=1e-4))
+    write_grid_csv(tmp_path / "results", "robust", {"udit": [0.7], "unet": [0.3], "dit": [0.6]})
+    (tmp_path / "results" / "study.yaml").write_text(yaml.safe_dump({"sections": [
+        {"grid": "robust", "title": "R", "seeds": 1, "claims": [["udit", "unet"], ["udit", "dit"]]}]}))
+    text = publish(tmp_path / "results.md").read_text()
+    # 35/50 against 15/50 is decided; 35/50 against 30/50 is not
+    assert "| R | udit | unet | +0.400 | [+0.206, +0.554] (one seed each: over the episodes) | agrees |" in text
+    assert "| R | udit | dit | +0.100 | [-0.085, +0.276] (one seed each: over the episodes) | undecided |" in text
+
+
 def test_a_one_seed_cell_shows_the_wilson_interval_over_its_episodes(tmp_path: Path) -> None:
     write_grid_csv(tmp_path / "results", "pilot", {"lift": [0.84]})
     (tmp_path / "results" / "study.yaml").write_text(yaml.safe_dump({"sections": [{"grid": "pilot", "seeds": 1}]}))

@@ -188,6 +188,15 @@ def wilson95(p: float, n: int) -> tuple[float, float]:
     return centre - half, centre + half
 
 
+def newcombe95(p1: float, n1: int, p2: float, n2: int) -> tuple[float, float, float]:
+    """p1 - p2 and its 95% interval from the two Wilson intervals (Newcombe's method 10): two
+    success rates over n1 and n2 episodes, where each side has a single training seed."""
+    l1, u1 = wilson95(p1, n1)
+    l2, u2 = wilson95(p2, n2)
+    diff = p1 - p2
+    return diff, diff - math.sqrt((p1 - l1) ** 2 + (u2 - p2) ** 2), diff + math.sqrt((u1 - p1) ** 2 + (p2 - l2) ** 2)
+
+
 def _mean_ci(values: list[float], episodes: int) -> tuple[str, str]:
     """The mean over seeds and its 95% t interval; with one seed, the Wilson interval over the episodes of
     one checkpoint (the conservative count: a top-k mean reuses the same episode seeds)."""
@@ -280,8 +289,13 @@ def _section(section: dict[str, Any], folder: Path, page: Path, summary: list[st
     by_cell = {c["cell"]: c for c in cells}
     for above, below in section.get("claims") or []:
         if above in by_cell and below in by_cell:
-            diff, low, high = welch95(by_cell[above]["top"], by_cell[below]["top"])
-            ci = "n/a" if math.isnan(low) else f"[{low:+.3f}, {high:+.3f}]"
+            a, b = by_cell[above], by_cell[below]
+            if len(a["top"]) == 1 and len(b["top"]) == 1:  # one training each: decided over its episodes
+                diff, low, high = newcombe95(a["top"][0], a["episodes"], b["top"][0], b["episodes"])
+                ci = f"[{low:+.3f}, {high:+.3f}] (one seed each: over the episodes)"
+            else:
+                diff, low, high = welch95(a["top"], b["top"])
+                ci = "n/a" if math.isnan(low) else f"[{low:+.3f}, {high:+.3f}]"
             summary.append(f"| {title} | {above} | {below} | {diff:+.3f} | {ci} | {verdict(low, high)} |")
         else:
             summary.append(f"| {title} | {above} | {below} | | | not run yet |")
