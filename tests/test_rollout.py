@@ -100,6 +100,9 @@ def test_filmed_episodes_carry_frames_and_keep_their_outcomes(policy: DiffusionP
     assert frames.shape == (11, 48, 48, 3) and frames.dtype == np.uint8  # reset frame + one per step
     assert frames.std() > 10  # a real picture, not a blank buffer
     assert not np.array_equal(frames[0], frames[-1])  # the arm moved
+    if n_workers:  # a worker's renderer (one rasteriser thread) draws the pixels this process draws
+        here = run(policy, seeds, max_steps=10, video=VideoSpec(seeds=(8,), size=48))
+        np.testing.assert_array_equal(frames, here[1].frames)
 
 
 @pytest.mark.slow

@@ -207,6 +207,11 @@ _worker: dict[str, Any] = {}
 
 def _single_threaded() -> None:
     torch.set_num_threads(1)  # one core per worker, and the same arithmetic in every worker
+    # Mesa's software rasteriser (llvmpipe, EGL on a CPU) too: by default it runs a thread per core
+    # in every worker. One each renders the same pixels; beside the grid's two evaluation workers an
+    # 84-px two-camera Lift step took 132-140 ms against 148-174 ms. Read when the worker's first GL
+    # context is made, after this; a value the user exported is kept.
+    os.environ.setdefault("LP_NUM_THREADS", "1")
     # A forked worker inherits the trainer's SIGTERM handler, which only sets a flag: the pool's
     # terminate() (a SIGTERM) must end it, and a SIGTERM to every process (SLURM) must not hang it.
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
