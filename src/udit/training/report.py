@@ -212,7 +212,7 @@ def report(grid: Grid, progress: bool = True, cached_only: bool = False) -> Path
     order = sorted(finished, key=lambda r: _condition_index(grid, r))
     by_name = {r.name: evaluate_kept(r, grid, progress, cached_only) for r in order}
     scored = {r.name: by_name[r.name] for r in finished if by_name[r.name]}
-    if not scored:
+    if not scored and cached_only:
         raise UditError(f"{grid.path}: no finished run has its evaluations cached yet; run udit grid report "
                         "without --cached to evaluate them")
     finished = [r for r in finished if r.name in scored]
