@@ -205,3 +205,73 @@ def test_workers_end_with_a_killed_evaluation_and_print_nothing(start_method: st
     for pid in workers:
         with contextlib.suppress(ProcessLookupError):
             os.kill(pid, signal.SIGKILL)
+
+
+def counted_renders(env) -> list[int]:
+    """A counter of ``env``'s camera renders from now on."""
+    count, render = [0], env.sim.render
+
+    def counting(*args, **kwargs):
+        count[0] += 1
+        return render(*args, **kwargs)
+
+    env.sim.render = counting
+    return count
+
+
+@pytest.mark.slow
+def test_cameras_render_only_the_observations_a_prediction_sees() -> None:
+    """A policy that executes 8 actions of each chunk, predicted from its last 2 observations, sees
+    2 of every 8 steps' camera images: the others are not rendered, and the episode is exactly the
+    one that renders them all. A recorded demonstration keeps every image."""
+    from udit.sim.env import default_env_args, make_env
+    from udit.sim.episode import run_episode
+    from udit.sim.experts import LiftExpert
+
+    args = default_env_args("Lift", cameras=["agentview", "robot0_eye_in_hand"], image_size=32)
+    shapes = {"agentview_image": [32, 32, 3], "robot0_eye_in_hand_image": [32, 32, 3], "robot0_eef_pos": [3]}
+    torch.manual_seed(0)
+    policy = DiffusionPolicy(obs_encoder="small_cnn", obs_shapes=shapes, width=16, head_dim=8, horizon=16,
+                             obs_feature_dim=16, num_inference_steps=2, env_args=args)
+    policy.normalizer.fit({"action": {"min": -torch.ones(7), "max": torch.ones(7)},
+                           "robot0_eef_pos": {"min": -torch.ones(3), "max": torch.ones(3)}})
+    for p in policy.parameters():  # every image pixel moves the actions
+        torch.nn.init.normal_(p, std=0.1)
+    policy.eval()
+
+    class Sees:
+        """The policy, recording its actions; ``every`` hides that it says what it will see."""
+
+        def __init__(self, every: bool) -> None:
+            self.every, self.actions = every, []
+
+        def reset(self, env, seed) -> None:
+            policy.reset(env, seed)
+
+        def act(self, obs):
+            self.actions.append(policy.act(obs))
+            return self.actions[-1]
+
+        def __getattr__(self, name: str):
+            if name == "uses_next_observation" and not self.every:
+                return policy.uses_next_observation
+            raise AttributeError(name)
+
+    env = make_env(args)
+    try:
+        renders = counted_renders(env)
+        runs = {}
+        for every in (True, False):
+            renders[0], agent = 0, Sees(every)
+            episode = run_episode(agent, env, "Lift", 5, 24)
+            runs[every] = (np.stack(agent.actions), episode.length, episode.total_reward, renders[0])
+        # 2 cameras at reset and at each of 24 steps; skipping: at reset and the steps whose next
+        # observation a prediction sees (6, 7, 14, 15, 22, 23).
+        assert runs[True][3] == 2 * (1 + 24) and runs[False][3] == 2 * (1 + 6)
+        np.testing.assert_array_equal(runs[False][0], runs[True][0])
+        assert runs[False][1:3] == runs[True][1:3]
+        renders[0] = 0
+        demo = run_episode(LiftExpert(), env, "Lift", 5, 24, record=True).demo
+        assert renders[0] == 2 * (1 + demo.actions.shape[0])
+    finally:
+        env.close()

@@ -288,6 +288,12 @@ class Policy(L.LightningModule, abc.ABC):
             self._queue.extend(chunk.swapaxes(0, 1))
         return self._queue.popleft()
 
+    def uses_next_observation(self) -> bool:
+        """Whether the observation that follows the action ``act`` just returned will be in the window
+        of a later prediction. Only the last ``n_obs_steps`` before each chunk is predicted are, so an
+        episode loop need not render the cameras for the others."""
+        return len(self._queue) < self.geometry.n_obs_steps
+
     # ---- cost -----------------------------------------------------------------------------------
 
     def parameter_counts(self) -> dict[str, int]:

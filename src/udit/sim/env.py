@@ -110,7 +110,7 @@ def make_env(env_args: dict[str, Any]) -> Any:
     RENDERER_CREATED |= renders(env_args)
     kwargs = upgrade_env_args(env_args)["env_kwargs"]
     if not env_args.get("perturb"):
-        return robosuite.make(env_args["env_name"], **kwargs)
+        return _gated(robosuite.make(env_args["env_name"], **kwargs))
     from robosuite.environments.base import REGISTERED_ENVS
 
     from udit.sim.perturb import parse, perturbed_class
@@ -118,7 +118,38 @@ def make_env(env_args: dict[str, Any]) -> Any:
     conditions = parse(env_args["perturb"])
     if env_args["env_name"] not in REGISTERED_ENVS:
         raise UditError(f"env_name {env_args['env_name']!r} is not a robosuite environment")
-    return perturbed_class(REGISTERED_ENVS[env_args["env_name"]])(udit_perturbations=conditions, **kwargs)
+    return _gated(perturbed_class(REGISTERED_ENVS[env_args["env_name"]])(udit_perturbations=conditions, **kwargs))
+
+
+def _gated(env: Any) -> Any:
+    """``env`` with a switch on its camera images (:func:`set_cameras`). robosuite renders every
+    camera at every control step, and a policy that executes 8 actions of a chunk from the last 2
+    observations sees 2 of 8 of them, where rendering on a CPU is most of a step's time. Off, each
+    RGB camera sensor returns its last image instead of rendering; the observable around it keeps
+    its own sampling clock, so the images on the steps that render are the ones they always were."""
+    from robosuite.utils.observables import sensor
+
+    env.udit_cameras_on = True
+    for name in sorted(env.observation_names):
+        if not name.endswith("_image"):
+            continue
+        render_image = env._observables[name]._sensor  # robosuite's own, installed at construction
+        last: list[Any] = []
+
+        @sensor(modality=render_image.__modality__)
+        def camera(obs_cache: dict, render_image: Any = render_image, last: list = last) -> Any:
+            if env.udit_cameras_on or not last:
+                last[:] = [render_image(obs_cache)]
+            return last[0]
+
+        env.modify_observable(name, "sensor", camera)
+    return env
+
+
+def set_cameras(env: Any, on: bool) -> None:
+    """Render the camera images at the next steps (True, the default), or repeat the last ones (the
+    steps whose observations no prediction will see: ``Policy.uses_next_observation``)."""
+    env.udit_cameras_on = on
 
 
 def check_env(env_args: Any, where: str) -> tuple[str, ...]:

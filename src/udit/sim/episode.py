@@ -15,7 +15,7 @@ import numpy as np
 
 from udit.data.robomimic import Demo
 from udit.errors import UditError
-from udit.sim.env import absolute_action, observation, render, reset
+from udit.sim.env import absolute_action, observation, render, reset, set_cameras
 from udit.sim.tasks import success_check
 
 
@@ -130,6 +130,7 @@ class _Episode:
         self.recorder: _Recorder | None = None
         self.obs: dict[str, np.ndarray] = {}
         try:
+            set_cameras(env, True)  # an earlier episode in this env may have left them off
             self.obs = _simulate(reset, env, seed)
             self.recorder = _Recorder(env, seed) if record else None
             if max_steps < 1:
@@ -143,9 +144,11 @@ class _Episode:
         if self.frames is not None:
             self.frames.append(_simulate(render, self.env, self.video.camera, self.video.size))
 
-    def step(self, action: np.ndarray, state: np.ndarray | None) -> None:
-        """Take one control step; ``state`` is the simulator state before it (recording only)."""
+    def step(self, action: np.ndarray, state: np.ndarray | None, observed: bool = True) -> None:
+        """Take one control step; ``state`` is the simulator state before it (recording only).
+        ``observed`` False: no one will see this step's camera images, which are not rendered."""
         try:
+            set_cameras(self.env, observed or self.recorder is not None)
             raw, reward, _, _ = _simulate(self.env.step, action)
             next_obs = observation(raw)
             if self.recorder:
@@ -190,10 +193,18 @@ def run_episode(agent: Agent, env: Any, env_name: str, seed: int, max_steps: int
     episode = _Episode(env, env_name, seed, max_steps, video, record, steps_after_success)
     if not episode.ended:
         agent.reset(env, seed)
+    observed = _observed(agent)
     while not episode.ended:
         state = episode.state()
-        episode.step(_checked(agent, agent.act, episode.obs, [seed], episode.steps), state)
+        action = _checked(agent, agent.act, episode.obs, [seed], episode.steps)
+        episode.step(action, state, observed())
     return episode.result()
+
+
+def _observed(agent: Any) -> Any:
+    """Whether the agent will see the observation after the action it just chose: a policy knows
+    (``uses_next_observation``); any other agent (an expert, a remote policy) sees every one."""
+    return getattr(agent, "uses_next_observation", lambda: True)
 
 
 def run_episodes(agent: Any, envs: list[Any], env_name: str, seeds: list[int], max_steps: int,
@@ -205,13 +216,15 @@ def run_episodes(agent: Any, envs: list[Any], env_name: str, seeds: list[int], m
     episodes = [_Episode(env, env_name, seed, max_steps, video, False, 0)
                 for env, seed in zip(envs, seeds, strict=True)]
     agent.reset_envs(seeds)
+    observed = _observed(agent)
     step = 0
     while not all(e.ended for e in episodes):
         if stop is not None:
             stop()  # raises to stop
         actions = _checked(agent, agent.act_envs, [e.obs for e in episodes], seeds, step)
+        seen = observed()  # one queue for all of them
         for episode, action in zip(episodes, actions, strict=True):
             if not episode.ended:
-                episode.step(action, None)
+                episode.step(action, None, seen)
         step += 1
     return [e.result() for e in episodes]
