@@ -275,3 +275,27 @@ def test_cameras_render_only_the_observations_a_prediction_sees() -> None:
         assert renders[0] == 2 * (1 + demo.actions.shape[0])
     finally:
         env.close()
+
+
+def test_only_the_chunk_queue_it_knows_lets_a_policy_skip_observations() -> None:
+    """Between predictions a policy does not see the observations before its last n_obs_steps; a
+    subclass that acts its own way (a plugin's act_envs) is taken to see every one."""
+
+    class OwnActing(DiffusionPolicy):
+        def act_envs(self, observations):
+            return super().act_envs(observations)
+
+    shapes = {"robot0_eef_pos": [3]}
+    seen = {}
+    for cls in (DiffusionPolicy, OwnActing):
+        policy = cls(width=16, head_dim=8, horizon=16, obs_shapes=shapes, num_inference_steps=2).eval()
+        policy.normalizer.fit({"action": {"min": -torch.ones(7), "max": torch.ones(7)},
+                               "robot0_eef_pos": {"min": -torch.ones(3), "max": torch.ones(3)}})
+        policy.reset(seed=0)
+        seen[cls] = []
+        for _ in range(16):
+            policy.act({"robot0_eef_pos": np.zeros(3, np.float32)})
+            seen[cls].append(policy.uses_next_observation())
+    # 8 actions a chunk from 2 observations: the 7th and 8th steps' next observations are seen
+    assert seen[DiffusionPolicy] == [False] * 6 + [True, True] + [False] * 6 + [True, True]
+    assert seen[OwnActing] == [True] * 16

@@ -29,6 +29,6 @@ axes:
 seeds: [0, 1, 2]
 # The best checkpoint over 50 fresh episodes per condition (seeds 200000 on), at the task's
 # 400-step budget. The last checkpoint is not scored: the table is each condition's top-1, and 50
-# image episodes take about 13 minutes of this 2-core CPU, so scoring the last too would double
-# the 42 evaluations of 3 seeds (9 hours) to 84.
+# image episodes take 4-6 minutes of this 2-core CPU, so scoring the last too would double the 42
+# evaluations of 3 seeds (about 3.5 hours) to 84.
 protocol: {episodes: 50, seed_blocks: 1, top_k: 1, n_workers: 2, last: false}

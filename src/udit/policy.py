@@ -291,7 +291,10 @@ class Policy(L.LightningModule, abc.ABC):
     def uses_next_observation(self) -> bool:
         """Whether the observation that follows the action ``act`` just returned will be in the window
         of a later prediction. Only the last ``n_obs_steps`` before each chunk is predicted are, so an
-        episode loop need not render the cameras for the others."""
+        episode loop need not render the cameras for the others. A subclass that acts its own way
+        (another ``act_envs``) sees every one."""
+        if type(self).act_envs is not Policy.act_envs or type(self).act is not Policy.act:
+            return True
         return len(self._queue) < self.geometry.n_obs_steps
 
     # ---- cost -----------------------------------------------------------------------------------
