@@ -93,6 +93,13 @@ sections:
       of random colours and three of the cube's own material (the paper's "similar colours"), a
       re-coloured table (its "changed table background") and cameras moved 2 cm and turned 2
       degrees. `udit eval --perturb ... --contact_sheet` draws each condition's first frame.
+
+      Read at seed 0 (1 of 3 seeds): U-DiT is already 0.28 above DP-U unperturbed (0.70 against
+      0.42), and the orderings under each condition mostly carry that gap. Against its own
+      unperturbed score, neither policy loses much to weak light, distractors, the re-coloured
+      table or the moved cameras (within their 50-episode intervals), and both lose most in
+      darkness (U-DiT 0.70 to 0.28, DP-U 0.42 to 0.18); unlike the paper's real arm, the changed
+      table does not defeat either policy here.
     paper: {udit-normal: 1.0, udit-weak_light: 0.7, udit-dark: 0.1, unet-normal: 1.0, unet-weak_light: 0.3,
             unet-dark: 0.0}
     paper_note: >-
