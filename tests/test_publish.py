@@ -214,7 +214,10 @@ def test_the_published_page_is_what_its_committed_csvs_make(tmp_path: Path) -> N
     import shutil
 
     docs = ROOT / "docs"
-    shutil.copytree(docs / "results", tmp_path / "results", ignore=shutil.ignore_patterns("*.png"))
+    # The plots are made from the CSVs; a perturb grid's picture of its conditions is rendered from
+    # its scenes by the report, and copied beside them like a CSV.
+    plots = shutil.ignore_patterns("*_cells.png", "*_curves.png")
+    shutil.copytree(docs / "results", tmp_path / "results", ignore=plots)
     publish(tmp_path / "results.md")
     made = {p.relative_to(tmp_path): p.read_bytes()
             for p in [tmp_path / "results.md", *(tmp_path / "results").glob("*.png")]}
