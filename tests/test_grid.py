@@ -471,6 +471,62 @@ def test_each_method_runs_its_other_seeds_only_at_the_tuning_pick(tmp_path: Path
         f"udit: error: --seeds 3: not seeds of {path}; its seeds are 0, 1, 2"]
 
 
+def test_a_grid_carried_to_another_machine_by_its_results_csv_runs_only_what_the_csv_lacks(
+        tmp_path: Path, udit_here: Callable) -> None:
+    """Run folders stay where they were made (a study run in sessions loses its machine): with the
+    committed results CSV as --record, a fresh machine trains only the runs the CSV lacks, and each
+    method's pick is made over the recorded scores, so its other seeds run where it left off."""
+    from udit.training.report import report
+
+    axes = {"block": {"adaln": [], "cross_attn": ["--model.block=cross_attn"]},
+            "lr": {"fast": ["--model.lr", "0.001"], "slow": ["--model.lr", "0.0003"]}}
+    path = grid_file(tmp_path, axes=axes, tune={"axes": ["lr"], "seed": 0}, seeds=[0, 1, 2])
+    first = load_grid(path)
+    runs = {r.name: r for r in first.runs}
+    for cell, top in [("adaln-fast", 0.5), ("adaln-slow", 0.8), ("cross_attn-fast", 0.6)]:
+        fake_finished(runs[f"{cell}/seed0"], first, {"best-epoch0001-step000010-success1.00.ckpt": top,
+                                                      "last.ckpt": top})
+    report(first, progress=False)
+    record = first.root / "report" / "results.csv"
+    elsewhere = ["--root", str(tmp_path / "fresh"), "--record", str(record)]
+
+    planned = udit_here("grid", str(path), *elsewhere, "--dry_run", cwd=tmp_path)
+    assert planned.returncode == 0, planned.stderr
+    assert [line.split()[2] for line in planned.stdout.splitlines() if line.startswith("would run")] == [
+        "cross_attn-slow/seed0", "adaln-slow/seed1", "adaln-slow/seed2"]
+    assert planned.stdout.splitlines()[-1] == (
+        "the other seeds of cross_attn wait for all of the method's tuning runs (seed 0) to be done and scored; "
+        f"then run udit grid {path} --record {record} again")
+    state = udit_here("grid", str(path), *elsewhere, "--status", cwd=tmp_path).stdout.splitlines()
+    assert "recorded adaln-slow/seed0  (1.0 min, on another machine)" in state
+    assert state[-1] == ("tiny: 12 runs: 0 done, 0 running, 0 queued, 0 failed, 3 pending, 3 recorded, 4 waiting, "
+                         "2 unpicked")
+    # Without the record the fresh machine starts over: nothing is skipped unless asked.
+    fresh = udit_here("grid", str(path), "--root", str(tmp_path / "fresh"), "--dry_run", cwd=tmp_path)
+    assert len([line for line in fresh.stdout.splitlines() if line.startswith("would run")]) == 4
+
+    def refused(text: str) -> list[str]:
+        bad = tmp_path / "bad.csv"
+        bad.write_text(text)
+        out = udit_here("grid", str(path), "--root", str(tmp_path / "fresh"), "--record", str(bad), "--status",
+                        cwd=tmp_path)
+        assert out.returncode == 2
+        return out.stderr.splitlines()
+
+    lines = record.read_text().splitlines()
+    assert refused(lines[0] + "\n" + lines[1].replace("tiny,", "other,", 1) + "\n") == [
+        f"udit: error: --record {tmp_path / 'bad.csv'}: holds runs of grid other, not of tiny ({path})"]
+    assert refused("\n".join([lines[0], *(line.replace(",4,", ",100,") for line in lines[1:])]) + "\n") == [
+        f"udit: error: --record {tmp_path / 'bad.csv'}: scored over 100 episodes a checkpoint, and {path}'s protocol "
+        "scores 4: a record of another protocol"]
+    assert refused("cell,seed\nadaln-fast,0\n")[0].startswith(f"udit: error: --record {tmp_path / 'bad.csv'}: not "
+                                                              "a grid's results CSV (no column block_successes")
+    missing = udit_here("grid", str(path), "--record", "docs/results/tiny.csv", "--status", cwd=tmp_path)
+    assert missing.stderr.splitlines() == ["udit: error: --record docs/results/tiny.csv: no such file; it is the "
+                                           "results CSV that udit grid report --publish writes for this grid "
+                                           "(docs/results/tiny.csv)"]
+
+
 @pytest.mark.parametrize("same", [True, False])
 def test_a_last_checkpoint_with_the_weights_of_a_best_one_is_not_evaluated_twice(
         same: bool, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:

@@ -241,10 +241,17 @@ def grid_main(argv: list[str]) -> None:
                    "in full (udit-d10) or by an axis value (d10: every cell with it); the report at the end still "
                    "scores every finished run")
     p.add_argument("--seeds", nargs="+", type=int, metavar="SEED", help="run only these of the grid's seeds")
+    p.add_argument("--record", metavar="CSV", help="this grid's committed results (docs/results/<grid>.csv, from udit "
+                   "grid report --publish): the runs it holds were trained and scored on another machine, so they "
+                   "are not run again, and their scores count toward the tuning picks")
     a = p.parse_args(argv)
     if a.jobs < 1:
         raise UditError(f"--jobs {a.jobs}: must be at least 1")
     grid = load_grid(a.grid, a.root)
+    if a.record:
+        from udit.training.report import read_record
+
+        grid = replace(grid, recorded=read_record(grid, a.record))
     selected = _selected_runs(grid, a)
     if a.status:
         print(status_table(replace(grid, runs=selected), _tuning_picks(grid, cached_only=True)))
@@ -257,8 +264,14 @@ def grid_main(argv: list[str]) -> None:
     if a.dry_run:
         return
     print(status_table(replace(grid, runs=selected), _tuning_picks(grid, cached_only=True)))
-    if a.executor != "slurm":  # the runs have ended: score what finished (SLURM: udit grid report, later)
-        report_main([a.grid, *(["--root", a.root] if a.root else [])])
+    if a.executor == "slurm":  # SLURM: udit grid report, later
+        return
+    from udit.training.grid import status
+
+    if grid.recorded and not any(status(r) == "done" for r in grid.runs):
+        print(f"no run of {a.grid} has finished on this machine; the runs of --record {a.record} are scored already")
+        return
+    report_main([a.grid, *(["--root", a.root] if a.root else [])])  # the runs have ended: score what finished
 
 
 def _selected_runs(grid: Any, a: argparse.Namespace) -> list[Any]:
@@ -292,7 +305,7 @@ def _tuning_picks(grid: Any, cached_only: bool) -> dict[str, str]:
 def _run_tuned(grid: Any, selected: list[Any], a: argparse.Namespace, slurm: Any) -> None:
     """A tuned grid: first every selected cell's tuning seed, then the other seeds of each method's pick,
     once all of the method's tuning runs are done and scored (SLURM and --dry_run: from cached scores)."""
-    from udit.training.grid import FAILED, read_json, run_grid, status
+    from udit.training.grid import FAILED, grid_status, read_json, run_grid
 
     seed = grid.tune.seed
     for phase in ("tuning", "picks"):
@@ -307,11 +320,12 @@ def _run_tuned(grid: Any, selected: list[Any], a: argparse.Namespace, slurm: Any
     if not waiting:
         return
     methods = ", ".join("-".join(g) for g in sorted(waiting))
-    failed = [r for r in grid.runs if r.seed == seed and grid.tune.group(r) in waiting and status(r) == "failed"]
+    failed = [r for r in grid.runs if r.seed == seed and grid.tune.group(r) in waiting
+              and grid_status(grid, r) == "failed"]
     print(f"the other seeds of {methods} wait for all of the method's tuning runs (seed {seed}) to be done and scored"
           + "".join(f"; {r.name} failed ({(read_json(r.folder / FAILED) or {}).get('last_line', '')})" for r in failed)
           + "; then run " + (f"udit grid report {a.grid} (it scores them) and " if a.executor == "slurm" else "")
-          + f"udit grid {a.grid} again")
+          + f"udit grid {a.grid}{f' --record {a.record}' if a.record else ''} again")
 
 
 def report_main(argv: list[str]) -> None:

@@ -22,8 +22,12 @@ A run is one cell and one seed, in ``<root>/<cell>/seed<S>`` (``udit fit``'s run
 ``version_N`` inside). Its state is on disk, so the grid resumes from any machine that sees the
 folder: ``done.json`` when its fit exited 0 (never run again), ``failed.json`` when it did not (run
 again next time), ``running.json`` while a process holds it. A run started again continues from its
-own ``last.ckpt`` (``--ckpt_path last``). Runs execute as local processes (``--jobs N``, torch threads
-split between them) or through submitit (its local executor, or SLURM).
+own ``last.ckpt`` (``--ckpt_path last``). Run folders stay on the machine that made them; what
+carries a grid to another machine is its committed results CSV (``udit grid report --publish``):
+``udit grid GRID --record docs/results/<name>.csv`` does not run again the runs that CSV holds, and
+counts their scores toward the tuning picks (``recorded`` in ``--status``). Runs execute as local
+processes (``--jobs N``, torch threads split between them) or through submitit (its local
+executor, or SLURM).
 
 ``reuse: [other_grid.yaml, ...]`` names grids whose finished runs this grid may share: a run whose
 training is exactly one of theirs (the same resolved ``udit fit`` config, apart from where it is
@@ -144,6 +148,8 @@ class Grid:
     protocol: Protocol = Protocol()
     tune: Tune | None = None
     reuse: list[Path] = field(default_factory=list)  # grid files whose finished runs this grid shares
+    # --record: run name -> its scored checkpoints (report.Scored), trained and scored on another machine
+    recorded: dict[str, list[Any]] = field(default_factory=dict)
 
 
 def load_grid(path: str | Path, root: str | Path | None = None) -> Grid:
@@ -366,6 +372,16 @@ def status(run: Run) -> str:
     return "pending"
 
 
+def grid_status(grid: Grid, run: Run) -> str:
+    """``status``, or "recorded" where the grid's record (``--record``) holds the run's training and this
+    machine has not finished it or is running it: done elsewhere, so not run again here."""
+    state = status(run)
+    if state in ("done", "running") or not grid.recorded:
+        return state
+    sharing = [r.name for r in grid.runs if r.training_name == run.training_name]  # a perturb axis's conditions
+    return "recorded" if any(name in grid.recorded for name in sharing) else state
+
+
 def _slurm_job_waiting(job_id: str) -> bool:
     """Whether SLURM still holds the job (pending or running); True when squeue cannot be asked."""
     try:
@@ -507,8 +523,8 @@ def run_grid(grid: Grid, executor: str = "local", jobs: int = 1, dry_run: bool =
         raise UditError(f"{dangling.folder}: a link to the shared run {os.readlink(dangling.folder)}, which no longer "
                         "exists; remove the link to train the run here")
     trained = trainings(grid.runs)
-    shared = share_finished(grid, [r for r in trained if status(r) == "pending"], dry_run)
-    todo = [r for r in trained if status(r) in ("pending", "failed") and r not in shared]
+    shared = share_finished(grid, [r for r in trained if grid_status(grid, r) == "pending"], dry_run)
+    todo = [r for r in trained if grid_status(grid, r) in ("pending", "failed") and r not in shared]
     threads = slurm.cpus_per_task if executor == "slurm" else max(1, (cores or os.cpu_count() or 1) // max(1, jobs))
     if dry_run:
         for run in todo:
@@ -668,11 +684,13 @@ def status_table(grid: Grid, picks: dict[str, str] | None = None) -> str:
     run at another seed than the tuning one is "waiting" for its group's pick (``picks``: cell ->
     picked / not picked / undecided), or "unpicked": not needed."""
     lines, counts = [], {"done": 0, "running": 0, "queued": 0, "failed": 0, "pending": 0}
+    if grid.recorded:
+        counts["recorded"] = 0
     if grid.tune:
         counts.update(waiting=0, unpicked=0)
     trained = trainings(grid.runs)
     for run in trained:  # a perturb axis's conditions share one training: listed once
-        state = status(run)
+        state = grid_status(grid, run)
         if grid.tune and run.seed != grid.tune.seed and state == "pending":
             pick = (picks or {}).get(run.cell, "undecided")
             state = {"undecided": "waiting", "not picked": "unpicked"}.get(pick, state)
@@ -682,6 +700,10 @@ def status_table(grid: Grid, picks: dict[str, str] | None = None) -> str:
             detail = f"  ({(read_json(run.folder / FAILED) or {}).get('last_line', '')})"
         elif state == "done":
             detail = f"  ({(read_json(run.folder / DONE) or {}).get('minutes', 0):.1f} min)"
+        elif state == "recorded":
+            scored = next(grid.recorded[r.name] for r in grid.runs
+                          if r.training_name == run.training_name and r.name in grid.recorded)
+            detail = f"  ({scored[0].train_minutes:.1f} min, on another machine)"
         if run.folder.is_symlink():
             detail += f"  (shared: {os.readlink(run.folder)})"
         lines.append(f"{state:<8} {run.training_name}{detail}")

@@ -187,8 +187,9 @@ def tuning_scores(grid: Grid, cached_only: bool = False, progress: bool = True) 
     """The scored tuning runs of a tuned grid that have finished (evaluating what is not cached)."""
     if grid.tune is None:
         return {}
-    return {r.name: evaluate_kept(r, grid, progress, cached_only) for r in grid.runs
-            if r.seed == grid.tune.seed and status(r) == "done"}
+    tuning = [r for r in grid.runs if r.seed == grid.tune.seed]
+    here = {r.name: evaluate_kept(r, grid, progress, cached_only) for r in tuning if status(r) == "done"}
+    return {**{r.name: grid.recorded[r.name] for r in tuning if r.name in grid.recorded}, **here}
 
 
 def interval95(values: list[float]) -> float:
@@ -262,6 +263,43 @@ def load_results(grid: Grid) -> dict[str, list[Scored]]:
     notebook: ``cell_table``, ``plot_cells`` and ``plot_curves`` take them."""
     by_name = {r.name: r for r in grid.runs}
     return read_scored(grid.root / "report" / "results.csv", lambda row: by_name[row_run_name(row)])
+
+
+def read_record(grid: Grid, path: str | Path) -> dict[str, list[Scored]]:
+    """``udit grid --record``: the runs of ``grid`` that a committed results CSV (``udit grid report
+    --publish``'s ``docs/results/<grid>.csv``) holds, scored on another machine, by run name. A CSV of
+    another grid or another protocol is refused; the rows of cells the grid no longer has (or, on a
+    perturb axis, whose condition changed) are left out, with a line saying so."""
+    import sys
+
+    path = Path(path)
+    if not path.is_file():
+        raise UditError(f"--record {path}: no such file; it is the results CSV that udit grid report --publish "
+                        f"writes for this grid (docs/results/{grid.name}.csv)")
+    with open(path, newline="") as f:
+        rows = list(csv.DictReader(f))
+    needed = {"grid", "cell", "seed", "checkpoint", "kind", "step", "block_successes", "episodes", "train_minutes"}
+    missing = sorted(needed - set(rows[0] if rows else needed))
+    if missing or not rows:
+        raise UditError(f"--record {path}: not a grid's results CSV (" +
+                        (f"no column {', '.join(missing)})" if missing else "no rows)"))
+    grids = sorted({row["grid"] for row in rows} - {grid.name})
+    if grids:
+        raise UditError(f"--record {path}: holds runs of grid {', '.join(grids)}, not of {grid.name} ({grid.path})")
+    episodes = grid.protocol.episodes * grid.protocol.seed_blocks
+    other = sorted({row["episodes"] for row in rows} - {str(episodes)})
+    if other:
+        raise UditError(f"--record {path}: scored over {', '.join(other)} episodes a checkpoint, and {grid.path}'s "
+                        f"protocol scores {episodes}: a record of another protocol")
+    by_name = {r.name: r for r in grid.runs}
+    conditions = {r.cell: "+".join(r.perturb) for r in grid.runs}
+    fit = [row for row in rows if row_run_name(row) in by_name
+           and row.get("condition", "") == conditions[row["cell"]]]
+    left = sorted({row_run_name(row) for row in rows} - {row_run_name(row) for row in fit})
+    if left:
+        print(f"--record {path}: {len(left)} run(s) that {grid.path} no longer has (or scores under another "
+              f"condition) are left out: {', '.join(left)}", file=sys.stderr)
+    return scored_rows(fit, lambda row: by_name[row_run_name(row)])
 
 
 def row_run_name(row: dict[str, str]) -> str:
