@@ -252,7 +252,8 @@ def test_the_shipped_grids_run_only_cells_udit_fit_accepts(tmp_path: Path) -> No
 
     grids = sorted((ROOT / "configs" / "grid").rglob("*.yaml"))
     assert [g.relative_to(ROOT / "configs" / "grid").as_posix() for g in grids] == [
-        "ablations.yaml", "backbones.yaml", "data_scaling.yaml", "paper/ablations.yaml", "paper/backbones.yaml",
+        "ablations.yaml", "backbones.yaml", "data_scaling.yaml", "diagnostics.yaml", "paper/ablations.yaml",
+        "paper/backbones.yaml",
         "paper/data_scaling.yaml", "pilot.yaml", "robustness.yaml"]
     cells = {}
     for path in grids:
@@ -260,7 +261,7 @@ def test_the_shipped_grids_run_only_cells_udit_fit_accepts(tmp_path: Path) -> No
         for run in {r.cell: r for r in grid.runs}.values():
             check_run(run)  # parses as udit fit would, and refuses a knob that would not take effect
         cells[path.relative_to(ROOT / "configs" / "grid").as_posix()] = sorted({r.cell for r in grid.runs})
-        assert {r.seed for r in grid.runs} == ({0} if path.name == "pilot.yaml" else {0, 1, 2})
+        assert {r.seed for r in grid.runs} == ({0} if path.name in ("pilot.yaml", "diagnostics.yaml") else {0, 1, 2})
     variants = ["adaln", "causal", "cross_attn", "film_extra", "symmetric"]
     assert cells["paper/ablations.yaml"] == variants
     assert cells["ablations.yaml"] == [*(f"lift_d10-{v}" for v in variants), "stack-adaln", "stack-causal"]
@@ -270,7 +271,10 @@ def test_the_shipped_grids_run_only_cells_udit_fit_accepts(tmp_path: Path) -> No
     assert cells["data_scaling.yaml"] == [f"{b}-d{n}" for b in ("dit", "udit") for n in (10, 100)]
     assert cells["pilot.yaml"] == [f"{t}-{b}" for t in ("can", "door", "lift_d10", "lift_d10_h32", "square", "stack")
                                    for b in ("udit", "unet")]
-    assert load_grid(grids[3]).protocol.episodes == 100 and load_grid(grids[3]).protocol.seed_blocks == 3
+    assert cells["diagnostics.yaml"] == ["dit-h32", "dit-long", "dit-table", "udit-deep", "udit-h32", "udit-long",
+                                         "udit-table"]
+    paper = load_grid(ROOT / "configs" / "grid" / "paper" / "ablations.yaml").protocol
+    assert paper.episodes == 100 and paper.seed_blocks == 3
     conditions = ["normal", "weak_light", "dark", "distractors", "similar_distractors", "table", "camera"]
     assert cells["robustness.yaml"] == sorted(f"{b}-{c}" for b in ("udit", "unet") for c in conditions)
     robustness = load_grid(grids[-1], root=tmp_path / "robustness")
@@ -687,16 +691,20 @@ def test_a_run_with_the_training_of_a_finished_run_of_a_reused_grid_is_linked_no
 
 
 def test_the_studys_grids_share_the_backbone_tables_runs_of_the_same_training() -> None:
-    """The ablations' full model on Lift and data scaling's 10-demo cells are the backbone table's
-    U-DiT and DiT at lr 1e-3 and 2000 steps, seed for seed: one set of runs, not two."""
+    """The ablations' full model on Lift, data scaling's 10-demo cells and the diagnostics' starting
+    points are the backbone table's U-DiT and DiT at lr 1e-3 and 2000 steps, seed for seed: one set
+    of runs, not two."""
     from udit.training.grid import training_config
 
     grids = {name: {r.name: r for r in load_grid(ROOT / "configs" / "grid" / f"{name}.yaml").runs}
-             for name in ("backbones", "ablations", "data_scaling")}
+             for name in ("backbones", "ablations", "data_scaling", "diagnostics")}
     same = [("ablations", "lift_d10-adaln", "udit-lr0.001-k2"), ("data_scaling", "udit-d10", "udit-lr0.001-k2"),
-            ("data_scaling", "dit-d10", "dit-lr0.001-k2")]
+            ("data_scaling", "dit-d10", "dit-lr0.001-k2"), ("diagnostics", "udit-table", "udit-lr0.001-k2"),
+            ("diagnostics", "dit-table", "dit-lr0.001-k2")]
     for grid, cell, theirs in same:
-        assert training_config(grids[grid][f"{cell}/seed1"]) == training_config(grids["backbones"][f"{theirs}/seed1"])
+        seed = 0 if grid == "diagnostics" else 1
+        assert training_config(grids[grid][f"{cell}/seed{seed}"]) == training_config(
+            grids["backbones"][f"{theirs}/seed{seed}"])
     assert training_config(grids["ablations"]["lift_d10-causal/seed1"]) != training_config(
         grids["backbones"]["udit-lr0.001-k2/seed1"])
     assert training_config(grids["ablations"]["lift_d10-adaln/seed0"]) != training_config(
