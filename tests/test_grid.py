@@ -528,7 +528,52 @@ def test_a_grid_carried_to_another_machine_by_its_results_csv_runs_only_what_the
     missing = udit_here("grid", str(path), "--record", "docs/results/tiny.csv", "--status", cwd=tmp_path)
     assert missing.stderr.splitlines() == ["udit: error: --record docs/results/tiny.csv: no such file; it is the "
                                            "results CSV that udit grid report --publish writes for this grid "
-                                           "(docs/results/tiny.csv)"]
+                                           "(docs/results/tiny.csv) or for a grid it reuses"]
+
+
+def test_the_report_of_a_carried_grid_holds_the_recorded_runs_and_a_reusing_grid_takes_them_seed_for_seed(
+        tmp_path: Path, udit_here: Callable) -> None:
+    """A grid carried by its record reports the recorded runs beside its own (so publishing it keeps
+    them); a grid that reuses it takes, from the same CSV and its rollouts, the runs of exactly its
+    own training, seed for seed, as reuse links them on one machine, and trains only the rest."""
+    import json
+
+    from udit.training.report import read_records, report
+
+    path = grid_file(tmp_path, seeds=[0, 1])
+    first = load_grid(path)
+    done = {r.name: r for r in first.runs}["adaln-asymmetric/seed0"]
+    fake_finished(done, first, {"best-epoch0001-step000010-success1.00.ckpt": 0.75, "last.ckpt": 0.5})
+    (done.folder / "version_0" / "rollouts.jsonl").write_text(
+        json.dumps({"step": 10, "success_rate": 1.0, "n_episodes": 1}) + "\n")
+    report(first, progress=False)
+    record = tmp_path / "tiny.csv"
+    record.write_bytes((first.root / "report" / "results.csv").read_bytes())
+    (tmp_path / "tiny.rollouts.csv").write_bytes((first.root / "report" / "rollouts.csv").read_bytes())
+
+    carried = read_records(load_grid(path, root=tmp_path / "fresh"), [record])
+    report(carried, progress=False)
+    rows = list(csv.DictReader(open(carried.root / "report" / "results.csv")))
+    assert [(r["cell"], r["seed"], r["kind"], r["success"]) for r in rows] == [
+        ("adaln-asymmetric", "0", "best", "0.7500"), ("adaln-asymmetric", "0", "last", "0.5000")]
+    assert (carried.root / "report" / "rollouts.csv").read_text().splitlines()[1:] == ["tiny,adaln-asymmetric,0,10,1.0000,1"]
+
+    (tmp_path / "reuser").mkdir()
+    reuser = grid_file(tmp_path / "reuser", name="reuser", axes={"variant": {"full": [], "causal": ["--model.mask=causal"]}},
+                       seeds=[0, 1], reuse=[str(path)], root=str(tmp_path / "reuser" / "runs"))
+    planned = udit_here("grid", str(reuser), "--record", str(record), "--dry_run", cwd=tmp_path)
+    assert planned.returncode == 0, planned.stderr
+    assert [line.split()[2] for line in planned.stdout.splitlines()] == ["causal/seed0", "causal/seed1", "full/seed1"]
+    taken = read_records(load_grid(reuser), [record])
+    report(taken, progress=False)
+    rows = list(csv.DictReader(open(taken.root / "report" / "results.csv")))
+    assert {(r["grid"], r["cell"], r["seed"], r["success"]) for r in rows} == {
+        ("reuser", "full", "0", "0.7500"), ("reuser", "full", "0", "0.5000")}
+    assert (taken.root / "report" / "rollouts.csv").read_text().splitlines()[1:] == ["reuser,full,0,10,1.0000,1"]
+    other = udit_here("grid", str(path), "--record", str(taken.root / "report" / "results.csv"), "--status",
+                      cwd=tmp_path)
+    assert other.stderr.splitlines() == [f"udit: error: --record {taken.root / 'report' / 'results.csv'}: holds runs "
+                                         f"of grid reuser, not of tiny ({path})"]
 
 
 @pytest.mark.parametrize("same", [True, False])

@@ -241,17 +241,11 @@ def grid_main(argv: list[str]) -> None:
                    "in full (udit-d10) or by an axis value (d10: every cell with it); the report at the end still "
                    "scores every finished run")
     p.add_argument("--seeds", nargs="+", type=int, metavar="SEED", help="run only these of the grid's seeds")
-    p.add_argument("--record", metavar="CSV", help="this grid's committed results (docs/results/<grid>.csv, from udit "
-                   "grid report --publish): the runs it holds were trained and scored on another machine, so they "
-                   "are not run again, and their scores count toward the tuning picks")
+    p.add_argument("--record", nargs="+", metavar="CSV", help=RECORD_HELP)
     a = p.parse_args(argv)
     if a.jobs < 1:
         raise UditError(f"--jobs {a.jobs}: must be at least 1")
-    grid = load_grid(a.grid, a.root)
-    if a.record:
-        from udit.training.report import read_record
-
-        grid = replace(grid, recorded=read_record(grid, a.record))
+    grid = _with_record(load_grid(a.grid, a.root), a.record)
     selected = _selected_runs(grid, a)
     if a.status:
         print(status_table(replace(grid, runs=selected), _tuning_picks(grid, cached_only=True)))
@@ -264,14 +258,19 @@ def grid_main(argv: list[str]) -> None:
     if a.dry_run:
         return
     print(status_table(replace(grid, runs=selected), _tuning_picks(grid, cached_only=True)))
-    if a.executor == "slurm":  # SLURM: udit grid report, later
-        return
-    from udit.training.grid import status
+    if a.executor != "slurm":  # the runs have ended: score what finished (SLURM: udit grid report, later)
+        report_main([a.grid, *(["--root", a.root] if a.root else []), *(["--record", *a.record] if a.record else [])])
 
-    if grid.recorded and not any(status(r) == "done" for r in grid.runs):
-        print(f"no run of {a.grid} has finished on this machine; the runs of --record {a.record} are scored already")
-        return
-    report_main([a.grid, *(["--root", a.root] if a.root else [])])  # the runs have ended: score what finished
+
+RECORD_HELP = ("committed results of this grid, or of a grid it reuses (docs/results/<grid>.csv, from udit grid "
+               "report --publish, with its .rollouts.csv): their runs were trained and scored on another machine, "
+               "so they are not run again, they count toward the tuning picks, and the report includes them")
+
+
+def _with_record(grid: Any, record: list[str] | None) -> Any:
+    from udit.training.report import read_records
+
+    return read_records(grid, record) if record else grid
 
 
 def _selected_runs(grid: Any, a: argparse.Namespace) -> list[Any]:
@@ -325,7 +324,7 @@ def _run_tuned(grid: Any, selected: list[Any], a: argparse.Namespace, slurm: Any
     print(f"the other seeds of {methods} wait for all of the method's tuning runs (seed {seed}) to be done and scored"
           + "".join(f"; {r.name} failed ({(read_json(r.folder / FAILED) or {}).get('last_line', '')})" for r in failed)
           + "; then run " + (f"udit grid report {a.grid} (it scores them) and " if a.executor == "slurm" else "")
-          + f"udit grid {a.grid}{f' --record {a.record}' if a.record else ''} again")
+          + f"udit grid {a.grid}{' --record ' + ' '.join(a.record) if a.record else ''} again")
 
 
 def report_main(argv: list[str]) -> None:
@@ -346,15 +345,16 @@ def report_main(argv: list[str]) -> None:
                    default="auto", help="the table and plots as a wandb run of the grid's group")
     p.add_argument("--cached", action="store_true", help="evaluate nothing: report the runs whose evaluations "
                    "are all cached (what is done while a grid still evaluates the rest)")
+    p.add_argument("--record", nargs="+", metavar="CSV", help=RECORD_HELP)
     a = p.parse_args(argv)
     if a.grid is None:
         if a.publish is None:
             p.error("name a grid file, or --publish PAGE to rewrite a results page from its CSVs")
-        if a.cached:
-            p.error("--cached: reports a grid's cached evaluations; name the grid file")
+        if a.cached or a.record:
+            p.error(f"{'--cached' if a.cached else '--record'}: reports a grid's runs; name the grid file")
         print(f"wrote {publish(a.publish)}")
         return
-    grid = load_grid(a.grid, a.root)
+    grid = _with_record(load_grid(a.grid, a.root), a.record)
     out = report(grid, cached_only=a.cached)
     log_to_wandb(grid, out, a.wandb_mode)
     print((out / "results.md").read_text().rstrip())

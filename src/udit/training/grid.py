@@ -150,6 +150,7 @@ class Grid:
     reuse: list[Path] = field(default_factory=list)  # grid files whose finished runs this grid shares
     # --record: run name -> its scored checkpoints (report.Scored), trained and scored on another machine
     recorded: dict[str, list[Any]] = field(default_factory=dict)
+    recorded_curves: dict[str, list[tuple[int, float, int]]] = field(default_factory=dict)  # training name -> rollouts
 
 
 def load_grid(path: str | Path, root: str | Path | None = None) -> Grid:

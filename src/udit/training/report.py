@@ -29,7 +29,8 @@ from typing import Any
 from udit.errors import UditError
 from udit.sim.perturb import SCENE_VERSION, condition_name, perturbed
 from udit.training.checkpoints import file_stamp, write_json
-from udit.training.grid import DONE, PERTURB, Grid, Protocol, Run, read_json, run_dir, status, trainings
+from udit.training.grid import (DONE, PERTURB, Grid, Protocol, Run, grid_status, read_json, run_dir, status,
+                                trainings)
 from udit.training.runs import read_rollouts
 
 
@@ -206,13 +207,15 @@ def report(grid: Grid, progress: bool = True, cached_only: bool = False) -> Path
     ``cached_only``: evaluate nothing, and leave out a finished run whose evaluations are not all
     cached yet (a report of what is done while a grid still evaluates the rest)."""
     finished = [r for r in grid.runs if status(r) == "done"]
-    if not finished:
+    recorded = {r.name for r in grid.runs if grid_status(grid, r) == "recorded" and r.name in grid.recorded}
+    if not finished and not recorded:
         raise UditError(f"{grid.path}: no run of the grid has finished yet (udit grid {grid.path} --status)")
     # A perturb grid evaluates condition by condition, every training under one before the next, so
     # a report stopped part way (or read with --cached) compares the trainings on the same conditions.
     order = sorted(finished, key=lambda r: _condition_index(grid, r))
     by_name = {r.name: evaluate_kept(r, grid, progress, cached_only) for r in order}
-    scored = {r.name: by_name[r.name] for r in finished if by_name[r.name]}
+    by_name.update({name: grid.recorded[name] for name in recorded})  # scored on another machine (--record)
+    scored = {r.name: by_name[r.name] for r in grid.runs if by_name.get(r.name)}
     if not scored and cached_only:
         raise UditError(f"{grid.path}: no finished run has its evaluations cached yet; run udit grid report "
                         "without --cached to evaluate them")
@@ -223,10 +226,10 @@ def report(grid: Grid, progress: bool = True, cached_only: bool = False) -> Path
     _write_csv(out / "results.csv", grid, scored, picks)
     _write_rollouts_csv(out / "rollouts.csv", grid)
     cells = cell_table(grid.runs, grid.protocol.top_k, scored)
-    (out / "results.md").write_text(_markdown(grid, cells, len(finished), picks))
+    (out / "results.md").write_text(_markdown(grid, cells, len(scored), picks))
     save_plot(out / "success_per_cell.png", plot_cells, grid.name, grid.protocol.top_k, cells)
     save_plot(out / "success_vs_step.png", plot_curves, grid.name, curves(grid))
-    if PERTURB in grid.runs[0].values:
+    if PERTURB in grid.runs[0].values and finished:  # drawn from a checkpoint here
         conditions_sheet(out / CONDITIONS, grid, finished)
     return out
 
@@ -265,17 +268,69 @@ def load_results(grid: Grid) -> dict[str, list[Scored]]:
     return read_scored(grid.root / "report" / "results.csv", lambda row: by_name[row_run_name(row)])
 
 
-def read_record(grid: Grid, path: str | Path) -> dict[str, list[Scored]]:
-    """``udit grid --record``: the runs of ``grid`` that a committed results CSV (``udit grid report
-    --publish``'s ``docs/results/<grid>.csv``) holds, scored on another machine, by run name. A CSV of
-    another grid or another protocol is refused; the rows of cells the grid no longer has (or, on a
-    perturb axis, whose condition changed) are left out, with a line saying so."""
+def read_records(grid: Grid, paths: list[str | Path]) -> Grid:
+    """``--record``: ``grid`` with the runs that committed results CSVs hold (``udit grid report
+    --publish``'s ``docs/results/<grid>.csv``, and its ``<grid>.rollouts.csv`` beside it), trained and
+    scored on another machine. A CSV is this grid's, or one of a grid it reuses: that grid's runs
+    stand for this grid's runs of exactly their training (as ``reuse`` links them on one machine),
+    seed for seed. A CSV of any other grid, or scored under another protocol, is refused; the rows of
+    cells the grid no longer has (or, on a perturb axis, whose condition changed) are left out, with
+    a line saying so."""
     import sys
 
-    path = Path(path)
+    from udit.training.grid import load_grid
+
+    reused = {g.name: g for g in (load_grid(p) for p in grid.reuse)}
+    scored: dict[str, list[Scored]] = {}
+    curves: dict[str, list[tuple[int, float, int]]] = {}
+    mine: dict[str, Any] | None = None  # my run name -> training config, resolved once if a reused grid needs it
+    for path in map(Path, paths):
+        rows = _record_rows(grid, path, set(reused))
+        source = reused.get(rows[0]["grid"], grid)
+        theirs = {r.name: r for r in source.runs}
+        conditions = {r.cell: "+".join(r.perturb) for r in source.runs}
+        fit = [row for row in rows if row_run_name(row) in theirs
+               and row.get("condition", "") == conditions[row["cell"]]]
+        left = sorted({row_run_name(row) for row in rows} - {row_run_name(row) for row in fit})
+        if left:
+            print(f"--record {path}: {len(left)} run(s) that {source.path} no longer has (or scores under another "
+                  f"condition) are left out: {', '.join(left)}", file=sys.stderr)
+        if source is grid:
+            as_mine = {name: theirs[name] for name in {row_run_name(row) for row in fit}}
+        else:  # the reused grid's run -> this grid's run of the same training
+            from udit.training.grid import training_config
+
+            if mine is None:
+                mine = {r.name: training_config(r) for r in grid.runs}
+            wanted = {row_run_name(row) for row in fit}
+            as_mine = {}
+            for name in wanted:
+                config = training_config(theirs[name])
+                twin = next((r for r in grid.runs if mine[r.name] == config), None)
+                if twin is not None:
+                    as_mine[name] = twin
+        scored.update(scored_rows([row for row in fit if row_run_name(row) in as_mine],
+                                  lambda row: as_mine[row_run_name(row)]))
+        trained_as = {theirs[name].training_name: run.training_name for name, run in as_mine.items()}
+        rollouts = path.with_name(path.name.removesuffix(".csv") + ".rollouts.csv")
+        if rollouts.is_file():
+            with open(rollouts, newline="") as f:
+                for row in csv.DictReader(f):
+                    name = trained_as.get(row_run_name(row))
+                    if name is not None:
+                        curves.setdefault(name, []).append((int(row["step"]), float(row["success"]),
+                                                            int(row["episodes"])))
+    from dataclasses import replace
+
+    return replace(grid, recorded=scored, recorded_curves=curves)
+
+
+def _record_rows(grid: Grid, path: Path, reused: set[str]) -> list[dict[str, str]]:
+    """A --record CSV's rows, refused in one line unless they are this grid's (or a reused grid's) results
+    scored under this grid's protocol."""
     if not path.is_file():
         raise UditError(f"--record {path}: no such file; it is the results CSV that udit grid report --publish "
-                        f"writes for this grid (docs/results/{grid.name}.csv)")
+                        f"writes for this grid (docs/results/{grid.name}.csv) or for a grid it reuses")
     with open(path, newline="") as f:
         rows = list(csv.DictReader(f))
     needed = {"grid", "cell", "seed", "checkpoint", "kind", "step", "block_successes", "episodes", "train_minutes"}
@@ -283,23 +338,17 @@ def read_record(grid: Grid, path: str | Path) -> dict[str, list[Scored]]:
     if missing or not rows:
         raise UditError(f"--record {path}: not a grid's results CSV (" +
                         (f"no column {', '.join(missing)})" if missing else "no rows)"))
-    grids = sorted({row["grid"] for row in rows} - {grid.name})
-    if grids:
-        raise UditError(f"--record {path}: holds runs of grid {', '.join(grids)}, not of {grid.name} ({grid.path})")
+    grids = sorted({row["grid"] for row in rows})
+    if len(grids) > 1 or grids[0] not in {grid.name, *reused}:
+        uses = f" or of a grid it reuses ({', '.join(sorted(reused))})" if reused else ""
+        raise UditError(f"--record {path}: holds runs of grid {', '.join(grids)}, not of {grid.name} "
+                        f"({grid.path}){uses}")
     episodes = grid.protocol.episodes * grid.protocol.seed_blocks
     other = sorted({row["episodes"] for row in rows} - {str(episodes)})
     if other:
         raise UditError(f"--record {path}: scored over {', '.join(other)} episodes a checkpoint, and {grid.path}'s "
                         f"protocol scores {episodes}: a record of another protocol")
-    by_name = {r.name: r for r in grid.runs}
-    conditions = {r.cell: "+".join(r.perturb) for r in grid.runs}
-    fit = [row for row in rows if row_run_name(row) in by_name
-           and row.get("condition", "") == conditions[row["cell"]]]
-    left = sorted({row_run_name(row) for row in rows} - {row_run_name(row) for row in fit})
-    if left:
-        print(f"--record {path}: {len(left)} run(s) that {grid.path} no longer has (or scores under another "
-              f"condition) are left out: {', '.join(left)}", file=sys.stderr)
-    return scored_rows(fit, lambda row: by_name[row_run_name(row)])
+    return rows
 
 
 def row_run_name(row: dict[str, str]) -> str:
@@ -353,10 +402,21 @@ def _write_rollouts_csv(path: Path, grid: Grid) -> None:
     with open(path, "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(["grid", "cell", "seed", "step", "success", "episodes"])
-        for run in (r for r in trainings(grid.runs) if status(r) == "done"):
-            for record in rollout_records(run):
-                writer.writerow([grid.name, run.training, run.seed, record["step"], f"{record['success_rate']:.4f}",
-                                 record["n_episodes"]])
+        for run, step, success, episodes in _curve_points(grid):
+            writer.writerow([grid.name, run.training, run.seed, step, f"{success:.4f}", episodes])
+
+
+def _curve_points(grid: Grid) -> list[tuple[Run, int, float, int]]:
+    """Every in-training rollout of every finished training (run, step, success rate, episodes), from its
+    folder, or from the record where another machine trained it."""
+    points = []
+    for run in trainings(grid.runs):
+        state = grid_status(grid, run)
+        if state == "done":
+            points += [(run, r["step"], r["success_rate"], r["n_episodes"]) for r in rollout_records(run)]
+        elif state == "recorded":
+            points += [(run, *point) for point in grid.recorded_curves.get(run.training_name, [])]
+    return points
 
 
 def cell_table(runs: list[Run], top_k: int, scored: dict[str, list[Scored]]) -> list[dict[str, Any]]:
@@ -467,9 +527,8 @@ def plot_cells(ax: Any, title: str, top_k: int, cells: list[dict[str, Any]]) -> 
 def curves(grid: Grid) -> dict[str, dict[int, list[float]]]:
     """Per cell, each in-training rollout step's success rates over the finished seeds."""
     out: dict[str, dict[int, list[float]]] = {}
-    for run in (r for r in trainings(grid.runs) if status(r) == "done"):
-        for record in rollout_records(run):
-            out.setdefault(run.training, {}).setdefault(record["step"], []).append(record["success_rate"])
+    for run, step, success, _ in _curve_points(grid):
+        out.setdefault(run.training, {}).setdefault(step, []).append(success)
     return out
 
 
