@@ -47,7 +47,10 @@ sections:
       scripted demonstrations, low-dim, horizon 16. Each method gets the same tuning sweep, fixed
       before any of its results were seen: learning rate {1e-3, 3e-4} x training length {1000,
       2000 steps}, at seed 0; each method's pick (its best top-3 score at seed 0) then runs seeds
-      1 and 2. Seed 0 both picks and is reported, which inflates every method alike.
+      1 and 2. Seed 0 both picks and is reported, which inflates every method alike. A method's
+      cell is its whole sweep and its pick's seeds, rerun with `--cells udit` (or `dit`, `unet`,
+      `transformer`, `act`); the study continues on another machine from this table's CSV with
+      `--record docs/results/backbones.csv`.
     paper: {udit: 0.7375, dit: 0.5625, act: 0.55, unet: 0.5125, transformer: 0.4875}
     paper_note: >-
       the real arm's mean over its 4 tasks, 20 trials each (table 2). On RLBench the paper gives
@@ -80,6 +83,17 @@ sections:
     paper: {udit-d10: 0.23, dit-d10: 0.18}
     paper_note: RLBench with 10 demonstrations, mean of 12 tasks (stated in its text; its table's values average 23.07 and 18.3).
     claims: [[udit-d10, dit-d10], [udit-d100, dit-d100]]
+  - grid: diagnostics
+    title: "Diagnostics: where U-DiT and DiT part, changed one way at a time (Lift, 10 demonstrations)"
+    seeds: 1
+    text: |
+      `udit grid configs/grid/diagnostics.yaml --jobs 2`, fixed before any run of the backbone
+      table was evaluated: from the table's recipe (lr 1e-3, 2000 steps; those runs, shared), U-DiT
+      with 2 blocks a stage at width 48 (capacity per stage at matched parameters, 2.83M), both at
+      the paper's 32-step chunk, and both at 4000 steps (whether a gap closes as the budget grows;
+      the curves below). One seed: cells are compared over their 50 episodes (Newcombe), which
+      says where to look; the backbone table's 3 seeds remain the verdict.
+    claims: [[udit-table, dit-table], [udit-h32, dit-h32], [udit-long, dit-long]]
   - grid: robustness
     title: "Robustness: two-camera U-DiT against DP-U under light, distractors, table and camera changes (Lift)"
     top_k: 1
