@@ -309,6 +309,10 @@ def read_records(grid: Grid, paths: list[str | Path]) -> Grid:
                 twin = next((r for r in grid.runs if mine[r.name] == config), None)
                 if twin is not None:
                     as_mine[name] = twin
+            if as_mine:  # which of the reused grid's runs stand for which of this grid's, so it can be checked
+                print(f"--record {path}: {source.name}'s " + ", ".join(
+                    f"{name} for {run.name}" for name, run in sorted(as_mine.items())) + " (the same training)",
+                      file=sys.stderr)
         scored.update(scored_rows([row for row in fit if row_run_name(row) in as_mine],
                                   lambda row: as_mine[row_run_name(row)]))
         trained_as = {theirs[name].training_name: run.training_name for name, run in as_mine.items()}
