@@ -57,6 +57,7 @@ rollout:
   n_workers: 0             # N: episodes run in N worker processes (same outcomes for any N)
   n_envs: 1                # N: N environments in lockstep in the trainer, one policy call for all (or n_workers)
   n_videos: 2              # mp4s in <run>/videos, and in the wandb run
+  video_fps: 10            # real time, a frame every 2nd step of the 20 Hz task (rendering is most of a filmed episode)
 wandb:
   mode: auto               # online when logged in and reachable, else offline
   project: udit

@@ -276,6 +276,17 @@ def test_fit_refuses_a_rollout_condition_its_policy_cannot_see_before_training(l
     assert "lighting=dark: changes only camera images" in err[-1] and not (tmp_path / "version_0").exists()
 
 
+def test_fit_refuses_a_video_rate_its_task_cannot_keep_before_training(lift_hdf5, tmp_path, capsys) -> None:
+    from udit.cli import main
+
+    with pytest.raises(SystemExit) as exit_info:
+        main(["fit", "--data.path", str(lift_hdf5), "--trainer.default_root_dir", str(tmp_path),
+              "--rollout.video_fps", "3", "--wandb.mode", "disabled"])
+    assert exit_info.value.code == 2 and not (tmp_path / "version_0").exists()
+    assert capsys.readouterr().err.strip().splitlines()[-1] == (
+        "udit: error: --rollout.video_fps 3: must divide Lift's control frequency, 20 Hz (1, 2, 4, 5, 10, 20)")
+
+
 @pytest.mark.slow
 def test_udit_eval_draws_the_contact_sheet_and_evaluates_under_the_condition(tmp_path, udit_here) -> None:
     import imageio.v3 as iio

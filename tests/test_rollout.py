@@ -105,6 +105,25 @@ def test_filmed_episodes_carry_frames_and_keep_their_outcomes(policy: DiffusionP
         np.testing.assert_array_equal(frames, here[1].frames)
 
 
+def test_a_video_at_10_fps_films_every_other_step_of_the_same_episode_and_plays_in_real_time(
+        policy: DiffusionPolicy, tmp_path: Path) -> None:
+    """Diffusion Policy's way of filming a 20 Hz task: every other step at 10 fps, the same episode
+    and the same pictures as every step at 20 fps, half the frames to render, the same duration."""
+    import imageio.v3 as iio
+
+    from udit.sim.evaluate import video_spec, write_video
+
+    every = run(policy, [8], max_steps=9, video=VideoSpec(seeds=(8,), size=32))[0]
+    half = run(policy, [8], max_steps=9, video=video_spec((8,), "agentview", 32, 10, policy.hparams.env_args,
+                                                           "--video_fps"))[0]
+    assert (half.success, half.length, half.total_reward) == (every.success, every.length, every.total_reward)
+    # the reset frame, after steps 2, 4, 6 and 8, and the scene the episode ended in (step 9)
+    np.testing.assert_array_equal(half.frames, every.frames[[0, 2, 4, 6, 8, 9]])
+    played = {fps: iio.immeta(write_video(tmp_path / f"{fps}.mp4", e.frames, fps))["duration"]
+              for fps, e in [(20, every), (10, half)]}
+    assert abs(played[10] - played[20]) <= 1 / 10 + 1e-6  # within one of its frames (0.6 s and 0.5 s here)
+
+
 @pytest.mark.slow
 def test_every_start_method_gives_the_same_outcomes(policy: DiffusionPolicy) -> None:
     """fork (a clean single-threaded parent), forkserver (a trainer) and spawn run the same episodes."""

@@ -466,6 +466,9 @@ def test_a_checkpoint_whose_contents_are_not_a_policy_is_one_line_naming_the_key
                                             "videos have even sides)"),
     (["--video", "1", "--video_size", "127"], "--video_size 127: must be an even number of pixels, 2 or more (H.264 "
                                               "videos have even sides)"),
+    (["--video", "1", "--video_fps", "7"], "--video_fps 7: must divide Lift's control frequency, 20 Hz (1, 2, 4, 5, "
+                                           "10, 20)"),
+    (["--video", "1", "--video_fps", "0"], "--video_fps 0: must divide Lift's control frequency, 20 Hz"),
     (["--device", "cuda:99"], "--device cuda:99: not a device of this machine (it has cpu"),
 ])
 def test_eval_refuses_bad_seeds_videos_and_devices_before_an_episode(flags: list[str], message: str,

@@ -112,6 +112,8 @@ def eval_main(argv: list[str]) -> None:
     p.add_argument("--video_dir", help="default: videos/ in the checkpoint's run directory")
     p.add_argument("--video_camera", default="agentview")
     p.add_argument("--video_size", type=int, default=128, help="frame height and width in pixels")
+    p.add_argument("--video_fps", type=int, default=10,
+                   help="frames per second, played in real time: a frame every 20 / fps steps of a 20 Hz task")
     p.add_argument("--sampler", "--model.sampler", dest="sampler",
                    help="sample with another sampler of the checkpoint's objective (epsilon: ddpm, ddim, "
                         "dpmsolver++, unipc; flow: euler); default: the one it was trained with")
@@ -138,7 +140,7 @@ def eval_main(argv: list[str]) -> None:
         return
     evaluate_checkpoint(a.ckpt_path, a.n_episodes, a.seed, a.max_steps, a.n_workers, a.device, a.out, a.video,
                         a.video_dir, a.video_camera, a.video_size, a.sampler, a.num_inference_steps, a.n_envs,
-                        a.timestep_spacing, a.perturb, a.contact_sheet)
+                        a.timestep_spacing, a.perturb, a.contact_sheet, a.video_fps)
 
 
 def _eval_through_server(p: ToolParser, a: argparse.Namespace, argv: list[str]) -> None:
@@ -152,7 +154,8 @@ def _eval_through_server(p: ToolParser, a: argparse.Namespace, argv: list[str]) 
         p.error(f"{local[0]} applies to a policy evaluated here, not to --server (the server samples as its "
                 "checkpoint was trained and answers one request at a time)")
     evaluate_server(a.server, a.token, a.n_episodes, a.seed, a.max_steps, a.out, a.video, a.video_dir,
-                    a.video_camera, a.video_size, perturb=a.perturb, contact_sheet=a.contact_sheet)
+                    a.video_camera, a.video_size, perturb=a.perturb, contact_sheet=a.contact_sheet,
+                    video_fps=a.video_fps)
 
 
 def serve_main(argv: list[str]) -> None:

@@ -14,7 +14,7 @@ from udit.training.checkpoints import check_evaluation, evaluate_agent
 def evaluate_server(url: str, token: str | None, n_episodes: int, seed: int, max_steps: int | None, out: str | None,
                     n_videos: int, video_dir: str | None, video_camera: str, video_size: int,
                     timeout_s: float = 30.0, perturb: list[str] | None = None,
-                    contact_sheet: str | None = None) -> Evaluation | None:
+                    contact_sheet: str | None = None, video_fps: int = 10) -> Evaluation | None:
     """The server's policy over seeds ``seed .. seed + n_episodes - 1``, in the environment its
     ``info`` names; seed for seed the episodes of in-process ``udit eval`` of the served checkpoint."""
     check_evaluation(n_episodes, seed, 0, 1, n_videos, video_size, perturb, contact_sheet, out)
@@ -29,4 +29,4 @@ def evaluate_server(url: str, token: str | None, n_episodes: int, seed: int, max
                               record={"server": client.url, "policy": client.info.get("policy"),
                                       "ckpt_path": client.info.get("source"), "seed": seed,
                                       "sampling": client.info.get("sampling")}, perturb=perturb,
-                              contact_sheet=contact_sheet)
+                              contact_sheet=contact_sheet, video_fps=video_fps)

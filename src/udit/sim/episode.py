@@ -29,11 +29,20 @@ class Agent(Protocol):
 
 @dataclass(frozen=True)
 class VideoSpec:
-    """Which episodes to film, from which camera, at what size."""
+    """Which episodes to film, from which camera, at what size, and how often: a frame every
+    ``control_freq // fps`` control steps (and the last), so the video plays in real time at ``fps``.
+    Rendering is most of a filmed episode's time on a CPU; Diffusion Policy films robomimic's 20 Hz
+    tasks at 10 fps, every other step, which halves it."""
 
     seeds: tuple[int, ...] = ()
     camera: str = "agentview"
     size: int = 128
+    fps: int = 20
+    control_freq: int = 20
+
+    @property
+    def every(self) -> int:
+        return self.control_freq // self.fps
 
 
 @dataclass
@@ -140,8 +149,8 @@ class _Episode:
         except _SimulatorFailure as e:
             self._end(str(e))
 
-    def _film(self) -> None:
-        if self.frames is not None:
+    def _film(self, last: bool = False) -> None:
+        if self.frames is not None and (last or self.steps % self.video.every == 0):
             self.frames.append(_simulate(render, self.env, self.video.camera, self.video.size))
 
     def step(self, action: np.ndarray, state: np.ndarray | None, observed: bool = True) -> None:
@@ -173,7 +182,7 @@ class _Episode:
         if error is None:
             try:
                 self.success = _simulate(self.solved, self.env)
-                self._film()  # the last frame: the scene the episode ended in
+                self._film(last=True)  # the scene the episode ended in
             except _SimulatorFailure as e:
                 self.error = str(e)
         self.seconds = time.perf_counter() - self.start

@@ -129,6 +129,18 @@ def check_video_size(size: int, flag: str) -> None:
         raise UditError(f"{flag} {size}: must be an even number of pixels, 2 or more (H.264 videos have even sides)")
 
 
+def video_spec(seeds: tuple[int, ...], camera: str, size: int, fps: int, env_args: dict[str, Any],
+               flag: str) -> VideoSpec:
+    """The filming of ``seeds`` at ``fps``, refused in one line unless ``fps`` divides the task's control
+    frequency (a frame every whole number of steps is what keeps the video in real time)."""
+    hz = int(env_args.get("env_kwargs", {}).get("control_freq") or 20)
+    if fps < 1 or hz % fps:
+        rates = ", ".join(str(d) for d in range(1, hz + 1) if hz % d == 0)
+        raise UditError(f"{flag} {fps}: must divide {env_args.get('env_name', 'the task')}'s control frequency, "
+                        f"{hz} Hz ({rates})")
+    return VideoSpec(seeds, camera, size, fps, hz)
+
+
 def write_video(path: Path, frames: np.ndarray, fps: int = 20) -> Path:
     """Frames uint8 [T, H, W, 3] -> an H.264 mp4 that browsers and wandb play; its path only once it is written."""
     import imageio.v3 as iio

@@ -22,7 +22,7 @@ from lightning.pytorch.utilities.exceptions import SIGTERMException
 from udit.errors import UditError
 from udit.sim.env import check_env
 from udit.sim.episode import EpisodeResult, VideoSpec
-from udit.sim.evaluate import Evaluation, EvaluationStopped, check_video_size, evaluate, write_video
+from udit.sim.evaluate import Evaluation, EvaluationStopped, check_video_size, evaluate, video_spec, write_video
 from udit.sim.perturb import check_applies, check_builds, perturbed
 from udit.sim.perturb import parse as parse_perturbations
 from udit.training.checkpoints import load_policy, read_checkpoint
@@ -40,7 +40,8 @@ class RolloutCallback(L.Callback):
     ``rollout/success_rate``, ``rollout/<task>/success_rate`` and ``rollout/mean_return`` count every
     episode of every rank once. Each evaluation is appended to ``rollouts.jsonl`` in the run
     directory, in the schema of ``udit eval``'s result file, with step, epoch and minutes added. The
-    first ``n_videos`` episodes are filmed from ``video_camera``: mp4 files in ``<run>/videos`` and,
+    first ``n_videos`` episodes are filmed from ``video_camera`` at ``video_fps`` (real time, a frame
+    every 2 steps of a 20 Hz task at the default 10): mp4 files in ``<run>/videos`` and,
     with a wandb logger, ``rollout/video`` there. ``n_episodes=0`` turns rollouts off;
     ``n_workers >= 1`` runs the episodes in that many processes, ``n_envs >= 2`` that many
     environments in lockstep in this one, acting for all in one call; ``max_steps`` None is the task's
@@ -58,7 +59,7 @@ class RolloutCallback(L.Callback):
         self, every_n_epochs: NonNegativeInt = 50, n_episodes: NonNegativeInt = 10, seed: NonNegativeInt = 100000,
         max_steps: PositiveInt | None = None, n_workers: NonNegativeInt = 0, n_envs: PositiveInt = 1,
         n_videos: NonNegativeInt = 2, video_camera: str = "agentview", video_size: PositiveInt = 128,
-        perturb: list[str] | None = None,
+        video_fps: PositiveInt = 10, perturb: list[str] | None = None,
     ) -> None:
         self.check_arguments(n_workers, n_envs, video_size if n_videos else None)
         # Canonical text of each condition; a bad one is refused here, before any data is read.
@@ -69,7 +70,7 @@ class RolloutCallback(L.Callback):
         self.every_n_epochs, self.n_episodes, self.seed, self.max_steps = every_n_epochs, n_episodes, seed, max_steps
         self.n_workers, self.n_envs = n_workers, n_envs
         self._checked_env: dict[str, Any] | None = None
-        self.n_videos, self.video_camera, self.video_size = n_videos, video_camera, video_size
+        self.n_videos, self.video_camera, self.video_size, self.video_fps = n_videos, video_camera, video_size, video_fps
         self._fit_start = time.perf_counter()
         self._last_step = -1
         self.evaluated_step = -1  # the global step of the last finished rollout, for BestCheckpoints
@@ -109,6 +110,8 @@ class RolloutCallback(L.Callback):
         if self.n_videos and self.video_camera not in cameras:
             raise UditError(f"--rollout.video_camera: {self.video_camera!r} is not a camera of "
                             f"{env_args['env_name']}; choose from {', '.join(cameras)}")
+        if self.n_videos:
+            self._video(env_args, ())  # refuses a frame rate the task's control frequency cannot keep
         self._checked_env = env_args
 
     def on_fit_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
@@ -167,8 +170,7 @@ class RolloutCallback(L.Callback):
         policy = policy or _averaged_policy(trainer) or pl_module
         seeds = [self.seed + i for i in range(self.n_episodes)][trainer.global_rank :: trainer.world_size]
         # Only rank 0 films, so the videos land in the one process that holds the logger.
-        video = VideoSpec(tuple(seeds[: self.n_videos]) if trainer.is_global_zero else (), self.video_camera,
-                          self.video_size)
+        video = self._video(env_args, tuple(seeds[: self.n_videos]) if trainer.is_global_zero else ())
         rank_zero_info(f"rollout at step {step}: {self.n_episodes} episodes of {env_args.get('env_name', 'env')}")
         mine = self._rollout(trainer, policy, env_args, seeds, video)
         conditions = {c: self._rollout(trainer, policy, perturbed(env_args, c), seeds, VideoSpec())
@@ -200,7 +202,7 @@ class RolloutCallback(L.Callback):
         self.evaluated_step = step
         log_dir = trainer.log_dir  # on every rank: it is a collective broadcast under DDP
         if trainer.is_global_zero and log_dir:
-            self._save_videos(trainer, Path(log_dir) / "videos", filmed, step)
+            self._save_videos(trainer, Path(log_dir) / "videos", filmed, step, video.fps)
             if trainer.state.fn == "fit":
                 with open(Path(log_dir) / ROLLOUTS, "a") as f:
                     f.write(json.dumps(record) + "\n")
@@ -226,10 +228,14 @@ class RolloutCallback(L.Callback):
             raise SIGTERMException
         return mine
 
-    def _save_videos(self, trainer: L.Trainer, folder: Path, episodes: list[EpisodeResult], step: int) -> None:
+    def _video(self, env_args: dict[str, Any], seeds: tuple[int, ...]) -> VideoSpec:
+        return video_spec(seeds, self.video_camera, self.video_size, self.video_fps, env_args, "--rollout.video_fps")
+
+    def _save_videos(self, trainer: L.Trainer, folder: Path, episodes: list[EpisodeResult], step: int,
+                     fps: int) -> None:
         if not episodes:
             return
-        paths = [write_video(folder / f"step{step:07d}_seed{e.seed}.mp4", e.frames) for e in episodes]
+        paths = [write_video(folder / f"step{step:07d}_seed{e.seed}.mp4", e.frames, fps) for e in episodes]
         captions = [f"seed {e.seed}: {'success' if e.success else 'failure'}" for e in episodes]
         for logger in trainer.loggers:
             if isinstance(logger, WandbLogger):

@@ -29,8 +29,7 @@ from udit.errors import UditError
 from udit.policy import DiffusionPolicy, Policy, policy_classes
 from udit.sim.collect import check_writable
 from udit.sim.env import check_env
-from udit.sim.episode import VideoSpec
-from udit.sim.evaluate import Evaluation, check_video_size, evaluate, write_video
+from udit.sim.evaluate import Evaluation, check_video_size, evaluate, video_spec, write_video
 from udit.sim.perturb import check_applies, check_builds, condition_name, perturbed, write_contact_sheet
 from udit.sim.perturb import parse as parse_perturbations
 
@@ -248,6 +247,7 @@ def evaluate_checkpoint(
     out: str | None, n_videos: int, video_dir: str | None, video_camera: str, video_size: int,
     sampler: str | None = None, num_inference_steps: int | None = None, n_envs: int = 1,
     timestep_spacing: str | None = None, perturb: list[str] | None = None, contact_sheet: str | None = None,
+    video_fps: int = 10,
 ) -> Evaluation | None:
     """``udit eval``: the checkpoint's policy over seeds ``seed .. seed + n_episodes - 1``; prints the
     result and writes it to ``out`` (never over an existing file) in the rollout callback's schema,
@@ -270,7 +270,7 @@ def evaluate_checkpoint(
                           ckpt.parent if local else Path("."), n_episodes, seed, max_steps, n_workers, out, n_videos,
                           video_dir, video_camera, video_size, n_envs,
                           {"ckpt_path": str(ckpt_path), "checkpoint": file_stamp(ckpt), "seed": seed,
-                           "sampling": sampling}, perturb, contact_sheet)
+                           "sampling": sampling}, perturb, contact_sheet, video_fps)
 
 
 def file_stamp(path: Path) -> dict[str, int] | None:
@@ -318,7 +318,7 @@ def evaluate_agent(
     n_episodes: int, seed: int,
     max_steps: int | None, n_workers: int, out: str | None, n_videos: int, video_dir: str | None,
     video_camera: str, video_size: int, n_envs: int = 1, record: dict[str, Any] | None = None,
-    perturb: list[str] | None = None, contact_sheet: str | None = None,
+    perturb: list[str] | None = None, contact_sheet: str | None = None, video_fps: int = 10,
 ) -> Evaluation | None:
     """The episodes of ``udit eval`` for ``agent`` (a policy, or a client of a served one, named
     ``source``): printed, written to ``out`` (else rescued to ``rescue_folder``) after ``record``, and
@@ -341,7 +341,7 @@ def evaluate_agent(
         write_contact_sheet(Path(contact_sheet), env_args, seed)
         if not seeds:
             return None
-    video = VideoSpec(tuple(seeds[:n_videos]), video_camera, video_size)
+    video = video_spec(tuple(seeds[:n_videos]), video_camera, video_size, video_fps, env_args, "--video_fps")
     result = evaluate(agent, env_args, seeds, max_steps, n_workers=n_workers, video=video, progress=True,
                       n_envs=n_envs)
     videos = Path(video_dir) if video_dir else folder / "videos"
@@ -365,7 +365,7 @@ def evaluate_agent(
     # After the results are kept, so a video that cannot be written loses no episode.
     for e in result.episodes:
         if e.frames is not None:
-            print(f"video: {write_video(videos / f'eval_{stem}_seed{e.seed}.mp4', e.frames)}")
+            print(f"video: {write_video(videos / f'eval_{stem}_seed{e.seed}.mp4', e.frames, video.fps)}")
     return result
 
 
