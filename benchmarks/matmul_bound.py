@@ -7,7 +7,9 @@ times each again on its own, on one thread: with its weights in cache (the same 
 repeated), and with them fetched from memory (a new copy of the weights each time). The call's
 time against those two sums says whether latency is per-operator overhead (sums far below the
 call) or the products themselves (sums near it), and the GFLOP/s of these few-row products
-against a 256-row product of the same weights says what the processor makes of them.
+against a 256-row product of the same weights says what the processor makes of them. Attention's
+products (``F.scaled_dot_product_attention``) are not recorded, so they count as work around the
+products; "from memory" is fresh copies of the weights, 8 MB of them, which a large L3 may still hold.
 
     python benchmarks/matmul_bound.py                                   # configs/cpu: U-DiT and DiT
     python benchmarks/matmul_bound.py --configs configs/cpu/udit.yaml --horizon 32

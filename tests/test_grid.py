@@ -564,7 +564,7 @@ def test_the_report_of_a_carried_grid_holds_the_recorded_runs_and_a_reusing_grid
     planned = udit_here("grid", str(reuser), "--record", str(record), "--dry_run", cwd=tmp_path)
     assert planned.returncode == 0, planned.stderr
     assert [line.split()[2] for line in planned.stdout.splitlines()] == ["causal/seed0", "causal/seed1", "full/seed1"]
-    taken = read_records(load_grid(reuser), [record])
+    taken = read_records(load_grid(reuser), [record, record])  # a training in two CSVs counts once
     report(taken, progress=False)
     rows = list(csv.DictReader(open(taken.root / "report" / "results.csv")))
     assert {(r["grid"], r["cell"], r["seed"], r["success"]) for r in rows} == {

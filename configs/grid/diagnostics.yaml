@@ -14,7 +14,9 @@
 # their episodes, which holds no variation between trainings, so a diagnosis here says where to
 # look, and the table's 3 seeds remain the verdict.
 # Rollouts (10 episodes) every 500 steps rank the checkpoints; h32 trains one batch an epoch, so its
-# rollouts, checkpoints and validation are counted in those epochs.
+# rollouts, checkpoints and validation are counted in those epochs, and it validates every 250 steps
+# where the others do every 50 (the pilot found validation at 32 steps costlier than the training):
+# no outcome depends on it, but h32's training minutes are not comparable with the other cells'.
 name: diagnostics
 base: ../udit.yaml
 flags: [--data.n_demos, "10", --rollout.n_videos, "0", --model.lr, "0.001"]

@@ -262,7 +262,7 @@ def grid_main(argv: list[str]) -> None:
         return
     print(status_table(replace(grid, runs=selected), _tuning_picks(grid, cached_only=True)))
     if a.executor != "slurm":  # the runs have ended: score what finished (SLURM: udit grid report, later)
-        report_main([a.grid, *(["--root", a.root] if a.root else []), *(["--record", *a.record] if a.record else [])])
+        _report(grid)
 
 
 RECORD_HELP = ("committed results of this grid, or of a grid it reuses (docs/results/<grid>.csv, from udit grid "
@@ -322,12 +322,13 @@ def _run_tuned(grid: Any, selected: list[Any], a: argparse.Namespace, slurm: Any
     if not waiting:
         return
     methods = ", ".join("-".join(g) for g in sorted(waiting))
+    record = " --record " + " ".join(a.record) if a.record else ""
     failed = [r for r in grid.runs if r.seed == seed and grid.tune.group(r) in waiting
               and grid_status(grid, r) == "failed"]
     print(f"the other seeds of {methods} wait for all of the method's tuning runs (seed {seed}) to be done and scored"
           + "".join(f"; {r.name} failed ({(read_json(r.folder / FAILED) or {}).get('last_line', '')})" for r in failed)
-          + "; then run " + (f"udit grid report {a.grid} (it scores them) and " if a.executor == "slurm" else "")
-          + f"udit grid {a.grid}{' --record ' + ' '.join(a.record) if a.record else ''} again")
+          + "; then run " + (f"udit grid report {a.grid}{record} (it scores them) and " if a.executor == "slurm" else "")
+          + f"udit grid {a.grid}{record} again")
 
 
 def report_main(argv: list[str]) -> None:
@@ -336,8 +337,7 @@ def report_main(argv: list[str]) -> None:
     with --publish PAGE, also copy the CSVs beside PAGE and rewrite it (without a grid: only rewrite
     it, from the CSVs already there)."""
     from udit.training.grid import load_grid
-    from udit.training.publish import copy_results, publish
-    from udit.training.report import log_to_wandb, report
+    from udit.training.publish import publish
 
     p = ToolParser(prog="udit grid report", description=report_main.__doc__)
     p.add_argument("grid", nargs="?", help="the grid file the runs came from")
@@ -357,19 +357,26 @@ def report_main(argv: list[str]) -> None:
             p.error(f"{'--cached' if a.cached else '--record'}: reports a grid's runs; name the grid file")
         print(f"wrote {publish(a.publish)}")
         return
-    grid = _with_record(load_grid(a.grid, a.root), a.record)
-    out = report(grid, cached_only=a.cached)
-    log_to_wandb(grid, out, a.wandb_mode)
+    _report(_with_record(load_grid(a.grid, a.root), a.record), a.cached, a.wandb_mode, a.publish)
+
+
+def _report(grid: Any, cached: bool = False, wandb_mode: str = "auto", page: str | None = None) -> None:
+    """udit grid report of a loaded grid (its record read already): tables, plots, wandb, the page."""
+    from udit.training.publish import copy_results, publish
+    from udit.training.report import log_to_wandb, report
+
+    out = report(grid, cached_only=cached)
+    log_to_wandb(grid, out, wandb_mode)
     print((out / "results.md").read_text().rstrip())
     print(f"report: {out}/results.csv, rollouts.csv, results.md, success_per_cell.png, success_vs_step.png")
-    if a.publish:
-        kept, dropped = copy_results(out, grid, Path(a.publish))
+    if page:
+        kept, dropped = copy_results(out, grid, Path(page))
         if kept:
             print(f"kept {len(kept)} runs of the committed results that this machine does not have: {', '.join(kept)}")
         if dropped:
             print(f"dropped {len(dropped)} runs of the committed results whose cell left the grid or that were scored "
                   f"under another protocol (git keeps them): {', '.join(dropped)}")
-        print(f"wrote {publish(a.publish)}")
+        print(f"wrote {publish(page)}")
 
 
 def fit_main(argv: list[str] | None) -> None:

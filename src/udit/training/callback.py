@@ -110,8 +110,7 @@ class RolloutCallback(L.Callback):
         if self.n_videos and self.video_camera not in cameras:
             raise UditError(f"--rollout.video_camera: {self.video_camera!r} is not a camera of "
                             f"{env_args['env_name']}; choose from {', '.join(cameras)}")
-        if self.n_videos:
-            self._video(env_args, ())  # refuses a frame rate the task's control frequency cannot keep
+        self._video(env_args, ())  # refuses a frame rate the task's control frequency cannot keep
         self._checked_env = env_args
 
     def on_fit_start(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:

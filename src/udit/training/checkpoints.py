@@ -19,6 +19,7 @@ import pickletools
 import re
 import warnings
 import zipfile
+from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
@@ -331,6 +332,7 @@ def evaluate_agent(
     if n_videos > 0 and video_camera not in cameras:
         raise UditError(f"--video_camera: {video_camera!r} is not a camera of the checkpoint's "
                         f"{env_args['env_name']}; choose from {', '.join(cameras)}")
+    video = video_spec((), video_camera, video_size, video_fps, env_args, "--video_fps")  # before any file is written
     env_args = perturbed(env_args, perturb)
     check_applies(env_args, source, getattr(agent, "camera_keys", []))
     if perturb:
@@ -341,7 +343,7 @@ def evaluate_agent(
         write_contact_sheet(Path(contact_sheet), env_args, seed)
         if not seeds:
             return None
-    video = video_spec(tuple(seeds[:n_videos]), video_camera, video_size, video_fps, env_args, "--video_fps")
+    video = replace(video, seeds=tuple(seeds[:n_videos]))
     result = evaluate(agent, env_args, seeds, max_steps, n_workers=n_workers, video=video, progress=True,
                       n_envs=n_envs)
     videos = Path(video_dir) if video_dir else folder / "videos"

@@ -54,6 +54,7 @@ from __future__ import annotations
 
 import itertools
 import json
+import math
 import os
 import re
 import signal
@@ -379,8 +380,9 @@ def grid_status(grid: Grid, run: Run) -> str:
     state = status(run)
     if state in ("done", "running") or not grid.recorded:
         return state
-    sharing = [r.name for r in grid.runs if r.training_name == run.training_name]  # a perturb axis's conditions
-    return "recorded" if any(name in grid.recorded for name in sharing) else state
+    # Over the whole record, whatever runs a --cells selection leaves: a perturb axis's conditions share one training.
+    recorded = {scored[0].run.training_name for scored in grid.recorded.values()}
+    return "recorded" if run.training_name in recorded else state
 
 
 def _slurm_job_waiting(job_id: str) -> bool:
@@ -703,9 +705,9 @@ def status_table(grid: Grid, picks: dict[str, str] | None = None) -> str:
         elif state == "done":
             detail = f"  ({(read_json(run.folder / DONE) or {}).get('minutes', 0):.1f} min)"
         elif state == "recorded":
-            scored = next(grid.recorded[r.name] for r in grid.runs
-                          if r.training_name == run.training_name and r.name in grid.recorded)
-            detail = f"  ({scored[0].train_minutes:.1f} min, on another machine)"
+            minutes = next(s[0].train_minutes for s in grid.recorded.values()
+                           if s[0].run.training_name == run.training_name)
+            detail = f"  ({'?' if math.isnan(minutes) else f'{minutes:.1f}'} min, on another machine)"
         if run.folder.is_symlink():
             detail += f"  (shared: {os.readlink(run.folder)})"
         lines.append(f"{state:<8} {run.training_name}{detail}")

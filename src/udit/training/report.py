@@ -190,7 +190,8 @@ def tuning_scores(grid: Grid, cached_only: bool = False, progress: bool = True) 
         return {}
     tuning = [r for r in grid.runs if r.seed == grid.tune.seed]
     here = {r.name: evaluate_kept(r, grid, progress, cached_only) for r in tuning if status(r) == "done"}
-    return {**{r.name: grid.recorded[r.name] for r in tuning if r.name in grid.recorded}, **here}
+    recorded = {r.name: grid.recorded[r.name] for r in tuning if r.name in grid.recorded}
+    return {**recorded, **{name: s for name, s in here.items() if s or name not in recorded}}
 
 
 def interval95(values: list[float]) -> float:
@@ -214,7 +215,8 @@ def report(grid: Grid, progress: bool = True, cached_only: bool = False) -> Path
     # a report stopped part way (or read with --cached) compares the trainings on the same conditions.
     order = sorted(finished, key=lambda r: _condition_index(grid, r))
     by_name = {r.name: evaluate_kept(r, grid, progress, cached_only) for r in order}
-    by_name.update({name: grid.recorded[name] for name in recorded})  # scored on another machine (--record)
+    # Scored on another machine (--record), and where this machine has no evaluation of its own to report.
+    by_name.update({name: s for name, s in grid.recorded.items() if name in recorded or not by_name.get(name, True)})
     scored = {r.name: by_name[r.name] for r in grid.runs if by_name.get(r.name)}
     if not scored and cached_only:
         raise UditError(f"{grid.path}: no finished run has its evaluations cached yet; run udit grid report "
@@ -272,13 +274,17 @@ def read_records(grid: Grid, paths: list[str | Path]) -> Grid:
     """``--record``: ``grid`` with the runs that committed results CSVs hold (``udit grid report
     --publish``'s ``docs/results/<grid>.csv``, and its ``<grid>.rollouts.csv`` beside it), trained and
     scored on another machine. A CSV is this grid's, or one of a grid it reuses: that grid's runs
-    stand for this grid's runs of exactly their training (as ``reuse`` links them on one machine),
-    seed for seed. A CSV of any other grid, or scored under another protocol, is refused; the rows of
-    cells the grid no longer has (or, on a perturb axis, whose condition changed) are left out, with
-    a line saying so."""
+    stand for this grid's runs of exactly their training (as ``reuse`` links them on one machine, but
+    resolved from both grid files as they read now, having no config.yaml to read), seed for seed. A
+    CSV of any other grid, or scored under another protocol, is refused; the rows of cells the grid
+    no longer has (or, on a perturb axis, whose condition changed) are left out, with a line saying
+    so, as are the conditions of a recorded training that its record lacks."""
     import sys
 
     from udit.training.grid import load_grid
+
+    def say(path: Path, text: str) -> None:
+        print(f"--record {path}: {text}", file=sys.stderr)
 
     reused = {g.name: g for g in (load_grid(p) for p in grid.reuse)}
     scored: dict[str, list[Scored]] = {}
@@ -293,37 +299,47 @@ def read_records(grid: Grid, paths: list[str | Path]) -> Grid:
                and row.get("condition", "") == conditions[row["cell"]]]
         left = sorted({row_run_name(row) for row in rows} - {row_run_name(row) for row in fit})
         if left:
-            print(f"--record {path}: {len(left)} run(s) that {source.path} no longer has (or scores under another "
-                  f"condition) are left out: {', '.join(left)}", file=sys.stderr)
+            say(path, f"{len(left)} run(s) that {source.path} no longer has (or scores under another condition) "
+                      f"are left out: {', '.join(left)}")
+        wanted = sorted({row_run_name(row) for row in fit})
         if source is grid:
-            as_mine = {name: theirs[name] for name in {row_run_name(row) for row in fit}}
-        else:  # the reused grid's run -> this grid's run of the same training
+            as_mine = {name: theirs[name] for name in wanted}
+        else:  # the reused grid's run -> this grid's run of the same training, under the same condition
             from udit.training.grid import training_config
 
             if mine is None:
                 mine = {r.name: training_config(r) for r in grid.runs}
-            wanted = {row_run_name(row) for row in fit}
             as_mine = {}
             for name in wanted:
                 config = training_config(theirs[name])
-                twin = next((r for r in grid.runs if mine[r.name] == config), None)
+                twin = next((r for r in grid.runs if mine[r.name] == config and r.perturb == theirs[name].perturb),
+                            None)
                 if twin is not None:
                     as_mine[name] = twin
-            if as_mine:  # which of the reused grid's runs stand for which of this grid's, so it can be checked
-                print(f"--record {path}: {source.name}'s " + ", ".join(
-                    f"{name} for {run.name}" for name, run in sorted(as_mine.items())) + " (the same training)",
-                      file=sys.stderr)
+            # Which of the reused grid's runs stand for which of this grid's, so it can be checked.
+            say(path, f"{source.name}'s " + ", ".join(f"{n} for {r.name}" for n, r in sorted(as_mine.items()))
+                + " (the same training)" if as_mine else
+                f"none of {source.name}'s runs it holds has the training of a run of {grid.name}")
         scored.update(scored_rows([row for row in fit if row_run_name(row) in as_mine],
                                   lambda row: as_mine[row_run_name(row)]))
         trained_as = {theirs[name].training_name: run.training_name for name, run in as_mine.items()}
         rollouts = path.with_name(path.name.removesuffix(".csv") + ".rollouts.csv")
-        if rollouts.is_file():
-            with open(rollouts, newline="") as f:
-                for row in csv.DictReader(f):
-                    name = trained_as.get(row_run_name(row))
-                    if name is not None:
-                        curves.setdefault(name, []).append((int(row["step"]), float(row["success"]),
-                                                            int(row["episodes"])))
+        if not rollouts.is_file():
+            say(path, f"no {rollouts.name} beside it: the recorded runs have no in-training curves")
+            continue
+        with open(rollouts, newline="") as f:
+            points: dict[str, list[tuple[int, float, int]]] = {}
+            for row in csv.DictReader(f):
+                name = trained_as.get(row_run_name(row))
+                if name is not None:
+                    points.setdefault(name, []).append((int(row["step"]), float(row["success"]),
+                                                        int(row["episodes"])))
+        curves.update(points)  # a training recorded in two CSVs (its own grid's and a reused one's) once
+    recorded = {s[0].run.training_name for s in scored.values()}
+    lacking = [r.name for r in grid.runs if r.training_name in recorded and r.name not in scored]
+    if lacking:
+        say(Path(" ".join(map(str, paths))), f"{len(lacking)} condition(s) of recorded trainings are not in it and "
+            f"are not scored: {', '.join(lacking)} (their checkpoints are on the machine that trained them)")
     from dataclasses import replace
 
     return replace(grid, recorded=scored, recorded_curves=curves)
@@ -348,7 +364,9 @@ def _record_rows(grid: Grid, path: Path, reused: set[str]) -> list[dict[str, str
         raise UditError(f"--record {path}: holds runs of grid {', '.join(grids)}, not of {grid.name} "
                         f"({grid.path}){uses}")
     episodes = grid.protocol.episodes * grid.protocol.seed_blocks
-    other = sorted({row["episodes"] for row in rows} - {str(episodes)})
+    other = sorted({row["episodes"] for row in rows} - {str(episodes)}
+                   | {f"{row['episodes']} (in {len(row['block_successes'].split(';'))} blocks)" for row in rows
+                      if len(row["block_successes"].split(";")) != grid.protocol.seed_blocks})
     if other:
         raise UditError(f"--record {path}: scored over {', '.join(other)} episodes a checkpoint, and {grid.path}'s "
                         f"protocol scores {episodes}: a record of another protocol")
