@@ -50,7 +50,9 @@ sections:
       1 and 2. Seed 0 both picks and is reported, which inflates every method alike. A method's
       cell is its whole sweep and its pick's seeds, rerun with `--cells udit` (or `dit`, `unet`,
       `transformer`, `act`); the study continues on another machine from this table's CSV with
-      `--record docs/results/backbones.csv`.
+      `--record docs/results/backbones.csv`. Training minutes are wall time with two fits sharing
+      the two cores (one thread each) and the evaluations of finished runs beside them, and some
+      beside other work too: upper bounds, as in the pilot.
     paper: {udit: 0.7375, dit: 0.5625, act: 0.55, unet: 0.5125, transformer: 0.4875}
     paper_note: >-
       the real arm's mean over its 4 tasks, 20 trials each (table 2). On RLBench the paper gives
