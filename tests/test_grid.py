@@ -532,12 +532,13 @@ def test_a_grid_carried_to_another_machine_by_its_results_csv_runs_only_what_the
 
 
 def test_the_report_of_a_carried_grid_holds_the_recorded_runs_and_a_reusing_grid_takes_them_seed_for_seed(
-        tmp_path: Path, udit_here: Callable) -> None:
+        tmp_path: Path, udit_here: Callable, capsys: pytest.CaptureFixture) -> None:
     """A grid carried by its record reports the recorded runs beside its own (so publishing it keeps
     them); a grid that reuses it takes, from the same CSV and its rollouts, the runs of exactly its
     own training, seed for seed, as reuse links them on one machine, and trains only the rest."""
     import json
 
+    from udit.training.grid import grid_status
     from udit.training.report import read_records, report
 
     path = grid_file(tmp_path, seeds=[0, 1])
@@ -574,6 +575,17 @@ def test_the_report_of_a_carried_grid_holds_the_recorded_runs_and_a_reusing_grid
                       cwd=tmp_path)
     assert other.stderr.splitlines() == [f"udit: error: --record {taken.root / 'report' / 'results.csv'}: holds runs "
                                          f"of grid reuser, not of tiny ({path})"]
+
+    # A perturb grid's conditions share one training: the reused run stands for its unperturbed cell
+    # alone, and the conditions the record lacks are named, not silently scored as that one.
+    (tmp_path / "perturbed").mkdir()
+    perturbed = grid_file(tmp_path / "perturbed", name="perturbed", seeds=[0, 1], reuse=[str(path)],
+                          axes={"block": {"adaln": []}, "perturb": PERTURB_AXIS}, root=str(tmp_path / "perturbed" / "runs"))
+    carried = read_records(load_grid(perturbed), [record])
+    assert sorted(carried.recorded) == ["adaln-normal/seed0"]
+    assert [grid_status(carried, r) for r in carried.runs if r.seed == 0] == ["recorded"] * 3
+    assert "2 condition(s) of recorded trainings are not in it and are not scored: adaln-dark/seed0, adaln-mess/seed0" \
+        in capsys.readouterr().err
 
 
 @pytest.mark.parametrize("same", [True, False])
