@@ -184,6 +184,33 @@ def test_a_killed_grid_run_again_completes_only_the_missing_runs(lift_hdf5: Path
     assert sorted(p.name for p in (tmp_path / "page").glob("*.png")) == ["tiny_cells.png", "tiny_curves.png"]
 
 
+@pytest.mark.slow
+def test_a_published_grid_scores_and_publishes_each_run_as_it_finishes(lift_hdf5: Path, tmp_path: Path,
+                                                                        udit_here: Callable) -> None:
+    """udit grid --publish: each finished run is in the page's CSV before the next one ends, so a machine
+    that goes away keeps every run it finished."""
+    path = grid_file(tmp_path, lift_hdf5, cells=[{"block": "adaln", "decoder": "asymmetric"}])
+    (tmp_path / "page").mkdir()
+    (tmp_path / "page" / "study.yaml").write_text(yaml.safe_dump({
+        "title": "Tiny", "sections": [{"grid": "tiny", "title": "Tiny grid", "seeds": 2}]}))
+    page = tmp_path / "page.md"
+    for flags, why in [(["--dry_run"], "--dry_run runs nothing to publish"),
+                       (["--status"], "--status runs nothing to publish"),
+                       (["--executor", "slurm"], "SLURM's runs end in their jobs: run udit grid report GRID "
+                                                 "--publish PAGE once they have")]:
+        refused = udit_here("grid", str(path), "--publish", str(page), *flags, cwd=tmp_path)
+        assert refused.returncode == 2 and refused.stderr.splitlines() == [f"udit: error: --publish: {why}"]
+    assert not page.exists()
+
+    done = udit_here("grid", str(path), "--publish", str(page), cwd=tmp_path)
+    assert done.returncode == 0, done.stderr[-2000:]
+    published = [line for line in done.stdout.splitlines() if "scored, and published" in line]
+    assert published == [f"adaln-asymmetric/seed{s}: scored, and published to {page}" for s in (0, 1)]
+    rows = list(csv.DictReader((tmp_path / "page" / "tiny.csv").open()))
+    assert sorted({(r["cell"], r["seed"]) for r in rows}) == [("adaln-asymmetric", "0"), ("adaln-asymmetric", "1")]
+    assert "| adaln-asymmetric |" in page.read_text()
+
+
 def run_notebook(grid: Path) -> None:
     """notebooks/grid_results.ipynb, executed in a real kernel on ``grid``'s results."""
     import nbformat

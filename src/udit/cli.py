@@ -245,24 +245,37 @@ def grid_main(argv: list[str]) -> None:
                    "scores every finished run")
     p.add_argument("--seeds", nargs="+", type=int, metavar="SEED", help="run only these of the grid's seeds")
     p.add_argument("--record", nargs="+", metavar="CSV", help=RECORD_HELP)
+    p.add_argument("--publish", metavar="PAGE", help="after each run finishes, score it and merge it into PAGE's "
+                   "CSVs and PAGE (e.g. docs/results.md; as udit grid report --publish), so a machine that goes "
+                   "away loses only unfinished runs")
     a = p.parse_args(argv)
     if a.jobs < 1:
         raise UditError(f"--jobs {a.jobs}: must be at least 1")
+    if a.publish and (a.status or a.dry_run or a.executor == "slurm"):
+        why = ("SLURM's runs end in their jobs: run udit grid report GRID --publish PAGE once they have"
+               if a.executor == "slurm" else f"{'--status' if a.status else '--dry_run'} runs nothing to publish")
+        raise UditError(f"--publish: {why}")
     grid = _with_record(load_grid(a.grid, a.root), a.record)
     selected = _selected_runs(grid, a)
     if a.status:
         print(status_table(replace(grid, runs=selected), _tuning_picks(grid, cached_only=True)))
         return
     slurm = Slurm(a.partition, a.timeout_min, a.gpus, a.cpus, a.mem_gb)
-    if grid.tune is None:
-        run_grid(replace(grid, runs=selected), a.executor, a.jobs, a.dry_run, slurm)
+    if a.publish:
+        from udit.training.publish import publisher
+
+        after = publisher(grid, a.publish)
     else:
-        _run_tuned(grid, selected, a, slurm)
+        after = None
+    if grid.tune is None:
+        run_grid(replace(grid, runs=selected), a.executor, a.jobs, a.dry_run, slurm, after=after)
+    else:
+        _run_tuned(grid, selected, a, slurm, after)
     if a.dry_run:
         return
     print(status_table(replace(grid, runs=selected), _tuning_picks(grid, cached_only=True)))
     if a.executor != "slurm":  # the runs have ended: score what finished (SLURM: udit grid report, later)
-        _report(grid)
+        _report(grid, page=a.publish)
 
 
 RECORD_HELP = ("committed results of this grid, or of a grid it reuses (docs/results/<grid>.csv, from udit grid "
@@ -304,7 +317,7 @@ def _tuning_picks(grid: Any, cached_only: bool) -> dict[str, str]:
     return tuning_picks(grid, tuning_scores(grid, cached_only))
 
 
-def _run_tuned(grid: Any, selected: list[Any], a: argparse.Namespace, slurm: Any) -> None:
+def _run_tuned(grid: Any, selected: list[Any], a: argparse.Namespace, slurm: Any, after: Any = None) -> None:
     """A tuned grid: first every selected cell's tuning seed, then the other seeds of each method's pick,
     once all of the method's tuning runs are done and scored (SLURM and --dry_run: from cached scores)."""
     from udit.training.grid import FAILED, grid_status, read_json, run_grid
@@ -317,7 +330,7 @@ def _run_tuned(grid: Any, selected: list[Any], a: argparse.Namespace, slurm: Any
             chosen = _tuning_picks(grid, cached_only=a.dry_run or a.executor == "slurm")
             runs = [r for r in selected if r.seed != seed and chosen.get(r.cell) == "picked"]
         if runs:
-            run_grid(replace(grid, runs=runs), a.executor, a.jobs, a.dry_run, slurm)
+            run_grid(replace(grid, runs=runs), a.executor, a.jobs, a.dry_run, slurm, after=after)
     waiting = {grid.tune.group(r) for r in selected if r.seed != seed and chosen.get(r.cell) == "undecided"}
     if not waiting:
         return

@@ -410,6 +410,11 @@ _fits: set[subprocess.Popen] = set()
 _stopping = threading.Event()
 
 
+def stopping() -> bool:
+    """Whether a SIGTERM told this grid to stop: work after a run (its scoring) asks, and stops too."""
+    return _stopping.is_set()
+
+
 def _stop_fits(signum: int, frame: Any) -> None:
     _stopping.set()
     for fit in list(_fits):
@@ -513,9 +518,11 @@ class Slurm:
 
 
 def run_grid(grid: Grid, executor: str = "local", jobs: int = 1, dry_run: bool = False,
-             slurm: Slurm = Slurm(), cores: int | None = None) -> list[Run]:
+             slurm: Slurm = Slurm(), cores: int | None = None, after: Any = None) -> list[Run]:
     """Start every run that is not done, running or queued; returns them. ``local`` and
-    ``submitit-local`` run ``jobs`` at a time and wait for them; ``slurm`` returns once all are submitted."""
+    ``submitit-local`` run ``jobs`` at a time and wait for them, calling ``after(run)`` in the run's
+    thread once it has finished (not for a run that failed or was stopped); ``slurm`` returns once all
+    are submitted."""
     if executor not in ("local", "submitit-local", "slurm"):
         raise UditError(f"--executor {executor}: choose local, submitit-local or slurm")
     if executor == "slurm" and slurm.gpus_per_node != 1:
@@ -539,8 +546,13 @@ def run_grid(grid: Grid, executor: str = "local", jobs: int = 1, dry_run: bool =
         check_run(run)  # one seed per cell: the seeds differ only in --seed_everything
     for run in {r.cell: r for r in grid.runs if r.perturb}.values():
         check_conditions(run)
+    def finished(run: Run, record: dict[str, Any] | None) -> None:
+        if after is not None and record is not None and record["exit"] == 0 and not _stopping.is_set():
+            after(run)
+
     if executor == "local":
-        start = lambda r: run_one(r.args, str(r.folder), threads)  # noqa: E731
+        def start(run: Run) -> None:
+            finished(run, run_one(run.args, str(run.folder), threads))
     else:
         import submitit
 
@@ -559,9 +571,11 @@ def run_grid(grid: Grid, executor: str = "local", jobs: int = 1, dry_run: bool =
 
         def start(run: Run) -> None:
             try:
-                ex.submit(run_one, run.args, str(run.folder), threads).result()
+                record = ex.submit(run_one, run.args, str(run.folder), threads).result()
             except Exception as e:  # submitit's own failure (a timeout): the run is marked failed, the grid goes on
                 print(f"{run.training_name}: {' '.join(str(e).split())[:300]}", file=sys.stderr)
+                return
+            finished(run, record)
     main_thread = threading.current_thread() is threading.main_thread()
     previous = signal.signal(signal.SIGTERM, _stop_fits) if main_thread else None
     try:

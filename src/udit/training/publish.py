@@ -102,6 +102,33 @@ def copy_results(report_dir: Path, grid: Grid, page: Path) -> tuple[list[str], l
     return kept, dropped
 
 
+def publisher(grid: Grid, page: str | Path) -> Any:
+    """``udit grid --publish PAGE``: a function that, after each finished run, scores what is new under
+    the grid's protocol and merges it into the page's CSVs and the page, one run at a time, so a
+    machine that goes away loses only the runs it had not finished. A SIGTERM to the grid stops a
+    scoring within an episode; the next report scores what it left."""
+    import threading
+
+    from udit.sim.evaluate import EvaluationStopped
+    from udit.training.grid import stopping
+    from udit.training.report import report
+
+    publish(page)  # the page's layout is checked before any run starts
+    lock = threading.Lock()
+
+    def after(run: Run) -> None:
+        with lock:
+            try:
+                out = report(grid, stop=stopping)
+            except EvaluationStopped:
+                print(f"{run.training_name}: stopped while scoring; the next udit grid report scores it", flush=True)
+                return
+            copy_results(out, grid, Path(page))
+            print(f"{run.training_name}: scored, and published to {publish(page)}", flush=True)
+
+    return after
+
+
 def _rows(path: Path) -> tuple[list[str], list[dict[str, str]]]:
     with open(path, newline="") as f:
         reader = csv.DictReader(f)

@@ -58,9 +58,11 @@ def kept_checkpoints(folder: Path, last: bool = True) -> list[tuple[Path, str]]:
     return best + ([(checkpoints / "last.ckpt", "last")] if last or not best else [])
 
 
-def evaluate_kept(run: Run, grid: Grid, progress: bool = True, cached_only: bool = False) -> list[Scored]:
+def evaluate_kept(run: Run, grid: Grid, progress: bool = True, cached_only: bool = False,
+                  stop: Any = None) -> list[Scored]:
     """Every kept checkpoint of a finished run over every seed block, from the cache where it holds
-    (``cached_only``: nothing when an evaluation is not cached)."""
+    (``cached_only``: nothing when an evaluation is not cached). ``stop()`` true ends an evaluation
+    within an episode (``udit.sim.evaluate.EvaluationStopped``); what was cached stays."""
     from udit.sim.evaluate import evaluate
     from udit.training.checkpoints import load_policy
 
@@ -95,7 +97,8 @@ def evaluate_kept(run: Run, grid: Grid, progress: bool = True, cached_only: bool
                 if progress:
                     under = f" under {condition_name(env_args)}" if run.perturb else ""
                     print(f"evaluating {run.name} {ckpt.name}, seeds {seeds[0]}..{seeds[-1]}{under}", flush=True)
-                result = evaluate(policy, env_args, seeds, protocol.max_steps, n_workers=protocol.n_workers)
+                result = evaluate(policy, env_args, seeds, protocol.max_steps, n_workers=protocol.n_workers,
+                                  stop=stop)
                 record = {"step": _step(ckpt), "perturb": list(run.perturb), **result.to_dict()}
                 if run.perturb:
                     record["scene"] = SCENE_VERSION
@@ -203,10 +206,11 @@ def interval95(values: list[float]) -> float:
     return float(stats.t.ppf(0.975, len(values) - 1) * statistics.stdev(values) / math.sqrt(len(values)))
 
 
-def report(grid: Grid, progress: bool = True, cached_only: bool = False) -> Path:
+def report(grid: Grid, progress: bool = True, cached_only: bool = False, stop: Any = None) -> Path:
     """Evaluate what is new, then write the tables and plots; returns the report folder.
     ``cached_only``: evaluate nothing, and leave out a finished run whose evaluations are not all
-    cached yet (a report of what is done while a grid still evaluates the rest)."""
+    cached yet (a report of what is done while a grid still evaluates the rest); ``stop``: as
+    :func:`evaluate_kept`'s."""
     finished = [r for r in grid.runs if status(r) == "done"]
     recorded = {r.name for r in grid.runs if grid_status(grid, r) == "recorded" and r.name in grid.recorded}
     if not finished and not recorded:
@@ -214,7 +218,7 @@ def report(grid: Grid, progress: bool = True, cached_only: bool = False) -> Path
     # A perturb grid evaluates condition by condition, every training under one before the next, so
     # a report stopped part way (or read with --cached) compares the trainings on the same conditions.
     order = sorted(finished, key=lambda r: _condition_index(grid, r))
-    by_name = {r.name: evaluate_kept(r, grid, progress, cached_only) for r in order}
+    by_name = {r.name: evaluate_kept(r, grid, progress, cached_only, stop) for r in order}
     # Scored on another machine (--record), and where this machine has no evaluation of its own to report.
     by_name.update({name: s for name, s in grid.recorded.items() if name in recorded or not by_name.get(name, True)})
     scored = {r.name: by_name[r.name] for r in grid.runs if by_name.get(r.name)}
