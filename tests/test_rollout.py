@@ -209,16 +209,12 @@ def test_workers_end_with_a_killed_evaluation_and_print_nothing(start_method: st
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
 
-    def alive(pid: int) -> bool:
-        try:
-            return Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-        except OSError:
-            return False
+    from udit.sim.collect import pid_alive
 
     deadline = time.monotonic() + 10  # an episode takes longer; the signal does not wait for it
-    while any(alive(pid) for pid in workers) and time.monotonic() < deadline:
+    while any(pid_alive(pid) for pid in workers) and time.monotonic() < deadline:
         time.sleep(0.1)
-    assert not any(alive(pid) for pid in workers)
+    assert not any(pid_alive(pid) for pid in workers)
     proc.stdin.close()
     assert "Traceback" not in proc.stderr.read()
     for pid in workers:
