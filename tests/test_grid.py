@@ -907,7 +907,7 @@ def test_a_perturb_grid_is_evaluated_condition_by_condition_and_reported_in_grid
         (run.folder / "done.json").write_text(json.dumps({"exit": 0, "minutes": 1.0}))
     evaluated = []
 
-    def evaluate_kept(run, grid, progress=True, cached_only=False):
+    def evaluate_kept(run, grid, progress=True, cached_only=False, stop=None):
         evaluated.append(run.cell)
         return [Scored(run, "last.ckpt", "last", 10, [0.5, 0.5], 4)]
 
