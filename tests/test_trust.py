@@ -480,6 +480,22 @@ def test_eval_refuses_bad_seeds_videos_and_devices_before_an_episode(flags: list
     assert [p.name for p in tmp_path.iterdir()] == ["p.ckpt"]
 
 
+@pytest.mark.parametrize("flags, flag", [
+    (["--video_size", "64"], "--video_size"),
+    (["--video_camera=frontview"], "--video_camera"),
+    (["--video_fps", "5"], "--video_fps"),
+    (["--video", "0", "--video_dir", "films"], "--video_dir"),
+])
+def test_filming_flags_without_video_are_refused_not_ignored(flags: list[str], flag: str, tmp_path: Path,
+                                                            udit_here: Callable) -> None:
+    ckpt = evaluable_checkpoint(tmp_path / "p.ckpt")
+    done = _eval(udit_here, ckpt, *flags)
+    assert done.returncode == 2 and len(done.stderr.splitlines()) == 1
+    assert done.stderr.startswith(f"udit eval: error: {flag} sets how episodes are filmed, and none is: give "
+                                  "--video N to film the first N")
+    assert [p.name for p in tmp_path.iterdir()] == ["p.ckpt"]
+
+
 def test_a_video_that_ffmpeg_did_not_write_is_an_error_never_a_path(tmp_path: Path) -> None:
     from udit.sim.evaluate import write_video
 

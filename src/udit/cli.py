@@ -135,6 +135,11 @@ def eval_main(argv: list[str]) -> None:
         p.error("give exactly one of --ckpt_path (evaluate a checkpoint here) and --server URL (through udit serve)")
     if a.token is not None and a.server is None:
         p.error("--token is the --server's: a checkpoint evaluated here needs none")
+    # Filming flags without --video would be recorded in the shell history and change nothing.
+    filming = [f for f in ("--video_dir", "--video_camera", "--video_size", "--video_fps")
+               if any(arg == f or arg.startswith(f"{f}=") for arg in argv)]
+    if filming and a.video == 0:
+        p.error(f"{filming[0]} sets how episodes are filmed, and none is: give --video N to film the first N")
     if a.server is not None:
         _eval_through_server(p, a, argv)
         return
