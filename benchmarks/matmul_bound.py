@@ -25,9 +25,8 @@ from typing import Any
 
 import torch
 import torch.nn.functional as F
-from torch.overrides import TorchFunctionMode
-
 from policy_speed import build
+from torch.overrides import TorchFunctionMode
 
 PRODUCTS = {F.linear, torch.matmul, torch.mm, torch.addmm, torch.bmm, torch.Tensor.__matmul__, torch.Tensor.matmul}
 

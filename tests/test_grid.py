@@ -584,10 +584,12 @@ def test_the_report_of_a_carried_grid_holds_the_recorded_runs_and_a_reusing_grid
     rows = list(csv.DictReader(open(carried.root / "report" / "results.csv")))
     assert [(r["cell"], r["seed"], r["kind"], r["success"]) for r in rows] == [
         ("adaln-asymmetric", "0", "best", "0.7500"), ("adaln-asymmetric", "0", "last", "0.5000")]
-    assert (carried.root / "report" / "rollouts.csv").read_text().splitlines()[1:] == ["tiny,adaln-asymmetric,0,10,1.0000,1"]
+    assert (carried.root / "report" / "rollouts.csv").read_text().splitlines()[1:] == [
+        "tiny,adaln-asymmetric,0,10,1.0000,1"]
 
     (tmp_path / "reuser").mkdir()
-    reuser = grid_file(tmp_path / "reuser", name="reuser", axes={"variant": {"full": [], "causal": ["--model.mask=causal"]}},
+    reuser = grid_file(tmp_path / "reuser", name="reuser",
+                       axes={"variant": {"full": [], "causal": ["--model.mask=causal"]}},
                        seeds=[0, 1], reuse=[str(path)], root=str(tmp_path / "reuser" / "runs"))
     planned = udit_here("grid", str(reuser), "--record", str(record), "--dry_run", cwd=tmp_path)
     assert planned.returncode == 0, planned.stderr
@@ -607,7 +609,8 @@ def test_the_report_of_a_carried_grid_holds_the_recorded_runs_and_a_reusing_grid
     # alone, and the conditions the record lacks are named, not silently scored as that one.
     (tmp_path / "perturbed").mkdir()
     perturbed = grid_file(tmp_path / "perturbed", name="perturbed", seeds=[0, 1], reuse=[str(path)],
-                          axes={"block": {"adaln": []}, "perturb": PERTURB_AXIS}, root=str(tmp_path / "perturbed" / "runs"))
+                          axes={"block": {"adaln": []}, "perturb": PERTURB_AXIS},
+                          root=str(tmp_path / "perturbed" / "runs"))
     carried = read_records(load_grid(perturbed), [record])
     assert sorted(carried.recorded) == ["adaln-normal/seed0"]
     assert [grid_status(carried, r) for r in carried.runs if r.seed == 0] == ["recorded"] * 3

@@ -345,7 +345,8 @@ def _run_tuned(grid: Any, selected: list[Any], a: argparse.Namespace, slurm: Any
               and grid_status(grid, r) == "failed"]
     print(f"the other seeds of {methods} wait for all of the method's tuning runs (seed {seed}) to be done and scored"
           + "".join(f"; {r.name} failed ({(read_json(r.folder / FAILED) or {}).get('last_line', '')})" for r in failed)
-          + "; then run " + (f"udit grid report {a.grid}{record} (it scores them) and " if a.executor == "slurm" else "")
+          + "; then run "
+          + (f"udit grid report {a.grid}{record} (it scores them) and " if a.executor == "slurm" else "")
           + f"udit grid {a.grid}{record} again")
 
 

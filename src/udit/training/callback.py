@@ -70,7 +70,8 @@ class RolloutCallback(L.Callback):
         self.every_n_epochs, self.n_episodes, self.seed, self.max_steps = every_n_epochs, n_episodes, seed, max_steps
         self.n_workers, self.n_envs = n_workers, n_envs
         self._checked_env: dict[str, Any] | None = None
-        self.n_videos, self.video_camera, self.video_size, self.video_fps = n_videos, video_camera, video_size, video_fps
+        self.n_videos, self.video_camera = n_videos, video_camera
+        self.video_size, self.video_fps = video_size, video_fps
         self._fit_start = time.perf_counter()
         self._last_step = -1
         self.evaluated_step = -1  # the global step of the last finished rollout, for BestCheckpoints

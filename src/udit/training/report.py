@@ -29,8 +29,7 @@ from typing import Any
 from udit.errors import UditError
 from udit.sim.perturb import SCENE_VERSION, condition_name, perturbed
 from udit.training.checkpoints import file_stamp, write_json
-from udit.training.grid import (DONE, PERTURB, Grid, Protocol, Run, grid_status, read_json, run_dir, status,
-                                trainings)
+from udit.training.grid import DONE, PERTURB, Grid, Protocol, Run, grid_status, read_json, run_dir, status, trainings
 from udit.training.runs import read_rollouts
 
 
@@ -325,7 +324,7 @@ def read_records(grid: Grid, paths: list[str | Path]) -> Grid:
                 + " (the same training)" if as_mine else
                 f"none of {source.name}'s runs it holds has the training of a run of {grid.name}")
         scored.update(scored_rows([row for row in fit if row_run_name(row) in as_mine],
-                                  lambda row: as_mine[row_run_name(row)]))
+                                  lambda row, runs=as_mine: runs[row_run_name(row)]))
         trained_as = {theirs[name].training_name: run.training_name for name, run in as_mine.items()}
         rollouts = path.with_name(path.name.removesuffix(".csv") + ".rollouts.csv")
         if not rollouts.is_file():
