@@ -59,13 +59,14 @@ sections:
       the sweep, so at this budget each is still improving with steps; the diagnostics table's
       4000-step cells measure that for U-DiT and DiT. At their picks U-DiT and DiT tie (0.79
       top-3, 0.84 last checkpoint), DP-U is 0.07 below (0.72, 0.82), and the two transformer
-      baselines are far below: DP-T 0.23 (0.26) and ACT at most 0.09 (0.10) in its settings run so far. DP-T (attention
-      dropout 0.3) and ACT (an L1-regressed chunk) have not learned Lift from 10 demonstrations
-      in 2000 steps, so their gap to U-DiT says as much about this budget as about the
-      architectures; DiT against U-DiT and DP-U are the comparisons the budget can carry. The
-      picks' seeds 1 and 2 are still to run: until they do, the orderings above are not decided.
-      Training minutes vary 3x between runs of one setting's length (6.7 to 19.7 for DP-U) with
-      what else the machine ran, so they are not a speed comparison (benchmarks/ is).
+      baselines are far below: DP-T 0.23 (0.26), and ACT at most 0.09 (0.10) in its settings run
+      so far. DP-T (attention dropout 0.3) and ACT (an L1-regressed chunk) have not learned Lift
+      from 10 demonstrations in 2000 steps, so their gap to U-DiT says as much about this budget
+      as about the architectures; U-DiT against DiT and DP-U are the comparisons this budget can
+      carry. The picks' seeds 1 and 2 are still to run: until they do, no ordering is decided.
+      Training minutes follow what else the machine ran more than the method (DP-U's 1000-step
+      run took 19.7 minutes beside the test suite, its 2000-step run 6.7), so they are not a
+      speed comparison: `benchmarks/` measures that.
     paper: {udit: 0.7375, dit: 0.5625, act: 0.55, unet: 0.5125, transformer: 0.4875}
     paper_note: >-
       the real arm's mean over its 4 tasks, 20 trials each (table 2). On RLBench the paper gives
