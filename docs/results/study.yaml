@@ -63,7 +63,14 @@ sections:
       scored 0.04-0.05. DP-T (attention dropout 0.3) and ACT (an L1-regressed chunk) have not learned Lift
       from 10 demonstrations in 2000 steps, so their gap to U-DiT says as much about this budget
       as about the architectures; U-DiT against DiT and DP-U are the comparisons this budget can
-      carry. The picks' seeds 1 and 2 are still to run: until they do, no ordering is decided.
+      carry. Over the picks' three seeds, U-DiT (0.78), DiT (0.81) and DP-U (0.77) are inside
+      one another's intervals: DiT is 0.03 above U-DiT ([-0.09, +0.03] over the seeds) and U-DiT
+      0.01 above DP-U ([-0.10, +0.11]), so on this benchmark at this budget the paper's U-DiT >
+      DiT > DP-U is neither confirmed nor contradicted: the intervals cannot decide it. U-DiT is
+      the steadiest of the three (0.76-0.79 over its seeds, 0.84 at every last checkpoint; DiT
+      0.79-0.84, DP-U 0.72-0.81). Where DiT leads, the diagnostics table below changes one thing
+      at a time (capacity per stage, the paper's horizon 32, twice the steps) to see whether the
+      gap moves. DP-T's seeds 1 and 2 are still to run.
       Training minutes follow what else the machine ran more than the method (DP-U's 1000-step
       run took 19.7 minutes beside the test suite, its 2000-step run 6.7), so they are not a
       speed comparison: `benchmarks/` measures that.
