@@ -70,7 +70,8 @@ sections:
       the steadiest of the three (0.76-0.79 over its seeds, 0.84 at every last checkpoint; DiT
       0.79-0.84, DP-U 0.72-0.81). Where DiT leads, the diagnostics table below changes one thing
       at a time (capacity per stage, the paper's horizon 32, twice the steps) to see whether the
-      gap moves. DP-T's seeds 1 and 2 are still to run.
+      gap moves. DP-T's seeds 1 and 2 and ACT's seed 1 are still to run (ACT's seed 2: 0.11,
+      last checkpoint 0.20).
       Training minutes follow what else the machine ran more than the method (DP-U's 1000-step
       run took 19.7 minutes beside the test suite, its 2000-step run 6.7), so they are not a
       speed comparison: `benchmarks/` measures that.
