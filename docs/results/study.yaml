@@ -57,11 +57,11 @@ sections:
       Tuning at seed 0 (the second table): all five methods scored highest at the
       sweep's longest training (2000 steps) and its higher learning rate (1e-3), at the edge of
       the sweep, so at this budget each is still improving with steps; the diagnostics table's
-      4000-step cells measure that for U-DiT and DiT. At their picks U-DiT and DiT tie (0.79
-      top-3, 0.84 last checkpoint), DP-U is 0.07 below (0.72, 0.82), and the two transformer
-      baselines are far below: DP-T 0.23 (0.26), and ACT 0.09 (0.10), whose other three settings
-      scored 0.04-0.05. DP-T (attention dropout 0.3) and ACT (an L1-regressed chunk) have not learned Lift
-      from 10 demonstrations in 2000 steps, so their gap to U-DiT says as much about this budget
+      4000-step cells measure that for U-DiT and DiT. At seed 0 their picks put U-DiT and DiT
+      level (0.79 top-3, 0.84 last checkpoint), DP-U 0.07 below (0.72, 0.82), and the two
+      transformer baselines far below: DP-T 0.23 (0.26), and ACT 0.09 (0.10), whose other three
+      settings scored 0.04-0.05. DP-T (attention dropout 0.3) and ACT (an L1-regressed chunk)
+      have not learned Lift from 10 demonstrations in 2000 steps, so their gap to U-DiT says as much about this budget
       as about the architectures; U-DiT against DiT and DP-U are the comparisons this budget can
       carry. Over the picks' three seeds, U-DiT (0.78), DiT (0.81) and DP-U (0.77) are inside
       one another's intervals: DiT is 0.03 above U-DiT ([-0.09, +0.03] over the seeds) and U-DiT
