@@ -70,8 +70,10 @@ sections:
       the steadiest of the three (0.76-0.79 over its seeds, 0.84 at every last checkpoint; DiT
       0.79-0.84, DP-U 0.72-0.81). Where DiT leads, the diagnostics table below changes one thing
       at a time (capacity per stage, the paper's horizon 32, twice the steps) to see whether the
-      gap moves. DP-T's seeds 1 and 2 and ACT's seed 1 are still to run (ACT's seed 2: 0.11,
-      last checkpoint 0.20).
+      gap moves. Over their three seeds DP-T scores 0.18 (0.23, 0.13, 0.19; last checkpoint
+      0.21) and ACT 0.09 (0.09, 0.07, 0.11; last 0.13): U-DiT is 0.59 above DP-T ([0.49, 0.70])
+      and 0.68 above ACT ([0.64, 0.73]), DiT 0.62 above DP-T ([0.53, 0.72]): the paper's
+      ordering, read with the budget caveat above.
       Training minutes follow what else the machine ran more than the method (DP-U's 1000-step
       run took 19.7 minutes beside the test suite, its 2000-step run 6.7), so they are not a
       speed comparison: `benchmarks/` measures that.
