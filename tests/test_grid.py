@@ -780,11 +780,18 @@ def test_a_run_with_the_training_of_a_finished_run_of_a_reused_grid_is_linked_no
 def test_the_studys_grids_share_the_backbone_tables_runs_of_the_same_training() -> None:
     """The ablations' full model on Lift, data scaling's 10-demo cells and the diagnostics' starting
     points are the backbone table's U-DiT and DiT at lr 1e-3 and 2000 steps, seed for seed: one set
-    of runs, not two."""
+    of runs, not two. The pilot's U-DiT at horizon 32 is the diagnostics' udit-h32, each grid reusing
+    the other (whichever runs first trains it); DP-U's is the pilot's alone."""
     from udit.training.grid import training_config
 
     grids = {name: {r.name: r for r in load_grid(ROOT / "configs" / "grid" / f"{name}.yaml").runs}
-             for name in ("backbones", "ablations", "data_scaling", "diagnostics")}
+             for name in ("backbones", "ablations", "data_scaling", "diagnostics", "pilot")}
+    assert training_config(grids["pilot"]["lift_d10_h32-udit/seed0"]) == training_config(
+        grids["diagnostics"]["udit-h32/seed0"])
+    assert training_config(grids["pilot"]["lift_d10_h32-unet/seed0"]) != training_config(
+        grids["diagnostics"]["dit-h32/seed0"])
+    assert [p.name for p in load_grid(ROOT / "configs" / "grid" / "pilot.yaml").reuse] == ["diagnostics.yaml"]
+    assert "pilot.yaml" in [p.name for p in load_grid(ROOT / "configs" / "grid" / "diagnostics.yaml").reuse]
     same = [("ablations", "lift_d10-adaln", "udit-lr0.001-k2"), ("data_scaling", "udit-d10", "udit-lr0.001-k2"),
             ("data_scaling", "dit-d10", "dit-lr0.001-k2"), ("diagnostics", "udit-table", "udit-lr0.001-k2"),
             ("diagnostics", "dit-table", "dit-lr0.001-k2")]

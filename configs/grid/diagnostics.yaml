@@ -7,7 +7,8 @@
 # - table: that run itself, for both (the backbone table's runs at seed 0: `reuse` links them);
 # - deep: capacity per stage: U-DiT with 2 blocks a stage at width 48 (stages 48 / 96 / 192, head
 #   dim 16; 2,828,695 parameters, +1.7%) against its 1 block at width 64;
-# - h32: the paper's 32-step chunk (U-DiT's stages 32 / 16 / 8), for both;
+# - h32: the paper's 32-step chunk (U-DiT's stages 32 / 16 / 8), for both; U-DiT's run is also the
+#   pilot's lift_d10_h32-udit (the same training: `reuse`, both ways);
 # - long: 4000 steps (twice the table's longer budget, its own cosine schedule), for both, rolled out
 #   every 500 steps as the table is: whether the gap closes as the budget grows (success_vs_step).
 # One seed, 50 fresh episodes per kept checkpoint: two cells are compared by Newcombe's interval over
@@ -43,5 +44,5 @@ cells:
   - {backbone: udit, change: long}
   - {backbone: dit, change: long}
 seeds: [0]
-reuse: [backbones.yaml]
+reuse: [backbones.yaml, pilot.yaml]
 protocol: {episodes: 50, seed_blocks: 1, top_k: 3, n_workers: 2}

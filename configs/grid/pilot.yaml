@@ -18,9 +18,13 @@ axes:
     lift_d10: [--data.n_demos, "10", --rollout.every_n_epochs, "250"]
     # the same at the paper's chunk of 32 steps (stages 32 / 16 / 8): fewer windows fit a ~34-step
     # demo, one batch an epoch, so checkpoints and validation every 250 epochs too (every 5 and 10
-    # cost more than the training: 2.5 s a step where lift_d10 took 0.45)
-    lift_d10_h32: [--data.n_demos, "10", --model.horizon, "32", --rollout.every_n_epochs, "250",
-                   --checkpoint.every_n_epochs, "250", --trainer.check_val_every_n_epoch, "250"]
+    # cost more than the training: 2.5 s a step where lift_d10 took 0.45). Changed on 2026-12-21,
+    # before either of its runs started: rollouts every 500 steps (4 candidate checkpoints, not 8)
+    # and the 3 best kept, so that U-DiT's run is exactly the diagnostics grid's udit-h32 and one
+    # training (~80 minutes on this CPU) serves both grids (`reuse`, both ways); the best is scored.
+    lift_d10_h32: [--data.n_demos, "10", --model.horizon, "32", --rollout.every_n_epochs, "500",
+                   --checkpoint.every_n_epochs, "250", --trainer.check_val_every_n_epoch, "250",
+                   --best_checkpoints.save_top_k, "3"]
     # 90 training demos each: 41, 46, 30 and 33 steps an epoch
     can: [--data.demo_task, PickPlaceCan, --rollout.every_n_epochs, "12"]
     square: [--data.demo_task, NutAssemblySquare, --rollout.every_n_epochs, "11"]
@@ -30,4 +34,5 @@ axes:
     udit: [--config, ../cpu/udit.yaml]
     unet: [--config, ../cpu/dp_unet.yaml]
 seeds: [0]
+reuse: [diagnostics.yaml]
 protocol: {episodes: 50, seed_blocks: 1, top_k: 1, n_workers: 2}
