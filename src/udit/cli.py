@@ -228,7 +228,8 @@ def params_main(argv: list[str]) -> None:
 def grid_main(argv: list[str]) -> None:
     """udit grid: run a grid file's cells x seeds as udit fit runs, resumably (see udit.training.grid);
     udit grid report GRID: score the finished runs under the grid's protocol (tables and plots)."""
-    from udit.training.grid import Slurm, load_grid, run_grid, status_table
+    from udit.training.grid import Slurm, load_grid, run_grid, select_runs, status_table
+    from udit.training.tuned import picks_now, run_tuned, waiting_message
 
     if argv[:1] == ["report"]:
         return report_main(argv[1:])
@@ -261,9 +262,9 @@ def grid_main(argv: list[str]) -> None:
                if a.executor == "slurm" else f"{'--status' if a.status else '--dry_run'} runs nothing to publish")
         raise UditError(f"--publish: {why}")
     grid = _with_record(load_grid(a.grid, a.root), a.record)
-    selected = _selected_runs(grid, a)
+    selected = select_runs(grid, a.cells, a.seeds)
     if a.status:
-        print(status_table(replace(grid, runs=selected), _tuning_picks(grid, cached_only=True)))
+        print(status_table(replace(grid, runs=selected), picks_now(grid, cached_only=True)))
         return
     slurm = Slurm(a.partition, a.timeout_min, a.gpus, a.cpus, a.mem_gb)
     if a.publish:
@@ -275,10 +276,12 @@ def grid_main(argv: list[str]) -> None:
     if grid.tune is None:
         run_grid(replace(grid, runs=selected), a.executor, a.jobs, a.dry_run, slurm, after=after)
     else:
-        _run_tuned(grid, selected, a, slurm, after)
+        waiting = run_tuned(grid, selected, a.executor, a.jobs, a.dry_run, slurm, after)
+        if waiting:
+            print(waiting_message(grid, waiting, a.record, a.executor))
     if a.dry_run:
         return
-    print(status_table(replace(grid, runs=selected), _tuning_picks(grid, cached_only=True)))
+    print(status_table(replace(grid, runs=selected), picks_now(grid, cached_only=True)))
     if a.executor != "slurm":  # the runs have ended: score what finished (SLURM: udit grid report, later)
         _report(grid, page=a.publish)
 
@@ -292,62 +295,6 @@ def _with_record(grid: Any, record: list[str] | None) -> Any:
     from udit.training.report import read_records
 
     return read_records(grid, record) if record else grid
-
-
-def _selected_runs(grid: Any, a: argparse.Namespace) -> list[Any]:
-    """The grid's runs that --cells and --seeds select, each refused in one line when it names none."""
-    runs = grid.runs
-    if a.cells:
-        names = list(dict.fromkeys(r.cell for r in grid.runs))
-        unknown = [c for c in a.cells if not any(c == r.cell or c in r.values.values() for r in grid.runs)]
-        if unknown:
-            raise UditError(f"--cells {' '.join(unknown)}: neither a cell of {a.grid} nor an axis value of one; its "
-                            f"cells are {', '.join(names)}")
-        runs = [r for r in runs if any(c == r.cell or c in r.values.values() for c in a.cells)]
-    if a.seeds:
-        seeds = sorted({r.seed for r in grid.runs})
-        unknown = [s for s in a.seeds if s not in seeds]
-        if unknown:
-            raise UditError(f"--seeds {' '.join(map(str, unknown))}: not seeds of {a.grid}; its seeds are "
-                            f"{', '.join(map(str, seeds))}")
-        runs = [r for r in runs if r.seed in a.seeds]
-    return runs
-
-
-def _tuning_picks(grid: Any, cached_only: bool) -> dict[str, str]:
-    """Each cell of a tuned grid: picked, not picked or undecided, over the whole grid (never over what
-    --cells and --seeds select: a method's pick needs every one of its tuning runs)."""
-    from udit.training.report import tuning_picks, tuning_scores
-
-    return tuning_picks(grid, tuning_scores(grid, cached_only))
-
-
-def _run_tuned(grid: Any, selected: list[Any], a: argparse.Namespace, slurm: Any, after: Any = None) -> None:
-    """A tuned grid: first every selected cell's tuning seed, then the other seeds of each method's pick,
-    once all of the method's tuning runs are done and scored (SLURM and --dry_run: from cached scores)."""
-    from udit.training.grid import FAILED, grid_status, read_json, run_grid
-
-    seed = grid.tune.seed
-    for phase in ("tuning", "picks"):
-        if phase == "tuning":
-            runs = [r for r in selected if r.seed == seed]
-        else:
-            chosen = _tuning_picks(grid, cached_only=a.dry_run or a.executor == "slurm")
-            runs = [r for r in selected if r.seed != seed and chosen.get(r.cell) == "picked"]
-        if runs:
-            run_grid(replace(grid, runs=runs), a.executor, a.jobs, a.dry_run, slurm, after=after)
-    waiting = {grid.tune.group(r) for r in selected if r.seed != seed and chosen.get(r.cell) == "undecided"}
-    if not waiting:
-        return
-    methods = ", ".join("-".join(g) for g in sorted(waiting))
-    record = " --record " + " ".join(a.record) if a.record else ""
-    failed = [r for r in grid.runs if r.seed == seed and grid.tune.group(r) in waiting
-              and grid_status(grid, r) == "failed"]
-    print(f"the other seeds of {methods} wait for all of the method's tuning runs (seed {seed}) to be done and scored"
-          + "".join(f"; {r.name} failed ({(read_json(r.folder / FAILED) or {}).get('last_line', '')})" for r in failed)
-          + "; then run "
-          + (f"udit grid report {a.grid}{record} (it scores them) and " if a.executor == "slurm" else "")
-          + f"udit grid {a.grid}{record} again")
 
 
 def report_main(argv: list[str]) -> None:

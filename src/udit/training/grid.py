@@ -359,6 +359,27 @@ def trainings(runs: list[Run]) -> list[Run]:
 DONE, FAILED, RUNNING, QUEUED = "done.json", "failed.json", "running.json", "queued.json"
 
 
+def select_runs(grid: Grid, cells: list[str] | None, seeds: list[int] | None) -> list[Run]:
+    """The grid's runs that ``--cells`` (a cell's full name, or an axis value: every cell with it) and
+    ``--seeds`` select; a name or seed that selects nothing is refused in one line."""
+    runs = grid.runs
+    if cells:
+        names = list(dict.fromkeys(r.cell for r in grid.runs))
+        unknown = [c for c in cells if not any(c == r.cell or c in r.values.values() for r in grid.runs)]
+        if unknown:
+            raise UditError(f"--cells {' '.join(unknown)}: neither a cell of {grid.path} nor an axis value of one; "
+                            f"its cells are {', '.join(names)}")
+        runs = [r for r in runs if any(c == r.cell or c in r.values.values() for c in cells)]
+    if seeds:
+        known = sorted({r.seed for r in grid.runs})
+        unknown = [s for s in seeds if s not in known]
+        if unknown:
+            raise UditError(f"--seeds {' '.join(map(str, unknown))}: not seeds of {grid.path}; its seeds are "
+                            f"{', '.join(map(str, known))}")
+        runs = [r for r in runs if r.seed in seeds]
+    return runs
+
+
 def status(run: Run) -> str:
     """done, running, queued (submitted to SLURM, not started), failed or pending, from the run's folder."""
     if (run.folder / DONE).is_file():
