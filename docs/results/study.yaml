@@ -95,7 +95,7 @@ sections:
 
       Read so far (the other cells are still to run): cross-attention conditioning scores 0.53
       over its three seeds (0.49, 0.54, 0.57; last checkpoint 0.65), 0.24 below the full model
-      ([0.15, 0.34] over the paired seeds), which agrees with the paper, where it is also the
+      ([0.15, 0.34], the 95% Welch interval over the two cells' seeds), which agrees with the paper, where it is also the
       worst ablation (47.5 against 73.75).
     paper: {lift_d10-adaln: 0.7375, lift_d10-cross_attn: 0.475, lift_d10-symmetric: 0.675,
             lift_d10-causal: 0.65, stack-adaln: 0.50, stack-causal: 0.30}
