@@ -11,6 +11,17 @@ intro: |
   the grid file that reruns it. The paper's numbers beside them come from another benchmark (RLBench
   from two cameras, or a real arm, at 93M parameters); they are there for the ordering, not to be
   matched. [`paper.csv`](results/paper.csv) lists every number the paper reports, with its line.
+
+  **Rerunning a cell.** On a fresh clone, `udit grid GRID --cells CELL --jobs 2` (no `--record`)
+  trains and scores the cell's seeds again. On this machine's CPU, torch and thread count (one
+  thread a fit, as `--jobs 2` on 2 cores gives), a rerun repeats the published run episode for
+  episode: `lift_d10-symmetric` seed 0, rerun from a fresh clone on 2026-12-21, collected the same
+  demonstration file bit for bit, logged the same losses, and scored 0.62, 0.88, 0.90 and 0.90 on
+  its four checkpoints, as the table does, with every one of the 200 episodes' outcome and length
+  the same. Another CPU, torch build or thread count changes the arithmetic, and a run continued
+  from its `last.ckpt` (DP-T's seed 1, the symmetric decoder's seeds 1 and 2) draws other random
+  numbers from there than an unbroken run would (its checkpoint holds no random generator
+  state); those reruns repeat the cell only within its interval.
 sections:
   - grid: pilot
     title: "Pilot: which task separates the methods"
