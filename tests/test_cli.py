@@ -339,6 +339,20 @@ def test_the_best_checkpoints_by_rollout_success_are_kept_beside_last(
 
 
 @pytest.mark.slow
+def test_a_run_trained_again_with_its_seed_ends_with_the_same_weights(lift_hdf5: Path, tmp_path: Path) -> None:
+    """What makes a published cell rerunnable: the same seed on the same machine repeats the training
+    exactly (the noise, the batches, the EMA), and another seed does not."""
+    def weights(seed: int, name: str) -> dict[str, torch.Tensor]:
+        main(tiny(lift_hdf5, tmp_path / name, "--seed_everything", str(seed), "--trainer.max_steps", "6",
+                  "--rollout.n_episodes", "0", "--wandb.mode", "disabled"))
+        return torch.load(tmp_path / name / "version_0" / "checkpoints" / "last.ckpt", weights_only=False)["state_dict"]
+
+    first, again, other = weights(3, "first"), weights(3, "again"), weights(4, "other")
+    assert first.keys() == again.keys() and all(torch.equal(first[k], again[k]) for k in first)
+    assert any(not torch.equal(first[k], other[k]) for k in first if first[k].is_floating_point())
+
+
+@pytest.mark.slow
 def test_image_config_trains_and_rolls_out_with_cameras(camera_hdf5: Path, tmp_path: Path) -> None:
     cli = UditCLI(["fit", "--config", str(ROOT / "configs" / "udit_image.yaml"), "--data.path", str(camera_hdf5),
                    "--trainer.default_root_dir", str(tmp_path / "runs"), "--trainer.max_steps", "2",
