@@ -529,7 +529,7 @@ def test_a_grid_carried_to_another_machine_by_its_results_csv_runs_only_what_the
         "the other seeds of cross_attn wait for all of the method's tuning runs (seed 0) to be done and scored; "
         f"then run udit grid {path} --record {record} again")
     state = udit_here("grid", str(path), *elsewhere, "--status", cwd=tmp_path).stdout.splitlines()
-    assert "recorded adaln-slow/seed0  (1.0 min, on another machine)" in state
+    assert "recorded adaln-slow/seed0  (1.0 min, from the record)" in state
     assert state[-1] == ("tiny: 12 runs: 0 done, 0 running, 0 queued, 0 failed, 3 pending, 3 recorded, 4 waiting, "
                          "2 unpicked")
     # Without the record the fresh machine starts over: nothing is skipped unless asked.

@@ -742,7 +742,7 @@ def status_table(grid: Grid, picks: dict[str, str] | None = None) -> str:
         elif state == "recorded":
             minutes = next(s[0].train_minutes for s in grid.recorded.values()
                            if s[0].run.training_name == run.training_name)
-            detail = f"  ({'?' if math.isnan(minutes) else f'{minutes:.1f}'} min, on another machine)"
+            detail = f"  ({'?' if math.isnan(minutes) else f'{minutes:.1f}'} min, from the record)"
         if run.folder.is_symlink():
             detail += f"  (shared: {os.readlink(run.folder)})"
         lines.append(f"{state:<8} {run.training_name}{detail}")
