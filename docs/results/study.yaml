@@ -34,7 +34,8 @@ sections:
       in-training rollouts every ~500 steps) and the last each scored over 50 episodes. A task
       that both methods solve, or neither, cannot show an ordering.
 
-      10 of the 12 runs (the two at horizon 32 are still to finish). Lift with 10
+      10 of the 12 runs (the two at horizon 32 are still to finish; U-DiT's is the
+      same training as the diagnostics' `udit-h32`, shared between the grids). Lift with 10
       demonstrations gives the largest gap (U-DiT 0.84 against DP-U's 0.60 at its best
       checkpoint, 0.74 at its last) at the lowest cost (15-18 minutes a run, and short successful
       episodes), so it is the study's benchmark. NutAssemblySquare is at zero for both at this
