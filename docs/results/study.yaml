@@ -105,14 +105,22 @@ sections:
       causal mask costs most (Stack Fruit 50 to 30, Put Block in Cabinet 65 to 50, against no
       change on its single-stage tasks).
 
-      Read so far (the causal mask, FiLM and the Stack cells are still to run): cross-attention
+      Read so far, Lift complete (the two Stack cells are still to run): cross-attention
       conditioning scores 0.53 over its three seeds (0.49, 0.54, 0.57; last checkpoint 0.65),
       0.24 below the full model ([0.15, 0.34], the 95% Welch interval over the two cells'
       seeds), which agrees with the paper, where it is also the worst ablation (47.5 against
       73.75). The symmetric decoder scores 0.75 (0.80, 0.68, 0.76; last 0.85), 0.03 below the
       full model. The paper's gap (73.75 against 67.5, 6 points) is well inside what three
       seeds resolve here (the interval is [-0.11, +0.17]), so it cannot be decided. It is
-      above cross-attention by 0.21 ([0.09, 0.34]), as in the paper.
+      above cross-attention by 0.21 ([0.09, 0.34]), as in the paper. The causal mask scores
+      0.80 on Lift (0.80, 0.81, 0.79; last 0.85), level with the full model (-0.02, [-0.06,
+      +0.01]): undecided as the table scores it, and as the paper finds on its single-stage
+      tasks, where the mask changes nothing; the paper's cost is on two-stage tasks, which the
+      Stack cells test. FiLM (the extra, which the paper does not run: the condition scales
+      and shifts each sublayer's output, with no gates) scores 0.57 (0.55, 0.60, 0.55; last
+      0.69), 0.21 below the full model ([0.15, 0.26]) and level with cross-attention (+0.04,
+      [-0.05, +0.12]): on this benchmark what the full model gains over both is adaLN-Zero's
+      modulation of each sublayer's input and its gates, not conditioning on a vector as such.
 
     paper: {lift_d10-adaln: 0.7375, lift_d10-cross_attn: 0.475, lift_d10-symmetric: 0.675,
             lift_d10-causal: 0.65, stack-adaln: 0.50, stack-causal: 0.30}
