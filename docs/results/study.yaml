@@ -114,13 +114,14 @@ sections:
       seeds resolve here (the interval is [-0.11, +0.17]), so it cannot be decided. It is
       above cross-attention by 0.21 ([0.09, 0.34]), as in the paper. The causal mask scores
       0.80 on Lift (0.80, 0.81, 0.79; last 0.85), level with the full model (-0.02, [-0.06,
-      +0.01]): undecided as the table scores it, and as the paper finds on its single-stage
-      tasks, where the mask changes nothing; the paper's cost is on two-stage tasks, which the
-      Stack cells test. FiLM (the extra, which the paper does not run: the condition scales
+      +0.01]), so the table cannot decide it; the paper too finds no change from the mask on
+      its single-stage tasks, and puts its cost on two-stage ones, which the Stack cells test. FiLM (the extra, which the paper does not run: the condition scales
       and shifts each sublayer's output, with no gates) scores 0.57 (0.55, 0.60, 0.55; last
       0.69), 0.21 below the full model ([0.15, 0.26]) and level with cross-attention (+0.04,
-      [-0.05, +0.12]): on this benchmark what the full model gains over both is adaLN-Zero's
-      modulation of each sublayer's input and its gates, not conditioning on a vector as such.
+      [-0.05, +0.12]). FiLM gets the same condition vector as the full model, so the gain over
+      both suggests it lies in how adaLN-Zero applies it (to each sublayer's normalised input,
+      with gates that start at zero), not in conditioning on a vector; no run here separates
+      the gates from the placement.
 
     paper: {lift_d10-adaln: 0.7375, lift_d10-cross_attn: 0.475, lift_d10-symmetric: 0.675,
             lift_d10-causal: 0.65, stack-adaln: 0.50, stack-causal: 0.30}
