@@ -105,7 +105,7 @@ sections:
       causal mask costs most (Stack Fruit 50 to 30, Put Block in Cabinet 65 to 50, against no
       change on its single-stage tasks).
 
-      Read so far, Lift complete (the two Stack cells are still to run): cross-attention
+      Read so far, Lift complete: cross-attention
       conditioning scores 0.53 over its three seeds (0.49, 0.54, 0.57; last checkpoint 0.65),
       0.24 below the full model ([0.15, 0.34], the 95% Welch interval over the two cells'
       seeds), which agrees with the paper, where it is also the worst ablation (47.5 against
@@ -122,6 +122,11 @@ sections:
       both suggests it lies in how adaLN-Zero applies it (to each sublayer's normalised input,
       with gates that start at zero), not in conditioning on a vector; no run here separates
       the gates from the placement.
+
+      On Stack (two stages; 2000 steps on its file of 100 scripted demonstrations) the full model scores
+      0.78 over its three seeds (0.86, 0.77, 0.71; last 0.80), well above the paper's 50 on its
+      Stack Fruit task; the causal mask has one seed so far (0.85, against the full model's
+      0.86 at the same seed), so the claim the paper makes most strongly is not decided yet.
 
     paper: {lift_d10-adaln: 0.7375, lift_d10-cross_attn: 0.475, lift_d10-symmetric: 0.675,
             lift_d10-causal: 0.65, stack-adaln: 0.50, stack-causal: 0.30}
