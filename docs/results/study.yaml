@@ -19,7 +19,7 @@ intro: |
   demonstration file bit for bit, logged the same losses, and scored 0.62, 0.88, 0.90 and 0.90 on
   its four checkpoints, as the table does, with every one of the 200 episodes' outcome and length
   the same. Another CPU, torch build or thread count changes the arithmetic, and a run continued
-  from its `last.ckpt` (DP-T's seed 1, the symmetric decoder's seeds 1 and 2) draws other random
+  from its `last.ckpt` (so far DP-T's seed 1, the symmetric decoder's seeds 1 and 2) draws other random
   numbers from there than an unbroken run would (its checkpoint holds no random generator
   state); those reruns repeat the cell only within its interval.
 sections:
