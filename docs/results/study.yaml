@@ -19,7 +19,8 @@ intro: |
   demonstration file bit for bit, logged the same losses, and scored 0.62, 0.88, 0.90 and 0.90 on
   its four checkpoints, as the table does, with every one of the 200 episodes' outcome and length
   the same. Another CPU, torch build or thread count changes the arithmetic, and a run continued
-  from its `last.ckpt` (so far DP-T's seed 1, the symmetric decoder's seeds 1 and 2) draws other random
+  from its `last.ckpt` (so far DP-T's seed 1, the symmetric decoder's seeds 1 and 2, and
+  `stack-causal` seed 1) draws other random
   numbers from there than an unbroken run would (its checkpoint holds no random generator
   state); those reruns repeat the cell only within its interval.
 sections:
@@ -105,7 +106,7 @@ sections:
       causal mask costs most (Stack Fruit 50 to 30, Put Block in Cabinet 65 to 50, against no
       change on its single-stage tasks).
 
-      Read so far, Lift complete: cross-attention
+      Complete (21 runs): cross-attention
       conditioning scores 0.53 over its three seeds (0.49, 0.54, 0.57; last checkpoint 0.65),
       0.24 below the full model ([0.15, 0.34], the 95% Welch interval over the two cells'
       seeds), which agrees with the paper, where it is also the worst ablation (47.5 against
@@ -125,8 +126,11 @@ sections:
 
       On Stack (two stages; 2000 steps on its file of 100 scripted demonstrations) the full model scores
       0.78 over its three seeds (0.86, 0.77, 0.71; last 0.80), well above the paper's 50 on its
-      Stack Fruit task; the causal mask has one seed so far (0.85, against the full model's
-      0.86 at the same seed), so the claim the paper makes most strongly is not decided yet.
+      Stack Fruit task, and the causal mask 0.88 (0.85, 0.93, 0.86; last 0.89). The mask is
+      0.10 above the full model, not below it as in the paper (50 to 30), but the interval
+      ([-0.25, +0.05]) holds zero: the table cannot decide the claim the paper makes most
+      strongly, and what it shows leans against it. Both cells are near the ceiling, where a
+      30-point cost would still show.
 
     paper: {lift_d10-adaln: 0.7375, lift_d10-cross_attn: 0.475, lift_d10-symmetric: 0.675,
             lift_d10-causal: 0.65, stack-adaln: 0.50, stack-causal: 0.30}
