@@ -127,10 +127,10 @@ sections:
       On Stack (two stages; 2000 steps on its file of 100 scripted demonstrations) the full model scores
       0.78 over its three seeds (0.86, 0.77, 0.71; last 0.80), well above the paper's 50 on its
       Stack Fruit task, and the causal mask 0.88 (0.85, 0.93, 0.86; last 0.89). The mask is
-      0.10 above the full model, not below it as in the paper (50 to 30), but the interval
-      ([-0.25, +0.05]) holds zero: the table cannot decide the claim the paper makes most
-      strongly, and what it shows leans against it. Both cells are near the ceiling, where a
-      30-point cost would still show.
+      0.10 above the full model, not below it as in the paper (50 to 30), but the interval of
+      the full model minus the mask ([-0.25, +0.05]) holds zero: the table cannot decide the
+      claim the paper makes most strongly, and what it shows leans against it. Neither cell
+      is at the ceiling, so a cost of the paper's size (20 points) would have room to show.
 
     paper: {lift_d10-adaln: 0.7375, lift_d10-cross_attn: 0.475, lift_d10-symmetric: 0.675,
             lift_d10-causal: 0.65, stack-adaln: 0.50, stack-causal: 0.30}
