@@ -228,11 +228,10 @@ def params_main(argv: list[str]) -> None:
 def grid_main(argv: list[str]) -> None:
     """udit grid: run a grid file's cells x seeds as udit fit runs, resumably (see udit.training.grid);
     udit grid report GRID: score the finished runs under the grid's protocol (tables and plots)."""
-    from udit.training.grid import Slurm, load_grid, run_grid, select_runs, status_table
-    from udit.training.tuned import picks_now, run_tuned, waiting_message
-
     if argv[:1] == ["report"]:
         return report_main(argv[1:])
+    from udit.training.grid import Slurm, load_grid, run_grid, select_runs, status_table
+    from udit.training.tuned import picks_now, run_tuned, waiting_message
 
     p = ToolParser(prog="udit grid", description=grid_main.__doc__)
     p.add_argument("grid", help="a grid file, e.g. configs/grid/ablations.yaml")

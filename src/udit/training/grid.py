@@ -362,14 +362,17 @@ DONE, FAILED, RUNNING, QUEUED = "done.json", "failed.json", "running.json", "que
 def select_runs(grid: Grid, cells: list[str] | None, seeds: list[int] | None) -> list[Run]:
     """The grid's runs that ``--cells`` (a cell's full name, or an axis value: every cell with it) and
     ``--seeds`` select; a name or seed that selects nothing is refused in one line."""
+    def named(c: str, r: Run) -> bool:
+        return c == r.cell or c in r.values.values()
+
     runs = grid.runs
     if cells:
         names = list(dict.fromkeys(r.cell for r in grid.runs))
-        unknown = [c for c in cells if not any(c == r.cell or c in r.values.values() for r in grid.runs)]
+        unknown = [c for c in cells if not any(named(c, r) for r in grid.runs)]
         if unknown:
             raise UditError(f"--cells {' '.join(unknown)}: neither a cell of {grid.path} nor an axis value of one; "
                             f"its cells are {', '.join(names)}")
-        runs = [r for r in runs if any(c == r.cell or c in r.values.values() for c in cells)]
+        runs = [r for r in runs if any(named(c, r) for c in cells)]
     if seeds:
         known = sorted({r.seed for r in grid.runs})
         unknown = [s for s in seeds if s not in known]
