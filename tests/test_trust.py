@@ -548,6 +548,37 @@ def test_fit_refuses_optimizer_trainer_and_mistyped_values_in_one_line(
     assert list(tmp_path.iterdir()) == []
 
 
+@pytest.mark.parametrize("flags, message", [
+    (["--rollout.n_videos", "0", "--rollout.video_fps", "5"], "--rollout.video_fps sets how rollouts are filmed"),
+    (["--rollout.video_size=64", "--rollout.n_videos=0"], "--rollout.video_size sets how rollouts are filmed"),
+    (["--rollout.n_episodes", "0", "--rollout.video_camera", "frontview"],
+     "--rollout.video_camera sets how rollouts are filmed"),
+    (["--rollout.n_episodes", "0", "--rollout.n_videos", "1"],
+     "--rollout.n_videos 1 films rollouts, and --rollout.n_episodes 0 turns them off"),
+])
+def test_fit_refuses_filming_flags_for_rollouts_that_film_nothing(
+        flags: list[str], message: str, tmp_path: Path, monkeypatch: pytest.MonkeyPatch,
+        capsys: pytest.CaptureFixture) -> None:
+    from udit.cli import main
+
+    monkeypatch.chdir(tmp_path)
+    with pytest.raises(SystemExit) as e:
+        main(["fit", *flags])
+    assert e.value.code == 2
+    lines = capsys.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith(f"udit: error: {message}")
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_a_base_configs_filming_settings_are_no_refusal_when_videos_are_off() -> None:
+    """udit.yaml sets the frame rate; a run (every grid's) that turns videos off uses the rest of it."""
+    from udit.training.cli import UditCLI
+
+    base = Path(__file__).resolve().parents[1] / "configs" / "udit.yaml"
+    cli = UditCLI(args=["--config", str(base), "--rollout.n_videos", "0"], run=False, instantiate=False)
+    assert cli.config.rollout.n_videos == 0 and cli.config.rollout.video_fps == 10
+
+
 def test_a_resume_from_a_named_checkpoint_refuses_other_model_arguments_too(lift_hdf5: Path, tmp_path: Path) -> None:
     """LightningCLI would put the checkpoint's arguments in place of the flags given with an explicit
     --ckpt_path, and resume at the old width without a word; udit refuses the difference instead."""

@@ -135,6 +135,7 @@ class UditCLI(LightningCLI):
         self._instantiate = instantiate
         args = expand_configs(sys.argv[1:] if args is None else list(args))
         refuse_dropped_model_args(args)
+        self._args = args  # before_instantiate_classes tells the flags given from a base config's values
         with warnings.catch_warnings():
             # LightningCLI warns when given args while sys.argv has some: here they are the process's own.
             warnings.filterwarnings("ignore", message="LightningCLI's args parameter")
@@ -207,6 +208,7 @@ class UditCLI(LightningCLI):
         policy_class = policy_classes()[model.class_path]
         policy_class.check_arguments(model.init_args.as_dict())
         rollout = self.section(self.config, "rollout")
+        refuse_unused_filming(self._args, rollout.n_videos, rollout.n_episodes)
         video_size = rollout.video_size if rollout.n_videos else None
         RolloutCallback.check_arguments(rollout.n_workers, rollout.n_envs, video_size)
         if self.subcommand != "fit":
@@ -274,6 +276,20 @@ def _udit_cause(e: BaseException | None) -> UditError | None:
     while e is not None and not isinstance(e, UditError):
         e = e.__cause__ or e.__context__
     return e
+
+
+def refuse_unused_filming(args: list[str], n_videos: int, n_episodes: int) -> None:
+    """Refuse a filming flag given for rollouts that film nothing. Only flags on the command line: a
+    base config's filming settings (udit.yaml's) are rightly unused under ``--rollout.n_videos 0``."""
+    given = [f for f in ("--rollout.n_videos", "--rollout.video_camera", "--rollout.video_size", "--rollout.video_fps")
+             if any(a == f or a.startswith(f"{f}=") for a in args)]
+    if n_episodes == 0 and n_videos and "--rollout.n_videos" in given:
+        raise UditError(f"--rollout.n_videos {n_videos} films rollouts, and --rollout.n_episodes 0 turns them off: "
+                        "give episodes or drop the videos")
+    filming = [f for f in given if f != "--rollout.n_videos"]
+    if filming and (n_videos == 0 or n_episodes == 0):
+        raise UditError(f"{filming[0]} sets how rollouts are filmed, and none is: give --rollout.n_videos N "
+                        "(and --rollout.n_episodes) to film the first N")
 
 
 def refuse_dropped_model_args(args: list[str]) -> None:
