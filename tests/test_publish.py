@@ -67,7 +67,8 @@ def test_the_page_is_made_from_the_csvs_alone_and_the_same_csvs_give_the_same_by
     text = page.read_text()
     # udit: the top-3 mean of 0.80, 0.82, 0.78; its t interval over the 3 seeds; the last checkpoint 0.1 lower.
     assert "| udit | 0.800 | [0.750, 0.850] | 0.700 | 3 | 50 | 2.0 | 0.74 |" in text
-    assert "| unet | 0.700 | [0.203, 1.197] | 0.600 | 3 | 50 | 2.0 | |" in text
+    # unet's t interval reaches 1.197: a success rate's is clipped at 1.0.
+    assert "| unet | 0.700 | [0.203, 1.000] | 0.600 | 3 | 50 | 2.0 | |" in text
     assert "Paper: real robot, mean of 4 tasks" in text
     assert "## Ablations" in text and "Not run yet" in text
 

@@ -53,6 +53,7 @@ from udit.training.report import (
     run_score,
     save_plot,
     scored_rows,
+    success_interval,
     tuning_picks,
 )
 
@@ -231,7 +232,7 @@ def _mean_ci(values: list[float], episodes: int) -> tuple[str, str]:
     if math.isnan(half):
         low, high = wilson95(mean, episodes)
         return f"{mean:.3f}", f"[{low:.3f}, {high:.3f}] (one seed: over its {episodes} episodes)"
-    return f"{mean:.3f}", f"[{mean - half:.3f}, {mean + half:.3f}]"
+    return f"{mean:.3f}", success_interval(mean, half)
 
 
 def publish(page: str | Path) -> Path:
@@ -290,7 +291,7 @@ def _section(section: dict[str, Any], folder: Path, page: Path, summary: list[st
     unscored = all(math.isnan(v) for c in cells for v in c["last"])  # a protocol with last: false
     out += [f"Each run's score is the mean of its top {top_k} checkpoints by in-training rollout success, each "
             f"evaluated over {protocol}{' (the last checkpoint is not scored)' if unscored else ''}; mean and 95% "
-            "t interval over training seeds. Data: "
+            "t interval (clipped to [0, 1]) over training seeds. Data: "
             f"[`{csv_path.name}`]({folder.name}/{csv_path.name}).", "",
             f"| cell | top-{top_k} mean | 95% interval | last ckpt mean | seeds | episodes per ckpt | train min "
             f"(this CPU) |" + (" paper |" if paper else ""),

@@ -205,6 +205,12 @@ def interval95(values: list[float]) -> float:
     return float(stats.t.ppf(0.975, len(values) - 1) * statistics.stdev(values) / math.sqrt(len(values)))
 
 
+def success_interval(mean: float, half: float) -> str:
+    """A success rate's 95% interval, clipped to [0, 1]: the t interval over three seeds near the
+    ceiling reaches past 1.0, where no success rate can lie."""
+    return f"[{max(mean - half, 0.0):.3f}, {min(mean + half, 1.0):.3f}]"
+
+
 def report(grid: Grid, progress: bool = True, cached_only: bool = False, stop: Any = None) -> Path:
     """Evaluate what is new, then write the tables and plots; returns the report folder.
     ``cached_only``: evaluate nothing, and leave out a finished run whose evaluations are not all
@@ -463,7 +469,7 @@ def _fmt(values: list[float]) -> tuple[str, str, str]:
     mean = statistics.mean(values)
     std = statistics.stdev(values) if len(values) > 1 else math.nan
     half = interval95(values)
-    ci = f"[{mean - half:.3f}, {mean + half:.3f}]" if not math.isnan(half) else "n/a (one seed)"
+    ci = success_interval(mean, half) if not math.isnan(half) else "n/a (one seed)"
     return f"{mean:.3f}", "n/a" if math.isnan(std) else f"{std:.3f}", ci
 
 
@@ -477,7 +483,8 @@ def _markdown(grid: Grid, cells: list[dict[str, Any]], n_finished: int, picks: d
         f"(seeds from 200000), max steps {p.max_steps or 'the task budget'}"
         + ("" if p.last else "; the last checkpoint is not scored (protocol last: false)")
         + ". Mean, standard deviation and "
-        f"95% t interval are over training seeds. {n_finished} of {len(grid.runs)} runs finished and scored.",
+        f"95% t interval (clipped to [0, 1]) are over training seeds. {n_finished} of {len(grid.runs)} runs "
+        "finished and scored.",
         *([f"Tuned over {', '.join(grid.tune.axes)} at seed {grid.tune.seed}: only each method's pick (marked) "
            "runs the other seeds."] if grid.tune else []),
         "",
