@@ -5,8 +5,9 @@
 # With 10 demos these are exactly runs of the backbone table (the same 100-demo file, flags and
 # seeds): `reuse` links the ones it has finished instead of training them again. 100 training demos
 # need 112 collected (the 10% validation split takes the rest).
-# Rollouts (10 episodes) every ~500 steps rank the checkpoints, 4 a run: every 250 epochs of 2 steps
-# with 10 demos, every 36 epochs of ~14 steps with 100.
+# Rollouts (10 episodes) rank the checkpoints: with 10 demos every 250 epochs of 2 steps (500 steps,
+# 4 a run); with 100 every 36 epochs of 11 steps (396 steps, 5 a run: the ~14 steps an epoch this
+# comment first guessed were wrong, and the flag was left as it was fixed before the results).
 # The GPU form: configs/grid/paper/data_scaling.yaml.
 name: data_scaling
 base: ../udit.yaml
