@@ -146,6 +146,19 @@ sections:
       `udit grid configs/grid/data_scaling.yaml --jobs 2`: U-DiT and DiT from 10 scripted Lift
       demonstrations (the backbone table's runs at lr 1e-3 and 2000 steps, shared) and from 100
       (of 112 collected), at one recipe for both (lr 1e-3, 2000 steps), fixed before the results.
+
+      Complete (12 runs, 6 shared with the backbone table). From 10 demonstrations DiT is 0.03
+      above U-DiT (0.81 against 0.78; [-0.09, +0.03] over the seeds), where the paper has U-DiT
+      ahead (23 against 18 on RLBench): the interval holds zero, so this table cannot decide the
+      paper's claim, and what it shows leans the other way. From 100 demonstrations both are at
+      the ceiling: U-DiT 0.97 (0.98, 0.97, 0.97; 1.00 at every last checkpoint) and DiT 0.97
+      (0.99, 0.94, 0.98; last 1.00, 0.98, 0.98), level (+0.00, [-0.06, +0.07]). Ten times the
+      data lifts U-DiT by 0.20 and DiT by 0.16, and leaves no room for an ordering: Lift from 100
+      demonstrations, like Door in the pilot, cannot carry one. At the ceiling several
+      checkpoints of a run tie at 1.00 in training and the first three to reach it are kept, so
+      the top-3 mean there includes earlier ones (0.90-0.98 over 50 episodes at each run's
+      earliest kept) and the last checkpoint is the plainer reading. The 100-demo runs took 18-19 minutes for U-DiT and 32-36
+      for DiT, two fits at a time with little else beside them; `benchmarks/` measures speed.
     paper: {udit-d10: 0.23, dit-d10: 0.18}
     paper_note: RLBench with 10 demonstrations, mean of 12 tasks (stated in its text; its table's values average 23.07 and 18.3).
     claims: [[udit-d10, dit-d10], [udit-d100, dit-d100]]
