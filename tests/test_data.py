@@ -44,6 +44,28 @@ def test_windows_pad_with_edge_frames(lift_hdf5: Path) -> None:
     assert first["obs"]["object"].shape == (2, 10) and first["action"].shape == (16, 7)
 
 
+def test_a_long_chunk_leaves_the_end_of_short_demos_out_unless_windows_pad_to_the_horizon(lift_hdf5: Path) -> None:
+    """Diffusion Policy's padding lets a window run n_action_steps - 1 past a demo: at horizon 32
+    the present step of a 34-step demo never passes step 10. pad_after="horizon" makes every step
+    the present of one window, its chunk repeating the last action past the end."""
+    demos = datamodule(lift_hdf5).train_demos
+    length = int(demos.lengths[0])
+    geometry = ChunkGeometry(32, 2, 8)
+    present = [start + geometry.now for start in geometry.window_starts(length)]
+    assert present == list(range(0, length - 32 + 8 + 1))  # the last 32 - 8 - 1 steps are never the present
+    every = WindowDataset(demos, geometry, pad_after="horizon")
+    present = [s + geometry.now for e, s in every.windows if e == 0]
+    assert present == list(range(length))
+    last = every[len(present) - 1]
+    actions = torch.from_numpy(demos.actions[:length])
+    assert torch.equal(last["action"][geometry.now], actions[-1])  # the present is the demo's last step
+    assert torch.equal(last["action"][geometry.now:], actions[-1].expand(32 - geometry.now, -1))
+    assert torch.equal(last["obs"]["robot0_eef_pos"][-1], torch.from_numpy(demos.obs["robot0_eef_pos"][length - 1]))
+    dp = datamodule(lift_hdf5)
+    padded = datamodule(lift_hdf5, pad_after="horizon")
+    assert len(padded._windows(padded.train_demos)) > len(dp._windows(dp.train_demos))
+
+
 def test_batches_gather_the_same_windows_as_items(lift_hdf5: Path) -> None:
     dm = datamodule(lift_hdf5, batch_size=4)
     batch = next(iter(dm.val_dataloader()))

@@ -42,10 +42,16 @@ class ChunkGeometry:
         """The actions of a chunk that run before the next prediction."""
         return slice(self.now, self.now + self.n_action_steps)
 
-    def window_starts(self, length: int) -> range:
+    def window_starts(self, length: int, pad_after: str = "action_steps") -> range:
         """Start steps of every training window over a demonstration of ``length`` steps.
 
-        Diffusion Policy's padding: a window may start up to ``n_obs_steps - 1`` steps before the
-        demo and end up to ``n_action_steps - 1`` steps after it (the missing steps repeat the edge).
+        A window may start up to ``n_obs_steps - 1`` steps before the demo, and end after it by
+        ``pad_after`` (the missing steps repeat the edge): ``action_steps``, Diffusion Policy's
+        ``n_action_steps - 1`` steps, which leaves a demo's last ``horizon - n_action_steps - now``
+        steps never the present one (harmless on long demos; on demos little longer than the
+        chunk it leaves most of each episode out); ``horizon``, until the present is the demo's
+        last step, so every step is the present of one window.
         """
+        if pad_after == "horizon":
+            return range(-self.now, length - self.now)
         return range(-self.now, length - self.horizon + self.n_action_steps)

@@ -262,10 +262,10 @@ def _check_actions(path: Path, demos: list[str], actions: list[np.ndarray], widt
 class WindowDataset(Dataset):
     """Fixed-length windows over the demonstrations, with edge padding."""
 
-    def __init__(self, demos: Demos, geometry: ChunkGeometry) -> None:
+    def __init__(self, demos: Demos, geometry: ChunkGeometry, pad_after: str = "action_steps") -> None:
         self.demos, self.horizon, self.n_obs_steps = demos, geometry.horizon, geometry.n_obs_steps
         self.windows = np.array(
-            [(e, s) for e, length in enumerate(demos.lengths) for s in geometry.window_starts(int(length))]
+            [(e, s) for e, length in enumerate(demos.lengths) for s in geometry.window_starts(int(length), pad_after)]
         )
 
     def __len__(self) -> int:

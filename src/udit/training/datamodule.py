@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal
 
 import lightning as L
 import numpy as np
@@ -62,6 +62,9 @@ class RobomimicDataModule(L.LightningDataModule):
             takes that space's actions.
         images_in_memory_gb: camera data up to this size (decoded) is loaded into memory once;
             larger datasets are read from the file a batch at a time, in each loader worker.
+        pad_after: how far a training window may run past a demo's end
+            (:meth:`udit.chunking.ChunkGeometry.window_starts`): ``action_steps`` (Diffusion
+            Policy's) or ``horizon`` (every step of a demo is the present of one window).
     """
 
     def __init__(
@@ -85,6 +88,7 @@ class RobomimicDataModule(L.LightningDataModule):
         demo_workers: NonNegativeInt = 2,
         action_space: actions_lib.ActionSpace = "delta",
         images_in_memory_gb: NonNegativeFloat = 8.0,
+        pad_after: Literal["action_steps", "horizon"] = "action_steps",
     ) -> None:
         super().__init__()
         name = f"{demo_task.lower()}_scripted_{demo_episodes}" + (f"_{demo_image_size}px" if demo_cameras else "")
@@ -100,6 +104,7 @@ class RobomimicDataModule(L.LightningDataModule):
         self.train_filter, self.valid_filter = train_filter, valid_filter
         self.demo_task, self.demo_episodes, self.demo_seed = demo_task, demo_episodes, demo_seed
         self.action_space, self.images_in_memory_gb = action_space, images_in_memory_gb
+        self.pad_after = pad_after
         self._meta: dict[str, Any] | None = None
         self.train_demos: Demos | None = None
         self.valid_demos: Demos | None = None
@@ -209,7 +214,7 @@ class RobomimicDataModule(L.LightningDataModule):
 
     def _windows(self, demos: Demos) -> WindowDataset:
         geometry = ChunkGeometry(self.horizon, self.n_obs_steps, self.n_action_steps)
-        windows = WindowDataset(demos, geometry)
+        windows = WindowDataset(demos, geometry, self.pad_after)
         if len(windows) == 0:
             shortest = geometry.horizon - geometry.n_action_steps - geometry.now + 1
             names = ", ".join(demos.names[:3]) + ("..." if len(demos.names) > 3 else "")
