@@ -298,8 +298,8 @@ def test_the_shipped_grids_run_only_cells_udit_fit_accepts(tmp_path: Path) -> No
     assert cells["data_scaling.yaml"] == [f"{b}-d{n}" for b in ("dit", "udit") for n in (10, 100)]
     assert cells["pilot.yaml"] == [f"{t}-{b}" for t in ("can", "door", "lift_d10", "lift_d10_h32", "square", "stack")
                                    for b in ("udit", "unet")]
-    assert cells["diagnostics.yaml"] == ["dit-h32", "dit-long", "dit-table", "udit-deep", "udit-h32", "udit-long",
-                                         "udit-table"]
+    assert cells["diagnostics.yaml"] == ["dit-h32", "dit-h32_padded", "dit-long", "dit-table", "udit-deep", "udit-h32",
+                                         "udit-h32_padded", "udit-long", "udit-table"]
     paper = load_grid(ROOT / "configs" / "grid" / "paper" / "ablations.yaml").protocol
     assert paper.episodes == 100 and paper.seed_blocks == 3
     conditions = ["normal", "weak_light", "dark", "distractors", "similar_distractors", "table", "camera"]

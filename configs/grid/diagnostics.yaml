@@ -18,6 +18,11 @@
 # rollouts, checkpoints and validation are counted in those epochs, and it validates every 250 steps
 # where the others do every 50 (the pilot found validation at 32 steps costlier than the training):
 # no outcome depends on it, but h32's training minutes are not comparable with the other cells'.
+# - h32_padded (added on 2026-12-22, after the fixed cells were seen): h32 with --data.pad_after
+#   horizon. At horizon 32, Diffusion Policy's padding makes only the first 9-14 steps of a 32-37-step
+#   scripted Lift demo a window's present step; the pilot's DP-U h32 run scored 0.0 in all four
+#   in-training rollouts and udit-h32 0.0 in its first two. This cell tests that explanation: every
+#   step is a window's present (~340 windows, 2 batches an epoch, so its epochs count as table's).
 name: diagnostics
 base: ../udit.yaml
 flags: [--data.n_demos, "10", --rollout.n_videos, "0", --model.lr, "0.001"]
@@ -33,6 +38,9 @@ axes:
            --trainer.check_val_every_n_epoch, "25"]
     h32: [--model.horizon, "32", --trainer.max_steps, "2000", --rollout.every_n_epochs, "500",
           --checkpoint.every_n_epochs, "250", --trainer.check_val_every_n_epoch, "250"]
+    h32_padded: [--model.horizon, "32", --data.pad_after, horizon, --trainer.max_steps, "2000",
+                 --rollout.every_n_epochs, "250", --checkpoint.every_n_epochs, "125",
+                 --trainer.check_val_every_n_epoch, "125"]
     long: [--trainer.max_steps, "4000", --rollout.every_n_epochs, "250", --checkpoint.every_n_epochs, "125",
            --trainer.check_val_every_n_epoch, "25"]
 cells:
@@ -43,6 +51,8 @@ cells:
   - {backbone: dit, change: h32}
   - {backbone: udit, change: long}
   - {backbone: dit, change: long}
+  - {backbone: udit, change: h32_padded}
+  - {backbone: dit, change: h32_padded}
 seeds: [0]
 reuse: [backbones.yaml, pilot.yaml]
 protocol: {episodes: 50, seed_blocks: 1, top_k: 3, n_workers: 2}

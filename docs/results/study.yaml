@@ -172,7 +172,15 @@ sections:
       the paper's 32-step chunk, and both at 4000 steps (whether a gap closes as the budget grows;
       the curves below). One seed: cells are compared over their 50 episodes (Newcombe), which
       says where to look; the backbone table's 3 seeds remain the verdict.
-    claims: [[udit-table, dit-table], [udit-h32, dit-h32], [udit-long, dit-long]]
+
+      `h32_padded` was added on 2026-12-22, after the first horizon-32 runs were seen: the
+      pilot's DP-U at horizon 32 scored 0.0 in all four of its in-training rollouts, and
+      `udit-h32` 0.0 in its first two. Diffusion Policy's padding (a window may run only
+      `n_action_steps - 1` steps past a demo's end) makes only the first 9-14 steps of a 32-37-step
+      scripted Lift demo a window's present step at horizon 32, so the policy never trains on
+      the rest of the episode as the present. `h32_padded` is h32 with `--data.pad_after
+      horizon` (every step a window's present), to test that explanation.
+    claims: [[udit-table, dit-table], [udit-h32, dit-h32], [udit-h32_padded, dit-h32_padded], [udit-long, dit-long]]
   - grid: robustness
     title: "Robustness: two-camera U-DiT against DP-U under light, distractors, table and camera changes (Lift)"
     top_k: 1
