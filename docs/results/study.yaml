@@ -180,6 +180,11 @@ sections:
       scripted Lift demo a window's present step at horizon 32, so the policy never trains on
       the rest of the episode as the present. `h32_padded` is h32 with `--data.pad_after
       horizon` (every step a window's present), to test that explanation.
+
+      So far 1 of the 7 new runs is scored. Capacity per stage: `udit-deep` (2 blocks a stage
+      at width 48) scores 0.75 over its top 3 checkpoints (0.58, 0.80, 0.86; last 0.86) against
+      the table's U-DiT at 0.79 (last 0.84), inside one another's 50-episode intervals: at seed
+      0, deeper and narrower stages do not lift U-DiT.
     claims: [[udit-table, dit-table], [udit-h32, dit-h32], [udit-h32_padded, dit-h32_padded], [udit-long, dit-long]]
   - grid: robustness
     title: "Robustness: two-camera U-DiT against DP-U under light, distractors, table and camera changes (Lift)"
