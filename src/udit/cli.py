@@ -12,7 +12,7 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from udit.errors import UditError, flag_suggestion
+from udit.errors import UditError, flag_suggestion, flags_given
 from udit.training.checkpoints import load_policy  # noqa: F401 - udit.cli.load_policy, as README showed
 
 
@@ -136,8 +136,7 @@ def eval_main(argv: list[str]) -> None:
     if a.token is not None and a.server is None:
         p.error("--token is the --server's: a checkpoint evaluated here needs none")
     # Filming flags without --video would be recorded in the shell history and change nothing.
-    filming = [f for f in ("--video_dir", "--video_camera", "--video_size", "--video_fps")
-               if any(arg == f or arg.startswith(f"{f}=") for arg in argv)]
+    filming = flags_given(argv, ("--video_dir", "--video_camera", "--video_size", "--video_fps"))
     if filming and a.video == 0:
         p.error(f"{filming[0]} sets how episodes are filmed, and none is: give --video N to film the first N")
     if a.server is not None:
@@ -152,9 +151,9 @@ def _eval_through_server(p: ToolParser, a: argparse.Namespace, argv: list[str]) 
     from udit.serve.evaluate import evaluate_server
 
     # The served policy samples as the server loaded it, one request at a time: these flags have no say here.
-    local = [f for f in ("--n_workers", "--n_envs", "--device", "--sampler", "--model.sampler", "--num_inference_steps",
-                         "--model.num_inference_steps", "--timestep_spacing", "--model.timestep_spacing")
-             if any(arg == f or arg.startswith(f"{f}=") for arg in argv)]
+    local = flags_given(argv, ("--n_workers", "--n_envs", "--device", "--sampler", "--model.sampler",
+                               "--num_inference_steps", "--model.num_inference_steps", "--timestep_spacing",
+                               "--model.timestep_spacing"))
     if local:
         p.error(f"{local[0]} applies to a policy evaluated here, not to --server (the server samples as its "
                 "checkpoint was trained and answers one request at a time)")

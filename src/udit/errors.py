@@ -11,6 +11,12 @@ class UditError(Exception):
     """A user-facing error: the message names the file, key or flag and what was expected."""
 
 
+def flags_given(argv: list[str], flags: tuple[str, ...]) -> list[str]:
+    """Those of ``flags`` that ``argv`` gives itself (``--f v`` or ``--f=v``), in ``flags``' order: a
+    value a default or a base config set is not among them."""
+    return [f for f in flags if any(a == f or a.startswith(f"{f}=") for a in argv)]
+
+
 def flag_suggestion(parser: argparse.ArgumentParser, message: str) -> str:
     """"; did you mean --x?" when argparse's ``message`` refuses a flag close to one of ``parser``'s, else ""
     (only a hint: the flag stays refused, as abbreviations are)."""

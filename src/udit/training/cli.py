@@ -14,7 +14,7 @@ from lightning.pytorch.plugins.io import CheckpointIO
 from lightning.pytorch.utilities.exceptions import MisconfigurationException, SIGTERMException
 
 from udit import registry
-from udit.errors import UditError, flag_suggestion
+from udit.errors import UditError, flag_suggestion, flags_given
 from udit.policy import DiffusionPolicy, Policy, policy_classes
 from udit.training.callback import BestCheckpoints, RolloutCallback
 from udit.training.checkpoints import check_resume
@@ -281,8 +281,8 @@ def _udit_cause(e: BaseException | None) -> UditError | None:
 def refuse_unused_filming(args: list[str], n_videos: int, n_episodes: int) -> None:
     """Refuse a filming flag given for rollouts that film nothing. Only flags on the command line: a
     base config's filming settings (udit.yaml's) are rightly unused under ``--rollout.n_videos 0``."""
-    given = [f for f in ("--rollout.n_videos", "--rollout.video_camera", "--rollout.video_size", "--rollout.video_fps")
-             if any(a == f or a.startswith(f"{f}=") for a in args)]
+    given = flags_given(args, ("--rollout.n_videos", "--rollout.video_camera", "--rollout.video_size",
+                               "--rollout.video_fps"))
     if n_episodes == 0 and n_videos and "--rollout.n_videos" in given:
         raise UditError(f"--rollout.n_videos {n_videos} films rollouts, and --rollout.n_episodes 0 turns them off: "
                         "give episodes or drop the videos")
