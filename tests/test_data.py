@@ -66,6 +66,12 @@ def test_a_long_chunk_leaves_the_end_of_short_demos_out_unless_windows_pad_to_th
     assert len(padded._windows(padded.train_demos)) > len(dp._windows(dp.train_demos))
 
 
+def test_an_unknown_padding_is_refused_not_read_as_diffusion_policys() -> None:
+    """A misspelt pad_after from Python (the CLI's type already refuses it) must not train on the default windows."""
+    with pytest.raises(UditError, match="pad_after='horizons': choose one of action_steps, horizon"):
+        ChunkGeometry(32, 2, 8).window_starts(34, "horizons")
+
+
 def test_batches_gather_the_same_windows_as_items(lift_hdf5: Path) -> None:
     dm = datamodule(lift_hdf5, batch_size=4)
     batch = next(iter(dm.val_dataloader()))

@@ -16,6 +16,9 @@ from dataclasses import dataclass
 
 from udit.errors import UditError
 
+# How far a training window may run past a demo's end (``ChunkGeometry.window_starts``).
+PAD_AFTER = ("action_steps", "horizon")
+
 
 @dataclass(frozen=True)
 class ChunkGeometry:
@@ -52,6 +55,8 @@ class ChunkGeometry:
         chunk it leaves most of each episode out); ``horizon``, until the present is the demo's
         last step, so every step is the present of one window.
         """
+        if pad_after not in PAD_AFTER:
+            raise UditError(f"pad_after={pad_after!r}: choose one of {', '.join(PAD_AFTER)}")
         if pad_after == "horizon":
             return range(-self.now, length - self.now)
         return range(-self.now, length - self.horizon + self.n_action_steps)
