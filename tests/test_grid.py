@@ -715,13 +715,20 @@ def test_a_failed_runs_last_line_is_its_error_not_wandbs_sign_off(tmp_path: Path
 
 def wrote_config(run, *changed: str) -> None:
     """The config.yaml a finished run's fit would have written, with ``changed`` flags applied after its own."""
+    import inspect
     import json
+
+    from lightning.pytorch import Trainer
 
     from udit.training.cli import UditCLI
 
     args = run.args[1:]
     i = args.index("--ckpt_path")
     config = UditCLI([*args[:i], *args[i + 2:], *changed], run=False, instantiate=False).config.as_dict()
+    # A fit's config.yaml also holds the fit subcommand's own arguments (Trainer.fit's, past the data):
+    # where it continued from and how that was loaded, whichever this Lightning has.
+    data = ("self", "model", "train_dataloaders", "val_dataloaders", "datamodule")
+    config.update({p: None for p in inspect.signature(Trainer.fit).parameters if p not in data})
     (run.folder / "version_0" / "config.yaml").write_text(yaml.safe_dump(json.loads(json.dumps(config, default=str))))
 
 
