@@ -35,8 +35,14 @@ sections:
       in-training rollouts every ~500 steps) and the last each scored over 50 episodes. A task
       that both methods solve, or neither, cannot show an ordering.
 
-      10 of the 12 runs (the two at horizon 32 are still to finish; U-DiT's is the
-      same training as the diagnostics' `udit-h32`, shared between the grids). Lift with 10
+      11 of the 12 runs are scored; DP-U's at horizon 32 is trained and its scoring is still to
+      finish. At the paper's 32-step chunk both methods fail on Lift: U-DiT scores 0.04 at its
+      best checkpoint and 0.00 at its last (the same training as the diagnostics' `udit-h32`,
+      shared between the grids), and both scored 0 of 10 at each of their four in-training
+      rollouts, in two trainings each (the first pair was lost with its machine before it was
+      scored). The diagnostics below find why: Diffusion Policy's window padding leaves most of
+      each short scripted demo out at horizon 32, and with every step a window's present U-DiT
+      at 32 scores as it does at 16. The study runs at horizon 16. Lift with 10
       demonstrations gives the largest gap (U-DiT 0.84 against DP-U's 0.60 at its best
       checkpoint, 0.74 at its last) at the lowest cost (15-18 minutes a run, and short successful
       episodes), so it is the study's benchmark. NutAssemblySquare is at zero for both at this
@@ -181,10 +187,27 @@ sections:
       the rest of the episode as the present. `h32_padded` is h32 with `--data.pad_after
       horizon` (every step a window's present), to test that explanation.
 
-      So far 1 of the 7 new runs is scored. Capacity per stage: `udit-deep` (2 blocks a stage
-      at width 48) scores 0.75 over its top 3 checkpoints (0.58, 0.80, 0.86; last 0.86) against
-      the table's U-DiT at 0.79 (last 0.84), inside one another's 50-episode intervals: at seed
-      0, deeper and narrower stages do not lift U-DiT.
+      6 of the 7 new runs are scored; `dit-h32` is still to train. Capacity per stage:
+      `udit-deep` (2 blocks a stage at width 48) scores 0.75 over its top 3 checkpoints (0.58,
+      0.80, 0.86; last 0.86) against the table's U-DiT at 0.79 (last 0.84), inside one another's
+      50-episode intervals: at seed 0, deeper and narrower stages do not lift U-DiT.
+
+      Training length: at 4000 steps (its own cosine schedule) U-DiT scores 0.85 over its top 3
+      checkpoints (0.82, 0.86, 0.88; last 0.88) and DiT 0.82 (0.80, 0.78, 0.88; last 0.90), each
+      a little above its 2000-step run (0.79, last 0.84, for both). U-DiT − DiT is +0.03
+      ([-0.12, +0.18] over the episodes) against 0.00 at 2000 steps: twice the budget lifts both
+      alike, by 0.03-0.06, inside the 50-episode intervals, and opens no gap either way. In the
+      in-training rollouts (the curves below) DiT first reaches 10 of 10 at 1500 steps and U-DiT
+      at 2500, and both stay at 9-10 of 10 after.
+
+      Horizon 32: with Diffusion Policy's padding U-DiT scores 0.01 (0.04, 0.00, 0.00; last
+      0.00), and 0 of 10 at each in-training rollout. With every demo step a window's present
+      (`h32_padded`) the same U-DiT scores 0.81 (0.78, 0.80, 0.86; last 0.86), level with its
+      16-step run (0.79), and DiT 0.84 (0.82, 0.88, 0.82; last 0.82); U-DiT − DiT is -0.03
+      ([-0.18, +0.12]), undecided as at 16. So the failure at horizon 32 was the training
+      windows on 32-37-step demos, not the chunk length: at seed 0 the explanation holds, and at
+      the paper's horizon, once the windows cover the demos, U-DiT and DiT are as level as at 16.
+      On demos several times the chunk long the default padding leaves out only a short tail. DiT's h32 run with the default padding is the one still to train.
     claims: [[udit-table, dit-table], [udit-h32, dit-h32], [udit-h32_padded, dit-h32_padded], [udit-long, dit-long]]
   - grid: robustness
     title: "Robustness: two-camera U-DiT against DP-U under light, distractors, table and camera changes (Lift)"
