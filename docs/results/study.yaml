@@ -23,6 +23,11 @@ intro: |
   `stack-causal` seed 1) draws other random
   numbers from there than an unbroken run would (its checkpoint holds no random generator
   state); those reruns repeat the cell only within its interval.
+
+  **Cost.** The study does not fit the 8 hours of this CPU it was planned for. Its grids
+  (robustness aside) hold 69 trainings so far, 30.4 hours of training minutes summed from the
+  CSVs (a run shared between grids once), about 15 hours of wall time two at a time, before
+  the evaluations. Each table's `train min` column gives its share.
 sections:
   - grid: pilot
     title: "Pilot: which task separates the methods"
