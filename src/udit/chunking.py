@@ -13,11 +13,13 @@ to execute. A policy executes ``n_action_steps`` actions from ``now`` before it 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal, get_args
 
 from udit.errors import UditError
 
 # How far a training window may run past a demo's end (``ChunkGeometry.window_starts``).
-PAD_AFTER = ("action_steps", "horizon")
+PadAfter = Literal["action_steps", "horizon"]
+PAD_AFTER = get_args(PadAfter)
 
 
 @dataclass(frozen=True)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import time
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import lightning as L
 import numpy as np
@@ -14,7 +14,7 @@ from lightning.pytorch.utilities.rank_zero import rank_zero_only
 from torch.utils.data import DataLoader
 
 from udit import actions as actions_lib
-from udit.chunking import ChunkGeometry
+from udit.chunking import ChunkGeometry, PadAfter
 from udit.data.robomimic import (
     LOWDIM_KEYS,
     Demos,
@@ -88,7 +88,7 @@ class RobomimicDataModule(L.LightningDataModule):
         demo_workers: NonNegativeInt = 2,
         action_space: actions_lib.ActionSpace = "delta",
         images_in_memory_gb: NonNegativeFloat = 8.0,
-        pad_after: Literal["action_steps", "horizon"] = "action_steps",
+        pad_after: PadAfter = "action_steps",
     ) -> None:
         super().__init__()
         name = f"{demo_task.lower()}_scripted_{demo_episodes}" + (f"_{demo_image_size}px" if demo_cameras else "")
