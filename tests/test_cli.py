@@ -299,6 +299,12 @@ def test_a_resume_with_other_model_arguments_changes_nothing_and_names_them(lift
          "without --ckpt_path"),
         (["--model", "ACTPolicy", "--model.horizon", "16"], "it holds a DiffusionPolicy, this config builds an "
          "ACTPolicy; resume with the checkpoint's config or start a new run"),
+        # config.yaml would be rewritten with the new data, and a grid would take the run for that training.
+        (["--data.n_demos", "3", "--data.batch_size", "16"], "it was trained on other data (data.batch_size 32 "
+         "there, 16 here; data.n_demos None there, 3 here); resume with the same data arguments, or start a "
+         "new run without --ckpt_path"),
+        (["--data.pad_after", "horizon"], "it was trained on other data (data.pad_after 'action_steps' there, "
+         "'horizon' here); resume with the same data arguments, or start a new run without --ckpt_path"),
     ]:
         # tiny() sets diffusion knobs that ACT refuses: the ACT resume is given only what it takes.
         base = args if flags[0] != "--model" else [a for a in args if a not in (
@@ -308,6 +314,15 @@ def test_a_resume_with_other_model_arguments_changes_nothing_and_names_them(lift
         assert result.stderr.strip().splitlines() == [f"udit: error: --ckpt_path {last}: {message}"]
         assert files() == before  # config.yaml, checkpoints and wandb files untouched
     assert sorted(p.name for p in runs.iterdir()) == ["version_0"]
+    # Where the file lives and how it is read are not the data: a dataset moved resumes.
+    moved = tmp_path / "scratch" / lift_hdf5.name
+    moved.parent.mkdir()
+    moved.write_bytes(lift_hdf5.read_bytes())
+    flags = [moved if a == str(lift_hdf5) else a for a in args]
+    result = run_udit(*map(str, flags), "--data.num_workers", "1", "--trainer.max_steps", "6", "--ckpt_path", "last",
+                      timeout=300)
+    assert result.returncode == 0, result.stderr[-2000:]
+    assert str(moved) in (run / "config.yaml").read_text()
 
 
 @pytest.mark.slow

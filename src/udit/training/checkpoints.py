@@ -21,7 +21,7 @@ import warnings
 import zipfile
 from dataclasses import replace
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import safetensors.torch
 import torch
@@ -33,6 +33,9 @@ from udit.sim.env import check_env
 from udit.sim.evaluate import Evaluation, check_video_size, evaluate, video_spec, write_video
 from udit.sim.perturb import check_applies, check_builds, condition_name, perturbed, write_contact_sheet
 from udit.sim.perturb import parse as parse_perturbations
+
+if TYPE_CHECKING:
+    import lightning as L
 
 
 def load_policy(ckpt_path: str | Path, device: str = "cpu") -> Policy:
@@ -196,11 +199,13 @@ def _archive_or_pickle(path: Path) -> bool:
     return True
 
 
-def check_resume(ckpt_path: str | Path, policy: Policy) -> None:
-    """Refuse to resume from a checkpoint whose policy class or model arguments differ from ``policy``'s.
+def check_resume(ckpt_path: str | Path, policy: Policy, datamodule: L.LightningDataModule | None = None) -> None:
+    """Refuse to resume from a checkpoint whose policy class or model arguments differ from ``policy``'s,
+    or whose data (``datamodule``'s state, where the checkpoint holds one) differs.
 
-    Called before anything of the run is written: a resume that would fail (a size mismatch) or
-    silently keep the checkpoint's values (its optimizer state holds the old ``lr``) changes nothing.
+    Called before anything of the run is written: a resume that would fail (a size mismatch), silently
+    keep the checkpoint's values (its optimizer state holds the old ``lr``) or record other data than
+    half the run trained on (config.yaml is rewritten) changes nothing.
     """
     path = Path(ckpt_path)
     checkpoint = read_checkpoint(path)  # whole, so a file that is no archive is named as such
@@ -212,15 +217,28 @@ def check_resume(ckpt_path: str | Path, policy: Policy) -> None:
                         "start a new run")
     defaults = {k: p.default for cls in reversed(type(policy).__mro__) if issubclass(cls, Policy)
                 for k, p in inspect.signature(cls.__init__).parameters.items()}
-    saved, given = checkpoint["hyper_parameters"], dict(policy.hparams)
-    differ = [k for k in sorted(set(saved) | set(given))
-              if _plain(saved.get(k, defaults.get(k))) != _plain(given.get(k, defaults.get(k)))]
+    differ = _differing(checkpoint["hyper_parameters"], dict(policy.hparams), defaults)
     if differ:
-        shown = "; ".join(f"model.{k} {_plain(saved.get(k, defaults.get(k)))!r} there, "
-                          f"{_plain(given.get(k, defaults.get(k)))!r} here" for k in differ[:4])
+        shown = "; ".join(f"model.{k} {there!r} there, {here!r} here" for k, there, here in differ[:4])
         more = f" and {len(differ) - 4} more" if len(differ) > 4 else ""
         raise UditError(f"--ckpt_path {path}: it was trained with other model arguments ({shown}{more}); resume "
                         "with the same ones, or start a new run without --ckpt_path")
+    saved = checkpoint.get(type(datamodule).__qualname__) if datamodule is not None else None
+    if saved:  # absent from checkpoints saved before the data was recorded: nothing to compare
+        differ = _differing(saved, datamodule.state_dict())
+        if differ:
+            shown = "; ".join(f"data.{k} {there!r} there, {here!r} here" for k, there, here in differ)
+            raise UditError(f"--ckpt_path {path}: it was trained on other data ({shown}); resume with the same "
+                            "data arguments, or start a new run without --ckpt_path")
+
+
+def _differing(saved: dict[str, Any], given: dict[str, Any],
+               defaults: dict[str, Any] | None = None) -> list[tuple[str, Any, Any]]:
+    """(key, saved value, given value) for each key whose values differ, an absent key at its default."""
+    defaults = defaults or {}
+    pairs = {k: (_plain(saved.get(k, defaults.get(k))), _plain(given.get(k, defaults.get(k))))
+             for k in sorted(set(saved) | set(given))}
+    return [(k, there, here) for k, (there, here) in pairs.items() if there != here]
 
 
 def _plain(value: Any) -> Any:

@@ -247,7 +247,7 @@ class UditCLI(LightningCLI):
     def instantiate_trainer(self, **kwargs: Any) -> Any:
         if self.subcommand == "fit" and self.config.fit.ckpt_path:
             # Before the Trainer, its logger and config.yaml: a resume that cannot work changes nothing.
-            check_resume(self.config.fit.ckpt_path, self.model)
+            check_resume(self.config.fit.ckpt_path, self.model, self.datamodule)
         if self.subcommand is not None:
             # The data is read and checked (NaN, masks, windows) before the Trainer prints its device
             # lines, so a bad file is the only line; the trainer's own setup then finds it loaded.

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import time
 from pathlib import Path
 from typing import Any
@@ -108,6 +109,17 @@ class RobomimicDataModule(L.LightningDataModule):
         self._meta: dict[str, Any] | None = None
         self.train_demos: Demos | None = None
         self.valid_demos: Demos | None = None
+
+    # What a run trains on, saved in its checkpoints (Lightning's datamodule state) so that a resume on
+    # other data is refused (``check_resume``) rather than recorded as one training. Left out: where
+    # the file lives and how it is read (a dataset moved to a cluster's scratch is the same data), and
+    # the chunk, which the model's arguments fix.
+    TRAINING = ("obs_keys", "n_demos", "batch_size", "train_filter", "valid_filter", "demo_task",
+                "demo_episodes", "demo_seed", "demo_cameras", "demo_image_size", "action_space", "pad_after")
+
+    def state_dict(self) -> dict[str, Any]:
+        # Plain JSON values: jsonargparse's PositiveInt is an int subclass, which a safe load refuses.
+        return json.loads(json.dumps({k: getattr(self, k) for k in self.TRAINING}))
 
     def prepare_data(self) -> None:
         """Collect the default scripted dataset when it is missing (a user's path must exist)."""
