@@ -159,6 +159,22 @@ def test_paper_act_config_builds_the_act_policy(camera_hdf5: Path) -> None:
     assert cli.model.hparams.obs_encoder == "resnet18" and len(cli.model.obs_encoder.cameras) == 2
 
 
+@pytest.mark.parametrize("name", ["udit", "dit", "dp_unet", "dp_unet_93m", "dp_transformer", "act"])
+def test_paper_configs_train_on_every_step_of_a_short_scripted_demo(name: str) -> None:
+    """At the paper's 32-step chunk, Diffusion Policy's padding would make only 11 of a 34-step scripted
+    Lift demo's steps a window's present (4 for ACT, which executes one step at a time); the CPU study's
+    horizon-32 runs failed on it. The GPU grids' configs cover every step."""
+    from udit.chunking import ChunkGeometry
+    from udit.training.cli import UditCLI
+
+    config = UditCLI(["--config", str(PAPER_CONFIGS / f"{name}.yaml")], run=False, instantiate=False).config
+    model, data = config.model.init_args, config.data
+    geometry = ChunkGeometry(model.horizon, model.n_obs_steps, model.n_action_steps)
+    presents = [start + geometry.now for start in geometry.window_starts(34, data.pad_after)]
+    assert model.horizon == 32 and presents == list(range(34))
+    assert len(geometry.window_starts(34, "action_steps")) <= 11
+
+
 CPU_CONFIGS = PAPER_CONFIGS.parent / "cpu"
 
 

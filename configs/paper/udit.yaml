@@ -10,6 +10,10 @@
 # The noise network is sized to the paper's ~93M parameters: stage widths 256 / 512 / 1024 with
 # 2 / 2 / 3 AdaLN blocks (94.6M; `udit params --config configs/paper/udit.yaml`). DiT and DP-U in
 # this folder are matched to it within 3%. Swap the task with --data.demo_task (or --data.path).
+# Every demo step is the present of one training window (pad_after: horizon): scripted Lift demos are
+# 32-37 steps, and Diffusion Policy's padding would leave all but their first 9-14 steps out at this
+# chunk. The CPU study's low-dim U-DiT at horizon 32 scored 0.01 with that padding and 0.81 with this
+# (docs/results.md, the diagnostics' h32 cells).
 base: ../udit.yaml
 trainer:
   max_epochs: 1500
@@ -37,6 +41,7 @@ data:
   action_space: absolute
   demo_cameras: [agentview, robot0_eye_in_hand]
   demo_image_size: 84
+  pad_after: horizon
 checkpoint:
   every_n_epochs: 50
 rollout:
