@@ -18,16 +18,19 @@ intro: |
   episode: `lift_d10-symmetric` seed 0, rerun from a fresh clone on 2026-12-21, collected the same
   demonstration file bit for bit, logged the same losses, and scored 0.62, 0.88, 0.90 and 0.90 on
   its four checkpoints, as the table does, with every one of the 200 episodes' outcome and length
-  the same. Another CPU, torch build or thread count changes the arithmetic, and a run continued
+  the same; and the whole `lift_d10-causal` cell (`udit grid configs/grid/ablations.yaml --cells
+  lift_d10-causal --jobs 2`, three seeds), rerun from a fresh clone on 2026-12-22, scored 0.800
+  [0.767, 0.833] with all 12 checkpoint scores and all 12 in-training rollouts as in the CSVs.
+  Another CPU, torch build or thread count changes the arithmetic, and a run continued
   from its `last.ckpt` (so far DP-T's seed 1, the symmetric decoder's seeds 1 and 2, and
   `stack-causal` seed 1) draws other random
   numbers from there than an unbroken run would (its checkpoint holds no random generator
   state); those reruns repeat the cell only within its interval.
 
   **Cost.** The study does not fit the 8 hours of this CPU it was planned for. Its grids
-  (robustness aside) hold 69 trainings so far, 30.4 hours of training minutes summed from the
-  CSVs (a run shared between grids once), about 15 hours of wall time two at a time, before
-  the evaluations. Each table's `train min` column gives its share.
+  (robustness aside) hold 72 trainings, 32.4 hours of training minutes summed from the
+  CSVs (a run shared between grids once), about 16 hours of wall time two at a time, before
+  the evaluations. Each table's `train min` column gives each cell's mean minutes per run.
 sections:
   - grid: pilot
     title: "Pilot: which task separates the methods"
@@ -40,10 +43,10 @@ sections:
       in-training rollouts every ~500 steps) and the last each scored over 50 episodes. A task
       that both methods solve, or neither, cannot show an ordering.
 
-      11 of the 12 runs are scored; DP-U's at horizon 32 is trained and its scoring is still to
-      finish. At the paper's 32-step chunk both methods fail on Lift: U-DiT scores 0.04 at its
-      best checkpoint and 0.00 at its last (the same training as the diagnostics' `udit-h32`,
-      shared between the grids), and both scored 0 of 10 at each of their four in-training
+      All 12 runs are scored. At the paper's 32-step chunk both methods fail on Lift: U-DiT
+      scores 0.04 at its best checkpoint and 0.00 at its last (the same training as the
+      diagnostics' `udit-h32`, shared between the grids), DP-U 0 of 50 at each of its four
+      kept checkpoints, and both scored 0 of 10 at each of their four in-training
       rollouts, in two trainings each (the first pair was lost with its machine before it was
       scored). The diagnostics below find why: Diffusion Policy's window padding leaves most of
       each short scripted demo out at horizon 32, and with every step a window's present U-DiT
@@ -51,7 +54,8 @@ sections:
       demonstrations gives the largest gap (U-DiT 0.84 against DP-U's 0.60 at its best
       checkpoint, 0.74 at its last) at the lowest cost (15-18 minutes a run, and short successful
       episodes), so it is the study's benchmark. NutAssemblySquare is at zero for both at this
-      budget (no in-training rollout above 0.0; 0.00 and 0.04 over 50 episodes), and Door is at
+      budget (no in-training rollout above 0.0; over 50 episodes 0.00 for both at the best
+      checkpoint, U-DiT 0.04 and DP-U 0.00 at the last), and Door is at
       the ceiling (U-DiT 1.00, DP-U 0.92 / 0.96): neither can carry an ordering. PickPlaceCan
       (0.62 against 0.50 / 0.64) and Stack (0.84 against 0.88) show none at this budget; Stack
       stays in the ablation table, where the paper's claim is about a two-stage task. With one
@@ -88,7 +92,7 @@ sections:
       have not learned Lift from 10 demonstrations in 2000 steps, so their gap to U-DiT says as much about this budget
       as about the architectures; U-DiT against DiT and DP-U are the comparisons this budget can
       carry. Over the picks' three seeds, U-DiT (0.78), DiT (0.81) and DP-U (0.77) are inside
-      one another's intervals: DiT is 0.03 above U-DiT ([-0.09, +0.03] over the seeds) and U-DiT
+      one another's intervals: DiT is 0.03 above U-DiT (U-DiT − DiT -0.03, [-0.09, +0.03] over the seeds) and U-DiT
       0.01 above DP-U ([-0.10, +0.11]), so on this benchmark at this budget the paper's U-DiT >
       DiT > DP-U is neither confirmed nor contradicted: the intervals cannot decide it. U-DiT is
       the steadiest of the three (0.76-0.79 over its seeds, 0.84 at every last checkpoint; DiT
@@ -97,7 +101,11 @@ sections:
       gap moves. Over their three seeds DP-T scores 0.18 (0.23, 0.13, 0.19; last checkpoint
       0.21) and ACT 0.09 (0.09, 0.07, 0.11; last 0.13): U-DiT is 0.59 above DP-T ([0.49, 0.70])
       and 0.68 above ACT ([0.64, 0.73]), DiT 0.62 above DP-T ([0.53, 0.72]): the paper's
-      ordering, read with the budget caveat above.
+      ordering, read with the budget caveat above. Among the baselines the real arm has ACT
+      (0.55) above DP-U (0.51) and DP-T (0.49): here DP-U is 0.59 above DP-T ([0.48, 0.69]),
+      which agrees, but ACT is 0.68 below DP-U ([-0.78, -0.58]), which disagrees, and 0.09
+      below DP-T ([-0.19, +0.01]), which the interval cannot decide; ACT's place is the one
+      ordering this table reverses, and it is the method this budget suits least.
       Training minutes follow what else the machine ran more than the method (DP-U's 1000-step
       run took 19.7 minutes beside the test suite, its 2000-step run 6.7), so they are not a
       speed comparison: `benchmarks/` measures that.
@@ -105,7 +113,8 @@ sections:
     paper_note: >-
       the real arm's mean over its 4 tasks, 20 trials each (table 2). On RLBench the paper gives
       only the gaps: U-DiT 6 points above DiT, 10 above DP-U and 17 above DP-T (mean of 12 tasks).
-    claims: [[udit, dit], [udit, unet], [udit, transformer], [udit, act], [dit, unet], [dit, transformer]]
+    claims: [[udit, dit], [udit, unet], [udit, transformer], [udit, act], [dit, unet], [dit, transformer], [dit, act],
+             [act, unet], [act, transformer], [unet, transformer]]
   - grid: ablations
     title: "Ablations of U-DiT (Lift from 10 demonstrations; Stack for the causal mask)"
     text: |
@@ -159,7 +168,7 @@ sections:
       (of 112 collected), at one recipe for both (lr 1e-3, 2000 steps), fixed before the results.
 
       Complete (12 runs, 6 shared with the backbone table). From 10 demonstrations DiT is 0.03
-      above U-DiT (0.81 against 0.78; [-0.09, +0.03] over the seeds), where the paper has U-DiT
+      above U-DiT (0.81 against 0.78; U-DiT − DiT -0.03, [-0.09, +0.03] over the seeds), where the paper has U-DiT
       ahead (23 against 18 on RLBench): the interval holds zero, so this table cannot decide the
       paper's claim, and what it shows leans the other way. From 100 demonstrations both are at
       the ceiling: U-DiT 0.97 (0.98, 0.97, 0.97; 1.00 at every last checkpoint) and DiT 0.97
@@ -192,7 +201,7 @@ sections:
       the rest of the episode as the present. `h32_padded` is h32 with `--data.pad_after
       horizon` (every step a window's present), to test that explanation.
 
-      6 of the 7 new runs are scored; `dit-h32` is still to train. Capacity per stage:
+      All 7 new runs are scored. Capacity per stage:
       `udit-deep` (2 blocks a stage at width 48) scores 0.75 over its top 3 checkpoints (0.58,
       0.80, 0.86; last 0.86) against the table's U-DiT at 0.79 (last 0.84), inside one another's
       50-episode intervals: at seed 0, deeper and narrower stages do not lift U-DiT.
@@ -200,19 +209,22 @@ sections:
       Training length: at 4000 steps (its own cosine schedule) U-DiT scores 0.85 over its top 3
       checkpoints (0.82, 0.86, 0.88; last 0.88) and DiT 0.82 (0.80, 0.78, 0.88; last 0.90), each
       a little above its 2000-step run (0.79, last 0.84, for both). U-DiT − DiT is +0.03
-      ([-0.12, +0.18] over the episodes) against 0.00 at 2000 steps: twice the budget lifts both
+      ([-0.11, +0.18] over the episodes) against 0.00 at 2000 steps: twice the budget lifts both
       alike, by 0.03-0.06, inside the 50-episode intervals, and opens no gap either way. In the
       in-training rollouts (the curves below) DiT first reaches 10 of 10 at 1500 steps and U-DiT
       at 2500, and both stay at 9-10 of 10 after.
 
       Horizon 32: with Diffusion Policy's padding U-DiT scores 0.01 (0.04, 0.00, 0.00; last
-      0.00), and 0 of 10 at each in-training rollout. With every demo step a window's present
+      0.00) and DiT 0.00 (0 of 50 at each of its four kept checkpoints), and both 0 of 10 at
+      each in-training rollout, as the pilot's DP-U. With every demo step a window's present
       (`h32_padded`) the same U-DiT scores 0.81 (0.78, 0.80, 0.86; last 0.86), level with its
       16-step run (0.79), and DiT 0.84 (0.82, 0.88, 0.82; last 0.82); U-DiT − DiT is -0.03
       ([-0.18, +0.12]), undecided as at 16. So the failure at horizon 32 was the training
       windows on 32-37-step demos, not the chunk length: at seed 0 the explanation holds, and at
       the paper's horizon, once the windows cover the demos, U-DiT and DiT are as level as at 16.
-      On demos several times the chunk long the default padding leaves out only a short tail. DiT's h32 run with the default padding is the one still to train.
+      On demos several times the chunk long the default padding leaves out only a short tail; the
+      GPU-sized grids (`configs/grid/paper/`, horizon 32 on the same short scripted demos) train
+      with `pad_after: horizon` for this reason.
     claims: [[udit-table, dit-table], [udit-h32, dit-h32], [udit-h32_padded, dit-h32_padded], [udit-long, dit-long]]
   - grid: robustness
     title: "Robustness: two-camera U-DiT against DP-U under light, distractors, table and camera changes (Lift)"
