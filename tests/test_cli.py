@@ -414,6 +414,46 @@ def test_ddp_on_two_cpu_processes_counts_every_rollout_episode_once(lift_hdf5: P
     assert videos == ["step0000004_seed100000.mp4", "step0000004_seed100002.mp4"]
 
 
+# Rank 1 of a DDP run alone draws a non-finite loss from step 2 on (a batch the other rank never sees).
+POISON_RANK_1 = """
+import os
+if os.environ.get("LOCAL_RANK") == "1":
+    import udit.policy
+    honest = udit.policy.DiffusionPolicy.loss
+    def loss(self, batch, generator=None):
+        value = honest(self, batch, generator)
+        return value * float("nan") if self.training and self.global_step >= 2 else value
+    udit.policy.DiffusionPolicy.loss = loss
+"""
+
+
+@pytest.mark.slow
+def test_a_non_finite_loss_on_one_ddp_rank_stops_every_rank_in_one_line(lift_hdf5: Path, tmp_path: Path) -> None:
+    """Were rank 1 to stop alone, rank 0 would wait in the gradients' all-reduce for a peer that left:
+    a SLURM job that hangs, or dies in a collective's traceback, instead of naming the loss."""
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "sitecustomize.py").write_text(POISON_RANK_1)
+    env = fresh_env()
+    env["PYTHONPATH"] = os.pathsep.join([str(site), *filter(None, [env.get("PYTHONPATH")])])
+    runs = tmp_path / "runs"
+    result = subprocess.run([*UDIT, *tiny(lift_hdf5, runs, "--trainer.accelerator", "cpu", "--trainer.devices", "2",
+                                          "--trainer.strategy", "ddp", "--trainer.max_steps", "6",
+                                          "--rollout.n_episodes", "0", "--wandb.mode", "disabled")],
+                            capture_output=True, text=True, env=env, cwd=ROOT, timeout=300)
+    assert result.returncode == 2, result.stderr[-3000:]
+    errors = sorted(line for line in result.stderr.splitlines() if line.startswith("udit: error:"))
+    assert errors == [
+        "udit: error: the training loss is nan at step 2: training stopped before a non-finite model was saved "
+        "(check the data, or lower --model.lr)",
+        "udit: error: the training loss is not finite on another process at step 2: training stopped before a "
+        "non-finite model was saved (check the data, or lower --model.lr)",
+    ], result.stderr[-3000:]
+    assert "Traceback" not in result.stderr
+    for ckpt in (runs / "version_0" / "checkpoints").glob("*.ckpt"):
+        load_policy(ckpt)  # refuses a non-finite weight
+
+
 @pytest.mark.slow
 def test_act_trains_rolls_out_and_evaluates_from_the_same_config(lift_hdf5: Path, tmp_path: Path,
                                                                  capsys: pytest.CaptureFixture) -> None:

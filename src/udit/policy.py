@@ -173,8 +173,13 @@ class Policy(L.LightningModule, abc.ABC):
 
     def training_step(self, batch: dict[str, Any], batch_idx: int) -> Tensor:
         loss = self.loss(batch)
-        if not torch.isfinite(loss):
-            raise UditError(f"the training loss is {loss.item()} at step {self.global_step}: training stopped "
+        finite = bool(torch.isfinite(loss))
+        # Every DDP rank stops at the same step, or the others would wait in the gradients' all-reduce for
+        # a peer that left (a hang under NCCL until its timeout, a collective's traceback under gloo).
+        strategy = self._trainer.strategy if self._trainer is not None else None
+        if not (strategy.reduce_boolean_decision(finite, all=True) if strategy is not None else finite):
+            what = loss.item() if not finite else "not finite on another process"
+            raise UditError(f"the training loss is {what} at step {self.global_step}: training stopped "
                             "before a non-finite model was saved (check the data, or lower --model.lr)")
         self.log("train/loss", loss, prog_bar=True, batch_size=len(batch["action"]))
         self.log("train/lr", self.optimizers().param_groups[0]["lr"], batch_size=len(batch["action"]))
