@@ -427,20 +427,36 @@ if os.environ.get("LOCAL_RANK") == "1":
 """
 
 
+# Rank 1 of a DDP run alone runs out of memory when it acts in a rollout.
+FAIL_RANK_1_ROLLOUT = """
+import os
+if os.environ.get("LOCAL_RANK") == "1":
+    import udit.policy
+    def act(self, obs):
+        raise RuntimeError("out of memory")
+    udit.policy.Policy.act = act
+"""
+
+
+def ddp_run_with(site_code: str, tmp_path: Path, *flags: str) -> subprocess.CompletedProcess:
+    """A two-process CPU DDP fit whose processes first run ``site_code`` (a sitecustomize)."""
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "sitecustomize.py").write_text(site_code)
+    env = fresh_env()
+    env["PYTHONPATH"] = os.pathsep.join([str(site), *filter(None, [env.get("PYTHONPATH")])])
+    return subprocess.run([*UDIT, *flags, "--trainer.accelerator", "cpu", "--trainer.devices", "2",
+                           "--trainer.strategy", "ddp", "--wandb.mode", "disabled"],
+                          capture_output=True, text=True, env=env, cwd=ROOT, timeout=300)
+
+
 @pytest.mark.slow
 def test_a_non_finite_loss_on_one_ddp_rank_stops_every_rank_in_one_line(lift_hdf5: Path, tmp_path: Path) -> None:
     """Were rank 1 to stop alone, rank 0 would wait in the gradients' all-reduce for a peer that left:
     a SLURM job that hangs, or dies in a collective's traceback, instead of naming the loss."""
-    site = tmp_path / "site"
-    site.mkdir()
-    (site / "sitecustomize.py").write_text(POISON_RANK_1)
-    env = fresh_env()
-    env["PYTHONPATH"] = os.pathsep.join([str(site), *filter(None, [env.get("PYTHONPATH")])])
     runs = tmp_path / "runs"
-    result = subprocess.run([*UDIT, *tiny(lift_hdf5, runs, "--trainer.accelerator", "cpu", "--trainer.devices", "2",
-                                          "--trainer.strategy", "ddp", "--trainer.max_steps", "6",
-                                          "--rollout.n_episodes", "0", "--wandb.mode", "disabled")],
-                            capture_output=True, text=True, env=env, cwd=ROOT, timeout=300)
+    result = ddp_run_with(POISON_RANK_1, tmp_path, *tiny(lift_hdf5, runs, "--trainer.max_steps", "6",
+                                                         "--rollout.n_episodes", "0"))
     assert result.returncode == 2, result.stderr[-3000:]
     errors = sorted(line for line in result.stderr.splitlines() if line.startswith("udit: error:"))
     assert errors == [
@@ -452,6 +468,21 @@ def test_a_non_finite_loss_on_one_ddp_rank_stops_every_rank_in_one_line(lift_hdf
     assert "Traceback" not in result.stderr
     for ckpt in (runs / "version_0" / "checkpoints").glob("*.ckpt"):
         load_policy(ckpt)  # refuses a non-finite weight
+
+
+@pytest.mark.slow
+def test_a_rollout_that_fails_on_one_ddp_rank_stops_every_rank_in_one_line(lift_hdf5: Path, tmp_path: Path) -> None:
+    """The other rank would otherwise wait in the gather of the rollout's episodes."""
+    result = ddp_run_with(FAIL_RANK_1_ROLLOUT, tmp_path, *tiny(lift_hdf5, tmp_path / "runs", "--trainer.max_steps",
+                                                               "4", "--rollout.n_episodes", "2",
+                                                               "--rollout.max_steps", "8"))
+    assert result.returncode == 2, result.stderr[-3000:]
+    errors = sorted(line for line in result.stderr.splitlines() if line.startswith("udit: error:"))
+    assert errors == [
+        "udit: error: DiffusionPolicy failed at step 0 of seed 100001: RuntimeError: out of memory",
+        "udit: error: a rollout failed in another process, whose line says why: every process stopped",
+    ], result.stderr[-3000:]
+    assert "Traceback" not in result.stderr
 
 
 @pytest.mark.slow

@@ -210,19 +210,26 @@ class RolloutCallback(L.Callback):
 
     def _rollout(self, trainer: L.Trainer, policy: Any, env_args: dict[str, Any], seeds: list[int],
                  video: VideoSpec) -> Evaluation:
-        """This rank's episodes; a stop on any rank (a SIGTERM) ends the run on every rank."""
+        """This rank's episodes; a stop (a SIGTERM) or a failure on any rank ends the run on every rank."""
         was_training = policy.training
         policy.eval()
+        mine, error = None, None
         try:
             # Rank 0 draws a bar with the running success rate, where the trainer draws its own.
             progress = trainer.is_global_zero and trainer.progress_bar_callback is not None
             mine = evaluate(policy, env_args, seeds, self.max_steps, n_workers=self.n_workers, video=video,
                             progress=progress, stop=lambda: trainer.received_sigterm, n_envs=self.n_envs)
         except EvaluationStopped:
-            mine = None
+            pass
+        except Exception as e:  # a non-finite action, or out of memory: on this rank alone
+            error = e
         finally:
             policy.train(was_training)
-        # Every rank stops if any was told to, before the gather that would wait for the stopped one.
+        # Every rank stops if any failed or was told to, before the gather that would wait for that one.
+        if trainer.strategy.reduce_boolean_decision(error is not None, all=False):
+            if error is not None:
+                raise error
+            raise UditError("a rollout failed in another process, whose line says why: every process stopped")
         stopped = mine is None or trainer.received_sigterm
         if trainer.strategy.reduce_boolean_decision(stopped, all=False) or mine is None:
             raise SIGTERMException
