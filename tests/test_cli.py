@@ -11,6 +11,8 @@ import time
 from collections.abc import Callable
 from pathlib import Path
 
+import h5py
+import numpy as np
 import pytest
 import torch
 import yaml
@@ -293,6 +295,18 @@ def test_a_resume_with_other_model_arguments_changes_nothing_and_names_them(lift
 
     before = files()
     last = run / "checkpoints" / "last.ckpt"
+    with h5py.File(lift_hdf5) as f:
+        train = [n.decode() for n in f["mask/train"][()]]
+        lengths = [f[f"data/{name}/actions"].shape[0] for name in train]
+
+    def steps(n: int) -> int:  # of the first n training demos
+        return sum(lengths[:n])
+
+    fewer = tmp_path / "fewer.hdf5"  # the same file with its last training demo left out of mask/train
+    fewer.write_bytes(lift_hdf5.read_bytes())
+    with h5py.File(fewer, "a") as f:
+        del f["mask/train"]
+        f["mask/train"] = np.array(train[:4], dtype="S")
     for flags, message in [
         (["--model.width", "32", "--model.lr", "0.003"], "it was trained with other model arguments (model.lr 0.001 "
          "there, 0.003 here; model.width 16 there, 32 here); resume with the same ones, or start a new run "
@@ -301,10 +315,14 @@ def test_a_resume_with_other_model_arguments_changes_nothing_and_names_them(lift
          "ACTPolicy; resume with the checkpoint's config or start a new run"),
         # config.yaml would be rewritten with the new data, and a grid would take the run for that training.
         (["--data.n_demos", "3", "--data.batch_size", "16"], "it was trained on other data (data.batch_size 32 "
-         "there, 16 here; data.n_demos None there, 3 here); resume with the same data arguments, or start a "
-         "new run without --ckpt_path"),
+         "there, 16 here; data.n_demos None there, 3 here; training demos 5 there, 3 here; training steps "
+         f"{steps(5)} there, {steps(3)} here); resume with the same data, or start a new run without --ckpt_path"),
         (["--data.pad_after", "horizon"], "it was trained on other data (data.pad_after 'action_steps' there, "
-         "'horizon' here); resume with the same data arguments, or start a new run without --ckpt_path"),
+         "'horizon' here); resume with the same data, or start a new run without --ckpt_path"),
+        # Another file, whatever its name: what it gave the run to train on differs.
+        (["--data.path", str(fewer)], f"it was trained on other data (training demos 5 there, 4 here; training "
+         f"steps {steps(5)} there, {steps(4)} here); resume with the same data, or start a new run without "
+         "--ckpt_path"),
     ]:
         # tiny() sets diffusion knobs that ACT refuses: the ACT resume is given only what it takes.
         base = args if flags[0] != "--model" else [a for a in args if a not in (

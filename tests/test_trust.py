@@ -313,6 +313,47 @@ def test_a_non_finite_loss_or_gradient_stops_training_in_one_line() -> None:
         policy.on_before_optimizer_step(None)
 
 
+def test_a_resume_compares_the_data_a_checkpoint_records_and_refuses_a_garbled_record(lift_hdf5: Path,
+                                                                                     tmp_path: Path) -> None:
+    import h5py
+
+    from udit.training.checkpoints import check_resume
+    from udit.training.datamodule import RobomimicDataModule
+
+    policy = DiffusionPolicy(obs_shapes={"object": [10]}, width=16, head_dim=8)
+    data = RobomimicDataModule(path=str(lift_hdf5), batch_size=32)
+    record = data.state_dict()
+    with h5py.File(lift_hdf5) as f:  # what the file gave the run: its training demos and their steps
+        train = [n.decode() for n in f["mask/train"][()]]
+        steps = sum(f[f"data/{n}/actions"].shape[0] for n in train)
+    assert (record["training demos"], record["training steps"]) == (len(train), steps) and "demo_task" not in record
+
+    def resume(entry: Any = None, **changed: Any) -> None:
+        extra = {} if entry is None else {"RobomimicDataModule": entry}
+        check_resume(small_checkpoint(tmp_path / "run.ckpt", **extra), policy, RobomimicDataModule(
+            path=str(lift_hdf5), batch_size=32, **changed))
+
+    resume()  # a checkpoint from before the data was recorded: nothing to compare
+    resume(record)
+    # A key a later (or earlier) udit does not record is not compared; one the checkpoint lacks is at its default.
+    resume({**{k: v for k, v in record.items() if k != "pad_after"}, "demo_task": "Stack"})
+    with pytest.raises(UditError, match=r"^--ckpt_path \S+run.ckpt: it was trained on other data \(data.batch_size "
+                                        r"64 there, 32 here; data.pad_after 'action_steps' there, 'horizon' here\); "):
+        resume({**record, "batch_size": 64}, pad_after="horizon")
+    with pytest.raises(UditError, match=rf"other data \(training steps {steps + 3} there, {steps} here\)"):
+        resume({**record, "training steps": steps + 3})  # another file at the same path
+    with pytest.raises(UditError, match=r"its 'RobomimicDataModule' entry is str, not the data record a udit "
+                                        r"checkpoint holds$"):
+        resume("garbled")
+    # Scripted data records its collection arguments; [] cameras are none, and a low-dim file has no image size.
+    (tmp_path / "demos").mkdir()
+    (tmp_path / "demos" / "lift_scripted_6.hdf5").write_bytes(lift_hdf5.read_bytes())
+    scripted = [RobomimicDataModule(demo_dir=str(tmp_path / "demos"), demo_episodes=6, demo_cameras=cameras,
+                                    batch_size=32).state_dict() for cameras in ([], None)]
+    assert scripted[0] == scripted[1] == {**record, "demo_task": "Lift", "demo_episodes": 6, "demo_seed": 0,
+                                          "demo_cameras": None}
+
+
 def test_a_fit_that_fails_on_its_data_leaves_no_run_directory(lift_hdf5: Path, tmp_path: Path) -> None:
     import shutil
 

@@ -223,21 +223,39 @@ def check_resume(ckpt_path: str | Path, policy: Policy, datamodule: L.LightningD
         more = f" and {len(differ) - 4} more" if len(differ) > 4 else ""
         raise UditError(f"--ckpt_path {path}: it was trained with other model arguments ({shown}{more}); resume "
                         "with the same ones, or start a new run without --ckpt_path")
-    saved = checkpoint.get(type(datamodule).__qualname__) if datamodule is not None else None
-    if saved:  # absent from checkpoints saved before the data was recorded: nothing to compare
-        differ = _differing(saved, datamodule.state_dict())
-        if differ:
-            shown = "; ".join(f"data.{k} {there!r} there, {here!r} here" for k, there, here in differ)
-            raise UditError(f"--ckpt_path {path}: it was trained on other data ({shown}); resume with the same "
-                            "data arguments, or start a new run without --ckpt_path")
+    if datamodule is not None:
+        _check_same_data(path, checkpoint, datamodule)
 
 
-def _differing(saved: dict[str, Any], given: dict[str, Any],
-               defaults: dict[str, Any] | None = None) -> list[tuple[str, Any, Any]]:
-    """(key, saved value, given value) for each key whose values differ, an absent key at its default."""
+def _check_same_data(path: Path, checkpoint: dict[str, Any], datamodule: L.LightningDataModule) -> None:
+    """Refuse a resume whose data record (the datamodule's state) differs from the checkpoint's. Only
+    what this run records is compared, a key the checkpoint lacks at its default, so a record that
+    gains or loses a key in a later udit still resumes the checkpoints written before."""
+    name = type(datamodule).__qualname__
+    saved = checkpoint.get(name)
+    if saved is None:  # saved before the data was recorded: nothing to compare
+        return
+    if not isinstance(saved, dict):
+        raise UditError(f"--ckpt_path {path}: its '{name}' entry is {type(saved).__name__}, not the data record "
+                        "a udit checkpoint holds")
+    defaults = {k: p.default for k, p in inspect.signature(type(datamodule).__init__).parameters.items()
+                if p.default is not inspect.Parameter.empty}
+    given = datamodule.state_dict()
+    differ = _differing(saved, given, defaults, keys=[k for k in given if k in saved or k in defaults])
+    if differ:
+        shown = "; ".join(f"{'data.' if k in defaults else ''}{k} {there!r} there, {here!r} here"
+                          for k, there, here in differ)
+        raise UditError(f"--ckpt_path {path}: it was trained on other data ({shown}); resume with the same "
+                        "data, or start a new run without --ckpt_path")
+
+
+def _differing(saved: dict[str, Any], given: dict[str, Any], defaults: dict[str, Any] | None = None,
+               keys: list[str] | None = None) -> list[tuple[str, Any, Any]]:
+    """(key, saved value, given value) for each key (of ``keys``, or of either) whose values differ, an
+    absent key at its default."""
     defaults = defaults or {}
     pairs = {k: (_plain(saved.get(k, defaults.get(k))), _plain(given.get(k, defaults.get(k))))
-             for k in sorted(set(saved) | set(given))}
+             for k in sorted(set(saved) | set(given) if keys is None else keys)}
     return [(k, there, here) for k, (there, here) in pairs.items() if there != here]
 
 

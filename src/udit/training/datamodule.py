@@ -111,15 +111,22 @@ class RobomimicDataModule(L.LightningDataModule):
         self.valid_demos: Demos | None = None
 
     # What a run trains on, saved in its checkpoints (Lightning's datamodule state) so that a resume on
-    # other data is refused (``check_resume``) rather than recorded as one training. Left out: where
-    # the file lives and how it is read (a dataset moved to a cluster's scratch is the same data), and
-    # the chunk, which the model's arguments fix.
-    TRAINING = ("obs_keys", "n_demos", "batch_size", "train_filter", "valid_filter", "demo_task",
-                "demo_episodes", "demo_seed", "demo_cameras", "demo_image_size", "action_space", "pad_after")
+    # other data is refused (``check_resume``) rather than recorded as one training: the arguments that
+    # apply to this run, and what the file gave it (its training demos and their steps), which tells
+    # another file at the same path from the same file moved to a cluster's scratch. Left out: where
+    # the file lives and how it is read, and the chunk, which the model's arguments fix.
+    TRAINING = ("obs_keys", "n_demos", "batch_size", "train_filter", "valid_filter", "action_space", "pad_after")
+    SCRIPTED = ("demo_task", "demo_episodes", "demo_seed", "demo_cameras", "demo_image_size")  # without a path
 
     def state_dict(self) -> dict[str, Any]:
+        record = {k: getattr(self, k) for k in self.TRAINING + (self.SCRIPTED if self.scripted else ())}
+        if self.scripted and not self.demo_cameras:  # low-dim: [] is no camera, and no image has a size
+            record["demo_cameras"] = None
+            del record["demo_image_size"]
+        meta = self._read_meta()
+        record |= {"training demos": len(meta["train"]), "training steps": meta["train_steps"]}
         # Plain JSON values: jsonargparse's PositiveInt is an int subclass, which a safe load refuses.
-        return json.loads(json.dumps({k: getattr(self, k) for k in self.TRAINING}))
+        return json.loads(json.dumps(record))
 
     def prepare_data(self) -> None:
         """Collect the default scripted dataset when it is missing (a user's path must exist)."""
@@ -167,10 +174,11 @@ class RobomimicDataModule(L.LightningDataModule):
                         raise UditError(f"{self.path}: mask/{self.train_filter} names no demo to train on")
                 if self.valid_filter and "mask" in f and self.valid_filter in f["mask"]:
                     valid = self._filter(f, self.valid_filter, demos)
-            if self.n_demos is not None:
-                if not 0 < self.n_demos <= len(train):
-                    raise UditError(f"--data.n_demos={self.n_demos}: {self.path} has {len(train)} training demos")
-                train = train[: self.n_demos]
+                if self.n_demos is not None:
+                    if not 0 < self.n_demos <= len(train):
+                        raise UditError(f"--data.n_demos={self.n_demos}: {self.path} has {len(train)} training demos")
+                    train = train[: self.n_demos]
+                train_steps = sum(get_dataset(self.path, f["data"][name], key).shape[0] for name in train)
             if env_args is not None:
                 env_args = with_input_type(parse_env_args(env_args, f"{self.path}: data.attrs['env_args']"),
                                            self.action_space)
@@ -184,6 +192,7 @@ class RobomimicDataModule(L.LightningDataModule):
                 "env_args": env_args,
                 "images_in_memory": image_bytes <= self.images_in_memory_gb * 2**30,
                 "train": train,
+                "train_steps": int(train_steps),
                 "valid": valid,
             }
         return self._meta
