@@ -20,7 +20,9 @@ intro: |
   its four checkpoints, as the table does, with every one of the 200 episodes' outcome and length
   the same; and the whole `lift_d10-causal` cell (`udit grid configs/grid/ablations.yaml --cells
   lift_d10-causal --jobs 2`, three seeds), rerun from a fresh clone on 2026-12-22, scored 0.800
-  [0.767, 0.833] with all 12 checkpoint scores and all 12 in-training rollouts as in the CSVs.
+  [0.767, 0.833] with all 12 checkpoint scores and all 12 in-training rollouts as in the CSVs,
+  as did the `lift_d10-cross_attn` cell (0.533 [0.425, 0.642], the worst ablation), rerun the
+  same way from another fresh clone on the same day.
   Another CPU, torch build or thread count changes the arithmetic, and a run continued
   from its `last.ckpt` (so far DP-T's seed 1, the symmetric decoder's seeds 1 and 2, and
   `stack-causal` seed 1) draws other random
