@@ -456,6 +456,20 @@ if os.environ.get("LOCAL_RANK") == "1":
 """
 
 
+# Rank 0 of a DDP run alone (the process Lightning starts the others from) finds its disk full after step 3.
+FILL_RANK_0_DISK = """
+import os
+if "LOCAL_RANK" not in os.environ:
+    from lightning.pytorch.plugins.io import TorchCheckpointIO
+    honest = TorchCheckpointIO.save_checkpoint
+    def save_checkpoint(self, checkpoint, path, storage_options=None):
+        if checkpoint["global_step"] >= 4:
+            raise OSError(28, "No space left on device")
+        honest(self, checkpoint, path, storage_options)
+    TorchCheckpointIO.save_checkpoint = save_checkpoint
+"""
+
+
 def ddp_run_with(site_code: str, tmp_path: Path, *flags: str) -> subprocess.CompletedProcess:
     """A two-process CPU DDP fit whose processes first run ``site_code`` (a sitecustomize)."""
     site = tmp_path / "site"
@@ -486,6 +500,26 @@ def test_a_non_finite_loss_on_one_ddp_rank_stops_every_rank_in_one_line(lift_hdf
     assert "Traceback" not in result.stderr
     for ckpt in (runs / "version_0" / "checkpoints").glob("*.ckpt"):
         load_policy(ckpt)  # refuses a non-finite weight
+
+
+@pytest.mark.slow
+def test_a_checkpoint_that_cannot_be_written_under_ddp_stops_every_rank_in_one_line(lift_hdf5: Path,
+                                                                                    tmp_path: Path) -> None:
+    """Rank 0 writes the checkpoints; the others wait for it in a barrier, which a failed write skipped."""
+    runs = tmp_path / "runs"
+    result = ddp_run_with(FILL_RANK_0_DISK, tmp_path, *tiny(lift_hdf5, runs, "--trainer.max_steps", "6",
+                                                            "--checkpoint.every_n_epochs", "1",
+                                                            "--rollout.n_episodes", "0"))
+    assert result.returncode == 2, result.stderr[-3000:]
+    errors = sorted(line for line in result.stderr.splitlines() if line.startswith("udit: error:"))
+    folder = runs / "version_0" / "checkpoints"
+    assert len(errors) == 2 and errors[0].startswith(f"udit: error: {folder}/"), result.stderr[-3000:]
+    assert errors[0].endswith(": cannot be written (No space left on device) at step 6; training stopped and the "
+                              "checkpoints saved before it are intact")
+    assert errors[1] == ("udit: error: a checkpoint could not be written in another process, whose line says why: "
+                         "every process stopped")
+    assert "Traceback" not in result.stderr
+    assert [torch.load(p, weights_only=True)["global_step"] for p in folder.glob("*.ckpt")] == [3, 3]  # epoch, last
 
 
 @pytest.mark.slow

@@ -8,6 +8,7 @@ import logging
 import os
 import shutil
 import time
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -27,7 +28,7 @@ from udit.sim.perturb import check_applies, check_builds, perturbed
 from udit.sim.perturb import parse as parse_perturbations
 from udit.training.checkpoints import load_policy, read_checkpoint
 from udit.training.ema import EMA
-from udit.training.runs import ROLLOUTS, Checkpoints, final_epoch, read_rollouts
+from udit.training.runs import ROLLOUTS, Checkpoints, final_epoch, read_rollouts, saved_together
 
 log = logging.getLogger(__name__)
 
@@ -293,7 +294,7 @@ class BestCheckpoints(ModelCheckpoint):
     def _save_checkpoint(self, trainer: Any, filepath: str) -> None:
         source = getattr(self, "_copy_of", None)
         if source is None:
-            return super()._save_checkpoint(trainer, filepath)
+            return saved_together(trainer, partial(super()._save_checkpoint, trainer, filepath))
         if trainer.is_global_zero:
             tmp = Path(filepath).with_name(f".{Path(filepath).name}.tmp")
             shutil.copyfile(source, tmp)

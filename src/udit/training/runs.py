@@ -8,6 +8,8 @@ import os
 import re
 import socket
 import uuid
+from collections.abc import Callable
+from functools import partial
 from pathlib import Path
 from typing import Any
 from urllib.parse import urlparse
@@ -69,8 +71,28 @@ class AtomicCheckpointIO(TorchCheckpointIO):
             reason = e.strerror if isinstance(e, OSError) and e.strerror else " ".join(str(e).split())[:200]
             saved = any(path.parent.glob("*.ckpt"))
             kept = "the checkpoints saved before it are intact" if saved else "no checkpoint was saved"
-            raise UditError(f"{path}: cannot be written ({reason}) at step {checkpoint.get('global_step')}; "
-                            f"training stopped and {kept}") from None
+            raise CheckpointNotWritten(f"{path}: cannot be written ({reason}) at step {checkpoint.get('global_step')}; "
+                                       f"training stopped and {kept}") from None
+
+
+class CheckpointNotWritten(UditError):
+    """AtomicCheckpointIO's refusal, raised on rank 0 within the strategy's save: before the barrier in
+    which every other rank then waits for it (``saved_together``)."""
+
+
+def saved_together(trainer: Any, save: Callable[[], Any]) -> None:
+    """Run a checkpoint ``save`` on every rank; where rank 0's write fails, it first meets the others in
+    the barrier its failure skipped, and then every rank stops with its own line (the others would
+    otherwise wait there: a collective's traceback under gloo, a hang under NCCL)."""
+    error = None
+    try:
+        save()
+    except CheckpointNotWritten as e:
+        error = e
+        trainer.strategy.barrier("Trainer.save_checkpoint")
+    if trainer.strategy.reduce_boolean_decision(error is not None, all=False):
+        raise error or UditError("a checkpoint could not be written in another process, whose line says why: "
+                                 "every process stopped")
 
 
 def final_epoch(trainer: Any) -> bool:
@@ -94,6 +116,9 @@ class Checkpoints(ModelCheckpoint):
             self._save_topk_checkpoint(trainer, candidates)
             if self.save_last:
                 self._save_last_checkpoint(trainer, candidates)
+
+    def _save_checkpoint(self, trainer: Any, filepath: str) -> None:
+        saved_together(trainer, partial(super()._save_checkpoint, trainer, filepath))
 
     def setup(self, trainer: Any, pl_module: Any, stage: str) -> None:
         super().setup(trainer, pl_module, stage)
