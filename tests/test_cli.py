@@ -470,6 +470,17 @@ if "LOCAL_RANK" not in os.environ:
 """
 
 
+# Rank 0 alone finds its disk full when it records the rollout's results.
+FILL_RANK_0_DISK_AT_ROLLOUT = """
+import os
+if "LOCAL_RANK" not in os.environ:
+    import udit.training.callback
+    def save_videos(*args, **kwargs):
+        raise OSError(28, "No space left on device")
+    udit.training.callback.RolloutCallback._save_videos = save_videos
+"""
+
+
 def ddp_run_with(site_code: str, tmp_path: Path, *flags: str) -> subprocess.CompletedProcess:
     """A two-process CPU DDP fit whose processes first run ``site_code`` (a sitecustomize)."""
     site = tmp_path / "site"
@@ -516,7 +527,7 @@ def test_a_checkpoint_that_cannot_be_written_under_ddp_stops_every_rank_in_one_l
     assert len(errors) == 2 and errors[0].startswith(f"udit: error: {folder}/"), result.stderr[-3000:]
     assert errors[0].endswith(": cannot be written (No space left on device) at step 6; training stopped and the "
                               "checkpoints saved before it are intact")
-    assert errors[1] == ("udit: error: a checkpoint could not be written in another process, whose line says why: "
+    assert errors[1] == ("udit: error: writing a checkpoint failed in another process, whose line says why: "
                          "every process stopped")
     assert "Traceback" not in result.stderr
     assert [torch.load(p, weights_only=True)["global_step"] for p in folder.glob("*.ckpt")] == [3, 3]  # epoch, last
@@ -533,6 +544,24 @@ def test_a_rollout_that_fails_on_one_ddp_rank_stops_every_rank_in_one_line(lift_
     assert errors == [
         "udit: error: DiffusionPolicy failed at step 0 of seed 100001: RuntimeError: out of memory",
         "udit: error: a rollout failed in another process, whose line says why: every process stopped",
+    ], result.stderr[-3000:]
+    assert "Traceback" not in result.stderr
+
+
+@pytest.mark.slow
+def test_a_rollout_that_rank_0_cannot_record_under_ddp_stops_every_rank_in_one_line(lift_hdf5: Path,
+                                                                                     tmp_path: Path) -> None:
+    """Rank 0 alone writes the rollout's videos and record, after the gather: the others train on."""
+    runs = tmp_path / "runs"
+    result = ddp_run_with(FILL_RANK_0_DISK_AT_ROLLOUT, tmp_path, *tiny(lift_hdf5, runs, "--trainer.max_steps", "4",
+                                                                       "--rollout.n_episodes", "2",
+                                                                       "--rollout.max_steps", "8"))
+    assert result.returncode == 2, result.stderr[-3000:]
+    errors = sorted(line for line in result.stderr.splitlines() if line.startswith("udit: error:"))
+    assert errors == [
+        f"udit: error: {runs / 'version_0'}: the rollout at step 4 cannot be recorded (No space left on device); "
+        "training stopped",
+        "udit: error: recording a rollout failed in another process, whose line says why: every process stopped",
     ], result.stderr[-3000:]
     assert "Traceback" not in result.stderr
 

@@ -28,7 +28,7 @@ from udit.sim.perturb import check_applies, check_builds, perturbed
 from udit.sim.perturb import parse as parse_perturbations
 from udit.training.checkpoints import load_policy, read_checkpoint
 from udit.training.ema import EMA
-from udit.training.runs import ROLLOUTS, Checkpoints, final_epoch, read_rollouts, saved_together
+from udit.training.runs import ROLLOUTS, Checkpoints, final_epoch, read_rollouts, saved_together, stop_together
 
 log = logging.getLogger(__name__)
 
@@ -202,11 +202,19 @@ class RolloutCallback(L.Callback):
                        + "".join(f", {e.success_rate:.2f} under {c}" for c, e in under.items()))
         self.evaluated_step = step
         log_dir = trainer.log_dir  # on every rank: it is a collective broadcast under DDP
+        error = None
         if trainer.is_global_zero and log_dir:
-            self._save_videos(trainer, Path(log_dir) / "videos", filmed, step, video.fps)
-            if trainer.state.fn == "fit":
-                with open(Path(log_dir) / ROLLOUTS, "a") as f:
-                    f.write(json.dumps(record) + "\n")
+            try:
+                self._save_videos(trainer, Path(log_dir) / "videos", filmed, step, video.fps)
+                if trainer.state.fn == "fit":
+                    with open(Path(log_dir) / ROLLOUTS, "a") as f:
+                        f.write(json.dumps(record) + "\n")
+            except OSError as e:
+                error = UditError(f"{log_dir}: the rollout at step {step} cannot be recorded ({e.strerror or e}); "
+                                  "training stopped")
+            except UditError as e:  # a video that cannot be written
+                error = e
+        stop_together(trainer, error, "recording a rollout")
         return record
 
     def _rollout(self, trainer: L.Trainer, policy: Any, env_args: dict[str, Any], seeds: list[int],
@@ -227,10 +235,7 @@ class RolloutCallback(L.Callback):
         finally:
             policy.train(was_training)
         # Every rank stops if any failed or was told to, before the gather that would wait for that one.
-        if trainer.strategy.reduce_boolean_decision(error is not None, all=False):
-            if error is not None:
-                raise error
-            raise UditError("a rollout failed in another process, whose line says why: every process stopped")
+        stop_together(trainer, error, "a rollout")
         stopped = mine is None or trainer.received_sigterm
         if trainer.strategy.reduce_boolean_decision(stopped, all=False) or mine is None:
             raise SIGTERMException

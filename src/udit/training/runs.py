@@ -90,9 +90,15 @@ def saved_together(trainer: Any, save: Callable[[], Any]) -> None:
     except CheckpointNotWritten as e:
         error = e
         trainer.strategy.barrier("Trainer.save_checkpoint")
+    stop_together(trainer, error, "writing a checkpoint")
+
+
+def stop_together(trainer: Any, error: BaseException | None, what: str) -> None:
+    """Called on every rank at the same point: when any rank has an ``error``, each raises its own, or a
+    line naming ``what`` where it had none. A rank that stopped alone would leave the others waiting
+    in their next collective for a peer that left."""
     if trainer.strategy.reduce_boolean_decision(error is not None, all=False):
-        raise error or UditError("a checkpoint could not be written in another process, whose line says why: "
-                                 "every process stopped")
+        raise error or UditError(f"{what} failed in another process, whose line says why: every process stopped")
 
 
 def final_epoch(trainer: Any) -> bool:
