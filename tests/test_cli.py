@@ -481,16 +481,20 @@ if "LOCAL_RANK" not in os.environ:
 """
 
 
-def ddp_run_with(site_code: str, tmp_path: Path, *flags: str) -> subprocess.CompletedProcess:
-    """A two-process CPU DDP fit whose processes first run ``site_code`` (a sitecustomize)."""
+def ddp_errors(site_code: str, tmp_path: Path, *flags: str) -> list[str]:
+    """The error lines, sorted, of a two-process CPU DDP fit whose processes first run ``site_code`` (a
+    sitecustomize), which must stop with exit 2 and no traceback."""
     site = tmp_path / "site"
     site.mkdir()
     (site / "sitecustomize.py").write_text(site_code)
     env = fresh_env()
     env["PYTHONPATH"] = os.pathsep.join([str(site), *filter(None, [env.get("PYTHONPATH")])])
-    return subprocess.run([*UDIT, *flags, "--trainer.accelerator", "cpu", "--trainer.devices", "2",
-                           "--trainer.strategy", "ddp", "--wandb.mode", "disabled"],
-                          capture_output=True, text=True, env=env, cwd=ROOT, timeout=300)
+    result = subprocess.run([*UDIT, *flags, "--trainer.accelerator", "cpu", "--trainer.devices", "2",
+                             "--trainer.strategy", "ddp", "--wandb.mode", "disabled"],
+                            capture_output=True, text=True, env=env, cwd=ROOT, timeout=300)
+    assert result.returncode == 2, result.stderr[-3000:]
+    assert "Traceback" not in result.stderr, result.stderr[-3000:]
+    return sorted(line for line in result.stderr.splitlines() if line.startswith("udit: error:"))
 
 
 @pytest.mark.slow
@@ -498,17 +502,14 @@ def test_a_non_finite_loss_on_one_ddp_rank_stops_every_rank_in_one_line(lift_hdf
     """Were rank 1 to stop alone, rank 0 would wait in the gradients' all-reduce for a peer that left:
     a SLURM job that hangs, or dies in a collective's traceback, instead of naming the loss."""
     runs = tmp_path / "runs"
-    result = ddp_run_with(POISON_RANK_1, tmp_path, *tiny(lift_hdf5, runs, "--trainer.max_steps", "6",
-                                                         "--rollout.n_episodes", "0"))
-    assert result.returncode == 2, result.stderr[-3000:]
-    errors = sorted(line for line in result.stderr.splitlines() if line.startswith("udit: error:"))
+    errors = ddp_errors(POISON_RANK_1, tmp_path, *tiny(lift_hdf5, runs, "--trainer.max_steps", "6",
+                                                       "--rollout.n_episodes", "0"))
     assert errors == [
         "udit: error: the training loss is nan at step 2: training stopped before a non-finite model was saved "
         "(check the data, or lower --model.lr)",
         "udit: error: the training loss is not finite on another process at step 2: training stopped before a "
         "non-finite model was saved (check the data, or lower --model.lr)",
-    ], result.stderr[-3000:]
-    assert "Traceback" not in result.stderr
+    ]
     for ckpt in (runs / "version_0" / "checkpoints").glob("*.ckpt"):
         load_policy(ckpt)  # refuses a non-finite weight
 
@@ -518,34 +519,28 @@ def test_a_checkpoint_that_cannot_be_written_under_ddp_stops_every_rank_in_one_l
                                                                                     tmp_path: Path) -> None:
     """Rank 0 writes the checkpoints; the others wait for it in a barrier, which a failed write skipped."""
     runs = tmp_path / "runs"
-    result = ddp_run_with(FILL_RANK_0_DISK, tmp_path, *tiny(lift_hdf5, runs, "--trainer.max_steps", "6",
-                                                            "--checkpoint.every_n_epochs", "1",
-                                                            "--rollout.n_episodes", "0"))
-    assert result.returncode == 2, result.stderr[-3000:]
-    errors = sorted(line for line in result.stderr.splitlines() if line.startswith("udit: error:"))
+    errors = ddp_errors(FILL_RANK_0_DISK, tmp_path, *tiny(lift_hdf5, runs, "--trainer.max_steps", "6",
+                                                          "--checkpoint.every_n_epochs", "1",
+                                                          "--rollout.n_episodes", "0"))
     folder = runs / "version_0" / "checkpoints"
-    assert len(errors) == 2 and errors[0].startswith(f"udit: error: {folder}/"), result.stderr[-3000:]
+    assert len(errors) == 2 and errors[0].startswith(f"udit: error: {folder}/"), errors
     assert errors[0].endswith(": cannot be written (No space left on device) at step 6; training stopped and the "
                               "checkpoints saved before it are intact")
     assert errors[1] == ("udit: error: writing a checkpoint failed in another process, whose line says why: "
                          "every process stopped")
-    assert "Traceback" not in result.stderr
     assert [torch.load(p, weights_only=True)["global_step"] for p in folder.glob("*.ckpt")] == [3, 3]  # epoch, last
 
 
 @pytest.mark.slow
 def test_a_rollout_that_fails_on_one_ddp_rank_stops_every_rank_in_one_line(lift_hdf5: Path, tmp_path: Path) -> None:
     """The other rank would otherwise wait in the gather of the rollout's episodes."""
-    result = ddp_run_with(FAIL_RANK_1_ROLLOUT, tmp_path, *tiny(lift_hdf5, tmp_path / "runs", "--trainer.max_steps",
-                                                               "4", "--rollout.n_episodes", "2",
-                                                               "--rollout.max_steps", "8"))
-    assert result.returncode == 2, result.stderr[-3000:]
-    errors = sorted(line for line in result.stderr.splitlines() if line.startswith("udit: error:"))
+    errors = ddp_errors(FAIL_RANK_1_ROLLOUT, tmp_path, *tiny(lift_hdf5, tmp_path / "runs", "--trainer.max_steps",
+                                                             "4", "--rollout.n_episodes", "2",
+                                                             "--rollout.max_steps", "8"))
     assert errors == [
         "udit: error: DiffusionPolicy failed at step 0 of seed 100001: RuntimeError: out of memory",
         "udit: error: a rollout failed in another process, whose line says why: every process stopped",
-    ], result.stderr[-3000:]
-    assert "Traceback" not in result.stderr
+    ]
 
 
 @pytest.mark.slow
@@ -553,17 +548,14 @@ def test_a_rollout_that_rank_0_cannot_record_under_ddp_stops_every_rank_in_one_l
                                                                                      tmp_path: Path) -> None:
     """Rank 0 alone writes the rollout's videos and record, after the gather: the others train on."""
     runs = tmp_path / "runs"
-    result = ddp_run_with(FILL_RANK_0_DISK_AT_ROLLOUT, tmp_path, *tiny(lift_hdf5, runs, "--trainer.max_steps", "4",
-                                                                       "--rollout.n_episodes", "2",
-                                                                       "--rollout.max_steps", "8"))
-    assert result.returncode == 2, result.stderr[-3000:]
-    errors = sorted(line for line in result.stderr.splitlines() if line.startswith("udit: error:"))
+    errors = ddp_errors(FILL_RANK_0_DISK_AT_ROLLOUT, tmp_path, *tiny(lift_hdf5, runs, "--trainer.max_steps", "4",
+                                                                     "--rollout.n_episodes", "2",
+                                                                     "--rollout.max_steps", "8"))
     assert errors == [
         f"udit: error: {runs / 'version_0'}: the rollout at step 4 cannot be recorded (No space left on device); "
         "training stopped",
         "udit: error: recording a rollout failed in another process, whose line says why: every process stopped",
-    ], result.stderr[-3000:]
-    assert "Traceback" not in result.stderr
+    ]
 
 
 @pytest.mark.slow

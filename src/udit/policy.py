@@ -173,11 +173,12 @@ class Policy(L.LightningModule, abc.ABC):
 
     def training_step(self, batch: dict[str, Any], batch_idx: int) -> Tensor:
         loss = self.loss(batch)
-        finite = bool(torch.isfinite(loss))
-        # Every DDP rank stops at the same step, or the others would wait in the gradients' all-reduce for
-        # a peer that left (a hang under NCCL until its timeout, a collective's traceback under gloo).
-        strategy = self._trainer.strategy if self._trainer is not None else None
-        if not (strategy.reduce_boolean_decision(finite, all=True) if strategy is not None else finite):
+        finite = everywhere = bool(torch.isfinite(loss))
+        if self._trainer is not None:
+            # Every DDP rank stops at the same step, or the others would wait in the gradients' all-reduce
+            # for a peer that left (a hang under NCCL until its timeout, a collective's traceback under gloo).
+            everywhere = self._trainer.strategy.reduce_boolean_decision(finite, all=True)
+        if not everywhere:
             what = loss.item() if not finite else "not finite on another process"
             raise UditError(f"the training loss is {what} at step {self.global_step}: training stopped "
                             "before a non-finite model was saved (check the data, or lower --model.lr)")
