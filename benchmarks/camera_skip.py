@@ -40,10 +40,10 @@ def main() -> None:
     p.add_argument("--max_steps", type=int, default=None, help="default: the task's step budget")
     a = p.parse_args()
 
+    from udit.checkpoints import load_policy
     from udit.sim.env import make_env
     from udit.sim.episode import run_episode
     from udit.sim.tasks import step_budget
-    from udit.training.checkpoints import load_policy
 
     torch.set_num_threads(1)  # as udit eval acts
     policy = load_policy(a.ckpt_path).eval()

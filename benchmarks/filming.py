@@ -15,7 +15,7 @@ import torch
 
 from udit.sim.env import default_env_args
 from udit.sim.episode import VideoSpec
-from udit.sim.evaluate import evaluate, video_spec
+from udit.sim.rollouts import roll_out, video_spec
 
 
 class HoldStill:
@@ -36,12 +36,12 @@ def main() -> None:
     env_args = default_env_args("Lift")
     ways = {"unfilmed": VideoSpec(), "20 fps": VideoSpec((1,), "agentview", a.size),
             "10 fps": video_spec((1,), "agentview", a.size, 10, env_args, "--video_fps")}
-    evaluate(HoldStill(), env_args, [1], max_steps=a.steps)  # builds and warms the environment
+    roll_out(HoldStill(), env_args, [1], max_steps=a.steps)  # builds and warms the environment
     best: dict[str, float] = {}
     for _ in range(a.repeats):  # interleaved, so a change in the machine's load touches each way alike
         for name, video in ways.items():
             start = time.perf_counter()
-            evaluate(HoldStill(), env_args, [1], max_steps=a.steps, video=video)
+            roll_out(HoldStill(), env_args, [1], max_steps=a.steps, video=video)
             best[name] = min(best.get(name, float("inf")), time.perf_counter() - start)
     for name, seconds in best.items():
         print(f"{name}: {seconds:.1f} s for {a.steps} steps ({seconds / best['unfilmed']:.1f}x unfilmed)")

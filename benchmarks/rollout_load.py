@@ -1,6 +1,6 @@
 """In-training rollout time on a quiet machine and beside a busy process, in one process.
 
-A rollout is ``udit.sim.evaluate.evaluate`` of a checkpoint's policy, as the rollout callback runs
+A rollout is ``udit.sim.rollouts.roll_out`` of a checkpoint's policy, as the rollout callback runs
 it. Each way of running it is timed quiet, then with a second process spinning on one core (a
 trainer's data worker, another job), and the ratio is printed; the ways are: in this process on one
 thread (udit's way), in this process on torch's default threads (udit's way before), N
@@ -20,8 +20,8 @@ from unittest import mock
 
 import torch
 
-import udit.sim.evaluate as evaluation
-from udit.training.checkpoints import load_policy
+import udit.sim.rollouts as rollouts
+from udit.checkpoints import load_policy
 
 
 @contextlib.contextmanager
@@ -47,7 +47,7 @@ def main() -> None:
     policy = load_policy(a.ckpt_path)
     env_args = policy.hparams.env_args
     seeds = [a.seed + i for i in range(a.n_episodes)]
-    default_threads = mock.patch.object(evaluation, "_one_thread", contextlib.nullcontext)
+    default_threads = mock.patch.object(rollouts, "_one_thread", contextlib.nullcontext)
     ways = {
         "this process, one thread": ({}, contextlib.nullcontext()),
         f"this process, torch's {torch.get_num_threads()} threads": ({}, default_threads),
@@ -55,13 +55,13 @@ def main() -> None:
         "1 worker": ({"n_workers": 1}, contextlib.nullcontext()),
         "2 workers": ({"n_workers": 2}, contextlib.nullcontext()),
     }
-    evaluation.evaluate(policy, env_args, seeds[:1], a.max_steps)  # warm: first env build, first calls
+    rollouts.roll_out(policy, env_args, seeds[:1], a.max_steps)  # warm: first env build, first calls
     rows = []
     for name, (kwargs, patch) in ways.items():
         seconds = {}
         for busy in (False, True):
             with patch, busy_core(busy):
-                result = evaluation.evaluate(policy, env_args, seeds, a.max_steps, **kwargs)
+                result = rollouts.roll_out(policy, env_args, seeds, a.max_steps, **kwargs)
             seconds["busy" if busy else "quiet"] = result.seconds
         row = {"way": name, **seconds, "busy_over_quiet": seconds["busy"] / seconds["quiet"],
                "success_rate": result.success_rate}

@@ -1,7 +1,7 @@
 """Rollout wall time against the number of worker processes, and whether the outcomes agree.
 
 Each worker count runs as a fresh ``udit eval`` process. Two times are reported: the rollouts
-(``udit.sim.evaluate.evaluate``, worker start-up included: what the workers speed up) and the whole command
+(``udit.sim.rollouts.roll_out``, worker start-up included: what the workers speed up) and the whole command
 (plus Python, torch and checkpoint start-up, the same for any worker count). Speed-ups are against
 the first worker count, measured in the same run.
 

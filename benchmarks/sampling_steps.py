@@ -23,8 +23,8 @@ from pathlib import Path
 
 import torch
 
-from udit.sim.evaluate import evaluate
-from udit.training.checkpoints import load_policy
+from udit.checkpoints import load_policy
+from udit.sim.rollouts import roll_out
 
 
 def latency_ms(policy, repeats: int = 200) -> tuple[float, float]:
@@ -74,7 +74,7 @@ def main() -> None:
         for k in a.steps:
             policy.set_sampling(num_inference_steps=k)
             p50, p99 = latencies[k]
-            result = evaluate(policy, policy.hparams.env_args, seeds, n_envs=a.n_envs)
+            result = roll_out(policy, policy.hparams.env_args, seeds, n_envs=a.n_envs)
             spacing = getattr(policy.sampler, "config", {}).get("timestep_spacing", "")
             row = {"policy": name, "objective": policy.hparams.objective, "sampler": policy.hparams.sampler,
                    "timestep_spacing": spacing, "steps": k, "success_rate": result.success_rate,

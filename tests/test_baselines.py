@@ -123,14 +123,15 @@ def test_backbones_take_the_shared_size_knobs(backbone: str) -> None:
     from udit.registry import Knob
 
     given = dict(action_dim=7, horizon=16, cond_dim=19, n_obs_steps=2)
-    knobs = {"width": Knob(32, 64, "--model.width"), "depth": Knob([2, 2], [1, 1, 1], "--model.depth"),
-             "mask": Knob("bidirectional", "bidirectional", "--model.mask")}
+    knobs = {"width": Knob(32, 64, "width"), "depth": Knob([2, 2], [1, 1, 1], "depth"),
+             "mask": Knob("bidirectional", "bidirectional", "mask")}
     if backbone != "unet":  # heads that divide the width (unet has no attention, and refuses the knob)
-        knobs["head_dim"] = Knob(16, 32, "--model.head_dim")
-    net = registry.build_with("backbone", backbone, given, knobs, own={}, own_flag="--model.backbone_kwargs")
+        knobs["head_dim"] = Knob(16, 32, "head_dim")
+    registry.check_with("backbone", backbone, set(given), knobs, {}, own_argument="backbone_kwargs")
+    net = registry.build_with("backbone", backbone, given, knobs, own={})
     assert net(torch.randn(2, 16, 7), torch.tensor([1, 2]), torch.randn(2, 2, 19)).shape == (2, 16, 7)
-    with pytest.raises(UditError, match="takes no option"):
-        registry.build_with("backbone", backbone, given, knobs, own={"nonsense": 1}, own_flag="--model.backbone_kwargs")
+    with pytest.raises(UditError, match="^`backbone_kwargs`: backbone '.*' takes no option"):
+        registry.check_with("backbone", backbone, set(given), knobs, {"nonsense": 1}, own_argument="backbone_kwargs")
 
 
 PAPER_CONFIGS = Path(__file__).resolve().parents[1] / "configs" / "paper"

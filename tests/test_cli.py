@@ -348,7 +348,7 @@ def test_the_best_checkpoints_by_rollout_success_are_kept_beside_last(
         lift_hdf5: Path, tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     import udit.training.callback as callback
     from udit.sim.episode import EpisodeResult
-    from udit.sim.evaluate import Evaluation
+    from udit.sim.rollouts import Evaluation
 
     rates = iter([0.2, 0.9, 0.5, 1.0, 0.1, 0.9])  # one per rollout, at steps 5, 10, ... 30
 
@@ -357,7 +357,7 @@ def test_the_best_checkpoints_by_rollout_success_are_kept_beside_last(
         return Evaluation("Lift", 5, [EpisodeResult(s, i < successes, 0.0, 5, 0.0) for i, s in enumerate(range(10))],
                           0.0)
 
-    monkeypatch.setattr(callback, "evaluate", scored)
+    monkeypatch.setattr(callback, "roll_out", scored)
     main(tiny(lift_hdf5, tmp_path, "--trainer.max_steps", "30", "--rollout.every_n_epochs", "1",
               "--best_checkpoints.save_top_k", "2", "--wandb.mode", "disabled"))
     folder = tmp_path / "version_0" / "checkpoints"

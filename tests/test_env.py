@@ -12,7 +12,7 @@ import pytest
 
 from udit.policy import DiffusionPolicy
 from udit.sim.env import make_env, reset, upgrade_env_args
-from udit.sim.evaluate import evaluate
+from udit.sim.rollouts import roll_out
 from udit.training.datamodule import RobomimicDataModule
 
 
@@ -57,5 +57,5 @@ def test_dataset_with_robosuite_14_env_args_rolls_out(lift_hdf5: Path, tmp_path:
     policy = DiffusionPolicy(width=16, head_dim=8, action_dim=dm.action_dim, obs_shapes=dm.obs_shapes,
                              env_args=dm.env_args)
     policy.normalizer.fit(dm.stats())
-    episodes = evaluate(policy.eval(), policy.hparams.env_args, [100000], max_steps=8).episodes
+    episodes = roll_out(policy.eval(), policy.hparams.env_args, [100000], max_steps=8).episodes
     assert episodes[0].error is None and episodes[0].length == 8

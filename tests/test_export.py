@@ -14,10 +14,10 @@ import pytest
 import safetensors.torch
 import torch
 
+from udit.checkpoints import load_policy
 from udit.errors import UditError
 from udit.policy import ACTPolicy, DiffusionPolicy, Policy
-from udit.training.checkpoints import load_policy
-from udit.training.export import export_checkpoint
+from udit.serve.export import export_checkpoint
 
 OBS = {"object": [10], "robot0_eef_pos": [3]}
 

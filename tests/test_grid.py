@@ -15,7 +15,7 @@ import pytest
 import yaml
 
 from udit.errors import UditError
-from udit.training.grid import load_grid, run_grid, status
+from udit.study.grid import load_grid, run_grid, status
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -257,7 +257,8 @@ def test_a_grid_runs_wandb_run_holds_its_whole_config_group_and_cell_tags(lift_h
 
 
 def test_a_runs_score_is_the_mean_of_its_top_checkpoints_by_rollout_success(tmp_path: Path) -> None:
-    from udit.training.report import Scored, interval95, run_score
+    from udit.study.report import Scored, run_score
+    from udit.study.stats import interval95
 
     run = load_grid(grid_file(tmp_path)).runs[0]
 
@@ -275,20 +276,21 @@ def test_a_runs_score_is_the_mean_of_its_top_checkpoints_by_rollout_success(tmp_
 
 
 def test_the_shipped_grids_run_only_cells_udit_fit_accepts(tmp_path: Path) -> None:
-    from udit.training.grid import check_run
+    from udit.study.grid import check_run
 
     grids = sorted((ROOT / "configs" / "grid").rglob("*.yaml"))
     assert [g.relative_to(ROOT / "configs" / "grid").as_posix() for g in grids] == [
-        "ablations.yaml", "backbones.yaml", "data_scaling.yaml", "diagnostics.yaml", "paper/ablations.yaml",
-        "paper/backbones.yaml",
-        "paper/data_scaling.yaml", "pilot.yaml", "robustness.yaml"]
+        "ablations.yaml", "backbones.yaml", "data_scaling.yaml", "diagnostics.yaml",
+        "paired_pilot.yaml", "paper/ablations.yaml", "paper/backbones.yaml", "paper/data_scaling.yaml", "pilot.yaml",
+        "robustness.yaml"]
     cells = {}
     for path in grids:
         grid = load_grid(path, root=tmp_path / path.stem)
         for run in {r.cell: r for r in grid.runs}.values():
             check_run(run)  # parses as udit fit would, and refuses a knob that would not take effect
         cells[path.relative_to(ROOT / "configs" / "grid").as_posix()] = sorted({r.cell for r in grid.runs})
-        assert {r.seed for r in grid.runs} == ({0} if path.name in ("pilot.yaml", "diagnostics.yaml") else {0, 1, 2})
+        one_seed = path.name in ("pilot.yaml", "diagnostics.yaml", "paired_pilot.yaml")
+        assert {r.seed for r in grid.runs} == ({0} if one_seed else {0, 1, 2})
     variants = ["adaln", "causal", "cross_attn", "film_extra", "symmetric"]
     assert cells["paper/ablations.yaml"] == variants
     assert cells["ablations.yaml"] == [*(f"lift_d10-{v}" for v in variants), "stack-adaln", "stack-causal"]
@@ -296,6 +298,7 @@ def test_the_shipped_grids_run_only_cells_udit_fit_accepts(tmp_path: Path) -> No
                                        for lr in ("0.0003", "0.001") for k in (1, 2)]
     assert cells["paper/backbones.yaml"] == ["act", "dit", "transformer", "udit", "unet", "unet_93m"]
     assert cells["data_scaling.yaml"] == [f"{b}-d{n}" for b in ("dit", "udit") for n in (10, 100)]
+    assert cells["paired_pilot.yaml"] == ["dit", "udit", "unet"]
     assert cells["pilot.yaml"] == [f"{t}-{b}" for t in ("can", "door", "lift_d10", "lift_d10_h32", "square", "stack")
                                    for b in ("udit", "unet")]
     assert cells["diagnostics.yaml"] == ["dit-h32", "dit-h32_padded", "dit-long", "dit-table", "udit-deep", "udit-h32",
@@ -322,7 +325,7 @@ def test_a_run_held_by_a_live_process_or_done_is_not_started_again(tmp_path: Pat
     import json
     import socket
 
-    from udit.training.grid import run_one
+    from udit.study.grid import run_one
 
     run = load_grid(grid_file(tmp_path)).runs[0]
     run.folder.mkdir(parents=True)
@@ -340,7 +343,7 @@ def test_a_run_held_by_a_live_process_or_done_is_not_started_again(tmp_path: Pat
 
 
 def test_slurm_runs_take_one_gpu_each(tmp_path: Path) -> None:
-    from udit.training.grid import Slurm
+    from udit.study.grid import Slurm
 
     with pytest.raises(UditError, match=r"^--gpus 2: a grid run is one SLURM task on one GPU"):
         run_grid(load_grid(grid_file(tmp_path)), executor="slurm", slurm=Slurm(gpus_per_node=2))
@@ -385,8 +388,8 @@ def test_a_protocol_without_the_last_checkpoint_scores_the_top_ones_alone(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """protocol last: false evaluates only the best checkpoints (a run without any still scores its
     last), and the tables say the last checkpoint was not scored instead of printing a number."""
-    import udit.training.checkpoints
-    from udit.training.report import cell_table, evaluate_kept, report, run_score
+    import udit.checkpoints
+    from udit.study.report import cell_table, report, run_score, score_kept
 
     grid = load_grid(grid_file(tmp_path, protocol={"episodes": 2, "seed_blocks": 2, "top_k": 3, "last": False}))
     assert grid.protocol.last is False
@@ -398,8 +401,8 @@ def test_a_protocol_without_the_last_checkpoint_scores_the_top_ones_alone(
     def no_evaluation(path: Path) -> None:
         raise AssertionError(f"evaluated {path.name}")
 
-    monkeypatch.setattr(udit.training.checkpoints, "load_policy", no_evaluation)
-    scored = {r.name: evaluate_kept(r, grid, progress=False) for r in (with_best, without)}
+    monkeypatch.setattr(udit.checkpoints, "load_policy", no_evaluation)
+    scored = {r.name: score_kept(r, grid, progress=False) for r in (with_best, without)}
     assert [s.checkpoint for s in scored[with_best.name]] == ["best-epoch0001-step000010-success1.00.ckpt"]
     assert [s.checkpoint for s in scored[without.name]] == ["last.ckpt"]
     top, last = run_score(scored[with_best.name], grid.protocol.top_k)
@@ -424,7 +427,7 @@ def test_a_cached_report_shows_the_runs_already_evaluated_and_evaluates_nothing(
     (a study in pieces publishes each finished cell); a run not yet evaluated is left out."""
     import torch
 
-    import udit.training.checkpoints
+    import udit.checkpoints
     from udit.cli import report_main
 
     path = grid_file(tmp_path)
@@ -437,7 +440,7 @@ def test_a_cached_report_shows_the_runs_already_evaluated_and_evaluates_nothing(
     def no_evaluation(path: Path) -> None:
         raise AssertionError(f"evaluated {path.name}")
 
-    monkeypatch.setattr(udit.training.checkpoints, "load_policy", no_evaluation)
+    monkeypatch.setattr(udit.checkpoints, "load_policy", no_evaluation)
     report_main([str(path), "--cached", "--wandb.mode", "disabled"])
     rows = list(csv.DictReader(open(grid.root / "report" / "results.csv")))
     assert {(r["cell"], r["seed"]) for r in rows} == {(scored.cell, "0")}
@@ -453,7 +456,7 @@ def test_a_cached_report_shows_the_runs_already_evaluated_and_evaluates_nothing(
 def test_each_method_runs_its_other_seeds_only_at_the_tuning_pick(tmp_path: Path, udit_here: Callable) -> None:
     """The same tuning budget for every method: each cell's seed 0 first, then seeds 1 and 2 of each
     method's best cell at seed 0 alone (a tie keeps the cell listed first)."""
-    from udit.training.report import tuning_picks, tuning_scores
+    from udit.study.report import tuning_picks, tuning_scores
 
     axes = {"block": {"adaln": [], "cross_attn": ["--model.block=cross_attn"]},
             "lr": {"fast": ["--model.lr", "0.001"], "slow": ["--model.lr", "0.0003"]}}
@@ -507,7 +510,7 @@ def test_a_grid_carried_to_another_machine_by_its_results_csv_runs_only_what_the
     """Run folders stay where they were made (a study run in sessions loses its machine): with the
     committed results CSV as --record, a fresh machine trains only the runs the CSV lacks, and each
     method's pick is made over the recorded scores, so its other seeds run where it left off."""
-    from udit.training.report import report
+    from udit.study.report import report
 
     axes = {"block": {"adaln": [], "cross_attn": ["--model.block=cross_attn"]},
             "lr": {"fast": ["--model.lr", "0.001"], "slow": ["--model.lr", "0.0003"]}}
@@ -565,8 +568,8 @@ def test_the_report_of_a_carried_grid_holds_the_recorded_runs_and_a_reusing_grid
     own training, seed for seed, as reuse links them on one machine, and trains only the rest."""
     import json
 
-    from udit.training.grid import grid_status
-    from udit.training.report import read_records, report
+    from udit.study.grid import grid_status
+    from udit.study.report import read_records, report
 
     path = grid_file(tmp_path, seeds=[0, 1])
     first = load_grid(path)
@@ -627,8 +630,8 @@ def test_a_last_checkpoint_with_the_weights_of_a_best_one_is_not_evaluated_twice
 
     import torch
 
-    import udit.training.checkpoints
-    from udit.training.report import evaluate_kept
+    import udit.checkpoints
+    from udit.study.report import score_kept
 
     grid = load_grid(grid_file(tmp_path))
     run = grid.runs[0]
@@ -647,12 +650,12 @@ def test_a_last_checkpoint_with_the_weights_of_a_best_one_is_not_evaluated_twice
     def no_evaluation(path: Path) -> None:
         raise AssertionError(f"evaluated {path.name}")
 
-    monkeypatch.setattr(udit.training.checkpoints, "load_policy", no_evaluation)
+    monkeypatch.setattr(udit.checkpoints, "load_policy", no_evaluation)
     if not same:
         with pytest.raises(AssertionError, match="evaluated last.ckpt"):
-            evaluate_kept(run, grid, progress=False)
+            score_kept(run, grid, progress=False)
         return
-    scored = evaluate_kept(run, grid, progress=False)
+    scored = score_kept(run, grid, progress=False)
     assert [(s.checkpoint, s.blocks) for s in scored] == [(best, [0.75, 0.75]), ("last.ckpt", [0.75, 0.75])]
     caches = sorted((run.folder / "version_0" / "eval").glob("last-*.json"))
     assert len(caches) == 2 and all(json.loads(c.read_text())["same_weights_as"] == best for c in caches)
@@ -661,7 +664,7 @@ def test_a_last_checkpoint_with_the_weights_of_a_best_one_is_not_evaluated_twice
 def test_a_run_continued_after_a_kill_reports_the_minutes_of_all_its_pieces(tmp_path: Path) -> None:
     import json
 
-    from udit.training.grid import DONE, FAILED, run_one
+    from udit.study.grid import DONE, FAILED, run_one
 
     (tmp_path / FAILED).write_text(json.dumps({"exit": -9, "minutes": 12.5, "last_line": "interrupted"}))
     record = run_one(["--help"], str(tmp_path), threads=1)  # a udit command that ends at once, exit 0
@@ -675,8 +678,8 @@ def test_a_sigterm_to_a_grid_stops_its_fits_with_their_last_checkpoints_and_star
         lift_hdf5: Path, tmp_path: Path) -> None:
     import json
 
-    from udit.sim.collect import pid_alive
-    from udit.training.grid import FAILED, RUNNING
+    from udit.files import pid_alive
+    from udit.study.grid import FAILED, RUNNING
 
     path = grid_file(tmp_path, lift_hdf5, cells=[{"block": "adaln", "decoder": "asymmetric"}], seeds=[0, 1, 2])
     spec = yaml.safe_load(path.read_text())
@@ -702,7 +705,7 @@ def test_a_sigterm_to_a_grid_stops_its_fits_with_their_last_checkpoints_and_star
 
 
 def test_a_failed_runs_last_line_is_its_error_not_wandbs_sign_off(tmp_path: Path) -> None:
-    from udit.training.grid import last_words
+    from udit.study.grid import last_words
 
     log = tmp_path / "fit.log"
     log.write_text("Epoch 3: 100%|##| 2/2\nudit: error: --model.width=0: must be at least 1\n"
@@ -734,8 +737,8 @@ def wrote_config(run, *changed: str) -> None:
 
 def test_a_run_with_the_training_of_a_finished_run_of_a_reused_grid_is_linked_not_trained(
         tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
-    from udit.training.grid import share_finished, status_table
-    from udit.training.report import report
+    from udit.study.grid import share_finished, status_table
+    from udit.study.report import report
 
     (tmp_path / "a").mkdir()
     (tmp_path / "b").mkdir()
@@ -789,7 +792,7 @@ def test_the_studys_grids_share_the_backbone_tables_runs_of_the_same_training() 
     points are the backbone table's U-DiT and DiT at lr 1e-3 and 2000 steps, seed for seed: one set
     of runs, not two. The pilot's U-DiT at horizon 32 is the diagnostics' udit-h32, each grid reusing
     the other (whichever runs first trains it); DP-U's is the pilot's alone."""
-    from udit.training.grid import training_config
+    from udit.study.grid import training_config
 
     grids = {name: {r.name: r for r in load_grid(ROOT / "configs" / "grid" / f"{name}.yaml").runs}
              for name in ("backbones", "ablations", "data_scaling", "diagnostics", "pilot")}
@@ -830,7 +833,7 @@ def test_a_perturb_axis_evaluates_one_training_under_each_condition(tmp_path: Pa
     todo = run_grid(grid, dry_run=True)
     assert [r.training_name for r in todo] == ["adaln/seed0", "adaln/seed1", "cross_attn/seed0", "cross_attn/seed1"]
     assert capsys.readouterr().out.count("would run") == 4
-    from udit.training.grid import status_table
+    from udit.study.grid import status_table
 
     table = status_table(grid).splitlines()
     assert table[0] == "pending  adaln/seed0" and len(table) == 5
@@ -914,8 +917,8 @@ def test_a_perturb_grid_is_evaluated_condition_by_condition_and_reported_in_grid
     --cached) compares the trainings on the conditions it has, not one training on all of them."""
     import json
 
-    import udit.training.report
-    from udit.training.report import Scored
+    import udit.study.report
+    from udit.study.report import Scored
 
     grid = load_grid(grid_file(tmp_path, seeds=[0], axes={"block": {"adaln": [], "cross_attn": []},
                                                           "perturb": PERTURB_AXIS}))
@@ -924,13 +927,13 @@ def test_a_perturb_grid_is_evaluated_condition_by_condition_and_reported_in_grid
         (run.folder / "done.json").write_text(json.dumps({"exit": 0, "minutes": 1.0}))
     evaluated = []
 
-    def evaluate_kept(run, grid, progress=True, cached_only=False, stop=None):
+    def score_kept(run, grid, progress=True, cached_only=False, stop=None):
         evaluated.append(run.cell)
         return [Scored(run, "last.ckpt", "last", 10, [0.5, 0.5], 4)]
 
-    monkeypatch.setattr(udit.training.report, "evaluate_kept", evaluate_kept)
-    monkeypatch.setattr(udit.training.report, "conditions_sheet", lambda *args: None)
-    folder = udit.training.report.report(grid, progress=False)
+    monkeypatch.setattr(udit.study.report, "score_kept", score_kept)
+    monkeypatch.setattr(udit.study.report, "conditions_sheet", lambda *args: None)
+    folder = udit.study.report.report(grid, progress=False)
     assert evaluated == ["adaln-dark", "cross_attn-dark", "adaln-mess", "cross_attn-mess", "adaln-normal",
                          "cross_attn-normal"]
     rows = list(csv.DictReader(open(folder / "results.csv")))
@@ -941,7 +944,7 @@ def test_a_cached_evaluation_counts_only_for_its_condition_and_scene_version(tmp
     import json
 
     from udit.sim.perturb import SCENE_VERSION
-    from udit.training.report import _cache, evaluate_kept
+    from udit.study.report import _cache, score_kept
 
     grid = load_grid(grid_file(tmp_path, axes={"block": {"adaln": []}, "perturb": PERTURB_AXIS}))
     dark = next(r for r in grid.runs if r.cell == "adaln-dark" and r.seed == 0)
@@ -957,10 +960,10 @@ def test_a_cached_evaluation_counts_only_for_its_condition_and_scene_version(tmp
             path = _cache(folder, "last.ckpt", grid.protocol.seeds(block), grid.protocol, dark.perturb)
             path.parent.mkdir(exist_ok=True)
             path.write_text(json.dumps({"checkpoint": stamp, "step": 10, "success_rate": 0.5, **record}))
-        return evaluate_kept(dark, grid, progress=False, cached_only=True)
+        return score_kept(dark, grid, progress=False, cached_only=True)
 
     assert cached(perturb=["lighting=dark"], scene=SCENE_VERSION)  # this condition, this scene: scored
     assert not cached(perturb=["lighting=dark"], scene=SCENE_VERSION - 1)  # drawn by older code: again
     assert not cached(perturb=["lighting=weak"], scene=SCENE_VERSION)  # another condition's record
     normal = next(r for r in grid.runs if r.cell == "adaln-normal" and r.seed == 0)
-    assert not evaluate_kept(normal, grid, progress=False, cached_only=True)  # its own evaluation is not there
+    assert not score_kept(normal, grid, progress=False, cached_only=True)  # its own evaluation is not there

@@ -64,7 +64,7 @@ def test_every_shared_knob_a_backbone_takes_changes_its_network(backbone: str) -
 @pytest.mark.parametrize("backbone", BACKBONES)
 def test_every_shared_knob_a_backbone_lacks_is_refused_away_from_its_default(backbone: str) -> None:
     for knob in sorted(set(OTHER) - takes(backbone)):
-        with pytest.raises(UditError, match=rf"--model\.{knob}=.* does not apply to backbone '{backbone}'"):
+        with pytest.raises(UditError, match=rf"`{knob}`=.* does not apply to backbone '{backbone}'"):
             build(backbone=backbone, **{knob: OTHER[knob]})
         build(backbone=backbone, **{knob: DEFAULTS[knob]})  # at its default it is simply not used
 
@@ -84,17 +84,17 @@ def test_a_checkpoint_records_what_was_built() -> None:
 
 
 def test_encoder_knobs_are_checked_the_same_way() -> None:
-    with pytest.raises(UditError, match=r"--model\.obs_feature_dim=32 does not apply to obs_encoder 'identity'"):
+    with pytest.raises(UditError, match=r"`obs_feature_dim`=32 does not apply to obs_encoder 'identity'"):
         DiffusionPolicy(obs_shapes=OBS, obs_encoder="identity", obs_feature_dim=32)
     assert DiffusionPolicy(obs_shapes=OBS, obs_feature_dim=32).obs_encoder.output_dim == 32
-    with pytest.raises(UditError, match=r"--model\.obs_encoder_kwargs: obs_encoder 'mlp' takes no option\(s\) crop"):
+    with pytest.raises(UditError, match=r"`obs_encoder_kwargs`: obs_encoder 'mlp' takes no option\(s\) crop"):
         DiffusionPolicy(obs_shapes=OBS, obs_encoder_kwargs={"crop": 76})
     hidden = DiffusionPolicy(obs_shapes=OBS, obs_encoder_kwargs={"hidden_dim": 8}).obs_encoder.net[0]
     assert hidden.out_features == 8
 
 
 def test_backbone_options_are_checked() -> None:
-    with pytest.raises(UditError, match=r"backbone 'unet' takes no option\(s\) width \(set --model\.width instead\)"):
+    with pytest.raises(UditError, match=r"backbone 'unet' takes no option\(s\) width \(set `width` instead\)"):
         build(backbone="unet", backbone_kwargs={"width": 8})
     with pytest.raises(UditError, match=r"backbone 'udit' takes no option\(s\) kernel_size; its own options: none"):
         build(backbone_kwargs={"kernel_size": 3})
@@ -102,7 +102,7 @@ def test_backbone_options_are_checked() -> None:
 
 
 def test_act_refuses_n_action_steps_it_would_ignore() -> None:
-    with pytest.raises(UditError, match=r"--model\.n_action_steps=8 does not apply with --model\.temporal_ensemble"):
+    with pytest.raises(UditError, match=r"`n_action_steps`=8 does not apply with `temporal_ensemble`"):
         ACTPolicy(obs_shapes=OBS, temporal_ensemble=0.01)
     ACTPolicy(obs_shapes=OBS, temporal_ensemble=0.01, n_action_steps=1)
 
@@ -149,3 +149,14 @@ def test_the_act_config_keeps_the_diffusion_knobs_of_its_base_at_their_defaults(
     done = udit_here(*args, cwd=root)
     assert done.returncode == 0, done.stderr
     assert "class_path: udit.ACTPolicy" in done.stdout and "block:" not in done.stdout
+
+
+def test_the_library_names_an_argument_and_the_command_line_spells_its_flag() -> None:
+    """One place makes the flag: a policy built in Python is told of its argument, ``udit fit`` of the flag."""
+    from udit.errors import ArgumentError
+
+    with pytest.raises(ArgumentError) as refused:
+        DiffusionPolicy(obs_shapes=OBS, sampler="euler", num_inference_steps=0)
+    assert str(refused.value).startswith("`sampler`=euler does not apply to `objective`=epsilon: ")
+    flags = str(refused.value.as_flags())
+    assert flags.startswith("--model.sampler=euler does not apply to --model.objective=epsilon: ")

@@ -14,16 +14,16 @@ import pytest
 from udit.errors import UditError
 from udit.sim.env import default_env_args, make_env, reset
 from udit.sim.episode import run_episode
-from udit.sim.evaluate import episodes_in_workers
 from udit.sim.experts import LiftExpert
 from udit.sim.perturb import (
     DISTRACTOR_CLEARANCE,
     check_applies,
-    contact_sheet,
     parse,
     perturbed,
     support_geom,
 )
+from udit.sim.preview import contact_sheet
+from udit.sim.rollouts import episodes_in_workers
 
 CAMERAS = ["agentview", "robot0_eye_in_hand"]
 CONDITIONS = ["lighting=weak", "lighting=dark", "lighting=0.6", "distractors=3", "distractors=2:similar:box",

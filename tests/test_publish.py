@@ -11,7 +11,8 @@ import pytest
 import yaml
 
 from udit.errors import UditError
-from udit.training.publish import publish, verdict, welch95
+from udit.study.publish import publish
+from udit.study.stats import verdict, welch95
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -90,10 +91,21 @@ def test_the_welch_interval_of_a_difference() -> None:
     assert verdict(*welch95([0.5], [0.4])[1:]) == "undecided (fewer than 2 seeds)"
 
 
+@pytest.mark.parametrize("k, n", [(0, 50), (1, 10), (28, 50), (56, 70), (50, 50)])
+def test_the_wilson_interval_is_scipys_for_a_whole_count(k: int, n: int) -> None:
+    """Written out because a top-k mean's count is fractional; for a whole count it is scipy's own."""
+    from scipy import stats
+
+    from udit.study.stats import wilson95
+
+    ci = stats.binomtest(k, n).proportion_ci(method="wilson")
+    assert wilson95(k / n, n) == (pytest.approx(ci.low, abs=1e-12), pytest.approx(ci.high, abs=1e-12))
+
+
 def test_two_one_seed_cells_are_ordered_by_the_interval_of_their_episodes(tmp_path: Path) -> None:
     """A study run at one training seed (the robustness grid) still decides what its episodes can:
     the difference of two success rates by Newcombe's interval, said to be over episodes only."""
-    from udit.training.publish import newcombe95
+    from udit.study.stats import newcombe95
 
     # Newcombe (1998), Table II, example (a): 56/70 against 48/80, method 10: [0.0524, 0.3339]
     diff, low, high = newcombe95(56 / 70, 70, 48 / 80, 80)
@@ -140,7 +152,7 @@ def test_a_tuned_grid_shows_each_method_at_its_pick_and_every_setting_at_the_tun
 
 
 def a_grid(cells: list[str], seeds: int = 3, tune: bool = False):
-    from udit.training.grid import Grid, Run, Tune
+    from udit.study.grid import Grid, Run, Tune
 
     runs = [Run(c, {"backbone": c.split("-")[0], "lr": c.split("-")[-1]}, s, Path(), []) for c in cells
             for s in range(seeds)]
@@ -157,7 +169,7 @@ def as_report(folder: Path) -> Path:
 def test_publishing_on_another_machine_keeps_the_committed_runs_it_does_not_have(tmp_path: Path) -> None:
     """Run folders do not travel between machines; the committed CSVs are the record, so publishing
     a report made elsewhere adds to them and never drops a finished run of the grid."""
-    from udit.training.publish import copy_results
+    from udit.study.publish import copy_results
 
     write_grid_csv(tmp_path / "results", "backbones", {"udit": [0.8, 0.82], "dit": [0.5], "gone": [0.3]})
     write_grid_csv(tmp_path / "report", "backbones", {"udit": [0.1, 0.6], "act": [0.9]})  # this machine's
@@ -185,7 +197,7 @@ def test_publishing_on_another_machine_keeps_the_committed_runs_it_does_not_have
 
 def test_merged_tuning_runs_are_picked_over_every_row(tmp_path: Path) -> None:
     """One machine scored udit's fast setting, another its slow one: neither could pick; the merge can."""
-    from udit.training.publish import copy_results
+    from udit.study.publish import copy_results
 
     grid = a_grid(["udit-fast", "udit-slow"], tune=True)
     undecided = {"udit-fast": ("udit", "undecided"), "udit-slow": ("udit", "undecided")}
@@ -246,8 +258,8 @@ def write_perturb_csv(folder: Path, rows: list[tuple[str, str, int, float]], nam
 
 
 def test_publishing_a_perturb_grid_keeps_other_machines_trainings_and_drops_changed_conditions(tmp_path: Path) -> None:
-    from udit.training.grid import Grid, Run
-    from udit.training.publish import copy_results
+    from udit.study.grid import Grid, Run
+    from udit.study.publish import copy_results
 
     runs = [Run(f"{t}-{c}", {"backbone": t, "perturb": c}, s, Path(t) / f"seed{s}", [],
                 ("lighting=dark",) if c == "dark" else (), t) for t in ("udit", "unet") for c in ("normal", "dark")

@@ -13,7 +13,7 @@ import torch
 
 from udit.policy import DiffusionPolicy
 from udit.sim.episode import VideoSpec
-from udit.sim.evaluate import evaluate
+from udit.sim.rollouts import roll_out
 from udit.training.datamodule import RobomimicDataModule
 
 
@@ -30,7 +30,7 @@ def policy(lift_hdf5: Path) -> DiffusionPolicy:
 
 
 def run(policy: DiffusionPolicy, seeds: list[int], **kwargs) -> list:
-    return evaluate(policy.eval(), policy.hparams.env_args, seeds, **kwargs).episodes
+    return roll_out(policy.eval(), policy.hparams.env_args, seeds, **kwargs).episodes
 
 
 def test_episodes_follow_their_seeds(policy: DiffusionPolicy) -> None:
@@ -68,7 +68,7 @@ def test_environments_in_lockstep_run_the_episodes_one_environment_runs(policy: 
 
 
 def test_lockstep_environments_stop_within_a_step(policy: DiffusionPolicy) -> None:
-    from udit.sim.evaluate import EvaluationStopped
+    from udit.sim.rollouts import EvaluationStopped
 
     calls = []
 
@@ -111,7 +111,7 @@ def test_a_video_at_10_fps_films_every_other_step_of_the_same_episode_and_plays_
     and the same pictures as every step at 20 fps, half the frames to render, the same duration."""
     import imageio.v3 as iio
 
-    from udit.sim.evaluate import video_spec, write_video
+    from udit.sim.rollouts import video_spec, write_video
 
     every = run(policy, [8], max_steps=9, video=VideoSpec(seeds=(8,), size=32))[0]
     half = run(policy, [8], max_steps=9, video=video_spec((8,), "agentview", 32, 10, policy.hparams.env_args,
@@ -135,7 +135,7 @@ def test_every_start_method_gives_the_same_outcomes(policy: DiffusionPolicy) -> 
 
 def test_fork_is_only_chosen_for_a_clean_process(monkeypatch: pytest.MonkeyPatch) -> None:
     import udit.sim.env as env
-    from udit.sim.evaluate import _context
+    from udit.sim.rollouts import _context
 
     monkeypatch.setattr(env, "RENDERER_CREATED", False)
     monkeypatch.setattr("threading.enumerate", lambda: [threading.main_thread()])
@@ -168,7 +168,7 @@ def test_a_worker_that_cannot_build_its_policy_is_one_error_not_a_hang(start_met
 
     from udit.errors import UditError
     from udit.sim.env import default_env_args
-    from udit.sim.evaluate import episodes_in_workers
+    from udit.sim.rollouts import episodes_in_workers
 
     broken = functools.partial(int, "not a policy")  # raises ValueError in the worker
     with pytest.raises(UditError, match=r"^an evaluation worker could not build its policy and environment "
@@ -180,7 +180,7 @@ def test_a_worker_that_cannot_build_its_policy_is_one_error_not_a_hang(start_met
 KILLED_MIDWAY = """
 import multiprocessing as mp, sys
 from udit.sim.env import default_env_args
-from udit.sim.evaluate import episodes_in_workers
+from udit.sim.rollouts import episodes_in_workers
 from udit.sim.experts import LiftExpert
 episodes = episodes_in_workers(LiftExpert, default_env_args("Lift"), list(range(40)), 400, n_workers=2,
                                start_method=sys.argv[1])
@@ -209,7 +209,7 @@ def test_workers_end_with_a_killed_evaluation_and_print_nothing(start_method: st
     proc.send_signal(signal.SIGKILL)
     proc.wait(timeout=30)
 
-    from udit.sim.collect import pid_alive
+    from udit.files import pid_alive
 
     deadline = time.monotonic() + 10  # an episode takes longer; the signal does not wait for it
     while any(pid_alive(pid) for pid in workers) and time.monotonic() < deadline:

@@ -12,10 +12,10 @@ import torch
 from torch import Tensor, nn
 
 from udit import registry
+from udit.checkpoints import load_policy, with_sampling
 from udit.cli import main
 from udit.errors import UditError
 from udit.policy import ACTPolicy, DiffusionPolicy
-from udit.training.checkpoints import load_policy, with_sampling
 
 OBS = {"object": [10]}
 PAIRS = [("epsilon", "ddpm"), ("epsilon", "ddim"), ("epsilon", "dpmsolver++"), ("epsilon", "unipc"),
@@ -81,10 +81,10 @@ def test_trailing_spacing_starts_from_the_noisiest_step_and_still_recovers_the_c
 
 
 def test_timestep_spacing_is_refused_where_no_sampler_takes_it_and_recorded_where_one_does() -> None:
-    with pytest.raises(UditError, match=r"--model\.timestep_spacing='trailing' does not apply to scheduler 'euler', "
+    with pytest.raises(UditError, match=r"`timestep_spacing`='trailing' does not apply to scheduler 'euler', "
                                         r"which takes no timestep_spacing"):
         DiffusionPolicy(obs_shapes=OBS, objective="flow", sampler="euler", timestep_spacing="trailing")
-    with pytest.raises(UditError, match=r"--model\.timestep_spacing='middle': expected one of leading, linspace, "
+    with pytest.raises(UditError, match=r"`timestep_spacing`='middle': expected one of leading, linspace, "
                                         r"trailing"):
         DiffusionPolicy(obs_shapes=OBS).set_sampling(timestep_spacing="middle")
     policy = DiffusionPolicy(obs_shapes=OBS)
@@ -133,12 +133,12 @@ def test_flow_draws_noisy_levels_more_often_than_clean_ones() -> None:
 
 
 def test_a_sampler_must_invert_the_objective_and_flow_takes_no_beta_schedule() -> None:
-    with pytest.raises(UditError, match=r"--model\.sampler=euler does not apply to --model\.objective=epsilon: "
+    with pytest.raises(UditError, match=r"`sampler`=euler does not apply to `objective`=epsilon: "
                                         r"it samples flow networks; choose one of ddim, ddpm, dpmsolver\+\+, unipc"):
         DiffusionPolicy(obs_shapes=OBS, sampler="euler")
-    with pytest.raises(UditError, match=r"--model\.beta_schedule='linear' does not apply to objective 'flow'"):
+    with pytest.raises(UditError, match=r"`beta_schedule`='linear' does not apply to objective 'flow'"):
         DiffusionPolicy(obs_shapes=OBS, objective="flow", sampler="euler", beta_schedule="linear")
-    with pytest.raises(UditError, match=r"--model\.num_inference_steps=101: must be in 1\.\.num_train_timesteps"):
+    with pytest.raises(UditError, match=r"`num_inference_steps`=101: must be in 1\.\.num_train_timesteps"):
         DiffusionPolicy(obs_shapes=OBS, num_inference_steps=101)
     # A flow network is integrated continuously: any number of steps.
     DiffusionPolicy(obs_shapes=OBS, objective="flow", sampler="euler", num_inference_steps=500)

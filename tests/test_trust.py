@@ -13,12 +13,12 @@ import numpy as np
 import pytest
 import torch
 
+from udit.checkpoints import load_policy
 from udit.errors import UditError
 from udit.policy import DiffusionPolicy
 from udit.sim.env import default_env_args
 from udit.sim.episode import run_episode
-from udit.sim.evaluate import evaluate
-from udit.training.checkpoints import load_policy
+from udit.sim.rollouts import roll_out
 
 
 class Payload:
@@ -115,7 +115,7 @@ def test_an_exception_in_the_simulator_is_a_failed_episode(env: Any, monkeypatch
 
 
 def test_evaluate_runs_any_agent_and_reports_each_episode() -> None:
-    result = evaluate(Still(), default_env_args("Lift"), [1, 2], max_steps=4)
+    result = roll_out(Still(), default_env_args("Lift"), [1, 2], max_steps=4)
     assert [e.to_dict()["length"] for e in result.episodes] == [4, 4] and result.success_rate == 0.0
     assert result.to_dict()["max_steps"] == 4 and result.errors == []
 
@@ -125,7 +125,7 @@ def test_a_stop_ends_an_evaluation_within_one_episode_and_leaves_no_worker(n_wor
     import multiprocessing
     import time
 
-    from udit.sim.evaluate import EvaluationStopped
+    from udit.sim.rollouts import EvaluationStopped
 
     policy = DiffusionPolicy(obs_shapes={"object": [10]}, width=16, head_dim=8, num_inference_steps=2)
     policy.normalizer.fit({"action": {"min": -torch.ones(7), "max": torch.ones(7)},
@@ -133,7 +133,7 @@ def test_a_stop_ends_an_evaluation_within_one_episode_and_leaves_no_worker(n_wor
     asked = []
     start = time.perf_counter()
     with pytest.raises(EvaluationStopped):
-        evaluate(policy, default_env_args("Lift"), list(range(40)), max_steps=100, n_workers=n_workers,
+        roll_out(policy, default_env_args("Lift"), list(range(40)), max_steps=100, n_workers=n_workers,
                  stop=lambda: asked.append(1) or len(asked) > 1)
     assert len(asked) == 2 and multiprocessing.active_children() == []
     # Far less than 40 episodes: the stop came after at most the first one.
@@ -317,8 +317,8 @@ def test_a_resume_compares_the_data_a_checkpoint_records_and_refuses_a_garbled_r
                                                                                      tmp_path: Path) -> None:
     import h5py
 
-    from udit.training.checkpoints import check_resume
     from udit.training.datamodule import RobomimicDataModule
+    from udit.training.resume import check_resume
 
     policy = DiffusionPolicy(obs_shapes={"object": [10]}, width=16, head_dim=8)
     data = RobomimicDataModule(path=str(lift_hdf5), batch_size=32)
@@ -538,7 +538,7 @@ def test_filming_flags_without_video_are_refused_not_ignored(flags: list[str], f
 
 
 def test_a_video_that_ffmpeg_did_not_write_is_an_error_never_a_path(tmp_path: Path) -> None:
-    from udit.sim.evaluate import write_video
+    from udit.sim.rollouts import write_video
 
     with pytest.raises(UditError, match=r"odd\.mp4: ffmpeg wrote no video of 2 frames of 3 x 3 pixels$"):
         write_video(tmp_path / "odd.mp4", np.zeros((2, 3, 3, 3), dtype=np.uint8))

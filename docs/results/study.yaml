@@ -1,4 +1,4 @@
-# The layout of docs/results.md (udit.training.publish reads it; nothing here runs). Rewrite the
+# The layout of docs/results.md (udit.study.publish reads it; nothing here runs). Rewrite the
 # page from the committed CSVs with: udit grid report --publish docs/results.md
 title: "udit's study: the paper's comparisons in simulation, on a 2-core CPU"
 intro: |

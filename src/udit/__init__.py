@@ -11,7 +11,7 @@ from typing import Any
 
 __version__ = "0.1.0"
 _LAZY = {"Policy": "udit.policy", "DiffusionPolicy": "udit.policy", "ACTPolicy": "udit.policy",
-         "load_policy": "udit.training.checkpoints"}
+         "load_policy": "udit.checkpoints"}
 __all__ = list(_LAZY)
 
 

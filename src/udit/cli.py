@@ -12,8 +12,8 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from udit.errors import UditError, flag_suggestion, flags_given
-from udit.training.checkpoints import load_policy  # noqa: F401 - udit.cli.load_policy, as README showed
+from udit.checkpoints import load_policy  # noqa: F401 - udit.cli.load_policy, as README showed
+from udit.errors import ArgumentError, UditError, flag_suggestion, flags_given
 
 
 class ToolParser(argparse.ArgumentParser):
@@ -90,7 +90,7 @@ def eval_main(argv: list[str]) -> None:
     """udit eval: success rate of a checkpoint (or of a policy udit serve serves) over seeded robosuite episodes."""
     import torch
 
-    from udit.training.checkpoints import evaluate_checkpoint
+    from udit.evaluation import evaluate_checkpoint
 
     p = ToolParser(prog="udit eval", description=eval_main.__doc__)
     p.add_argument("--ckpt_path",
@@ -142,9 +142,17 @@ def eval_main(argv: list[str]) -> None:
     if a.server is not None:
         _eval_through_server(p, a, argv)
         return
-    evaluate_checkpoint(a.ckpt_path, a.n_episodes, a.seed, a.max_steps, a.n_workers, a.device, a.out, a.video,
-                        a.video_dir, a.video_camera, a.video_size, a.sampler, a.num_inference_steps, a.n_envs,
-                        a.timestep_spacing, a.perturb, a.contact_sheet, a.video_fps)
+    evaluate_checkpoint(a.ckpt_path, _eval_spec(a))
+
+
+def _eval_spec(a: argparse.Namespace) -> Any:
+    from udit.evaluation import EvalSpec
+
+    return EvalSpec(n_episodes=a.n_episodes, seed=a.seed, max_steps=a.max_steps, n_workers=a.n_workers,
+                    n_envs=a.n_envs, out=a.out, n_videos=a.video, video_dir=a.video_dir, video_camera=a.video_camera,
+                    video_size=a.video_size, video_fps=a.video_fps, perturb=a.perturb or [],
+                    contact_sheet=a.contact_sheet, device=a.device, sampler=a.sampler,
+                    num_inference_steps=a.num_inference_steps, timestep_spacing=a.timestep_spacing)
 
 
 def _eval_through_server(p: ToolParser, a: argparse.Namespace, argv: list[str]) -> None:
@@ -157,9 +165,7 @@ def _eval_through_server(p: ToolParser, a: argparse.Namespace, argv: list[str]) 
     if local:
         p.error(f"{local[0]} applies to a policy evaluated here, not to --server (the server samples as its "
                 "checkpoint was trained and answers one request at a time)")
-    evaluate_server(a.server, a.token, a.n_episodes, a.seed, a.max_steps, a.out, a.video, a.video_dir,
-                    a.video_camera, a.video_size, perturb=a.perturb, contact_sheet=a.contact_sheet,
-                    video_fps=a.video_fps)
+    evaluate_server(a.server, a.token, _eval_spec(a))
 
 
 def serve_main(argv: list[str]) -> None:
@@ -185,7 +191,7 @@ def serve_main(argv: list[str]) -> None:
 def export_main(argv: list[str]) -> None:
     """udit export: a checkpoint's policy as a folder of JSON and safetensors (and a model card) that
     udit.load_policy and udit eval --ckpt_path read with no pickle; optionally pushed to the Hub."""
-    from udit.training.export import export_checkpoint, push_to_hub
+    from udit.serve.export import export_checkpoint, push_to_hub
 
     p = ToolParser(prog="udit export", description=export_main.__doc__)
     p.add_argument("--ckpt_path", required=True, help="a udit checkpoint (.ckpt)")
@@ -225,12 +231,12 @@ def params_main(argv: list[str]) -> None:
 
 
 def grid_main(argv: list[str]) -> None:
-    """udit grid: run a grid file's cells x seeds as udit fit runs, resumably (see udit.training.grid);
+    """udit grid: run a grid file's cells x seeds as udit fit runs, resumably (see udit.study.grid);
     udit grid report GRID: score the finished runs under the grid's protocol (tables and plots)."""
     if argv[:1] == ["report"]:
         return report_main(argv[1:])
-    from udit.training.grid import Slurm, load_grid, run_grid, select_runs, status_table
-    from udit.training.tuned import picks_now, run_tuned, waiting_message
+    from udit.study.grid import Slurm, load_grid, run_grid, select_runs, status_table
+    from udit.study.tuned import picks_now, run_tuned, waiting_message
 
     p = ToolParser(prog="udit grid", description=grid_main.__doc__)
     p.add_argument("grid", help="a grid file, e.g. configs/grid/ablations.yaml")
@@ -266,7 +272,7 @@ def grid_main(argv: list[str]) -> None:
         return
     slurm = Slurm(a.partition, a.timeout_min, a.gpus, a.cpus, a.mem_gb)
     if a.publish:
-        from udit.training.publish import publisher
+        from udit.study.publish import publisher
 
         after = publisher(grid, a.publish)
     else:
@@ -290,7 +296,7 @@ RECORD_HELP = ("committed results of this grid, or of a grid it reuses (docs/res
 
 
 def _with_record(grid: Any, record: list[str] | None) -> Any:
-    from udit.training.report import read_records
+    from udit.study.report import read_records
 
     return read_records(grid, record) if record else grid
 
@@ -300,8 +306,8 @@ def report_main(argv: list[str]) -> None:
     write results.csv, rollouts.csv, results.md and plots to <root>/report (evaluations are cached);
     with --publish PAGE, also copy the CSVs beside PAGE and rewrite it (without a grid: only rewrite
     it, from the CSVs already there)."""
-    from udit.training.grid import load_grid
-    from udit.training.publish import publish
+    from udit.study.grid import load_grid
+    from udit.study.publish import publish
 
     p = ToolParser(prog="udit grid report", description=report_main.__doc__)
     p.add_argument("grid", nargs="?", help="the grid file the runs came from")
@@ -326,8 +332,8 @@ def report_main(argv: list[str]) -> None:
 
 def _report(grid: Any, cached: bool = False, wandb_mode: str = "auto", page: str | None = None) -> None:
     """udit grid report of a loaded grid (its record read already): tables, plots, wandb, the page."""
-    from udit.training.publish import copy_results, publish
-    from udit.training.report import log_to_wandb, report
+    from udit.study.publish import copy_results, publish
+    from udit.study.report import log_to_wandb, report
 
     out = report(grid, cached_only=cached)
     log_to_wandb(grid, out, wandb_mode)
@@ -397,7 +403,8 @@ def main(argv: list[str] | None = None) -> None:
         else:
             fit_main(args)
     except UditError as e:
-        sys.stderr.write(f"udit: error: {e}\n")
+        # A policy's argument errors name the argument; here it was a --model.<name> flag (or --sampler's alias).
+        sys.stderr.write(f"udit: error: {e.as_flags() if isinstance(e, ArgumentError) else e}\n")
         raise SystemExit(2) from None
 
 

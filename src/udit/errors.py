@@ -11,6 +11,16 @@ class UditError(Exception):
     """A user-facing error: the message names the file, key or flag and what was expected."""
 
 
+class ArgumentError(UditError):
+    """A bad value of a policy's (model) argument. The library names each argument it speaks of in
+    backticks, as Python spells it (`` `lr`=0.0: must be a number > 0 ``); the command line, where
+    the value came from a ``--model.<name>`` flag or a config's ``model:`` section, respells them
+    once, in :meth:`as_flags`."""
+
+    def as_flags(self) -> UditError:
+        return UditError(re.sub(r"`([\w.]+)`", r"--model.\1", str(self)))
+
+
 def flags_given(argv: list[str], flags: tuple[str, ...]) -> list[str]:
     """Those of ``flags`` that ``argv`` gives itself (``--f v`` or ``--f=v``), in ``flags``' order: a
     value a default or a base config set is not among them."""

@@ -34,7 +34,7 @@ from torch import Tensor
 from udit import actions as actions_lib
 from udit import registry
 from udit.chunking import ChunkGeometry
-from udit.errors import UditError
+from udit.errors import ArgumentError, UditError
 from udit.nn.act import ACTTransformer
 from udit.normalizer import Normalizer
 from udit.registry import Knob
@@ -59,9 +59,9 @@ def gaussian(shape: tuple[int, ...], device: torch.device, generator: Generators
 
 def knobs(init: Any, args: dict[str, Any], names: dict[str, str]) -> dict[str, Knob]:
     """Shared knobs ``{component parameter: Knob}`` from ``init``'s arguments ``{component parameter: argument}``,
-    each with the value in ``args``, the default ``init`` declares, and its flag."""
+    each with the value in ``args``, the default ``init`` declares, and the argument that sets it."""
     params = inspect.signature(init).parameters
-    return {key: Knob(args[arg], params[arg].default, f"--model.{arg}") for key, arg in names.items()}
+    return {key: Knob(args[arg], params[arg].default, arg) for key, arg in names.items()}
 
 
 # The contract arguments every component of a kind takes (README: "how to add a component").
@@ -105,8 +105,7 @@ class Policy(L.LightningModule, abc.ABC):
         obs_shapes = obs_shapes or {}
         self.normalizer = Normalizer({"action": action_dim, **lowdim_dims(obs_shapes)})  # images: their encoder
         self.obs_encoder = registry.build_with("obs_encoder", obs_encoder, {"obs_shapes": obs_shapes},
-                                               self.encoder_knobs(self.hparams), obs_encoder_kwargs or {},
-                                               own_flag="--model.obs_encoder_kwargs")
+                                               self.encoder_knobs(self.hparams), obs_encoder_kwargs or {})
         self.reset()
 
     @classmethod
@@ -117,17 +116,17 @@ class Policy(L.LightningModule, abc.ABC):
         # AdamW's and the schedule's values, refused here rather than by torch at the first step.
         lr, decay, betas, warmup = args["lr"], args["weight_decay"], list(args["betas"]), args["warmup_steps"]
         if not (math.isfinite(lr) and lr > 0):
-            raise UditError(f"--model.lr={lr}: must be a number > 0")
+            raise ArgumentError(f"`lr`={lr}: must be a number > 0")
         if not (math.isfinite(decay) and decay >= 0):
-            raise UditError(f"--model.weight_decay={decay}: must be a number >= 0")
+            raise ArgumentError(f"`weight_decay`={decay}: must be a number >= 0")
         if len(betas) != 2 or not all(0 <= b < 1 for b in betas):
-            raise UditError(f"--model.betas={betas}: must be two numbers in [0, 1)")
+            raise ArgumentError(f"`betas`={betas}: must be two numbers in [0, 1)")
         if warmup < 0:
-            raise UditError(f"--model.warmup_steps={warmup}: must be at least 0")
+            raise ArgumentError(f"`warmup_steps`={warmup}: must be at least 0")
         if args["obs_feature_dim"] < 1:
-            raise UditError(f"--model.obs_feature_dim={args['obs_feature_dim']}: must be at least 1")
+            raise ArgumentError(f"`obs_feature_dim`={args['obs_feature_dim']}: must be at least 1")
         registry.check_with("obs_encoder", args["obs_encoder"], ENCODER_CONTRACT, cls.encoder_knobs(args),
-                            args["obs_encoder_kwargs"] or {}, own_flag="--model.obs_encoder_kwargs")
+                            args["obs_encoder_kwargs"] or {}, own_argument="obs_encoder_kwargs")
 
     @staticmethod
     def encoder_knobs(args: dict[str, Any]) -> dict[str, Knob]:
@@ -180,8 +179,8 @@ class Policy(L.LightningModule, abc.ABC):
             everywhere = self._trainer.strategy.reduce_boolean_decision(finite, all=True)
         if not everywhere:
             what = loss.item() if not finite else "not finite on another process"
-            raise UditError(f"the training loss is {what} at step {self.global_step}: training stopped "
-                            "before a non-finite model was saved (check the data, or lower --model.lr)")
+            raise ArgumentError(f"the training loss is {what} at step {self.global_step}: training stopped "
+                            "before a non-finite model was saved (check the data, or lower `lr`)")
         self.log("train/loss", loss, prog_bar=True, batch_size=len(batch["action"]))
         self.log("train/lr", self.optimizers().param_groups[0]["lr"], batch_size=len(batch["action"]))
         return loss
@@ -202,8 +201,8 @@ class Policy(L.LightningModule, abc.ABC):
             norm = torch.nn.utils.get_total_norm(grads)
             # fp16's loss scaler expects the odd inf gradient and skips that step itself.
             if not torch.isfinite(norm) and "16-mixed" != str(self.trainer.precision):
-                raise UditError(f"the gradient norm is {norm.item()} at step {self.global_step}: training stopped "
-                                "before a non-finite model was saved (check the data, or lower --model.lr)")
+                raise ArgumentError(f"the gradient norm is {norm.item()} at step {self.global_step}: training stopped "
+                                "before a non-finite model was saved (check the data, or lower `lr`)")
             self.log("train/grad_norm", norm)
 
     def param_groups(self) -> list[dict[str, Any]]:
@@ -372,26 +371,24 @@ class DiffusionPolicy(Policy):
         given = dict(action_dim=hp.action_dim, horizon=hp.horizon, cond_dim=self.obs_encoder.output_dim,
                      n_obs_steps=hp.n_obs_steps)
         self.noise_net = registry.build_with("backbone", backbone, given, self.backbone_knobs(hp),
-                                             backbone_kwargs or {}, own_flag="--model.backbone_kwargs")
-        self.objective = registry.build_with("objective", objective, {}, self.schedule_knobs(hp), {},
-                                             own_flag="--model.objective")
-        self.sampler = registry.build_with("scheduler", sampler, {}, self.sampler_knobs(hp), {},
-                                           own_flag="--model.sampler")
+                                             backbone_kwargs or {})
+        self.objective = registry.build_with("objective", objective, {}, self.schedule_knobs(hp), {})
+        self.sampler = registry.build_with("scheduler", sampler, {}, self.sampler_knobs(hp), {})
 
     @classmethod
     def check_arguments(cls, args: dict[str, Any]) -> None:
         super().check_arguments(args)
         for key in ("width", "head_dim", "num_train_timesteps"):
             if args[key] < 1:
-                raise UditError(f"--model.{key}={args[key]}: must be at least 1")
+                raise ArgumentError(f"`{key}`={args[key]}: must be at least 1")
         if not args["mlp_ratio"] > 0:
-            raise UditError(f"--model.mlp_ratio={args['mlp_ratio']}: must be a number > 0")
+            raise ArgumentError(f"`mlp_ratio`={args['mlp_ratio']}: must be a number > 0")
         if not args["depth"] or min(args["depth"]) < 1:
-            raise UditError(f"--model.depth={list(args['depth'])}: must list at least one stage of at least 1 block")
+            raise ArgumentError(f"`depth`={list(args['depth'])}: must list at least one stage of at least 1 block")
         registry.check_with("backbone", args["backbone"], BACKBONE_CONTRACT, cls.backbone_knobs(args),
-                            args["backbone_kwargs"] or {}, own_flag="--model.backbone_kwargs")
+                            args["backbone_kwargs"] or {}, own_argument="backbone_kwargs")
         registry.check_with("objective", args["objective"], set(), cls.schedule_knobs(args), {},
-                            own_flag="--model.objective")
+                            own_argument="objective")
         cls.check_sampling(args)
 
     @classmethod
@@ -402,17 +399,17 @@ class DiffusionPolicy(Policy):
         if serves != objective:
             fitting = [n for n in registry.names("scheduler")
                        if getattr(registry.get("scheduler", n), "objective", "epsilon") == objective]
-            raise UditError(f"--model.sampler={sampler} does not apply to --model.objective={objective}: it samples "
+            raise ArgumentError(f"`sampler`={sampler} does not apply to `objective`={objective}: it samples "
                             f"{serves} networks; choose one of {', '.join(fitting)}")
         spacing = args.get("timestep_spacing")
         if spacing is not None and spacing not in TIMESTEP_SPACINGS:
-            raise UditError(f"--model.timestep_spacing={spacing!r}: expected one of {', '.join(TIMESTEP_SPACINGS)}")
-        registry.check_with("scheduler", sampler, set(), cls.sampler_knobs(args), {}, own_flag="--model.sampler")
+            raise ArgumentError(f"`timestep_spacing`={spacing!r}: expected one of {', '.join(TIMESTEP_SPACINGS)}")
+        registry.check_with("scheduler", sampler, set(), cls.sampler_knobs(args), {}, own_argument="sampler")
         steps, most = args["num_inference_steps"], args["num_train_timesteps"]
         if objective == "epsilon" and not 1 <= steps <= most:
-            raise UditError(f"--model.num_inference_steps={steps}: must be in 1..num_train_timesteps ({most})")
+            raise ArgumentError(f"`num_inference_steps`={steps}: must be in 1..num_train_timesteps ({most})")
         if steps < 1:
-            raise UditError(f"--model.num_inference_steps={steps}: must be at least 1")
+            raise ArgumentError(f"`num_inference_steps`={steps}: must be at least 1")
 
     @staticmethod
     def schedule_knobs(args: dict[str, Any]) -> dict[str, Knob]:
@@ -437,8 +434,7 @@ class DiffusionPolicy(Policy):
         changes = {"sampler": sampler, "num_inference_steps": num_inference_steps, "timestep_spacing": timestep_spacing}
         args.update({k: v for k, v in changes.items() if v is not None})
         self.check_sampling(args)
-        self.sampler = registry.build_with("scheduler", args["sampler"], {}, self.sampler_knobs(args), {},
-                                           own_flag="--model.sampler")
+        self.sampler = registry.build_with("scheduler", args["sampler"], {}, self.sampler_knobs(args), {})
         for key in changes:
             self.hparams[key] = args[key]
         return self
@@ -556,8 +552,8 @@ class ACTPolicy(Policy):
     def check_arguments(cls, args: dict[str, Any]) -> None:
         super().check_arguments(args)
         if args["temporal_ensemble"] is not None and args["n_action_steps"] != 1:
-            raise UditError(f"--model.n_action_steps={args['n_action_steps']} does not apply with "
-                            "--model.temporal_ensemble, which predicts at every step: set --model.n_action_steps 1")
+            raise ArgumentError(f"`n_action_steps`={args['n_action_steps']} does not apply with "
+                            "`temporal_ensemble`, which predicts at every step: set `n_action_steps` 1")
 
     def loss(self, batch: dict[str, Any], generator: torch.Generator | None = None) -> Tensor:
         """L1 between the predicted and the demonstrated (normalised) chunk."""

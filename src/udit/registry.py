@@ -13,7 +13,7 @@ from collections.abc import Callable
 from importlib.metadata import entry_points
 from typing import Any, Literal, NamedTuple, TypeVar
 
-from udit.errors import UditError
+from udit.errors import ArgumentError, UditError
 
 KINDS = ("backbone", "block", "mask", "decoder", "obs_encoder", "objective", "scheduler")
 ENTRY_POINT_GROUP = "udit.components"
@@ -78,44 +78,44 @@ def parameters(kind: str, name: str) -> dict[str, inspect.Parameter]:
 
 
 class Knob(NamedTuple):
-    """A knob shared by components of one kind: its value, its default, and the flag that sets it."""
+    """A knob shared by components of one kind: its value, its default, and the argument that sets it."""
 
     value: Any
     default: Any
-    flag: str
+    argument: str
 
 
 def check_with(kind: str, name: str, given: set[str], shared: dict[str, Knob], own: dict[str, Any],
-               own_flag: str) -> None:
+               own_argument: str) -> None:
     """Refuse what ``name`` would not take: a shared knob set away from its default, or an unknown option.
 
     ``given`` names the contract arguments every component of the kind takes (a backbone's
     ``action_dim``, ``horizon``, ...). ``shared`` knobs are taken by only some components (a U-Net
     has no attention ``mask``): one that ``name`` does not take is refused when it is set away from
     its default, since the run would otherwise record an ablation that never happened, and left out
-    when it is at its default. Every ``own`` option (set with ``own_flag``) must be one ``name`` takes.
+    when it is at its default. Every ``own`` option (the argument ``own_argument``) must be one
+    ``name`` takes. The errors name the policy's arguments (:class:`udit.errors.ArgumentError`).
     """
     params = parameters(kind, name)
     for key, knob in shared.items():
         if key not in params and knob.value != knob.default:
-            raise UditError(f"{knob.flag}={knob.value!r} does not apply to {kind} {name!r}, which takes no {key}; "
-                            f"leave it at its default {knob.default!r}")
+            raise ArgumentError(f"`{knob.argument}`={knob.value!r} does not apply to {kind} {name!r}, which takes "
+                                f"no {key}; leave it at its default {knob.default!r}")
     options = [p for p in params if p not in given and p not in shared]
     unknown = sorted(k for k in own if k not in options)
     if unknown:
-        shared_flag = {k: shared[k].flag for k in unknown if k in shared}
-        hint = f" (set {', '.join(shared_flag.values())} instead)" if shared_flag else ""
-        raise UditError(f"{own_flag}: {kind} {name!r} takes no option(s) {', '.join(unknown)}{hint}; "
-                        f"its own options: {', '.join(options) or 'none'}")
+        shared_argument = {k: f"`{shared[k].argument}`" for k in unknown if k in shared}
+        hint = f" (set {', '.join(shared_argument.values())} instead)" if shared_argument else ""
+        raise ArgumentError(f"`{own_argument}`: {kind} {name!r} takes no option(s) {', '.join(unknown)}{hint}; "
+                            f"its own options: {', '.join(options) or 'none'}")
 
 
-def build_with(kind: str, name: str, given: dict[str, Any], shared: dict[str, Knob], own: dict[str, Any],
-               own_flag: str) -> Any:
+def build_with(kind: str, name: str, given: dict[str, Any], shared: dict[str, Knob], own: dict[str, Any]) -> Any:
     """Instantiate ``name`` from the contract arguments, the shared knobs it takes and its own options,
-    after :func:`check_with`; what it is built with is exactly what the run records. A component
-    refuses values it cannot take (a horizon its stages do not divide) with ValueError: that is
-    reported as a one-line UditError naming the component."""
-    check_with(kind, name, set(given), shared, own, own_flag)
+    which :func:`check_with` has refused or passed (the policy checks its arguments once, before it
+    builds anything): what it is built with is exactly what the run records. A component refuses
+    values it cannot take (a horizon its stages do not divide) with ValueError: that is reported as
+    a one-line UditError naming the component."""
     params = parameters(kind, name)
     try:
         return get(kind, name)(**given, **{k: knob.value for k, knob in shared.items() if k in params}, **own)

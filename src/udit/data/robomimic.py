@@ -259,6 +259,70 @@ def _check_actions(path: Path, demos: list[str], actions: list[np.ndarray], widt
         check_values(path, f"data/{name}/{key}", a)
 
 
+@dataclass(frozen=True)
+class Layout:
+    """What one run reads of a robomimic file, found from its metadata and shapes (no demo is loaded)."""
+
+    obs_shapes: dict[str, list[int]]  # per step, of each observation key the run reads
+    stored_action_dim: int  # the stored actions' width (0 for a file whose actions are not [T, D])
+    reference: np.ndarray | None  # the first action's rotation vector: one reference for every split
+    env_args: dict[str, Any] | None  # data.attrs["env_args"], parsed and checked
+    image_bytes: int  # the camera observations of every demo, uncompressed
+    train: list[str]  # the demos trained on, in demo order
+    train_steps: int  # their steps, summed
+    valid: list[str]  # the demos validated on
+
+
+def read_layout(path: Path, obs_keys: list[str], action_space: str, train_filter: str | None = "train",
+                valid_filter: str | None = "valid", n_demos: int | None = None) -> Layout:
+    """The demos a run trains and validates on (``mask/<filter>`` keys, the first ``n_demos`` of the
+    training ones) and what it reads of them. A filter the user named must exist, or the run would
+    silently train or validate on other demos; the default ones may be absent (a file with no masks
+    trains on every demo)."""
+    with open_robomimic(path) as f:
+        demos = sorted((n for n in f["data"] if demo_index(n) >= 0), key=demo_index)
+        first = f["data"][demos[0]]
+        obs_shapes = {k: list(get_dataset(path, first, f"obs/{k}").shape[1:]) for k in obs_keys}
+        key = actions_lib.dataset_key(action_space)
+        action = read_dataset(path, first, key)
+        check_action_shape(path, f"data/{demos[0]}/{key}", action)
+        env_args = f["data"].attrs.get("env_args")
+        image_bytes = sum(np.prod(f["data"][name]["obs"][k].shape, dtype=np.int64)
+                          for name in demos for k in obs_keys if is_image(obs_shapes[k]))
+        masks = list(f["mask"]) if "mask" in f else []
+        for name, default, flag in ((train_filter, "train", "train_filter"), (valid_filter, "valid", "valid_filter")):
+            if name not in (None, default) and name not in masks:
+                raise UditError(f"--data.{flag}={name}: {path} has no mask/{name}; its filter keys: "
+                                f"{', '.join(masks) or 'none'}")
+        train, valid = demos, []
+        if train_filter in masks:
+            train = _filtered(path, f, train_filter, demos)
+            if not train:
+                raise UditError(f"{path}: mask/{train_filter} names no demo to train on")
+        if valid_filter and valid_filter in masks:
+            valid = _filtered(path, f, valid_filter, demos)
+        if n_demos is not None:
+            if not 0 < n_demos <= len(train):
+                raise UditError(f"--data.n_demos={n_demos}: {path} has {len(train)} training demos")
+            train = train[:n_demos]
+        train_steps = sum(get_dataset(path, f["data"][name], key).shape[0] for name in train)
+    stored_dim = int(action.shape[-1]) if action.ndim == 2 else 0
+    return Layout(
+        obs_shapes=obs_shapes, stored_action_dim=stored_dim,
+        reference=action[0, 3:6].astype(np.float64) if stored_dim >= 6 else None,
+        env_args=None if env_args is None else parse_env_args(env_args, f"{path}: data.attrs['env_args']"),
+        image_bytes=int(image_bytes), train=train, train_steps=int(train_steps), valid=valid)
+
+
+def _filtered(path: Path, f: h5py.File, name: str, demos: list[str]) -> list[str]:
+    """The demos a ``mask/<name>`` filter key lists; each must exist in the file."""
+    listed = sorted((n.decode() if isinstance(n, bytes) else str(n) for n in f["mask"][name][()]), key=demo_index)
+    missing = [n for n in listed if n not in demos]
+    if missing:
+        raise UditError(f"{path}: mask/{name} names demos that are not in data/: {', '.join(missing[:5])}")
+    return listed
+
+
 class WindowDataset(Dataset):
     """Fixed-length windows over the demonstrations, with edge padding."""
 

@@ -12,7 +12,7 @@ from pathlib import Path
 import torch
 from torch import Tensor, nn
 
-from udit.errors import UditError
+from udit.errors import ArgumentError, UditError
 from udit.nn.encoders import concat_obs
 from udit.registry import register
 from udit.shapes import is_image
@@ -45,14 +45,14 @@ def load_weights(net: nn.Module, weights: str, strict: bool = True) -> None:
     """
     path = Path(weights)
     if not path.is_file():
-        raise UditError(f"--model.obs_encoder_kwargs.weights {path}: no such file")
+        raise ArgumentError(f"`obs_encoder_kwargs.weights` {path}: no such file")
     state = torch.load(path, map_location="cpu", weights_only=True)
     if not strict:
         state = {k: v for k, v in state.items() if "running_" not in k and "num_batches" not in k and "fc." not in k}
     try:
         net.load_state_dict(state, strict=strict)
     except RuntimeError as e:
-        raise UditError(f"--model.obs_encoder_kwargs.weights {path}: does not fit the trunk "
+        raise ArgumentError(f"`obs_encoder_kwargs.weights` {path}: does not fit the trunk "
                         f"({str(e).splitlines()[0]})") from None
 
 

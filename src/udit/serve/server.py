@@ -232,7 +232,7 @@ def serve_checkpoint(ckpt_path: str, host: str, port: int, token: str | None, de
     import signal
     import threading
 
-    from udit.training.checkpoints import check_device, load_policy, with_sampling
+    from udit.checkpoints import check_device, load_policy, with_sampling
 
     check_bind(host, token)  # before the checkpoint is read
     if threads < 1:

@@ -4,12 +4,8 @@ from __future__ import annotations
 
 import contextlib
 import json
-import os
-import re
 import shutil
-import socket
 import time
-import uuid
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import Any
@@ -20,9 +16,10 @@ from tqdm import tqdm
 
 from udit.data.robomimic import split_masks, write_demo, write_masks
 from udit.errors import UditError
+from udit.files import atomic_path, check_folder, exclusive, remove_stale_tmps
 from udit.sim.env import DEFAULT_IMAGE_SIZE, default_env_args, make_env
 from udit.sim.episode import EpisodeResult, run_episode
-from udit.sim.evaluate import episodes_in_workers
+from udit.sim.rollouts import episodes_in_workers
 from udit.sim.tasks import get_task, step_budget
 
 # Steps recorded after the first success, so the last frames show the solved scene.
@@ -33,27 +30,6 @@ def _check_out(out: Path, overwrite: bool) -> None:
     """Refuse to replace an existing output file unless asked to."""
     if out.exists() and not overwrite:
         raise UditError(f"{out} already exists; pass --overwrite (overwrite=True) to replace it")
-
-
-def check_folder(path: Path, flag: str) -> None:
-    """Refuse, before any work, an output path whose folder cannot hold a new file (made if missing)."""
-    existing = next(p for p in [path.parent, *path.parent.parents] if p.exists())
-    if not existing.is_dir():
-        raise UditError(f"{flag} {path}: {existing} is a file, not a folder")
-    try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        probe = path.with_name(f".{path.name}.probe")
-        probe.touch()
-        probe.unlink()
-    except OSError as e:
-        raise UditError(f"{flag} {path}: cannot be written ({e.strerror or e})") from None
-
-
-def check_writable(path: Path, flag: str) -> None:
-    """Refuse, before any work, an output path that exists or whose folder cannot hold a new file."""
-    if path.exists():
-        raise UditError(f"{flag} {path}: file exists; choose another path")
-    check_folder(path, flag)
 
 
 def _check_cameras(task: str, cameras: Sequence[str]) -> None:
@@ -67,38 +43,6 @@ def _check_cameras(task: str, cameras: Sequence[str]) -> None:
     if unknown:
         raise UditError(f"--cameras: {', '.join(map(repr, unknown))} is not a camera of {task}; "
                         f"choose from {', '.join(names)}")
-
-
-def _tmp_path(out: Path) -> Path:
-    # Beside out, so the final os.replace is a same-filesystem rename; not mkstemp, whose 0600 mode
-    # the finished file would keep. Named by host and process, so a later collect can tell the
-    # leftovers of killed ones from a file another live process is writing.
-    return out.with_name(f".{out.name}.{socket.gethostname()}.{os.getpid()}.{uuid.uuid4().hex[:8]}.tmp")
-
-
-def _remove_stale_tmps(folder: Path) -> None:
-    """Remove the temporary files that collects on this host left in ``folder`` when killed, whatever their
-    output; a live process's file is kept, and so is another host's, whose processes cannot be seen from here."""
-    # The output name and the host may both hold dots: this host's name is matched, not split off at a dot.
-    ours = re.compile(rf"\..+\.{re.escape(socket.gethostname())}\.(\d+)\.[0-9a-f]{{8}}\.tmp")
-    for tmp in folder.glob(".*.tmp"):
-        match = ours.fullmatch(tmp.name)
-        if match and not pid_alive(match[1]):
-            tmp.unlink(missing_ok=True)
-
-
-def pid_alive(pid: Any) -> bool:
-    """Whether process ``pid`` of this host still runs (a zombie, killed and not yet reaped, does not)."""
-    try:
-        os.kill(int(pid), 0)
-    except ProcessLookupError:
-        return False
-    except (PermissionError, ValueError, TypeError):
-        return True  # someone else's live process, or a mark udit cannot read: assume it runs
-    try:
-        return Path(f"/proc/{int(pid)}/stat").read_text().rsplit(")", 1)[1].split()[0] != "Z"
-    except (OSError, IndexError):
-        return True
 
 
 def _episodes(env_args: dict[str, Any], task: str, seeds: list[int], max_steps: int,
@@ -151,24 +95,11 @@ def _check_space(path: Path, demo: Any, n_written: int) -> None:
 def collect_once(task: str, n_episodes: int, out: Path, **kwargs: Any) -> bool:
     """:func:`collect` to ``out`` unless it exists, or another process is collecting it: then wait for
     that one. A scripted dataset is the same file whoever collects it, so the runs of a grid that
-    start together on one file collect it once. The claim is an exclusive ``flock`` on a hidden lock
-    file beside ``out`` (left there: removing it would let a newcomer lock a fresh file while a
-    waiter holds the old one); the kernel releases it when its holder dies, so a killed collector
-    holds nobody up. Returns whether this process collected the file."""
+    start together on one file collect it once: the claim is an exclusive lock on a hidden
+    ``.<file>.lock`` beside it (:func:`udit.files.exclusive`), which a killed collector releases.
+    Returns whether this process collected the file."""
     check_folder(out, "--data.demo_dir")
-    try:
-        import fcntl
-    except ImportError:  # Windows: no flock; one collector at a time is then the user's to arrange
-        if out.exists():
-            return False
-        collect(task, n_episodes, out, **kwargs)
-        return True
-    with open(out.with_name(f".{out.name}.lock"), "a") as lock:
-        try:
-            fcntl.flock(lock, fcntl.LOCK_EX | fcntl.LOCK_NB)
-        except BlockingIOError:
-            print(f"waiting for another process collecting {out}", flush=True)
-            fcntl.flock(lock, fcntl.LOCK_EX)
+    with exclusive(out.with_name(f".{out.name}.lock"), f"waiting for another process collecting {out}"):
         if out.exists():
             return False
         collect(task, n_episodes, out, **kwargs)
@@ -206,27 +137,24 @@ def collect(
     if cameras:
         _check_cameras(task, cameras)
     check_folder(out, "--out")
-    _remove_stale_tmps(out.parent)
-    tmp = _tmp_path(out)
+    remove_stale_tmps(out.parent)
     try:
-        with h5py.File(tmp, "w") as file:
-            data = file.create_group("data")
-            data.attrs["env_args"] = json.dumps(env_args)
-            seeds = list(range(seed, seed + n_episodes))
-            with contextlib.closing(_episodes(env_args, task, seeds, max_steps, n_workers)) as episodes:
-                lengths = _record(file, task, episodes, n_episodes, progress)
-            if not lengths:
-                raise UditError(f"the {task} expert succeeded in none of {n_episodes} episodes")
-            data.attrs["total"] = int(sum(lengths))
-            write_masks(file, split_masks([f"demo_{i}" for i in range(len(lengths))], seed))
-        # Checked again: the file may have appeared while we were collecting.
-        _check_out(out, overwrite)
-        os.replace(tmp, out)
+        with atomic_path(out) as tmp:
+            with h5py.File(tmp, "w") as file:
+                data = file.create_group("data")
+                data.attrs["env_args"] = json.dumps(env_args)
+                seeds = list(range(seed, seed + n_episodes))
+                with contextlib.closing(_episodes(env_args, task, seeds, max_steps, n_workers)) as episodes:
+                    lengths = _record(file, task, episodes, n_episodes, progress)
+                if not lengths:
+                    raise UditError(f"the {task} expert succeeded in none of {n_episodes} episodes")
+                data.attrs["total"] = int(sum(lengths))
+                write_masks(file, split_masks([f"demo_{i}" for i in range(len(lengths))], seed))
+            # Checked again: the file may have appeared while we were collecting.
+            _check_out(out, overwrite)
     except OSError as e:
         reason = e.strerror or " ".join(str(e).split())
         raise UditError(f"{out}: cannot be written ({reason}); nothing was kept") from None
-    finally:
-        tmp.unlink(missing_ok=True)
     return {
         "path": str(out),
         "n_attempted": n_episodes,

@@ -14,6 +14,7 @@ import numpy as np
 
 from udit.data.robomimic import check_env_args
 from udit.errors import UditError
+from udit.sim.perturb import parse, perturbed_class
 from udit.sim.tasks import get_task
 
 # Headless offscreen rendering; must be set before mujoco is first imported (robosuite
@@ -113,8 +114,6 @@ def make_env(env_args: dict[str, Any]) -> Any:
         return _gated(robosuite.make(env_args["env_name"], **kwargs))
     from robosuite.environments.base import REGISTERED_ENVS
 
-    from udit.sim.perturb import parse, perturbed_class
-
     conditions = parse(env_args["perturb"])
     if env_args["env_name"] not in REGISTERED_ENVS:
         raise UditError(f"env_name {env_args['env_name']!r} is not a robosuite environment")
@@ -183,7 +182,7 @@ def renders(env_args: dict[str, Any]) -> bool:
 
 
 # Whether this process has built an env that renders (and so may hold a GL context, which a forked
-# child must not inherit); udit.sim.evaluate reads it to choose how to start its workers.
+# child must not inherit); udit.sim.rollouts reads it to choose how to start its workers.
 RENDERER_CREATED = False
 
 

@@ -41,7 +41,7 @@ class VideoSpec:
     control_freq: int = 20
 
     def __post_init__(self) -> None:
-        if self.fps < 1 or self.control_freq % self.fps:  # udit.sim.evaluate.video_spec says so in a flag's words
+        if self.fps < 1 or self.control_freq % self.fps:  # udit.sim.rollouts.video_spec says so in a flag's words
             raise ValueError(f"a video at {self.fps} fps of a {self.control_freq} Hz task: fps must divide it")
 
     @property

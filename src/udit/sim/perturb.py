@@ -31,12 +31,12 @@ from __future__ import annotations
 import zlib
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
-from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from udit.errors import UditError
+from udit.sim.tasks import has_room_for_distractors, look_alike
 
 # Which scene a condition's text draws: cached evaluations record it, and one of another version is
 # evaluated again. Raise it with any change to what a condition does (its draws, its defaults); a
@@ -173,8 +173,6 @@ def check_applies(env_args: dict[str, Any], where: str, camera_keys: Sequence[st
     """Refuse a condition that cannot take effect: a visual one for a policy that acts on no camera
     image (``camera_keys`` empty: it would change nothing the policy sees, and a robustness row that
     was not perturbed must not exist), distractors where the task leaves them no room."""
-    from udit.sim.tasks import has_room_for_distractors
-
     parts = parse(env_args.get("perturb"), flag)
     name = env_args.get("env_name")
     if any(p.kind == "distractors" for p in parts) and not has_room_for_distractors(name):
@@ -183,20 +181,6 @@ def check_applies(env_args: dict[str, Any], where: str, camera_keys: Sequence[st
     if visual and not camera_keys:
         raise UditError(f"{flag} {visual[0]}: changes only camera images, and {where} acts on no camera "
                         "image (a low-dim policy); only distractors=N changes its scene")
-
-
-def check_builds(env_args: dict[str, Any], seed: int, flag: str = "--perturb") -> None:
-    """Build env_args' perturbed scene once, without cameras, and reset it at ``seed``: a condition the
-    task's model cannot take (no table material, no room) is one line now, not at the first rollout."""
-    from udit.sim.env import build_env, reset
-
-    quiet = {**env_args, "env_kwargs": {**env_args["env_kwargs"], "has_renderer": False,
-                                        "has_offscreen_renderer": False, "use_camera_obs": False}}
-    env = build_env(quiet, f"{flag} {condition_name(env_args)}")
-    try:
-        reset(env, seed)
-    finally:
-        env.close()
 
 
 # ---- the perturbed environment --------------------------------------------------------------------
@@ -358,8 +342,6 @@ def _surface_material(m: Any, env: Any, surface: str) -> list[int]:
 def _colour_distractors(env: Any, objects: list[Any], part: Perturbation, rng: np.random.Generator) -> None:
     m = env.sim.model._model
     if part.colour == "similar":
-        from udit.sim.tasks import look_alike
-
         source = _geom_ids(m, look_alike(env, type(env).__mro__[1].__name__).visual_geoms)[0]
         matid, rgba = int(m.geom_matid[source]), m.geom_rgba[source].copy()
     for obj in objects:
@@ -446,67 +428,3 @@ def _world_boxes(m: Any, d: Any, geoms: list[int]) -> tuple[np.ndarray, np.ndarr
     centre = d.geom_xpos[ids] + np.einsum("nij,nj->ni", rot, m.geom_aabb[ids, :3])
     half = np.einsum("nij,nj->ni", np.abs(rot), m.geom_aabb[ids, 3:])
     return centre - half, centre + half
-
-
-# ---- pictures of the conditions -------------------------------------------------------------------
-
-
-def contact_sheet(env_args: dict[str, Any], conditions: Sequence[Sequence[str]], seed: int, size: int = 160,
-                  cameras: Sequence[str] | None = None) -> np.ndarray:
-    """uint8 [H, W, 3]: a row per condition (the unperturbed scene first), a column per camera, each
-    tile the first frame of ``seed`` under that condition, labelled; what a person looks at before
-    trusting a robustness number. ``cameras``: default the env's observed ones, else agentview."""
-    from udit.sim.env import make_env, render, reset, with_renderer
-
-    kwargs = env_args["env_kwargs"]
-    observed = kwargs.get("camera_names") if kwargs.get("use_camera_obs") else None
-    observed = [observed] if isinstance(observed, str) else observed  # robosuite takes one name as a str
-    cameras = list(cameras or observed or ["agentview"])
-    rows = [[], *[list(c) for c in conditions if list(c)]]
-    tiles = []
-    for condition in rows:
-        env = make_env(with_renderer(perturbed(env_args, condition)))
-        try:
-            reset(env, seed)
-            tiles.append([render(env, camera, size) for camera in cameras])
-        finally:
-            env.close()
-    label = _label_height(size)
-    sheet = np.full((label + len(rows) * (size + label), len(cameras) * size, 3), 255, np.uint8)
-    for c, camera in enumerate(cameras):
-        _write(sheet, camera, 0, c * size, label)
-    for r, (condition, row) in enumerate(zip(rows, tiles, strict=True)):
-        top = label + r * (size + label)
-        _write(sheet, "+".join(p.spec for p in parse(condition)) or "none (unperturbed)", top, 0, label)
-        sheet[top + label: top + label + size] = np.concatenate(row, axis=1)
-    return sheet
-
-
-def _label_height(size: int) -> int:
-    return max(14, size // 10)
-
-
-def _write(sheet: np.ndarray, text: str, top: int, left: int, height: int) -> None:
-    """Draw text in black at (top, left) of sheet, in place (Pillow's built-in bitmap font); the
-    label strips are white, so it reads on any scene."""
-    from PIL import Image, ImageDraw
-
-    strip = Image.fromarray(sheet[top: top + height])
-    ImageDraw.Draw(strip).text((left + 3, 1), text, fill=(0, 0, 0))
-    sheet[top: top + height] = np.asarray(strip)
-
-
-def write_contact_sheet(path: Path, env_args: dict[str, Any], seed: int, size: int = 160) -> Path:
-    """The contact sheet of env_args' condition, and of each of its parts when it has several, as a
-    PNG at path (whose folder exists and where no file is: the caller checked)."""
-    import imageio.v3 as iio
-
-    parts = list(env_args.get("perturb") or [])
-    rows = [[p] for p in parts] + ([parts] if len(parts) > 1 else [])
-    sheet = contact_sheet(perturbed(env_args, None), rows, seed, size)
-    try:
-        iio.imwrite(path, sheet, extension=".png")
-    except OSError as e:
-        raise UditError(f"--contact_sheet {path}: cannot be written ({e.strerror or e})") from None
-    print(f"contact sheet: {path} ({len(rows) + 1} conditions x {sheet.shape[1] // size} cameras, seed {seed})")
-    return path

@@ -15,9 +15,9 @@ import numpy as np
 
 from udit.data.robomimic import check_values, demo_index, open_robomimic, parse_env_args, read_dataset
 from udit.errors import UditError
-from udit.sim.collect import check_writable
+from udit.files import check_writable
 from udit.sim.env import build_env, render, with_renderer
-from udit.sim.evaluate import check_video_size, write_video
+from udit.sim.rollouts import check_video_size, write_video
 
 
 def replay(path: str | Path, demo: int, out: str | Path, camera: str = "agentview", size: int = 256,

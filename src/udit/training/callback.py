@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
-import os
 import shutil
 import time
 from functools import partial
@@ -20,13 +19,15 @@ from lightning.pytorch.loggers import WandbLogger
 from lightning.pytorch.utilities import rank_zero_info
 from lightning.pytorch.utilities.exceptions import SIGTERMException
 
+from udit.checkpoints import load_policy, read_checkpoint
 from udit.errors import UditError
+from udit.files import atomic_path
 from udit.sim.env import check_env
 from udit.sim.episode import EpisodeResult, VideoSpec
-from udit.sim.evaluate import Evaluation, EvaluationStopped, check_video_size, evaluate, video_spec, write_video
-from udit.sim.perturb import check_applies, check_builds, perturbed
+from udit.sim.perturb import check_applies, perturbed
 from udit.sim.perturb import parse as parse_perturbations
-from udit.training.checkpoints import load_policy, read_checkpoint
+from udit.sim.preview import check_builds
+from udit.sim.rollouts import Evaluation, EvaluationStopped, check_video_size, roll_out, video_spec, write_video
 from udit.training.ema import EMA
 from udit.training.runs import ROLLOUTS, Checkpoints, final_epoch, read_rollouts, saved_together, stop_together
 
@@ -140,7 +141,7 @@ class RolloutCallback(L.Callback):
         if step == 0 or not at_epoch_end or not final or step in recorded:
             return
         rank_zero_info(f"rollout at step {step} was cut short before this resume: running it first")
-        record = self.evaluate(trainer, pl_module, load_policy(ckpt, str(pl_module.device)), step, epoch)
+        record = self.run_rollout(trainer, pl_module, load_policy(ckpt, str(pl_module.device)), step, epoch)
         for best in trainer.callbacks:
             if isinstance(best, BestCheckpoints):
                 best.adopt(trainer, ckpt, record["success_rate"], step, epoch)
@@ -149,13 +150,13 @@ class RolloutCallback(L.Callback):
         if self.n_episodes <= 0 or trainer.sanity_checking:
             return
         if final_epoch(trainer) or (self.every_n_epochs > 0 and (trainer.current_epoch + 1) % self.every_n_epochs == 0):
-            self.evaluate(trainer, pl_module)
+            self.run_rollout(trainer, pl_module)
 
     def on_test_epoch_end(self, trainer: L.Trainer, pl_module: L.LightningModule) -> None:
         if self.n_episodes > 0:
-            self.evaluate(trainer, pl_module)
+            self.run_rollout(trainer, pl_module)
 
-    def evaluate(self, trainer: L.Trainer, pl_module: L.LightningModule, policy: Any = None, step: int | None = None,
+    def run_rollout(self, trainer: L.Trainer, pl_module: L.LightningModule, policy: Any = None, step: int | None = None,
                  epoch: int | None = None) -> dict[str, Any] | None:
         """Roll out, log and record one evaluation; returns the record on every rank. ``policy``,
         ``step`` and ``epoch``: a checkpoint's, for a rollout run before the trainer has restored its own."""
@@ -226,7 +227,7 @@ class RolloutCallback(L.Callback):
         try:
             # Rank 0 draws a bar with the running success rate, where the trainer draws its own.
             progress = trainer.is_global_zero and trainer.progress_bar_callback is not None
-            mine = evaluate(policy, env_args, seeds, self.max_steps, n_workers=self.n_workers, video=video,
+            mine = roll_out(policy, env_args, seeds, self.max_steps, n_workers=self.n_workers, video=video,
                             progress=progress, stop=lambda: trainer.received_sigterm, n_envs=self.n_envs)
         except EvaluationStopped:
             pass
@@ -301,9 +302,8 @@ class BestCheckpoints(ModelCheckpoint):
         if source is None:
             return saved_together(trainer, partial(super()._save_checkpoint, trainer, filepath))
         if trainer.is_global_zero:
-            tmp = Path(filepath).with_name(f".{Path(filepath).name}.tmp")
-            shutil.copyfile(source, tmp)
-            os.replace(tmp, filepath)
+            with atomic_path(filepath) as tmp:
+                shutil.copyfile(source, tmp)
         trainer.strategy.barrier("BestCheckpoints.adopt")
         self._last_checkpoint_saved = filepath
 

@@ -14,12 +14,12 @@ from lightning.pytorch.plugins.io import CheckpointIO
 from lightning.pytorch.utilities.exceptions import MisconfigurationException, SIGTERMException
 
 from udit import registry
-from udit.errors import UditError, flag_suggestion, flags_given
+from udit.errors import ArgumentError, UditError, flag_suggestion, flags_given
 from udit.policy import DiffusionPolicy, Policy, policy_classes
 from udit.training.callback import BestCheckpoints, RolloutCallback
-from udit.training.checkpoints import check_resume
 from udit.training.datamodule import RobomimicDataModule
 from udit.training.ema import EMA
+from udit.training.resume import check_resume
 from udit.training.runs import AtomicCheckpointIO, Checkpoints, finish_wandb, resolve_run_dir, wandb_logger, wandb_mode
 
 TRAINER_DEFAULTS = {
@@ -148,11 +148,13 @@ class UditCLI(LightningCLI):
                 )
             except MisconfigurationException as e:  # Lightning's word for a bad value, at any point of the run
                 raise UditError(self.name_flag(" ".join(str(e).split()))) from None
+            except ArgumentError as e:  # a model argument: the command line set it with --model.<name>
+                raise e.as_flags() from None
             except Exception as e:
                 # jsonargparse reports a constructor's UditError inside its own ValueError: the UditError is the news.
                 cause = _udit_cause(e) if isinstance(e, ValueError) else None
                 if cause is not None:
-                    raise cause from None
+                    raise (cause.as_flags() if isinstance(cause, ArgumentError) else cause) from None
                 # A SIGTERM to every process of a job (SLURM) also kills the DataLoader workers, whose
                 # death may surface first: it is the same stop, and last.ckpt was saved for it.
                 if getattr(getattr(self, "trainer", None), "received_sigterm", False):

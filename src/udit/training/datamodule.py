@@ -8,7 +8,6 @@ from pathlib import Path
 from typing import Any
 
 import lightning as L
-import numpy as np
 import torch
 from jsonargparse.typing import NonNegativeFloat, NonNegativeInt, PositiveInt
 from lightning.pytorch.utilities.rank_zero import rank_zero_only
@@ -16,20 +15,8 @@ from torch.utils.data import DataLoader
 
 from udit import actions as actions_lib
 from udit.chunking import ChunkGeometry, PadAfter
-from udit.data.robomimic import (
-    LOWDIM_KEYS,
-    Demos,
-    WindowDataset,
-    check_action_shape,
-    demo_index,
-    get_dataset,
-    open_robomimic,
-    parse_env_args,
-    published_source,
-    read_dataset,
-)
+from udit.data.robomimic import LOWDIM_KEYS, Demos, WindowDataset, published_source, read_layout
 from udit.errors import UditError
-from udit.shapes import is_image
 from udit.sim.env import with_input_type
 from udit.sim.tasks import TaskName
 
@@ -147,63 +134,21 @@ class RobomimicDataModule(L.LightningDataModule):
     def _read_meta(self) -> dict[str, Any]:
         if self._meta is None:
             self.prepare_data()
-            with open_robomimic(self.path) as f:
-                demos = sorted((n for n in f["data"] if demo_index(n) >= 0), key=demo_index)
-                first = f["data"][demos[0]]
-                obs_shapes = {k: list(get_dataset(self.path, first, f"obs/{k}").shape[1:]) for k in self.obs_keys}
-                key = actions_lib.dataset_key(self.action_space)
-                action = read_dataset(self.path, first, key)
-                check_action_shape(self.path, f"data/{demos[0]}/{key}", action)
-                env_args = f["data"].attrs.get("env_args")
-                image_bytes = sum(
-                    np.prod(f["data"][name]["obs"][k].shape, dtype=np.int64)
-                    for name in demos for k in self.obs_keys if is_image(obs_shapes[k])
-                )
-                train, valid = demos, []
-                masks = list(f["mask"]) if "mask" in f else []
-                # The defaults may be absent (a file with no masks trains on every demo); a filter the
-                # user named must exist, or the run would silently train or validate on other demos.
-                for name, default, flag in ((self.train_filter, "train", "train_filter"),
-                                            (self.valid_filter, "valid", "valid_filter")):
-                    if name not in (None, default) and name not in masks:
-                        raise UditError(f"--data.{flag}={name}: {self.path} has no mask/{name}; its filter keys: "
-                                        f"{', '.join(masks) or 'none'}")
-                if "mask" in f and self.train_filter in f["mask"]:
-                    train = self._filter(f, self.train_filter, demos)
-                    if not train:
-                        raise UditError(f"{self.path}: mask/{self.train_filter} names no demo to train on")
-                if self.valid_filter and "mask" in f and self.valid_filter in f["mask"]:
-                    valid = self._filter(f, self.valid_filter, demos)
-                if self.n_demos is not None:
-                    if not 0 < self.n_demos <= len(train):
-                        raise UditError(f"--data.n_demos={self.n_demos}: {self.path} has {len(train)} training demos")
-                    train = train[: self.n_demos]
-                train_steps = sum(get_dataset(self.path, f["data"][name], key).shape[0] for name in train)
-            if env_args is not None:
-                env_args = with_input_type(parse_env_args(env_args, f"{self.path}: data.attrs['env_args']"),
-                                           self.action_space)
-            stored_dim = int(action.shape[-1]) if action.ndim == 2 else 0
+            layout = read_layout(self.path, self.obs_keys, self.action_space, self.train_filter, self.valid_filter,
+                                 self.n_demos)
+            env_args = None if layout.env_args is None else with_input_type(layout.env_args, self.action_space)
             self._meta = {
-                "obs_shapes": obs_shapes,
-                "stored_action_dim": stored_dim,
-                "action_dim": actions_lib.action_dim(self.action_space, stored_dim),
-                # One rotation-vector reference for every split, so train and valid targets agree.
-                "reference": action[0, 3:6].astype(np.float64) if stored_dim >= 6 else None,
+                "obs_shapes": layout.obs_shapes,
+                "stored_action_dim": layout.stored_action_dim,
+                "action_dim": actions_lib.action_dim(self.action_space, layout.stored_action_dim),
+                "reference": layout.reference,
                 "env_args": env_args,
-                "images_in_memory": image_bytes <= self.images_in_memory_gb * 2**30,
-                "train": train,
-                "train_steps": int(train_steps),
-                "valid": valid,
+                "images_in_memory": layout.image_bytes <= self.images_in_memory_gb * 2**30,
+                "train": layout.train,
+                "train_steps": layout.train_steps,
+                "valid": layout.valid,
             }
         return self._meta
-
-    def _filter(self, f: Any, name: str, demos: list[str]) -> list[str]:
-        """The demos a ``mask/<name>`` filter key lists; each must exist in the file."""
-        listed = sorted((n.decode() if isinstance(n, bytes) else str(n) for n in f["mask"][name][()]), key=demo_index)
-        missing = [n for n in listed if n not in demos]
-        if missing:
-            raise UditError(f"{self.path}: mask/{name} names demos that are not in data/: {', '.join(missing[:5])}")
-        return listed
 
     # Read when the CLI links data shapes into the model, so they never have to be typed twice.
     @property

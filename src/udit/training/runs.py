@@ -21,6 +21,7 @@ from lightning.pytorch.utilities.exceptions import SIGTERMException
 from lightning.pytorch.utilities.rank_zero import rank_zero_info, rank_zero_only, rank_zero_warn
 
 from udit.errors import UditError
+from udit.files import atomic_path, remove_stale_tmps, write_text
 
 WANDB_ID_FILE = "wandb_run_id"
 ROLLOUTS = "rollouts.jsonl"  # one line per in-training rollout (udit.training.callback)
@@ -62,12 +63,11 @@ class AtomicCheckpointIO(TorchCheckpointIO):
 
     def save_checkpoint(self, checkpoint: dict[str, Any], path: str | Path, storage_options: Any = None) -> None:
         path = Path(path)
-        tmp = path.with_name(f".{path.name}.tmp")
+        remove_stale_tmps(path.parent)  # a killed save's partial checkpoint, which no one will finish
         try:
-            super().save_checkpoint(checkpoint, tmp, storage_options)
-            os.replace(tmp, path)
+            with atomic_path(path) as tmp:
+                super().save_checkpoint(checkpoint, tmp, storage_options)
         except (OSError, RuntimeError) as e:  # torch reports a failed zip write as RuntimeError
-            tmp.unlink(missing_ok=True)
             reason = e.strerror if isinstance(e, OSError) and e.strerror else " ".join(str(e).split())[:200]
             saved = any(path.parent.glob("*.ckpt"))
             kept = "the checkpoints saved before it are intact" if saved else "no checkpoint was saved"
@@ -247,7 +247,7 @@ def wandb_logger(run_dir: Path, project: str, name: str | None, mode: str, group
         run_id = id_file.read_text().strip() if id_file.is_file() else None
     else:
         run_id = uuid.uuid4().hex[:8]
-        id_file.write_text(run_id)
+        write_text(id_file, run_id)
     # The mode goes to wandb.init itself: Lightning's offline flag only sets WANDB_MODE, which wandb
     # reads once per process, so after a disabled run a later offline one would try to log in.
     kwargs = {"mode": mode}

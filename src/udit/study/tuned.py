@@ -1,6 +1,6 @@
 """A tuned grid, run in two phases: every selected cell's tuning seed first, then the other seeds of
 each method's pick, once all of that method's tuning runs are done and scored (see the ``tune`` key in
-:mod:`udit.training.grid`). The picks are made over the whole grid, never over what ``--cells`` and
+:mod:`udit.study.grid`). The picks are made over the whole grid, never over what ``--cells`` and
 ``--seeds`` select: a method's pick needs every one of its tuning runs."""
 
 from __future__ import annotations
@@ -8,8 +8,8 @@ from __future__ import annotations
 from dataclasses import replace
 from typing import Any
 
-from udit.training.grid import FAILED, Grid, Run, Slurm, grid_status, read_json, run_grid
-from udit.training.report import tuning_picks, tuning_scores
+from udit.study.grid import FAILED, Grid, Run, Slurm, grid_status, read_json, run_grid
+from udit.study.report import tuning_picks, tuning_scores
 
 
 def picks_now(grid: Grid, cached_only: bool = False) -> dict[str, str]:

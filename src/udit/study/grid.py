@@ -47,7 +47,7 @@ by the other axes' values), and ``udit grid report`` scores each of them under i
 (a learning rate, a training length) form a group; each cell runs the tuning seed first, and only the
 group's pick (the highest score under the protocol at that seed; ties keep the cell listed first)
 runs the other seeds. Run locally, ``udit grid`` does both phases in one command; with SLURM, the
-picks come from ``udit grid report``'s scores, by the next ``udit grid`` (``udit.training.report`` picks).
+picks come from ``udit grid report``'s scores, by the next ``udit grid`` (``udit.study.report`` picks).
 """
 
 from __future__ import annotations
@@ -71,8 +71,7 @@ from typing import Any
 import yaml
 
 from udit.errors import UditError
-from udit.sim.collect import pid_alive
-from udit.training.checkpoints import read_json, write_json
+from udit.files import pid_alive, read_json, write_json
 from udit.training.runs import read_run_config
 
 GRID_KEYS = {"name", "base", "flags", "axes", "cells", "seeds", "root", "protocol", "tune", "reuse"}

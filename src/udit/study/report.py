@@ -27,9 +27,11 @@ from pathlib import Path
 from typing import Any
 
 from udit.errors import UditError
+from udit.evaluation import file_stamp
+from udit.files import atomic_path, write_json, write_text
 from udit.sim.perturb import SCENE_VERSION, condition_name, perturbed
-from udit.training.checkpoints import file_stamp, write_json
-from udit.training.grid import DONE, PERTURB, Grid, Protocol, Run, grid_status, read_json, run_dir, status, trainings
+from udit.study.grid import DONE, PERTURB, Grid, Protocol, Run, grid_status, read_json, run_dir, status, trainings
+from udit.study.stats import interval95, success_interval
 from udit.training.runs import read_rollouts
 
 
@@ -57,13 +59,13 @@ def kept_checkpoints(folder: Path, last: bool = True) -> list[tuple[Path, str]]:
     return best + ([(checkpoints / "last.ckpt", "last")] if last or not best else [])
 
 
-def evaluate_kept(run: Run, grid: Grid, progress: bool = True, cached_only: bool = False,
+def score_kept(run: Run, grid: Grid, progress: bool = True, cached_only: bool = False,
                   stop: Any = None) -> list[Scored]:
     """Every kept checkpoint of a finished run over every seed block, from the cache where it holds
     (``cached_only``: nothing when an evaluation is not cached). ``stop()`` true ends an evaluation
-    within an episode (``udit.sim.evaluate.EvaluationStopped``); what was cached stays."""
-    from udit.sim.evaluate import evaluate
-    from udit.training.checkpoints import load_policy
+    within an episode (``udit.sim.rollouts.EvaluationStopped``); what was cached stays."""
+    from udit.checkpoints import load_policy
+    from udit.sim.rollouts import roll_out
 
     folder = run_dir(run)
     if folder is None:
@@ -91,12 +93,12 @@ def evaluate_kept(run: Run, grid: Grid, progress: bool = True, cached_only: bool
                     policy = load_policy(ckpt)
                     if not policy.hparams.get("env_args"):
                         raise UditError(f"{ckpt}: the checkpoint has no env_args to build its environment")
-                    # evaluate() refuses a condition the policy cannot see
+                    # roll_out() refuses a condition the policy cannot see
                     env_args = perturbed(policy.hparams["env_args"], run.perturb)
                 if progress:
                     under = f" under {condition_name(env_args)}" if run.perturb else ""
                     print(f"evaluating {run.name} {ckpt.name}, seeds {seeds[0]}..{seeds[-1]}{under}", flush=True)
-                result = evaluate(policy, env_args, seeds, protocol.max_steps, n_workers=protocol.n_workers,
+                result = roll_out(policy, env_args, seeds, protocol.max_steps, n_workers=protocol.n_workers,
                                   stop=stop)
                 record = {"step": _step(ckpt), "perturb": list(run.perturb), **result.to_dict()}
                 if run.perturb:
@@ -120,7 +122,7 @@ def _same_weights(last: Path, scored: list[Scored], folder: Path) -> str | None:
     best is saved at the same step as last.ckpt), or None."""
     import torch
 
-    from udit.training.checkpoints import read_checkpoint
+    from udit.checkpoints import read_checkpoint
 
     step = _step(last)
     same_step = [s for s in scored if s.kind == "best" and s.step == step]
@@ -135,7 +137,7 @@ def _same_weights(last: Path, scored: list[Scored], folder: Path) -> str | None:
 
 
 def _step(ckpt: Path) -> int:
-    from udit.training.checkpoints import read_checkpoint
+    from udit.checkpoints import read_checkpoint
 
     return int(read_checkpoint(ckpt, mmap=True).get("global_step", -1))
 
@@ -191,31 +193,16 @@ def tuning_scores(grid: Grid, cached_only: bool = False, progress: bool = True) 
     if grid.tune is None:
         return {}
     tuning = [r for r in grid.runs if r.seed == grid.tune.seed]
-    here = {r.name: evaluate_kept(r, grid, progress, cached_only) for r in tuning if status(r) == "done"}
+    here = {r.name: score_kept(r, grid, progress, cached_only) for r in tuning if status(r) == "done"}
     recorded = {r.name: grid.recorded[r.name] for r in tuning if r.name in grid.recorded}
     return {**recorded, **{name: s for name, s in here.items() if s or name not in recorded}}
-
-
-def interval95(values: list[float]) -> float:
-    """Half-width of the 95% t interval of the mean over ``values`` (NaN for fewer than two)."""
-    if len(values) < 2:
-        return math.nan
-    from scipy import stats
-
-    return float(stats.t.ppf(0.975, len(values) - 1) * statistics.stdev(values) / math.sqrt(len(values)))
-
-
-def success_interval(mean: float, half: float) -> str:
-    """A success rate's 95% interval, clipped to [0, 1]: the t interval over three seeds near the
-    ceiling reaches past 1.0, where no success rate can lie."""
-    return f"[{max(mean - half, 0.0):.3f}, {min(mean + half, 1.0):.3f}]"
 
 
 def report(grid: Grid, progress: bool = True, cached_only: bool = False, stop: Any = None) -> Path:
     """Evaluate what is new, then write the tables and plots; returns the report folder.
     ``cached_only``: evaluate nothing, and leave out a finished run whose evaluations are not all
     cached yet (a report of what is done while a grid still evaluates the rest); ``stop``: as
-    :func:`evaluate_kept`'s."""
+    :func:`score_kept`'s."""
     finished = [r for r in grid.runs if status(r) == "done"]
     recorded = {r.name for r in grid.runs if grid_status(grid, r) == "recorded" and r.name in grid.recorded}
     if not finished and not recorded:
@@ -223,7 +210,7 @@ def report(grid: Grid, progress: bool = True, cached_only: bool = False, stop: A
     # A perturb grid evaluates condition by condition, every training under one before the next, so
     # a report stopped part way (or read with --cached) compares the trainings on the same conditions.
     order = sorted(finished, key=lambda r: _condition_index(grid, r))
-    by_name = {r.name: evaluate_kept(r, grid, progress, cached_only, stop) for r in order}
+    by_name = {r.name: score_kept(r, grid, progress, cached_only, stop) for r in order}
     # Scored on another machine (--record), and where this machine has no evaluation of its own to report.
     by_name.update({name: s for name, s in grid.recorded.items() if name in recorded or not by_name.get(name, True)})
     scored = {r.name: by_name[r.name] for r in grid.runs if by_name.get(r.name)}
@@ -237,7 +224,7 @@ def report(grid: Grid, progress: bool = True, cached_only: bool = False, stop: A
     _write_csv(out / "results.csv", grid, scored, picks)
     _write_rollouts_csv(out / "rollouts.csv", grid)
     cells = cell_table(grid.runs, grid.protocol.top_k, scored)
-    (out / "results.md").write_text(_markdown(grid, cells, len(scored), picks))
+    write_text(out / "results.md", _markdown(grid, cells, len(scored), picks))
     save_plot(out / "success_per_cell.png", plot_cells, grid.name, grid.protocol.top_k, cells)
     save_plot(out / "success_vs_step.png", plot_curves, grid.name, curves(grid))
     if PERTURB in grid.runs[0].values and finished:  # drawn from a checkpoint here
@@ -261,15 +248,17 @@ def conditions_sheet(path: Path, grid: Grid, finished: list[Run]) -> None:
     was evaluated in (every run of such a grid evaluates in the scene its data was recorded in)."""
     import imageio.v3 as iio
 
-    from udit.sim.perturb import contact_sheet
-    from udit.training.checkpoints import read_checkpoint
+    from udit.checkpoints import read_checkpoint
+    from udit.sim.preview import contact_sheet
 
     folder = next((d for d in map(run_dir, finished) if d is not None), None)
     if folder is None:
         return
     env_args = read_checkpoint(folder / "checkpoints" / "last.ckpt", mmap=True)["hyper_parameters"]["env_args"]
     conditions = [list(c) for c in dict.fromkeys(r.perturb for r in grid.runs) if c]
-    iio.imwrite(path, contact_sheet(env_args, conditions, grid.protocol.seeds(0)[0]), extension=".png")
+    sheet = contact_sheet(env_args, conditions, grid.protocol.seeds(0)[0])
+    with atomic_path(path) as tmp:
+        iio.imwrite(tmp, sheet, extension=".png")
 
 
 def load_results(grid: Grid) -> dict[str, list[Scored]]:
@@ -290,7 +279,7 @@ def read_records(grid: Grid, paths: list[str | Path]) -> Grid:
     so, as are the conditions of a recorded training that its record lacks."""
     import sys
 
-    from udit.training.grid import load_grid
+    from udit.study.grid import load_grid
 
     def say(path: Path, text: str) -> None:
         print(f"--record {path}: {text}", file=sys.stderr)
@@ -314,7 +303,7 @@ def read_records(grid: Grid, paths: list[str | Path]) -> Grid:
         if source is grid:
             as_mine = {name: theirs[name] for name in wanted}
         else:  # the reused grid's run -> this grid's run of the same training, under the same condition
-            from udit.training.grid import training_config
+            from udit.study.grid import training_config
 
             if mine is None:
                 mine = {r.name: training_config(r) for r in grid.runs}
@@ -410,7 +399,7 @@ def _write_csv(path: Path, grid: Grid, scored: dict[str, list[Scored]], picks: d
     tuning = ["method", "tuning", "tuning_seed"] if grid.tune else []
     # A perturb axis names its conditions; the perturbations they are, for the page made from the CSV.
     conditions = ["training", "condition"] if PERTURB in axes else []
-    with open(path, "w", newline="") as f:
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(["grid", "cell", *axes, "seed", "checkpoint", "kind", "step", "success", "block_successes",
                          "episodes", "train_minutes", *tuning, *conditions])
@@ -430,7 +419,7 @@ def rollout_records(run: Run) -> list[dict[str, Any]]:
 
 
 def _write_rollouts_csv(path: Path, grid: Grid) -> None:
-    with open(path, "w", newline="") as f:
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
         writer = csv.writer(f)
         writer.writerow(["grid", "cell", "seed", "step", "success", "episodes"])
         for run, step, success, episodes in _curve_points(grid):
@@ -536,8 +525,11 @@ def save_plot(path: Path, plot: Any, *args: Any) -> None:
     fig, ax = plt.subplots(figsize=(6.5, 3.8))
     plot(ax, *args)
     fig.tight_layout()
-    fig.savefig(path, dpi=120, metadata={"Software": None})
-    plt.close(fig)
+    try:
+        with atomic_path(path) as tmp:
+            fig.savefig(tmp, format="png", dpi=120, metadata={"Software": None})
+    finally:
+        plt.close(fig)
 
 
 def plot_cells(ax: Any, title: str, top_k: int, cells: list[dict[str, Any]]) -> None:

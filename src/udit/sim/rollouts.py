@@ -1,8 +1,9 @@
-"""Evaluation: one agent over seeded episodes, in this process or in worker processes.
+"""Rollouts: one agent over seeded episodes, in this process, in lockstep environments or in
+worker processes.
 
-:func:`evaluate` is the one evaluation path: the rollout callback, ``udit eval`` (and next the grid
-runner, robustness conditions and the policy server) call it and get an :class:`Evaluation`, whose
-``to_dict`` is the one result schema they all write.
+:func:`roll_out` is the one path episodes of a policy take: the rollout callback, ``udit eval``
+(:mod:`udit.evaluation`), the study's scoring and a served policy's evaluation call it and get an
+:class:`Evaluation`, whose ``to_dict`` is the one result schema they all write.
 """
 
 from __future__ import annotations
@@ -25,6 +26,7 @@ from tqdm import tqdm
 
 import udit.sim.env as sim_env
 from udit.errors import UditError
+from udit.files import atomic_path
 from udit.sim.env import make_env, renders, with_renderer
 from udit.sim.episode import Agent, EpisodeResult, VideoSpec, run_episode, run_episodes
 from udit.sim.perturb import check_applies
@@ -32,7 +34,7 @@ from udit.sim.tasks import step_budget
 
 
 class EvaluationStopped(Exception):
-    """The ``stop`` check of :func:`evaluate` said stop (a SIGTERM): the episodes run so far are dropped."""
+    """The ``stop`` check of :func:`roll_out` said stop (a SIGTERM): the episodes run so far are dropped."""
 
 
 @dataclass
@@ -73,7 +75,7 @@ class Evaluation:
                    parts[0].n_envs)
 
 
-def evaluate(
+def roll_out(
     agent: Agent, env_args: dict[str, Any], seeds: list[int], max_steps: int | None = None, n_workers: int = 0,
     video: VideoSpec = VideoSpec(), progress: bool = False, start_method: str | None = None,
     stop: Callable[[], bool] | None = None, n_envs: int = 1,
@@ -146,16 +148,18 @@ def write_video(path: Path, frames: np.ndarray, fps: int = 20) -> Path:
     import imageio.v3 as iio
 
     try:
-        path.parent.mkdir(parents=True, exist_ok=True)
-        # ffmpeg reports a failure only on its own stderr, and leaves an empty file or none.
-        iio.imwrite(path, frames, fps=fps, codec="libx264", macro_block_size=1, ffmpeg_log_level="quiet")
+        with atomic_path(path, keep_suffix=True) as tmp:  # ffmpeg picks the container by the name
+            # ffmpeg reports a failure only on its own stderr, and leaves an empty file or none.
+            iio.imwrite(tmp, frames, fps=fps, codec="libx264", macro_block_size=1,
+                        ffmpeg_log_level="quiet")
+            if not tmp.is_file() or tmp.stat().st_size == 0:
+                raise UditError(f"{path}: ffmpeg wrote no video of {frames.shape[0]} frames of {frames.shape[2]} x "
+                                f"{frames.shape[1]} pixels")
+    except UditError:
+        raise
     except Exception as e:  # noqa: BLE001 - imageio raises OSError, RuntimeError or ffmpeg's own errors
         message = " ".join(str(e).split())
         raise UditError(f"{path}: the video cannot be written ({type(e).__name__}: {message})") from None
-    if not path.is_file() or path.stat().st_size == 0:
-        path.unlink(missing_ok=True)
-        raise UditError(f"{path}: ffmpeg wrote no video of {frames.shape[0]} frames of {frames.shape[2]} x "
-                        f"{frames.shape[1]} pixels")
     return path
 
 
@@ -280,7 +284,7 @@ def _context(start_method: str | None = None) -> mp.context.BaseContext:
         start_method = "fork" if clean and "fork" in methods else "forkserver" if "forkserver" in methods else "spawn"
     context = mp.get_context(start_method)
     if start_method == "forkserver":
-        context.set_forkserver_preload(["udit.sim.evaluate", "udit.policy"])
+        context.set_forkserver_preload(["udit.sim.rollouts", "udit.policy"])
     return context
 
 

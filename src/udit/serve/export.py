@@ -6,7 +6,7 @@
       normalizer.safetensors  the normaliser's ranges (env units <-> [-1, 1])
       README.md               the model card
 
-:func:`udit.training.checkpoints.load_policy` reads the folder (or its Hub copy) with ``json`` and
+:func:`udit.checkpoints.load_policy` reads the folder (or its Hub copy) with ``json`` and
 ``safetensors`` only. A Lightning checkpoint also holds the optimiser state, the raw (non-EMA) weights
 and the loops' state; none of it acts, so none of it is exported.
 """
@@ -24,10 +24,7 @@ from typing import Any
 import safetensors.torch
 import torch
 
-from udit.errors import UditError
-from udit.shapes import is_image
-from udit.sim.perturb import condition_name
-from udit.training.checkpoints import (
+from udit.checkpoints import (
     CARD,
     CONFIG,
     FORMAT,
@@ -35,14 +32,16 @@ from udit.training.checkpoints import (
     NORMALIZER,
     WEIGHTS,
     checked_policy,
-    file_stamp,
     load_policy,
     policy_class_of,
     read_checkpoint,
-    read_json,
-    run_folder,
     with_sampling,
 )
+from udit.errors import UditError
+from udit.evaluation import file_stamp, run_folder
+from udit.files import read_json
+from udit.shapes import is_image
+from udit.sim.perturb import condition_name
 from udit.training.runs import read_rollouts, read_run_config
 
 NORMALIZER_PREFIX = "normalizer."

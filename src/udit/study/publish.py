@@ -39,11 +39,11 @@ from typing import Any
 import yaml
 
 from udit.errors import UditError
-from udit.training.grid import PERTURB, Grid, Run
-from udit.training.report import (
+from udit.files import atomic_path, write_text
+from udit.study.grid import PERTURB, Grid, Run
+from udit.study.report import (
     CONDITIONS,
     cell_table,
-    interval95,
     last_mean,
     plot_cells,
     plot_curves,
@@ -53,9 +53,9 @@ from udit.training.report import (
     run_score,
     save_plot,
     scored_rows,
-    success_interval,
     tuning_picks,
 )
+from udit.study.stats import interval95, newcombe95, success_interval, verdict, welch95, wilson95
 
 
 def folder_of(page: Path) -> Path:
@@ -99,7 +99,8 @@ def copy_results(report_dir: Path, grid: Grid, page: Path) -> tuple[list[str], l
     _write_rows(curves_target, curves_header,
                 [*curves, *(row for row in old_curves if row_run_name(row) in kept_trainings)])
     if (report_dir / CONDITIONS).is_file():  # a perturb grid's picture of its conditions
-        shutil.copyfile(report_dir / CONDITIONS, folder / f"{grid.name}_{CONDITIONS}")
+        with atomic_path(folder / f"{grid.name}_{CONDITIONS}") as tmp:
+            shutil.copyfile(report_dir / CONDITIONS, tmp)
     return kept, dropped
 
 
@@ -110,9 +111,9 @@ def publisher(grid: Grid, page: str | Path) -> Any:
     scoring within an episode; the next report scores what it left."""
     import threading
 
-    from udit.sim.evaluate import EvaluationStopped
-    from udit.training.grid import stopping
-    from udit.training.report import report
+    from udit.sim.rollouts import EvaluationStopped
+    from udit.study.grid import stopping
+    from udit.study.report import report
 
     publish(page)  # the page's layout is checked before any run starts
     lock = threading.Lock()
@@ -137,7 +138,7 @@ def _rows(path: Path) -> tuple[list[str], list[dict[str, str]]]:
 
 
 def _write_rows(path: Path, header: list[str], rows: list[dict[str, str]]) -> None:
-    with open(path, "w", newline="") as f:
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
         writer = csv.DictWriter(f, header)
         writer.writeheader()
         writer.writerows(rows)
@@ -183,48 +184,6 @@ def read_curves(path: Path) -> dict[str, dict[int, list[float]]]:
     return out
 
 
-def welch95(a: list[float], b: list[float]) -> tuple[float, float, float]:
-    """mean(a) - mean(b) and its 95% Welch t interval (NaN bounds with fewer than two seeds a side)."""
-    diff = statistics.mean(a) - statistics.mean(b)
-    if len(a) < 2 or len(b) < 2:
-        return diff, math.nan, math.nan
-    va, vb = statistics.variance(a) / len(a), statistics.variance(b) / len(b)
-    if va + vb == 0:
-        return diff, diff, diff
-    from scipy import stats
-
-    dof = (va + vb) ** 2 / (va ** 2 / (len(a) - 1) + vb ** 2 / (len(b) - 1))
-    half = float(stats.t.ppf(0.975, dof) * math.sqrt(va + vb))
-    return diff, diff - half, diff + half
-
-
-def verdict(low: float, high: float) -> str:
-    if math.isnan(low):
-        return "undecided (fewer than 2 seeds)"
-    if low > 0:
-        return "agrees"
-    if high < 0:
-        return "disagrees"
-    return "undecided"
-
-
-def wilson95(p: float, n: int) -> tuple[float, float]:
-    """The 95% Wilson interval of a success rate ``p`` over ``n`` episodes."""
-    z = 1.959964
-    centre = (p + z * z / (2 * n)) / (1 + z * z / n)
-    half = z * math.sqrt(p * (1 - p) / n + z * z / (4 * n * n)) / (1 + z * z / n)
-    return centre - half, centre + half
-
-
-def newcombe95(p1: float, n1: int, p2: float, n2: int) -> tuple[float, float, float]:
-    """p1 - p2 and its 95% interval from the two Wilson intervals (Newcombe's method 10): two
-    success rates over n1 and n2 episodes, where each side has a single training seed."""
-    l1, u1 = wilson95(p1, n1)
-    l2, u2 = wilson95(p2, n2)
-    diff = p1 - p2
-    return diff, diff - math.sqrt((p1 - l1) ** 2 + (u2 - p2) ** 2), diff + math.sqrt((u1 - p1) ** 2 + (p2 - l2) ** 2)
-
-
 def _mean_ci(values: list[float], episodes: int) -> tuple[str, str]:
     """The mean over seeds and its 95% t interval; with one seed, the Wilson interval over the episodes of
     one checkpoint (the conservative count: a top-k mean reuses the same episode seeds)."""
@@ -256,7 +215,7 @@ def publish(page: str | Path) -> Path:
         lines += ["## The paper's orderings, here", "",
                   "| section | paper: above | paper: below | here: difference | 95% interval | verdict |",
                   "|---|---|---|---:|---|---|", *summary, ""]
-    page.write_text("\n".join(lines + body).rstrip() + "\n")
+    write_text(page, "\n".join(lines + body).rstrip() + "\n")
     return page
 
 
