@@ -12,16 +12,38 @@ from dataclasses import replace
 from pathlib import Path
 from typing import Any
 
-from udit.checkpoints import load_policy  # noqa: F401 - udit.cli.load_policy, as README showed
+from udit import __version__
 from udit.errors import ArgumentError, UditError, flag_suggestion, flags_given
 
 
+def __getattr__(name: str) -> Any:
+    # udit.cli.load_policy, as README once showed; loaded on use, so that `udit --help` imports no torch.
+    if name == "load_policy":
+        from udit.checkpoints import load_policy
+
+        return load_policy
+    raise AttributeError(f"module 'udit.cli' has no attribute {name!r}")
+
+
+class Defaults(argparse.HelpFormatter):
+    """Each flag's default beside its help, as argparse's ArgumentDefaultsHelpFormatter does, but none
+    for an unset flag or a switch (``(default: None)`` says nothing)."""
+
+    def _get_help_string(self, action: argparse.Action) -> str:
+        text = action.help or ""
+        if action.default is None or action.default is False or action.default is argparse.SUPPRESS:
+            return text
+        if "%(default)" in text or action.option_strings == []:
+            return text
+        return f"{text} (default: %(default)s)".lstrip()
+
+
 class ToolParser(argparse.ArgumentParser):
-    """argparse for the tools: a bad flag is one line (no usage block), exit 2, and no flag is taken
-    for a longer one it abbreviates."""
+    """argparse for the tools: a bad flag is one line (no usage block), exit 2, no flag is taken for a
+    longer one it abbreviates, and ``--help`` shows every flag's default."""
 
     def __init__(self, **kwargs: Any) -> None:
-        super().__init__(allow_abbrev=False, **kwargs)
+        super().__init__(allow_abbrev=False, formatter_class=Defaults, **kwargs)
 
     def error(self, message: str) -> None:
         sys.stderr.write(f"{self.prog}: error: {message}{flag_suggestion(self, message)} (see {self.prog} --help)\n")
@@ -30,12 +52,11 @@ class ToolParser(argparse.ArgumentParser):
 
 def collect_main(argv: list[str]) -> None:
     """udit collect: scripted demonstrations in robosuite, written in the robomimic layout."""
-    from udit.sim.collect import collect
-    from udit.sim.tasks import TASKS
+    from udit.sim.tasks import TASKS  # the task table: numpy only
 
     p = ToolParser(prog="udit collect", description=collect_main.__doc__)
     p.add_argument("--task", default="Lift", choices=list(TASKS), help="a task of udit's task table")
-    p.add_argument("--n_episodes", type=int, default=100)
+    p.add_argument("--n_episodes", type=int, default=100, help="episodes to run (the successful ones are kept)")
     p.add_argument("--out", required=True, help="output .hdf5 (never overwritten unless --overwrite)")
     p.add_argument("--seed", type=int, default=0, help="first episode seed; episode i uses seed + i")
     p.add_argument("--max_steps", type=int, default=None, help="control steps per episode (default: the task's)")
@@ -46,6 +67,8 @@ def collect_main(argv: list[str]) -> None:
     p.add_argument("--n_workers", type=int, default=0,
                    help="0: run episodes in this process; N: in N worker processes (the same file)")
     a = p.parse_args(argv)
+    from udit.sim.collect import collect
+
     report = collect(a.task, a.n_episodes, a.out, seed=a.seed, max_steps=a.max_steps, overwrite=a.overwrite,
                      cameras=a.cameras, image_size=a.image_size, n_workers=a.n_workers)
     print(f"kept {report['n_kept']}/{report['n_attempted']} episodes (expert success rate "
@@ -88,38 +111,36 @@ def data_main(argv: list[str]) -> None:
 
 def eval_main(argv: list[str]) -> None:
     """udit eval: success rate of a checkpoint (or of a policy udit serve serves) over seeded robosuite episodes."""
-    import torch
-
-    from udit.evaluation import evaluate_checkpoint
-
     p = ToolParser(prog="udit eval", description=eval_main.__doc__)
     p.add_argument("--ckpt_path",
                    help="a checkpoint (.ckpt), a folder from udit export, or a Hub id (owner/name[@revision])")
     p.add_argument("--server", metavar="URL", help="instead of --ckpt_path: act through udit serve at "
                    "tcp://HOST:PORT (the environment is the served policy's)")
     p.add_argument("--token", help="the --server's token, if it was started with one")
-    p.add_argument("--n_episodes", type=int, default=50)
+    p.add_argument("--n_episodes", type=int, default=50, help="episodes, each from its own seed")
     p.add_argument("--seed", type=int, default=100000, help="episode i starts from seed + i")
     p.add_argument("--max_steps", type=int, default=None, help="control steps per episode (default: the task's)")
     p.add_argument("--n_workers", type=int, default=0,
                    help="0: run episodes in this process; N: in N single-threaded worker processes")
     p.add_argument("--n_envs", type=int, default=1,
                    help="N: step N environments in lockstep here, the policy acting for all in one call")
-    p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    p.add_argument("--device", default="auto", help="auto: cuda where torch sees a GPU, else cpu")
     p.add_argument("--out", help="write a JSON result here (an existing file is never overwritten)")
-    p.add_argument("--video", type=int, default=0, metavar="N",
+    videos = p.add_argument_group("videos", "film the first N episodes")
+    videos.add_argument("--video", type=int, default=0, metavar="N",
                    help="film the first N episodes as mp4 files in --video_dir")
-    p.add_argument("--video_dir", help="default: videos/ in the checkpoint's run directory")
-    p.add_argument("--video_camera", default="agentview")
-    p.add_argument("--video_size", type=int, default=128, help="frame height and width in pixels")
-    p.add_argument("--video_fps", type=int, default=10,
+    videos.add_argument("--video_dir", help="default: videos/ in the checkpoint's run directory")
+    videos.add_argument("--video_camera", default="agentview", help="a camera of the task's scene")
+    videos.add_argument("--video_size", type=int, default=128, help="frame height and width in pixels")
+    videos.add_argument("--video_fps", type=int, default=10,
                    help="frames per second, played in real time: a frame every 20 / fps steps of a 20 Hz task")
-    p.add_argument("--sampler", "--model.sampler", dest="sampler",
+    sampling = p.add_argument_group("sampling", "a checkpoint's sampling, changed for this evaluation")
+    sampling.add_argument("--sampler", "--model.sampler", dest="sampler",
                    help="sample with another sampler of the checkpoint's objective (epsilon: ddpm, ddim, "
                         "dpmsolver++, unipc; flow: euler); default: the one it was trained with")
-    p.add_argument("--num_inference_steps", "--model.num_inference_steps", dest="num_inference_steps", type=int,
+    sampling.add_argument("--num_inference_steps", "--model.num_inference_steps", dest="num_inference_steps", type=int,
                    help="sampling steps per action chunk; default: the checkpoint's")
-    p.add_argument("--timestep_spacing", "--model.timestep_spacing", dest="timestep_spacing",
+    sampling.add_argument("--timestep_spacing", "--model.timestep_spacing", dest="timestep_spacing",
                    choices=["leading", "linspace", "trailing"],
                    help="which training steps an epsilon sampler visits (trailing: from the noisiest); "
                         "default: the checkpoint's")
@@ -142,6 +163,8 @@ def eval_main(argv: list[str]) -> None:
     if a.server is not None:
         _eval_through_server(p, a, argv)
         return
+    from udit.evaluation import evaluate_checkpoint
+
     evaluate_checkpoint(a.ckpt_path, _eval_spec(a))
 
 
@@ -151,8 +174,8 @@ def _eval_spec(a: argparse.Namespace) -> Any:
     return EvalSpec(n_episodes=a.n_episodes, seed=a.seed, max_steps=a.max_steps, n_workers=a.n_workers,
                     n_envs=a.n_envs, out=a.out, n_videos=a.video, video_dir=a.video_dir, video_camera=a.video_camera,
                     video_size=a.video_size, video_fps=a.video_fps, perturb=a.perturb or [],
-                    contact_sheet=a.contact_sheet, device=a.device, sampler=a.sampler,
-                    num_inference_steps=a.num_inference_steps, timestep_spacing=a.timestep_spacing)
+                    contact_sheet=a.contact_sheet, device=a.device if a.server else _device(a.device),
+                    sampler=a.sampler, num_inference_steps=a.num_inference_steps, timestep_spacing=a.timestep_spacing)
 
 
 def _eval_through_server(p: ToolParser, a: argparse.Namespace, argv: list[str]) -> None:
@@ -170,29 +193,35 @@ def _eval_through_server(p: ToolParser, a: argparse.Namespace, argv: list[str]) 
 
 def serve_main(argv: list[str]) -> None:
     """udit serve: a policy behind a ZeroMQ socket, for PolicyClient and udit eval --server (localhost by default)."""
-    import torch
-
-    from udit.serve.server import serve_checkpoint
-
     p = ToolParser(prog="udit serve", description=serve_main.__doc__)
     p.add_argument("--ckpt_path", required=True,
                    help="a checkpoint (.ckpt), a folder from udit export, or a Hub id (owner/name[@revision])")
     p.add_argument("--host", default="127.0.0.1", help="the address to listen on; any but loopback needs --token")
     p.add_argument("--port", type=int, default=5555, help="the TCP port (0: a free one, printed)")
     p.add_argument("--token", help="a secret every request must carry")
-    p.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    p.add_argument("--device", default="auto", help="auto: cuda where torch sees a GPU, else cpu")
     p.add_argument("--max_message_mb", type=float, default=16.0, help="a larger request is refused")
     p.add_argument("--max_sessions", type=int, default=1024, help="client sessions kept (the oldest is dropped)")
     p.add_argument("--threads", type=int, default=1, help="torch threads (1: the arithmetic of in-process udit eval)")
     a = p.parse_args(argv)
-    serve_checkpoint(a.ckpt_path, a.host, a.port, a.token, a.device, a.max_message_mb, a.max_sessions, a.threads)
+    from udit.serve.server import serve_checkpoint
+
+    serve_checkpoint(a.ckpt_path, a.host, a.port, a.token, _device(a.device), a.max_message_mb, a.max_sessions,
+                     a.threads)
+
+
+def _device(device: str) -> str:
+    """--device auto: cuda where torch sees a GPU, else cpu (torch is imported only once the flags parse)."""
+    if device != "auto":
+        return device
+    import torch
+
+    return "cuda" if torch.cuda.is_available() else "cpu"
 
 
 def export_main(argv: list[str]) -> None:
     """udit export: a checkpoint's policy as a folder of JSON and safetensors (and a model card) that
     udit.load_policy and udit eval --ckpt_path read with no pickle; optionally pushed to the Hub."""
-    from udit.serve.export import export_checkpoint, push_to_hub
-
     p = ToolParser(prog="udit export", description=export_main.__doc__)
     p.add_argument("--ckpt_path", required=True, help="a udit checkpoint (.ckpt)")
     p.add_argument("--out", required=True, help="the new folder to write (never an existing one)")
@@ -204,6 +233,8 @@ def export_main(argv: list[str]) -> None:
     a = p.parse_args(argv)
     if a.private and not a.push_to_hub:
         p.error("--private applies to the Hub repo that --push_to_hub creates; give --push_to_hub REPO_ID")
+    from udit.serve.export import export_checkpoint, push_to_hub
+
     folder = export_checkpoint(a.ckpt_path, a.out, a.evaluation)
     sizes = ", ".join(f"{f.name} {f.stat().st_size / 1e6:.1f} MB" for f in sorted(folder.glob("*.safetensors")))
     print(f"exported {a.ckpt_path} -> {folder} ({sizes})")
@@ -235,21 +266,20 @@ def grid_main(argv: list[str]) -> None:
     udit grid report GRID: score the finished runs under the grid's protocol (tables and plots)."""
     if argv[:1] == ["report"]:
         return report_main(argv[1:])
-    from udit.study.grid import Slurm, load_grid, run_grid, select_runs, status_table
-    from udit.study.tuned import picks_now, run_tuned, waiting_message
-
     p = ToolParser(prog="udit grid", description=grid_main.__doc__)
     p.add_argument("grid", help="a grid file, e.g. configs/grid/ablations.yaml")
     p.add_argument("--status", action="store_true", help="show done / running / queued / failed / pending and exit")
     p.add_argument("--jobs", type=int, default=1, help="runs at a time (local executors); torch threads are split")
-    p.add_argument("--executor", choices=["local", "submitit-local", "slurm"], default="local")
+    p.add_argument("--executor", choices=["local", "submitit-local", "slurm"], default="local",
+                   help="local processes, submitit's local executor, or SLURM jobs")
     p.add_argument("--dry_run", action="store_true", help="print what would run or be submitted, run nothing")
     p.add_argument("--root", help="where the runs go (default: the grid file's root, else runs/grid/<name>)")
-    p.add_argument("--partition", help="SLURM partition")
-    p.add_argument("--timeout_min", type=int, default=24 * 60, help="time limit per run, minutes")
-    p.add_argument("--gpus", type=int, default=1, help="GPUs per SLURM job")
-    p.add_argument("--cpus", type=int, default=8, help="CPUs per SLURM job")
-    p.add_argument("--mem_gb", type=float, default=None, help="memory per SLURM job")
+    slurm_flags = p.add_argument_group("SLURM", "with --executor slurm (submitit)")
+    slurm_flags.add_argument("--partition", help="SLURM partition")
+    slurm_flags.add_argument("--timeout_min", type=int, default=24 * 60, help="time limit per run, minutes")
+    slurm_flags.add_argument("--gpus", type=int, default=1, help="GPUs per SLURM job")
+    slurm_flags.add_argument("--cpus", type=int, default=8, help="CPUs per SLURM job")
+    slurm_flags.add_argument("--mem_gb", type=float, default=None, help="memory per SLURM job")
     p.add_argument("--cells", nargs="+", metavar="CELL", help="run only these cells (their seeds), named "
                    "in full (udit-d10) or by an axis value (d10: every cell with it); the report at the end still "
                    "scores every finished run")
@@ -259,6 +289,9 @@ def grid_main(argv: list[str]) -> None:
                    "CSVs and PAGE (e.g. docs/results.md; as udit grid report --publish), so a machine that goes "
                    "away loses only unfinished runs")
     a = p.parse_args(argv)
+    from udit.study.grid import Slurm, load_grid, run_grid, select_runs, status_table
+    from udit.study.tuned import picks_now, run_tuned, waiting_message
+
     if a.jobs < 1:
         raise UditError(f"--jobs {a.jobs}: must be at least 1")
     if a.publish and (a.status or a.dry_run or a.executor == "slurm"):
@@ -306,9 +339,6 @@ def report_main(argv: list[str]) -> None:
     write results.csv, rollouts.csv, results.md and plots to <root>/report (evaluations are cached);
     with --publish PAGE, also copy the CSVs beside PAGE and rewrite it (without a grid: only rewrite
     it, from the CSVs already there)."""
-    from udit.study.grid import load_grid
-    from udit.study.publish import publish
-
     p = ToolParser(prog="udit grid report", description=report_main.__doc__)
     p.add_argument("grid", nargs="?", help="the grid file the runs came from")
     p.add_argument("--root", help="where the runs are (default: the grid file's root)")
@@ -320,6 +350,9 @@ def report_main(argv: list[str]) -> None:
                    "are all cached (what is done while a grid still evaluates the rest)")
     p.add_argument("--record", nargs="+", metavar="CSV", help=RECORD_HELP)
     a = p.parse_args(argv)
+    from udit.study.grid import load_grid
+    from udit.study.publish import publish
+
     if a.grid is None:
         if a.publish is None:
             p.error("name a grid file, or --publish PAGE to rewrite a results page from its CSVs")
@@ -367,7 +400,9 @@ def fit_main(argv: list[str] | None) -> None:
 
 TOOLS = {"collect": collect_main, "data": data_main, "eval": eval_main, "export": export_main, "params": params_main,
          "grid": grid_main, "serve": serve_main}
-# For `udit --help`: LightningCLI's own help knows only its subcommands (and predict, which udit's policies lack).
+# LightningCLI's subcommands that udit's policies support (not predict: a policy acts, it has no forward).
+LIGHTNING = ("fit", "validate", "test")
+# For `udit --help`: LightningCLI's own help knows only its subcommands.
 SUBCOMMANDS = {
     "fit": "train a policy on a robomimic dataset (LightningCLI: --config, --model.*, --data.*, --trainer.*)",
     "validate": "one pass of a checkpoint over the validation split (--ckpt_path)",
@@ -386,7 +421,8 @@ SUBCOMMANDS = {
 
 def print_help() -> None:
     width = max(map(len, SUBCOMMANDS))
-    print("usage: udit SUBCOMMAND [flags]\n\nsubcommands (udit SUBCOMMAND --help lists its flags):")
+    print(f"udit {__version__}\nusage: udit SUBCOMMAND [flags]\n\nsubcommands (udit SUBCOMMAND --help lists its "
+          "flags; udit --version prints the version):")
     for name, text in SUBCOMMANDS.items():
         print(f"  {name:<{width}}  {text}")
 
@@ -398,6 +434,12 @@ def main(argv: list[str] | None = None) -> None:
     try:
         if args[:1] in (["-h"], ["--help"]):
             print_help()
+        elif args[:1] in (["-V"], ["--version"]):
+            print(f"udit {__version__}")
+        elif args and not args[0].startswith("-") and args[0] not in (*TOOLS, *LIGHTNING):
+            known = ", ".join(dict.fromkeys(c.split()[0] for c in SUBCOMMANDS))
+            raise UditError(f"{args[0]!r} is not a udit command; the commands are {known} (udit --help says what "
+                            "each does)")
         elif args and args[0] in TOOLS:
             TOOLS[args[0]](args[1:])
         else:
