@@ -384,6 +384,45 @@ def fake_finished(run, grid, successes: dict[str, float]) -> None:
     (run.folder / "done.json").write_text(json.dumps({"exit": 0, "minutes": 1.0}))
 
 
+def test_every_scored_episode_is_recorded_published_and_pairs_two_methods_by_start_seed(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Every method is scored on the same start states, so the record keeps each episode: the report's
+    episodes.csv and the page's <grid>.episodes.csv, from which a paired difference is a few lines."""
+    import json
+
+    import udit.checkpoints
+    from udit.study.publish import copy_results
+    from udit.study.report import report
+
+    grid = load_grid(grid_file(tmp_path, protocol={"episodes": 3, "seed_blocks": 1, "top_k": 1, "last": False}))
+    adaln, causal = grid.runs[0], next(r for r in grid.runs if r.cell != grid.runs[0].cell)
+    wins = {adaln.cell: [True, True, False], causal.cell: [True, False, False]}
+    for run in (adaln, causal):
+        name = "best-epoch0001-step000010-success1.00.ckpt"
+        fake_finished(run, grid, {name: sum(wins[run.cell]) / 3})
+        (run.folder / "version_0" / "checkpoints" / "last.ckpt").write_bytes(b"weights, never evaluated")
+        cache = next((run.folder / "version_0" / "eval").glob("*.json"))
+        record = json.loads(cache.read_text())
+        record["episodes"] = [{"seed": 200000 + i, "success": w, "length": 90 if w else 400}
+                              for i, w in enumerate(wins[run.cell])]
+        cache.write_text(json.dumps(record))
+    monkeypatch.setattr(udit.checkpoints, "load_policy", lambda path: pytest.fail(f"evaluated {path}"))
+    folder = report(grid, progress=False)
+    rows = list(csv.DictReader(open(folder / "episodes.csv")))
+    assert [(r["cell"], r["episode_seed"], r["success"], r["length"]) for r in rows] == [
+        (run.cell, str(200000 + i), str(int(w)), "90" if w else "400")
+        for run in (adaln, causal) for i, w in enumerate(wins[run.cell])]
+    copy_results(folder, grid, tmp_path / "results.md")
+    published = tmp_path / "results" / "tiny.episodes.csv"
+    assert published.read_bytes() == (folder / "episodes.csv").read_bytes()
+    # The paired difference the page's readers recompute: per start seed, one method's success minus the other's.
+    by = {}
+    for r in csv.DictReader(open(published)):
+        by.setdefault(r["cell"], {})[int(r["episode_seed"])] = int(r["success"])
+    shared = sorted(set(by[adaln.cell]) & set(by[causal.cell]))
+    assert [by[adaln.cell][s] - by[causal.cell][s] for s in shared] == [0, 1, 0]
+
+
 def test_a_protocol_without_the_last_checkpoint_scores_the_top_ones_alone(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """protocol last: false evaluates only the best checkpoints (a run without any still scores its

@@ -371,7 +371,8 @@ def _report(grid: Any, cached: bool = False, wandb_mode: str = "auto", page: str
     out = report(grid, cached_only=cached)
     log_to_wandb(grid, out, wandb_mode)
     print((out / "results.md").read_text().rstrip())
-    print(f"report: {out}/results.csv, rollouts.csv, results.md, success_per_cell.png, success_vs_step.png")
+    print(f"report: {out}/results.csv, rollouts.csv, episodes.csv, results.md, success_per_cell.png, "
+          "success_vs_step.png")
     if page:
         kept, dropped = copy_results(out, grid, Path(page))
         if kept:

@@ -43,6 +43,7 @@ from udit.files import atomic_path, write_text
 from udit.study.grid import PERTURB, Grid, Run
 from udit.study.report import (
     CONDITIONS,
+    EPISODES,
     cell_table,
     last_mean,
     plot_cells,
@@ -98,6 +99,13 @@ def copy_results(report_dir: Path, grid: Grid, page: Path) -> tuple[list[str], l
     kept_trainings = {r.training_name for r in grid.runs if r.name in kept}
     _write_rows(curves_target, curves_header,
                 [*curves, *(row for row in old_curves if row_run_name(row) in kept_trainings)])
+    if (report_dir / EPISODES).is_file():  # every scored episode, where this machine scored any
+        episodes_header, episodes = _rows(report_dir / EPISODES)
+        episodes_target = folder / f"{grid.name}.{EPISODES}"
+        old_episodes = _rows(episodes_target)[1] if episodes_target.is_file() else []
+        rows = [*episodes, *(row for row in old_episodes if row_run_name(row) in kept)]
+        if rows:
+            _write_rows(episodes_target, episodes_header, rows)
     if (report_dir / CONDITIONS).is_file():  # a perturb grid's picture of its conditions
         with atomic_path(folder / f"{grid.name}_{CONDITIONS}") as tmp:
             shutil.copyfile(report_dir / CONDITIONS, tmp)

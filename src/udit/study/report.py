@@ -9,6 +9,8 @@ finished, evaluates only what is new. Written to ``<root>/report/``:
 - ``results.csv``: one row per run and checkpoint (a grid with a ``perturb`` axis: per condition,
   each scored under its own, the cached evaluation named after it);
 - ``rollouts.csv``: one row per run and in-training rollout (the curves);
+- ``episodes.csv``: one row per scored episode (run, checkpoint, start seed, success, steps), which
+  pairs two methods on the start states both were scored on;
 - ``results.md``: per cell, mean, standard deviation and 95% interval over seeds, seeds, episodes
   and training minutes (with a ``perturb`` axis, also a table of each training under each condition);
 - ``success_per_cell.png`` and ``success_vs_step.png`` (from each run's ``rollouts.jsonl``);
@@ -46,6 +48,9 @@ class Scored:
     blocks: list[float]  # success rate per seed block
     episodes: int
     train_minutes: float = math.nan  # the run's fit, from its done.json
+    # Every episode it was scored on, (start seed, success, steps), in seed order: what pairs two
+    # methods scored on the same start states. Empty where only the rates were kept (a results CSV).
+    outcomes: tuple[tuple[int, bool, int], ...] = ()
 
     @property
     def success(self) -> float:
@@ -105,8 +110,10 @@ def score_kept(run: Run, grid: Grid, progress: bool = True, cached_only: bool = 
                     record["scene"] = SCENE_VERSION
             records[b] = {**record, "checkpoint": stamp}
             write_json(_cache(folder, ckpt.name, seeds, protocol, run.perturb), records[b])
+        outcomes = tuple((int(e["seed"]), bool(e["success"]), int(e["length"]))
+                         for r in records for e in r.get("episodes", []))
         scored.append(Scored(run, ckpt.name, kind, int(records[0]["step"]), [r["success_rate"] for r in records],
-                             protocol.episodes * protocol.seed_blocks, minutes))
+                             protocol.episodes * protocol.seed_blocks, minutes, outcomes))
     return scored
 
 
@@ -223,6 +230,7 @@ def report(grid: Grid, progress: bool = True, cached_only: bool = False, stop: A
     picks = tuning_picks(grid, scored)
     _write_csv(out / "results.csv", grid, scored, picks)
     _write_rollouts_csv(out / "rollouts.csv", grid)
+    _write_episodes_csv(out / EPISODES, grid, scored)
     cells = cell_table(grid.runs, grid.protocol.top_k, scored)
     write_text(out / "results.md", _markdown(grid, cells, len(scored), picks))
     save_plot(out / "success_per_cell.png", plot_cells, grid.name, grid.protocol.top_k, cells)
@@ -233,6 +241,8 @@ def report(grid: Grid, progress: bool = True, cached_only: bool = False, stop: A
 
 
 CONDITIONS = "conditions.png"
+EPISODES = "episodes.csv"  # every scored episode: the record a paired analysis reads
+EPISODE_COLUMNS = ["grid", "cell", "seed", "checkpoint", "kind", "step", "episode_seed", "success", "length"]
 
 
 def _condition_index(grid: Grid, run: Run) -> int:
@@ -411,6 +421,20 @@ def _write_csv(path: Path, grid: Grid, scored: dict[str, list[Scored]], picks: d
                                  *(["-".join(grid.tune.group(s.run)), picks[s.run.cell], grid.tune.seed]
                                    if grid.tune else []),
                                  *([s.run.training, "+".join(s.run.perturb)] if conditions else [])])
+
+
+def _write_episodes_csv(path: Path, grid: Grid, scored: dict[str, list[Scored]]) -> None:
+    """One row per scored episode: run, checkpoint and the episode's start seed, success and steps.
+    Every method of a grid is scored on the same start seeds (the protocol's blocks), so two cells'
+    rows pair by checkpoint rank and ``episode_seed``."""
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(EPISODE_COLUMNS)
+        for items in scored.values():
+            for s in items:
+                for seed, success, length in s.outcomes:
+                    writer.writerow([grid.name, s.run.cell, s.run.seed, s.checkpoint, s.kind, s.step, seed,
+                                     int(success), length])
 
 
 def rollout_records(run: Run) -> list[dict[str, Any]]:
