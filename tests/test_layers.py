@@ -67,8 +67,10 @@ def imports(path: Path, module: str, known: set[str] = frozenset()) -> set[str]:
             if node.level:
                 anchor = package.split(".")[: len(package.split(".")) - node.level + 1]
                 base = ".".join(anchor + ([base] if base else []))
-            # `from udit import policy` imports a module of the root package: count it by its own name.
-            found |= {f"{base}.{alias.name}" if base == "udit" or f"{base}.{alias.name}" in known else base
+            # `from udit import policy` imports a module of the root package: count it by its own name
+            # (`from udit import __version__` imports the root package itself).
+            found |= {f"{base}.{alias.name}" if f"{base}.{alias.name}" in known
+                      or (base == "udit" and not alias.name.startswith("__")) else base
                       for alias in node.names}
     return {m for m in found if m == "udit" or m.startswith("udit.")}
 
