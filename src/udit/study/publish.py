@@ -93,23 +93,23 @@ def copy_results(report_dir: Path, grid: Grid, page: Path) -> tuple[list[str], l
         picks = tuning_picks(grid, scored_rows(rows, lambda row: by_name[row_run_name(row)]))
         rows = [{**row, "tuning": picks[row["cell"]]} for row in rows]
     _write_rows(target, header, rows)
-    curves_header, curves = _rows(report_dir / "rollouts.csv")
-    old_curves = _rows(curves_target)[1] if curves_target.is_file() else []
     # A rollout row belongs to a training (a perturb axis shares one over its conditions' cells).
-    kept_trainings = {r.training_name for r in grid.runs if r.name in kept}
-    _write_rows(curves_target, curves_header,
-                [*curves, *(row for row in old_curves if row_run_name(row) in kept_trainings)])
+    _merge_rows(report_dir / "rollouts.csv", curves_target, {r.training_name for r in grid.runs if r.name in kept})
     if (report_dir / EPISODES).is_file():  # every scored episode, where this machine scored any
-        episodes_header, episodes = _rows(report_dir / EPISODES)
-        episodes_target = folder / f"{grid.name}.{EPISODES}"
-        old_episodes = _rows(episodes_target)[1] if episodes_target.is_file() else []
-        rows = [*episodes, *(row for row in old_episodes if row_run_name(row) in kept)]
-        if rows:
-            _write_rows(episodes_target, episodes_header, rows)
+        _merge_rows(report_dir / EPISODES, folder / f"{grid.name}.{EPISODES}", set(kept), skip_empty=True)
     if (report_dir / CONDITIONS).is_file():  # a perturb grid's picture of its conditions
         with atomic_path(folder / f"{grid.name}_{CONDITIONS}") as tmp:
             shutil.copyfile(report_dir / CONDITIONS, tmp)
     return kept, dropped
+
+
+def _merge_rows(report: Path, target: Path, kept: set[str], skip_empty: bool = False) -> None:
+    """``target`` rewritten as the report's rows, then its own rows of the ``kept`` runs (scored on
+    another machine); ``skip_empty``: no file at all where both are empty."""
+    header, rows = _rows(report)
+    rows += [row for row in (_rows(target)[1] if target.is_file() else []) if row_run_name(row) in kept]
+    if rows or not skip_empty:
+        _write_rows(target, header, rows)
 
 
 def publisher(grid: Grid, page: str | Path) -> Any:
