@@ -1,6 +1,7 @@
 """How long udit takes to answer before it does any work: ``udit --help``, each tool's ``--help``, and
-``udit fit --help`` (LightningCLI's, which builds the Trainer's parser), against ``python -c pass`` in
-the same run. Median of ``--repeats`` fresh processes each.
+``udit fit --help`` (udit's own, read from the source; ``fit --help_full`` is LightningCLI's, which
+imports Lightning), against ``python -c pass`` in the same run. Median of ``--repeats`` fresh
+processes each.
 
     python benchmarks/startup.py
     python benchmarks/startup.py --repeats 9 --command="--help" --command="eval --help"

@@ -102,6 +102,19 @@ def test_fit_then_eval_end_to_end(lift_hdf5: Path, tmp_path: Path, capsys: pytes
         main(["eval", "--ckpt_path", str(run / "checkpoints" / "last.ckpt"), "--out", str(out)])
     assert exit_info.value.code == 2 and out.read_bytes() == before
 
+    # notebooks/quickstart.ipynb reads the run, from notebooks/ as Jupyter starts it: the curve and episodes.
+    import nbformat
+    from nbclient import NotebookClient
+
+    nb = nbformat.read(ROOT / "notebooks" / "quickstart.ipynb", as_version=4)
+    next(c for c in nb.cells if "parameters" in c.metadata.get("tags", [])).source = (
+        f"RUN = {str(run)!r}\nEPISODES = 1\nMAX_STEPS = 8")
+    NotebookClient(nb, timeout=300, kernel_name="python3",
+                   resources={"metadata": {"path": str(ROOT / "notebooks")}}).execute()
+    text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.outputs)
+    assert f"run: {run} (1 rollouts)" in text and "step     6" in text and "100000 " in text
+    assert any("image/png" in o.get("data", {}) for c in nb.cells if c.cell_type == "code" for o in c.outputs)
+
 
 @pytest.mark.slow
 @pytest.mark.parametrize("flag", ["--model.block=cross_attn", "--model.block=film", "--model.mask=causal",
@@ -151,7 +164,7 @@ def test_the_top_level_help_lists_every_subcommand(flag: str, udit_here: Callabl
     listed = [line.split("  ")[1] for line in done.stdout.splitlines() if line.startswith("  ")]
     assert done.returncode == 0 and done.stderr == ""
     assert listed == ["fit", "validate", "test", "eval", "export", "serve", "collect", "data info", "data play",
-                      "params", "grid", "grid report"]
+                      "configs", "params", "grid", "grid report"]
 
 
 def print_config(capsys: pytest.CaptureFixture, *args: str) -> dict:
@@ -284,11 +297,17 @@ def test_a_final_rollout_cut_short_by_sigterm_runs_on_resume_and_its_checkpoint_
 
 
 @pytest.mark.slow
-def test_a_resume_with_other_model_arguments_changes_nothing_and_names_them(lift_hdf5: Path, tmp_path: Path) -> None:
+def test_a_resume_with_other_model_arguments_changes_nothing_and_names_them(lift_hdf5: Path, tmp_path: Path,
+                                                                           udit_here: Callable) -> None:
     runs = tmp_path / "runs"
     args = tiny(lift_hdf5, runs, "--trainer.max_steps", "5", "--rollout.n_episodes", "0", "--wandb.mode", "offline")
-    assert run_udit(*args, timeout=300).returncode == 0
+    first = run_udit(*args, timeout=300)
+    assert first.returncode == 0, first.stderr[-2000:]
     run = runs / "version_0"
+    # A quiet terminal: udit's own lines only (no device banner, tips, or wandb's banner and summary).
+    assert [line.split(" (")[0] for line in first.stderr.splitlines() if line.strip()] == [
+        f"run: {run}", f"wandb: offline run runs/version_0 in {next((run / 'wandb').glob('offline-run-*'))}",
+        f"run: {run}"], first.stderr[-2000:]
 
     def files() -> dict[str, tuple[int, bytes]]:
         return {str(p.relative_to(run)): (p.stat().st_mtime_ns, p.read_bytes()) for p in run.rglob("*") if p.is_file()}
@@ -327,7 +346,7 @@ def test_a_resume_with_other_model_arguments_changes_nothing_and_names_them(lift
         # tiny() sets diffusion knobs that ACT refuses: the ACT resume is given only what it takes.
         base = args if flags[0] != "--model" else [a for a in args if a not in (
             "--model.head_dim", "8")]
-        result = run_udit(*base, *flags, "--ckpt_path", "last", timeout=300)
+        result = udit_here(*base, *flags, "--ckpt_path", "last", cwd=ROOT)  # refused before any work: in-process
         assert result.returncode == 2
         assert result.stderr.strip().splitlines() == [f"udit: error: --ckpt_path {last}: {message}"]
         assert files() == before  # config.yaml, checkpoints and wandb files untouched

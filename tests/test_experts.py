@@ -134,7 +134,9 @@ def test_absolute_actions_replay_to_success(collected: tuple[str, Path, dict[str
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("task", SUPPORTED_TASKS)
+# Cameras are recorded the same way for every task (udit.sim.collect); each task's expert and
+# low-dim layout is checked above. The shortest episodes: Lift's, and Door's (another robot scene).
+@pytest.mark.parametrize("task", ["Lift", "Door"])
 def test_camera_files_have_robomimic_layout(task: str, tmp_path: Path) -> None:
     cameras = ["agentview", "robot0_eye_in_hand"]
     out = tmp_path / f"{task}_cams.hdf5"

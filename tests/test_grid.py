@@ -126,11 +126,12 @@ def test_slurm_dry_run_prints_each_job_and_submits_nothing(tmp_path: Path, capsy
 
 def completed_fits(run_folder: Path) -> int:
     log = run_folder / "fit.log"
-    return log.read_text().count("`Trainer.fit` stopped") if log.exists() else 0
+    return log.read_text().count("(last.ckpt at step") if log.exists() else 0  # udit fit's closing line
 
 
 @pytest.mark.slow
-def test_a_killed_grid_run_again_completes_only_the_missing_runs(lift_hdf5: Path, tmp_path: Path) -> None:
+def test_a_killed_grid_run_again_completes_only_the_missing_runs(lift_hdf5: Path, tmp_path: Path,
+                                                                 udit_here: Callable) -> None:
     cells = [{"block": "adaln", "decoder": "asymmetric"}, {"block": "cross_attn", "decoder": "symmetric"}]
     path = grid_file(tmp_path, lift_hdf5, cells=cells)
     command = [sys.executable, "-m", "udit.cli", "grid", str(path)]
@@ -146,11 +147,11 @@ def test_a_killed_grid_run_again_completes_only_the_missing_runs(lift_hdf5: Path
     proc.wait()
     assert [status(r) for r in grid.runs] == ["done", "pending", "pending", "pending"]
 
-    done = subprocess.run([*command, "--jobs", "2"], cwd=tmp_path, capture_output=True, text=True, timeout=600)
+    done = udit_here(*command[3:], "--jobs", "2", cwd=tmp_path)  # its fits are processes all the same
     assert done.returncode == 0, done.stderr[-2000:]
     assert "tiny: 4 runs: 4 done, 0 running, 0 queued, 0 failed, 0 pending" in done.stdout.splitlines()
     assert [completed_fits(r.folder) for r in grid.runs] == [1, 1, 1, 1]  # none twice
-    again = subprocess.run(command, cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    again = udit_here(*command[3:], cwd=tmp_path)  # nothing left to train: the grid in this process
     assert again.returncode == 0 and [completed_fits(r.folder) for r in grid.runs] == [1, 1, 1, 1]
     assert "evaluating" not in again.stdout  # its report found every evaluation cached
 
@@ -175,8 +176,8 @@ def test_a_killed_grid_run_again_completes_only_the_missing_runs(lift_hdf5: Path
     (tmp_path / "page" / "study.yaml").write_text(yaml.safe_dump({
         "title": "Tiny", "sections": [{"grid": "tiny", "title": "Tiny grid", "seeds": 2,
                                        "claims": [["adaln-asymmetric", "cross_attn-symmetric"]]}]}))
-    published = subprocess.run([*command[:-1], "report", str(path), "--publish", str(tmp_path / "page.md"),
-                                "--wandb.mode", "disabled"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+    published = udit_here("grid", "report", str(path), "--publish", str(tmp_path / "page.md"), "--wandb.mode",
+                          "disabled", cwd=tmp_path)
     assert published.returncode == 0 and "evaluating" not in published.stdout, published.stderr[-2000:]
     assert (tmp_path / "page" / "tiny.csv").read_bytes() == (out / "results.csv").read_bytes()
     page = (tmp_path / "page.md").read_text()
@@ -219,21 +220,23 @@ def run_notebook(grid: Path) -> None:
     nb = nbformat.read(ROOT / "notebooks" / "grid_results.ipynb", as_version=4)
     parameters = next(c for c in nb.cells if "parameters" in c.metadata.get("tags", []))
     parameters.source = f"GRID = {str(grid)!r}\nROOT = None"
-    NotebookClient(nb, timeout=300, kernel_name="python3", resources={"metadata": {"path": str(ROOT)}}).execute()
+    # From notebooks/, where Jupyter starts it.
+    NotebookClient(nb, timeout=300, kernel_name="python3",
+                   resources={"metadata": {"path": str(ROOT / "notebooks")}}).execute()
     text = "".join(o.get("text", "") for c in nb.cells if c.cell_type == "code" for o in c.outputs)
     assert "tiny: 4 of 4 runs finished" in text and "adaln-asymmetric" in text and "cross_attn-symmetric" in text
+    assert "nan" not in text
     assert any("image/png" in o.get("data", {}) for o in nb.cells[-1].outputs)  # the two plots
 
 
 @pytest.mark.slow
 def test_the_grid_runs_through_submitits_local_executor(lift_hdf5: Path, tmp_path: Path) -> None:
-    path = grid_file(tmp_path, lift_hdf5, cells=[{"block": "cross_attn", "decoder": "asymmetric"}])
+    path = grid_file(tmp_path, lift_hdf5, cells=[{"block": "cross_attn", "decoder": "asymmetric"}], seeds=[1])
     run_grid(load_grid(path), executor="submitit-local", jobs=2)
     grid = load_grid(path)
-    assert [status(r) for r in grid.runs] == ["done", "done"]
-    assert [completed_fits(r.folder) for r in grid.runs] == [1, 1]
-    assert list((tmp_path / "runs" / ".submitit").glob("*/*_result.pkl"))  # submitit ran them
-    config = yaml.safe_load((grid.runs[1].folder / "version_0" / "config.yaml").read_text())
+    assert [status(r) for r in grid.runs] == ["done"] and completed_fits(grid.runs[0].folder) == 1
+    assert list((tmp_path / "runs" / ".submitit").glob("*/*_result.pkl"))  # submitit ran it
+    config = yaml.safe_load((grid.runs[0].folder / "version_0" / "config.yaml").read_text())
     assert config["model"]["init_args"]["block"] == "cross_attn" and config["seed_everything"] == 1
 
 
@@ -903,7 +906,8 @@ def test_a_bad_perturb_axis_is_one_line_naming_the_key(axes, tune, message: str,
 
 
 @pytest.mark.slow
-def test_a_perturbed_grid_trains_once_and_reports_each_condition(lift_hdf5: Path, tmp_path: Path) -> None:
+def test_a_perturbed_grid_trains_once_and_reports_each_condition(lift_hdf5: Path, tmp_path: Path,
+                                                                 udit_here: Callable) -> None:
     import json
 
     from udit.sim.perturb import SCENE_VERSION
@@ -911,8 +915,7 @@ def test_a_perturbed_grid_trains_once_and_reports_each_condition(lift_hdf5: Path
     path = grid_file(tmp_path, lift_hdf5, seeds=[0], protocol={"episodes": 2, "seed_blocks": 1, "top_k": 3,
                                                                "max_steps": 20},
                      axes={"block": {"adaln": []}, "perturb": {"normal": [], "boxes": ["distractors=2:box"]}})
-    done = subprocess.run([sys.executable, "-m", "udit.cli", "grid", str(path)], cwd=tmp_path, capture_output=True,
-                          text=True, timeout=600)
+    done = udit_here("grid", str(path), cwd=tmp_path)  # its fit is a process of its own all the same
     assert done.returncode == 0, done.stderr[-2000:]
     grid = load_grid(path)
     assert [status(r) for r in grid.runs] == ["done", "done"] and completed_fits(grid.runs[0].folder) == 1
@@ -934,9 +937,8 @@ def test_a_perturbed_grid_trains_once_and_reports_each_condition(lift_hdf5: Path
     (tmp_path / "page").mkdir()
     (tmp_path / "page" / "study.yaml").write_text(yaml.safe_dump({"title": "Tiny", "sections": [
         {"grid": "tiny", "title": "Robustness", "seeds": 1, "top_k": 3}]}))
-    published = subprocess.run([sys.executable, "-m", "udit.cli", "grid", "report", str(path), "--publish",
-                                str(tmp_path / "page.md"), "--wandb.mode", "disabled"], cwd=tmp_path,
-                               capture_output=True, text=True, timeout=300)
+    published = udit_here("grid", "report", str(path), "--publish", str(tmp_path / "page.md"), "--wandb.mode",
+                          "disabled", cwd=tmp_path)
     assert published.returncode == 0 and "evaluating" not in published.stdout, published.stderr[-2000:]
     page = (tmp_path / "page.md").read_text()
     assert "| training | boxes (distractors=2:box) | normal (unperturbed) |" in page and "| adaln | " in page

@@ -1,6 +1,6 @@
 """The package's layers, bottom to top, held by reading every module's imports.
 
-ground      errors, registry, shapes, actions (the action codec), normalizer, chunking, files: no
+ground      errors, registry, shapes, actions (the action codec), normalizer, chunking, files, shipped: no
             network, data or simulator code
 nn          networks: the ground only
 policy      the policies, their samplers and checkpoint loading: nn and the ground, never data or sim
@@ -27,7 +27,7 @@ import pytest
 SRC = Path(__file__).resolve().parents[1] / "src"
 
 GROUND = {"udit", "udit.errors", "udit.registry", "udit.shapes", "udit.actions", "udit.normalizer", "udit.chunking",
-          "udit.files"}
+          "udit.files", "udit.shipped"}
 BELOW = {"ground": set(), "nn": {"ground"}, "policy": {"ground", "nn"}, "data": {"ground"},
          "sim": {"ground", "data"}}
 for _upper, _lower in [("evaluation", "sim"), ("training", "evaluation"), ("study", "training"), ("serve", "study"),

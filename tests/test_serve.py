@@ -5,10 +5,11 @@ from __future__ import annotations
 
 import contextlib
 import json
+import os
 import subprocess
 import sys
 import threading
-import time
+import zipfile
 from collections.abc import Callable, Iterator
 from pathlib import Path
 
@@ -59,6 +60,63 @@ def test_the_client_imports_no_torch() -> None:
     assert done.returncode == 0, done.stderr[-2000:]
 
 
+# Run by an interpreter that has numpy and pyzmq and nothing else: what the robot's venv holds.
+ROBOT = """
+import importlib.util, sys
+import numpy as np
+from udit_client import PolicyClient
+assert importlib.util.find_spec("torch") is None and importlib.util.find_spec("udit") is None
+with PolicyClient(sys.argv[1]) as policy:
+    policy.reset(seed=3)
+    obs = {k: np.zeros(s, np.float32) for k, s in ((k, v["shape"][1:]) for k, v in policy.info["obs"].items())}
+    actions = np.stack([policy.act(obs) for _ in range(3)])
+np.save(sys.argv[2], actions)
+"""
+
+
+@pytest.mark.slow
+def test_the_client_distribution_acts_against_udit_serve_from_a_venv_without_torch(tmp_path: Path) -> None:
+    """udit-client (client/): its wheel holds udit's own client and protocol files, installs into an
+    interpreter with no torch, and acts as the in-process client does."""
+    import site
+    import venv
+
+    built = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--no-build-isolation", "-q", "-w",
+                            str(tmp_path / "dist"), str(ROOT / "client")], capture_output=True, text=True, timeout=600)
+    assert built.returncode == 0, built.stderr[-2000:]
+    wheel = next((tmp_path / "dist").glob("udit_client-*.whl"))
+    files = zipfile.ZipFile(wheel)
+    for name in ("errors.py", "serve/client.py", "serve/protocol.py"):  # udit's own files, not copies of them
+        assert files.read(f"udit_client/{name}") == (ROOT / "src" / "udit" / name).read_bytes()
+    metadata = files.read(next(n for n in files.namelist() if n.endswith("METADATA"))).decode()
+    requires = [line for line in metadata.splitlines() if line.startswith("Requires-Dist:")]
+    assert requires == ["Requires-Dist: numpy", "Requires-Dist: pyzmq>=25"]
+
+    robot = tmp_path / "robot"
+    venv.create(robot, with_pip=False)  # its own site-packages: no torch, no udit
+    deps = tmp_path / "deps"  # numpy and pyzmq, linked from this venv (the robot's pip would fetch them)
+    deps.mkdir()
+    here = Path(next(p for p in site.getsitepackages() if (Path(p) / "numpy").is_dir()))
+    for entry in here.iterdir():
+        if entry.name.split("-")[0].split(".")[0] in ("numpy", "zmq", "pyzmq"):
+            (deps / entry.name).symlink_to(entry)
+    target = tmp_path / "client"
+    installed = subprocess.run([sys.executable, "-m", "pip", "install", "--no-deps", "-q", "--target", str(target),
+                                str(wheel)], capture_output=True, text=True, timeout=300)
+    assert installed.returncode == 0, installed.stderr[-2000:]
+
+    policy = small("udit")
+    with served(policy) as server, PolicyClient(server.url) as here_client:
+        done = subprocess.run([str(robot / "bin" / "python"), "-c", ROBOT, server.url, str(tmp_path / "a.npy")],
+                              env={"PYTHONPATH": f"{target}{os.pathsep}{deps}", "PATH": "/usr/bin:/bin"},
+                              capture_output=True, text=True, timeout=120)
+        assert done.returncode == 0, done.stderr[-2000:]
+        here_client.reset(seed=3)
+        obs = {k: np.zeros(s, np.float32) for k, s in OBS.items()}
+        expected = np.stack([here_client.act(obs) for _ in range(3)])
+    np.testing.assert_array_equal(np.load(tmp_path / "a.npy"), expected)
+
+
 @pytest.mark.parametrize("kind", ["udit", "act", "image"])
 def test_acting_through_the_server_is_policy_act_exactly(kind: str) -> None:
     policy = small(kind)
@@ -76,17 +134,16 @@ def test_acting_through_the_server_is_policy_act_exactly(kind: str) -> None:
                            for k, s in policy.hparams.obs_shapes.items()}
 
 
-def test_eight_clients_at_once_each_get_their_own_chunks(capsys: pytest.CaptureFixture) -> None:
-    """The acceptance load test: 8 concurrent clients x 500 requests, each reply matched to its request
-    (its id, the session's chunk number, and the chunk the policy computes in-process for that
-    client's observations and noise)."""
+def test_eight_clients_at_once_each_get_their_own_chunks() -> None:
+    """8 concurrent clients, each reply matched to its request (its id, the session's chunk number, and
+    the chunk the policy computes in-process for that client's observations and noise). How fast under
+    load (8 x 500 requests, latency percentiles) is benchmarks/serve_load.py's to measure."""
     torch.manual_seed(0)
     policy = fitted(DiffusionPolicy(obs_shapes=OBS, width=16, head_dim=8, num_inference_steps=1)).eval()
-    n_clients, n_requests = 8, 500
+    n_clients, n_requests = 8, 80
     windows = {c: [{k: np.random.default_rng([c, i]).normal(size=(2, *s)).astype(np.float32) for k, s in OBS.items()}
                    for i in range(n_requests)] for c in range(n_clients)}
     got: dict[int, list[np.ndarray]] = {}
-    latency: list[float] = []
     errors: list[BaseException] = []
 
     def run(c: int, url: str) -> None:
@@ -95,9 +152,7 @@ def test_eight_clients_at_once_each_get_their_own_chunks(capsys: pytest.CaptureF
                 client.reset(seed=1000 + c)
                 got[c] = []
                 for i, window in enumerate(windows[c]):
-                    start = time.perf_counter()
                     got[c].append(client.predict(window))
-                    latency.append(time.perf_counter() - start)
                     assert client.last_reply["chunk"] == i and client.last_reply["id"] == i + 3  # after info, reset
         except BaseException as e:  # noqa: BLE001 - raised again in the test's thread
             errors.append(e)
@@ -106,13 +161,11 @@ def test_eight_clients_at_once_each_get_their_own_chunks(capsys: pytest.CaptureF
     torch.set_num_threads(1)
     try:
         with served(policy) as server:
-            start = time.perf_counter()
             threads = [threading.Thread(target=run, args=(c, server.url)) for c in range(n_clients)]
             for t in threads:
                 t.start()
             for t in threads:
                 t.join()
-            seconds = time.perf_counter() - start
         assert not errors, errors[0]
         for c in range(n_clients):
             generators = [torch.Generator().manual_seed(1000 + c)]
@@ -121,9 +174,6 @@ def test_eight_clients_at_once_each_get_their_own_chunks(capsys: pytest.CaptureF
             assert all(np.array_equal(g, e.numpy()) for g, e in zip(got[c], expected, strict=True)), f"client {c}"
     finally:
         torch.set_num_threads(previous)
-    p50, p99 = np.percentile(np.array(latency) * 1e3, [50, 99])
-    with capsys.disabled():
-        print(f"\n{n_clients} clients x {n_requests} requests in {seconds:.1f} s: p50 {p50:.2f} ms, p99 {p99:.2f} ms")
 
 
 def test_malformed_requests_get_error_replies_and_the_server_keeps_serving() -> None:

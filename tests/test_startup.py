@@ -30,7 +30,8 @@ def test_importing_the_command_line_imports_no_torch_or_lightning() -> None:
 
 @pytest.mark.parametrize("args", [["--help"], ["--version"], ["eval", "--help"], ["serve", "--help"],
                                   ["grid", "--help"], ["grid", "report", "--help"], ["collect", "--help"],
-                                  ["export", "--help"], ["data", "--help"], ["data", "info", "--help"]])
+                                  ["export", "--help"], ["data", "--help"], ["data", "info", "--help"],
+                                  ["configs"], ["configs", "copy", "--help"], ["fit", "--help"], ["test", "-h"]])
 def test_help_and_version_answer_before_any_heavy_import(args: list[str]) -> None:
     code = f"from udit.cli import main\ntry:\n    main({args!r})\nexcept SystemExit as e:\n    assert not e.code\n"
     assert loaded_after(code) == []
@@ -43,7 +44,7 @@ def test_version_and_an_unknown_command(udit_here: Callable, tmp_path: Path) -> 
         done = udit_here(command, "--ckpt_path", "x.ckpt", cwd=tmp_path)
         assert done.returncode == 2 and done.stderr.strip().splitlines() == [
             f"udit: error: {command!r} is not a udit command; the commands are fit, validate, test, eval, export, "
-            "serve, collect, data, params, grid (udit --help says what each does)"]
+            "serve, collect, data, configs, params, grid (udit --help says what each does)"]
     assert list(tmp_path.iterdir()) == []
 
 

@@ -354,7 +354,8 @@ def test_a_resume_compares_the_data_a_checkpoint_records_and_refuses_a_garbled_r
                                           "demo_cameras": None}
 
 
-def test_a_fit_that_fails_on_its_data_leaves_no_run_directory(lift_hdf5: Path, tmp_path: Path) -> None:
+def test_a_fit_that_fails_on_its_data_leaves_no_run_directory(lift_hdf5: Path, tmp_path: Path,
+                                                              udit_here: Callable) -> None:
     import shutil
 
     import h5py
@@ -366,10 +367,10 @@ def test_a_fit_that_fails_on_its_data_leaves_no_run_directory(lift_hdf5: Path, t
     before = data.read_bytes()
     (tmp_path / "kept" / "version_0" / "checkpoints").mkdir(parents=True)
     (tmp_path / "kept" / "version_0" / "checkpoints" / "last.ckpt").write_bytes(b"an earlier run")
-    for root in ("runs/new", "kept"):
-        done = subprocess.run([sys.executable, "-m", "udit.cli", "fit", "--data.path", str(data),
-                               "--trainer.default_root_dir", root, "--wandb.mode", "disabled"], cwd=tmp_path,
-                              capture_output=True, text=True, timeout=300)
+    # A real process first (nothing of the Trainer's reaches its stderr), then this one (an earlier run kept).
+    for root, udit in (("runs/new", udit_process), ("kept", udit_here)):
+        done = udit("fit", "--data.path", str(data), "--trainer.default_root_dir", root, "--wandb.mode", "disabled",
+                    cwd=tmp_path)
         assert done.returncode == 2
         assert done.stderr.strip().splitlines() == [  # the data is checked before the Trainer says anything
             f"udit: error: {data}: data/demo_0/obs/object contains NaN or inf (first at step 2 of 34)"]
@@ -620,14 +621,14 @@ def test_a_base_configs_filming_settings_are_no_refusal_when_videos_are_off() ->
     assert cli.config.rollout.n_videos == 0 and cli.config.rollout.video_fps == 10
 
 
-def test_a_resume_from_a_named_checkpoint_refuses_other_model_arguments_too(lift_hdf5: Path, tmp_path: Path) -> None:
+def test_a_resume_from_a_named_checkpoint_refuses_other_model_arguments_too(lift_hdf5: Path, tmp_path: Path,
+                                                                            udit_here: Callable) -> None:
     """LightningCLI would put the checkpoint's arguments in place of the flags given with an explicit
     --ckpt_path, and resume at the old width without a word; udit refuses the difference instead."""
     run = tmp_path / "runs"
     flags = ["--data.path", str(lift_hdf5), "--trainer.max_steps", "2", "--rollout.n_episodes", "0",
              "--wandb.mode", "disabled", "--trainer.default_root_dir", str(run)]
-    first = subprocess.run([sys.executable, "-m", "udit.cli", "fit", *flags], cwd=tmp_path, capture_output=True,
-                           text=True, timeout=600)
+    first = udit_here("fit", *flags, cwd=tmp_path)  # the run to resume; the refusal below is a real process
     assert first.returncode == 0, first.stderr[-2000:]
     ckpt = run / "version_0" / "checkpoints" / "last.ckpt"
     before = {p: p.read_bytes() for p in run.rglob("*") if p.is_file() and "wandb" not in p.parts}

@@ -242,6 +242,33 @@ def export_main(argv: list[str]) -> None:
         print(f"pushed to {push_to_hub(folder, a.push_to_hub, a.private)}")
 
 
+def configs_main(argv: list[str]) -> None:
+    """udit configs: the configs shipped with udit, which --config and udit grid take by name from any
+    directory (udit fit --config cpu/dit.yaml); udit configs copy NAME... copies them out to edit."""
+    from udit import shipped
+
+    p = ToolParser(prog="udit configs", description=configs_main.__doc__)
+    commands = p.add_subparsers(dest="command", metavar="{list,copy}")
+    commands.add_parser("list", help="each shipped config's name and first comment line (the default)")
+    copy = commands.add_parser("copy", help="copy configs, with the configs they are deltas of, to --to",
+                               description="copy shipped configs into a folder in their relative layout, each "
+                                           "with the configs its base names, so that the copies compose as the "
+                                           "originals do")
+    copy.add_argument("names", nargs="*", metavar="NAME", help="configs to copy, e.g. cpu/dit.yaml (default: all)")
+    copy.add_argument("--to", default="configs", help="the folder to copy into")
+    copy.add_argument("--overwrite", action="store_true", help="replace copies that exist (else nothing is copied)")
+    a = p.parse_args(argv)
+    if a.command == "copy":
+        written = shipped.copy_out(a.names, Path(a.to), a.overwrite)
+        print(f"copied {len(written)} configs to {a.to}: {', '.join(str(w.relative_to(a.to)) for w in written)}")
+        return
+    found = shipped.names()
+    width = max(map(len, found))
+    print(f"udit's configs ({shipped.folder()}); --config NAME and udit grid NAME find them from any directory:")
+    for name in found:
+        print(f"  {name:<{width}}  {shipped.description(name)}")
+
+
 def params_main(argv: list[str]) -> None:
     """udit params: parameter counts per component and inference FLOPs for a config (same flags as udit fit)."""
     from udit.training.cli import UditCLI
@@ -267,7 +294,7 @@ def grid_main(argv: list[str]) -> None:
     if argv[:1] == ["report"]:
         return report_main(argv[1:])
     p = ToolParser(prog="udit grid", description=grid_main.__doc__)
-    p.add_argument("grid", help="a grid file, e.g. configs/grid/ablations.yaml")
+    p.add_argument("grid", help="a grid file, or a shipped grid's name (grid/ablations.yaml; udit configs)")
     p.add_argument("--status", action="store_true", help="show done / running / queued / failed / pending and exit")
     p.add_argument("--jobs", type=int, default=1, help="runs at a time (local executors); torch threads are split")
     p.add_argument("--executor", choices=["local", "submitit-local", "slurm"], default="local",
@@ -399,8 +426,8 @@ def fit_main(argv: list[str] | None) -> None:
         raise
 
 
-TOOLS = {"collect": collect_main, "data": data_main, "eval": eval_main, "export": export_main, "params": params_main,
-         "grid": grid_main, "serve": serve_main}
+TOOLS = {"collect": collect_main, "configs": configs_main, "data": data_main, "eval": eval_main,
+         "export": export_main, "params": params_main, "grid": grid_main, "serve": serve_main}
 # LightningCLI's subcommands that udit's policies support (not predict: a policy acts, it has no forward).
 LIGHTNING = ("fit", "validate", "test")
 # For `udit --help`: LightningCLI's own help knows only its subcommands.
@@ -414,6 +441,7 @@ SUBCOMMANDS = {
     "collect": "scripted-expert demonstrations in robosuite, written as a robomimic HDF5 file",
     "data info": "what a robomimic HDF5 file holds: demos, lengths, keys and shapes, action ranges, filter keys",
     "data play": "replay a demo's stored simulator states into an mp4 (--demo N --out demo.mp4)",
+    "configs": "the configs shipped with udit (--config takes them by name anywhere); copy them out to edit",
     "params": "parameter counts per component and inference FLOPs for a config (udit fit's flags)",
     "grid": "run a grid file's cells x seeds as udit fit runs, resumably (locally or on SLURM)",
     "grid report": "score a grid's finished runs under its protocol: results tables and plots",
@@ -443,8 +471,13 @@ def main(argv: list[str] | None = None) -> None:
                             "each does)")
         elif args and args[0] in TOOLS:
             TOOLS[args[0]](args[1:])
+        elif args[:1] and args[0] in LIGHTNING and ("--help" in args or "-h" in args):
+            from udit.training.flags import fit_help  # read from the source: no torch, no Lightning
+
+            print(fit_help(args[0]), end="")
         else:
-            fit_main(args)
+            # --help_full: LightningCLI's own help, every flag with the Trainer's documentation.
+            fit_main([a if a != "--help_full" else "--help" for a in args])
     except UditError as e:
         # A policy's argument errors name the argument; here it was a --model.<name> flag (or --sampler's alias).
         sys.stderr.write(f"udit: error: {e.as_flags() if isinstance(e, ArgumentError) else e}\n")

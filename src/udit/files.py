@@ -11,9 +11,11 @@ dead writer's leftover from a live one's file (:func:`remove_stale_tmps`).
 from __future__ import annotations
 
 import contextlib
+import filecmp
 import json
 import os
 import re
+import shutil
 import socket
 import uuid
 from collections.abc import Iterator
@@ -48,6 +50,33 @@ def atomic_path(path: str | Path, keep_suffix: bool = False) -> Iterator[Path]:
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def same_bytes(a: Path, b: Path) -> bool:
+    """Whether two files hold the same bytes (``a`` missing: no)."""
+    try:
+        return a.stat().st_size == b.stat().st_size and filecmp.cmp(a, b, shallow=False)
+    except FileNotFoundError:
+        return False
+
+
+def link_over(source: Path, target: Path) -> None:
+    """Make ``target`` another name of ``source``'s file (a hard link), replacing it atomically; where
+    the filesystem has no hard links, ``target`` is left as it is (a copy of the same bytes)."""
+    alias = tmp_path(target)
+    try:
+        os.link(source, alias)
+    except OSError:
+        return
+    os.replace(alias, target)
+
+
+def link_or_copy(source: Path, target: Path) -> None:
+    """``target`` as a new hard link to ``source``, or a copy where the filesystem has no hard links."""
+    try:
+        os.link(source, target)
+    except OSError:
+        shutil.copyfile(source, target)
 
 
 def write_text(path: str | Path, text: str) -> None:

@@ -19,8 +19,10 @@ from typing import Any
 import numpy as np
 import zmq
 
-from udit.errors import UditError
-from udit.serve.protocol import ProtocolError, decode_arrays, decode_header, encode
+# Relative, so that the udit-client distribution (client/), which ships these files as udit_client,
+# imports them from itself.
+from ..errors import UditError
+from .protocol import ProtocolError, decode_arrays, decode_header, encode
 
 
 def endpoint(url: str) -> str:

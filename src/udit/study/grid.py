@@ -70,6 +70,7 @@ from typing import Any
 
 import yaml
 
+from udit import shipped
 from udit.errors import UditError
 from udit.files import pid_alive, read_json, write_json
 from udit.training.runs import read_run_config
@@ -154,8 +155,9 @@ class Grid:
 
 
 def load_grid(path: str | Path, root: str | Path | None = None) -> Grid:
-    """The runs of a grid file, checked: every problem is a one-line error naming the file and key."""
-    path = Path(path)
+    """The runs of a grid file, checked: every problem is a one-line error naming the file and key.
+    ``path`` may name a shipped grid (``grid/ablations.yaml``, udit configs lists them)."""
+    path = Path(shipped.resolve(str(path)))
     if not path.is_file():
         raise UditError(f"{path}: no such grid file")
     try:
@@ -621,7 +623,8 @@ def run_grid(grid: Grid, executor: str = "local", jobs: int = 1, dry_run: bool =
 NOT_TRAINING = ("config", "trainer.default_root_dir", "wandb.name", "wandb.group", "wandb.tags",
                 "checkpoint.dirpath", "ckpt_path", "weights_only", "data.horizon", "data.n_obs_steps",
                 "data.n_action_steps", "model.init_args.action_dim", "model.init_args.action_space",
-                "model.init_args.obs_shapes", "model.init_args.env_args", "rollout.video_fps")
+                "model.init_args.obs_shapes", "model.init_args.env_args", "rollout.video_fps",
+                "trainer.enable_model_summary", "trainer.enable_progress_bar")
 
 
 def _training(config: dict[str, Any]) -> dict[str, Any]:

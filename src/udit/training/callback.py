@@ -5,7 +5,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
-import shutil
 import time
 from functools import partial
 from pathlib import Path
@@ -21,7 +20,7 @@ from lightning.pytorch.utilities.exceptions import SIGTERMException
 
 from udit.checkpoints import load_policy, read_checkpoint
 from udit.errors import UditError
-from udit.files import atomic_path
+from udit.files import atomic_path, link_or_copy
 from udit.sim.env import check_env
 from udit.sim.episode import EpisodeResult, VideoSpec
 from udit.sim.perturb import check_applies, perturbed
@@ -303,7 +302,7 @@ class BestCheckpoints(ModelCheckpoint):
             return saved_together(trainer, partial(super()._save_checkpoint, trainer, filepath))
         if trainer.is_global_zero:
             with atomic_path(filepath) as tmp:
-                shutil.copyfile(source, tmp)
+                link_or_copy(source, tmp)  # the same bytes: one file with two names, where hard links exist
         trainer.strategy.barrier("BestCheckpoints.adopt")
         self._last_checkpoint_saved = filepath
 

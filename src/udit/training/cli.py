@@ -12,13 +12,15 @@ from typing import Any, Literal
 from lightning.pytorch.cli import LightningArgumentParser, LightningCLI, SaveConfigCallback
 from lightning.pytorch.plugins.io import CheckpointIO
 from lightning.pytorch.utilities.exceptions import MisconfigurationException, SIGTERMException
+from lightning.pytorch.utilities.rank_zero import rank_zero_info
 
-from udit import registry
+from udit import registry, shipped
 from udit.errors import ArgumentError, UditError, flag_suggestion, flags_given
 from udit.policy import DiffusionPolicy, Policy, policy_classes
 from udit.training.callback import BestCheckpoints, RolloutCallback
 from udit.training.datamodule import RobomimicDataModule
 from udit.training.ema import EMA
+from udit.training.quiet import quiet
 from udit.training.resume import check_resume
 from udit.training.runs import AtomicCheckpointIO, Checkpoints, finish_wandb, resolve_run_dir, wandb_logger, wandb_mode
 
@@ -28,6 +30,7 @@ TRAINER_DEFAULTS = {
     "check_val_every_n_epoch": 10,
     "log_every_n_steps": 10,
     "num_sanity_val_steps": 0,
+    "enable_model_summary": False,  # udit params prints the counts; a run's terminal is udit's lines and the bar
 }
 CHECKPOINT_DEFAULTS = {
     "checkpoint.filename": "epoch{epoch:04d}-step{step:06d}",
@@ -133,6 +136,7 @@ class UditCLI(LightningCLI):
     def __init__(self, args: list[str] | None = None, run: bool = True, instantiate: bool = True) -> None:
         # instantiate=False: parse and check only (udit grid checks each cell so, before running any).
         self._instantiate = instantiate
+        quiet()
         args = expand_configs(sys.argv[1:] if args is None else list(args))
         refuse_dropped_model_args(args)
         self._args = args  # before_instantiate_classes tells the flags given from a base config's values
@@ -236,10 +240,17 @@ class UditCLI(LightningCLI):
         # Close the wandb run however the fit ends (done, refused, a full disk, SIGTERM), so a later
         # fit in the same process (a notebook) starts its own: wandb hands an open run to the next
         # WandbLogger, which would log under the failed fit's name, group and tags.
+        resumed = f"resuming {self.config.fit.ckpt_path}" if self.config.fit.ckpt_path else "a new run"
+        rank_zero_info(f"run: {self.run_dir} ({resumed})")
         try:
             self.trainer.fit(**kwargs)
         finally:
-            finish_wandb(self.trainer)
+            wandb_line = finish_wandb(self.trainer)
+        if wandb_line:
+            rank_zero_info(wandb_line)
+        last = self.run_dir / "checkpoints" / "last.ckpt"
+        rank_zero_info(f"run: {self.run_dir} ({last.name if last.is_file() else 'no checkpoint'} at step "
+                       f"{self.trainer.global_step}; udit eval --ckpt_path {last} scores it)")
 
     def section(self, config: Any, key: str, default: Any = None) -> Any:
         """``config[key]`` of the running subcommand (LightningCLI's own helper for this is private)."""
@@ -363,12 +374,13 @@ def expand_configs(argv: list[str]) -> list[str]:
     i = 0
     while i < len(argv):
         arg = argv[i]
+        # udit.yaml, cpu/dit, udit://grid/x.yaml: a shipped config, where no file of that name is here.
         if arg in ("--config", "-c") and i + 1 < len(argv):
-            out += _expand(Path(argv[i + 1]), set())
+            out += _expand(Path(shipped.resolve(argv[i + 1])), set())
             i += 2
             continue
         if arg.startswith("--config="):
-            out += _expand(Path(arg.split("=", 1)[1]), set())
+            out += _expand(Path(shipped.resolve(arg.split("=", 1)[1])), set())
         else:
             out.append(arg)
         i += 1

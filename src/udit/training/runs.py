@@ -21,7 +21,7 @@ from lightning.pytorch.utilities.exceptions import SIGTERMException
 from lightning.pytorch.utilities.rank_zero import rank_zero_info, rank_zero_only, rank_zero_warn
 
 from udit.errors import UditError
-from udit.files import atomic_path, remove_stale_tmps, write_text
+from udit.files import atomic_path, link_over, remove_stale_tmps, same_bytes, write_text
 
 WANDB_ID_FILE = "wandb_run_id"
 ROLLOUTS = "rollouts.jsonl"  # one line per in-training rollout (udit.training.callback)
@@ -61,12 +61,23 @@ class AtomicCheckpointIO(TorchCheckpointIO):
     def load_checkpoint(self, path: str | Path, map_location: Any = None, weights_only: bool | None = None) -> Any:
         return super().load_checkpoint(path, map_location=map_location, weights_only=True)
 
+    def __init__(self) -> None:
+        super().__init__()
+        self._saved: dict[int, list[Path]] = {}  # global step -> the checkpoints written at it
+
     def save_checkpoint(self, checkpoint: dict[str, Any], path: str | Path, storage_options: Any = None) -> None:
         path = Path(path)
         remove_stale_tmps(path.parent)  # a killed save's partial checkpoint, which no one will finish
+        step = checkpoint.get("global_step")
         try:
             with atomic_path(path) as tmp:
                 super().save_checkpoint(checkpoint, tmp, storage_options)
+                # last.ckpt, the periodic one and a best one saved at one step are usually the same
+                # bytes: one file with several names (hard links), not a copy each.
+                twin = next((p for p in self._saved.get(step, []) if same_bytes(p, tmp)), None)
+                if twin is not None:
+                    link_over(twin, tmp)
+            self._saved.setdefault(step, []).append(path)
         except (OSError, RuntimeError) as e:  # torch reports a failed zip write as RuntimeError
             reason = e.strerror if isinstance(e, OSError) and e.strerror else " ".join(str(e).split())[:200]
             saved = any(path.parent.glob("*.ckpt"))
@@ -219,11 +230,16 @@ def wandb_mode(requested: str = "auto") -> str:
         return requested
     if os.environ.get("WANDB_MODE"):
         return os.environ["WANDB_MODE"]
-    host = urlparse(os.environ.get("WANDB_BASE_URL", "https://api.wandb.ai")).hostname or "api.wandb.ai"
+    url = urlparse(os.environ.get("WANDB_BASE_URL", "https://api.wandb.ai"))
+    host = url.hostname or "api.wandb.ai"
     if not (os.environ.get("WANDB_API_KEY") or _netrc_has(host)):
         return "offline"
+    try:  # a self-hosted server's own port (http://wandb.lab:8080), else the scheme's
+        port = url.port or (80 if url.scheme == "http" else 443)
+    except ValueError:
+        raise UditError(f"WANDB_BASE_URL={os.environ['WANDB_BASE_URL']}: not a URL with a valid port") from None
     try:
-        socket.create_connection((host, 443), timeout=3).close()
+        socket.create_connection((host, port), timeout=3).close()
     except OSError:
         return "offline"
     return "online"
@@ -250,17 +266,38 @@ def wandb_logger(run_dir: Path, project: str, name: str | None, mode: str, group
         write_text(id_file, run_id)
     # The mode goes to wandb.init itself: Lightning's offline flag only sets WANDB_MODE, which wandb
     # reads once per process, so after a disabled run a later offline one would try to log in.
-    kwargs = {"mode": mode}
-    return WandbLogger(project=project, name=name or run_dir.parent.name, save_dir=str(run_dir), group=group,
-                       tags=list(tags) or None, offline=mode == "offline", id=run_id, resume="allow", **kwargs)
+    # silent: wandb's own banner and run summary stay off the terminal; udit says where the run is
+    # (finish_wandb), and a wandb error still raises.
+    import wandb
+
+    kwargs = {"mode": mode, "settings": wandb.Settings(silent=True)}
+    # Unnamed, a run is called after its folder (udit_lift/version_3), so two runs of a config differ.
+    name = name or f"{run_dir.parent.name}/{run_dir.name}"
+    logger = WandbLogger(project=project, name=name, save_dir=str(run_dir), group=group,
+                         tags=list(tags) or None, offline=mode == "offline", id=run_id, resume="allow", **kwargs)
+    # WandbLogger passes anonymous=None, which wandb warns "has no effect" on every run: its init
+    # arguments are private, and this is the one place udit edits them.
+    logger._wandb_init.pop("anonymous", None)
+    return logger
 
 
-def finish_wandb(trainer: Any) -> None:
+def finish_wandb(trainer: Any) -> str | None:
     """Finish the wandb run of every WandbLogger that started one, so a later fit in the same process
-    (a notebook) starts its own. WandbLogger has no public "has started" check: ``experiment`` would
-    start a run, so its private ``_experiment`` is read here, and only here."""
+    (a notebook) starts its own, and say where its data went (an offline run: how to upload it).
+    WandbLogger has no public "has started" check: ``experiment`` would start a run, so its private
+    ``_experiment`` is read here, and only here."""
     from lightning.pytorch.loggers import WandbLogger
 
+    said = None
     for logger in trainer.loggers:
         if isinstance(logger, WandbLogger) and getattr(logger, "_experiment", None) is not None:
-            logger.experiment.finish()
+            run = logger.experiment
+            if getattr(run, "disabled", False):
+                pass
+            elif run.offline:
+                folder = Path(run.dir).parent
+                said = f"wandb: offline run {run.name} in {folder} (wandb sync {folder} uploads it)"
+            else:
+                said = f"wandb: {run.url}"
+            run.finish()
+    return said

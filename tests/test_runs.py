@@ -1,0 +1,101 @@
+"""A run is easy to find and cheap on disk: ``udit fit`` says where it writes, its wandb run is named
+after it, checkpoints with the same bytes are one file with several names, and wandb's ``auto``
+mode asks the server the environment names, at its own port."""
+
+from __future__ import annotations
+
+import logging
+import socket
+from collections.abc import Iterator
+from pathlib import Path
+
+import pytest
+import torch
+
+from udit.errors import UditError
+from udit.training.cli import UditCLI
+from udit.training.runs import AtomicCheckpointIO, wandb_logger, wandb_mode
+
+
+def checkpoint(step: int, value: float) -> dict:
+    return {"global_step": step, "state_dict": {"w": torch.full((64,), value)}}
+
+
+def test_checkpoints_with_the_same_bytes_are_one_file_and_a_new_save_leaves_the_others(tmp_path: Path) -> None:
+    io = AtomicCheckpointIO()
+    io.save_checkpoint(checkpoint(5, 1.0), tmp_path / "epoch0004-step000005.ckpt")
+    io.save_checkpoint(checkpoint(5, 1.0), tmp_path / "last.ckpt")
+    io.save_checkpoint(checkpoint(5, 2.0), tmp_path / "other.ckpt")  # same step, other bytes: its own file
+    epoch, last, other = (tmp_path / n for n in ("epoch0004-step000005.ckpt", "last.ckpt", "other.ckpt"))
+    assert epoch.stat().st_ino == last.stat().st_ino and epoch.stat().st_nlink == 2
+    assert other.stat().st_ino != epoch.stat().st_ino
+    io.save_checkpoint(checkpoint(10, 3.0), last)  # last.ckpt moves on; the step-5 file keeps its weights
+    assert torch.load(epoch, weights_only=True)["state_dict"]["w"][0] == 1.0 and epoch.stat().st_nlink == 1
+    assert torch.load(last, weights_only=True)["global_step"] == 10
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["epoch0004-step000005.ckpt", "last.ckpt", "other.ckpt"]
+
+
+@pytest.mark.slow
+def test_a_50_step_run_writes_no_two_files_with_the_same_bytes_and_says_where_it_is(
+        lift_hdf5: Path, tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
+    runs = tmp_path / "runs"
+    with caplog.at_level(logging.INFO):
+        UditCLI(["fit", "--data.path", str(lift_hdf5), "--trainer.default_root_dir", str(runs), "--model.width", "16",
+                 "--model.head_dim", "8", "--model.horizon", "16", "--data.batch_size", "32",
+                 "--trainer.max_steps", "50", "--rollout.every_n_epochs", "5", "--rollout.n_episodes", "1",
+                 "--rollout.max_steps", "8", "--rollout.n_videos", "0", "--wandb.mode", "disabled",
+                 "--trainer.enable_progress_bar", "false"])
+    folder = runs / "version_0" / "checkpoints"
+    names = sorted(p.name for p in folder.glob("*.ckpt"))
+    assert "last.ckpt" in names and any(n.startswith("best-") for n in names) and len(names) >= 3, names
+    files: dict[bytes, set[int]] = {}
+    for path in folder.glob("*.ckpt"):
+        files.setdefault(path.read_bytes(), set()).add(path.stat().st_ino)
+    assert all(len(inodes) == 1 for inodes in files.values())  # the same bytes: one file
+    assert len(files) < len(names)  # and some names share one
+    said = [r.getMessage() for r in caplog.records if r.getMessage().startswith("run: ")]
+    assert said == [f"run: {runs / 'version_0'} (a new run)",
+                    f"run: {runs / 'version_0'} (last.ckpt at step 50; udit eval --ckpt_path {folder / 'last.ckpt'} "
+                    "scores it)"]
+
+
+def test_an_unnamed_wandb_run_is_named_after_its_folder(tmp_path: Path) -> None:
+    run = tmp_path / "udit_lift" / "version_3"
+    run.mkdir(parents=True)
+    assert wandb_logger(run, "udit", None, "disabled", None, [], resume=False)._wandb_init["name"] == (
+        "udit_lift/version_3")
+    assert wandb_logger(run, "udit", "mine", "disabled", None, [], resume=True)._wandb_init["name"] == "mine"
+
+
+@pytest.fixture
+def listener() -> Iterator[int]:
+    """A port something listens on, on loopback (a self-hosted wandb server's stand-in)."""
+    with socket.create_server(("127.0.0.1", 0)) as server:
+        yield server.getsockname()[1]
+
+
+def free_port() -> int:
+    with socket.create_server(("127.0.0.1", 0)) as server:
+        return server.getsockname()[1]
+
+
+def test_wandb_auto_asks_the_server_at_the_port_its_url_names(listener: int, monkeypatch: pytest.MonkeyPatch,
+                                                                tmp_path: Path) -> None:
+    monkeypatch.delenv("WANDB_MODE", raising=False)
+    monkeypatch.setenv("NETRC", str(tmp_path / "none"))
+    monkeypatch.setenv("WANDB_API_KEY", "x" * 40)
+    monkeypatch.setenv("WANDB_BASE_URL", f"http://127.0.0.1:{listener}")
+    assert wandb_mode("auto") == "online"
+    monkeypatch.setenv("WANDB_BASE_URL", f"http://127.0.0.1:{free_port()}")  # nothing answers there
+    assert wandb_mode("auto") == "offline"
+    monkeypatch.delenv("WANDB_API_KEY")
+    monkeypatch.setenv("WANDB_BASE_URL", f"http://127.0.0.1:{listener}")
+    assert wandb_mode("auto") == "offline"  # reachable, but not logged in: never a prompt
+    (tmp_path / "netrc").write_text("machine 127.0.0.1 login user password " + "y" * 40 + "\n")
+    monkeypatch.setenv("NETRC", str(tmp_path / "netrc"))
+    assert wandb_mode("auto") == "online"  # logged in through ~/.netrc, for that host
+    monkeypatch.setenv("WANDB_BASE_URL", "http://127.0.0.1:99999")
+    with pytest.raises(UditError, match=r"^WANDB_BASE_URL=http://127.0.0.1:99999: not a URL with a valid port$"):
+        wandb_mode("auto")
+    monkeypatch.setenv("WANDB_MODE", "disabled")
+    assert wandb_mode("auto") == "disabled"
