@@ -102,6 +102,11 @@ def test_fit_then_eval_end_to_end(lift_hdf5: Path, tmp_path: Path, capsys: pytes
         main(["eval", "--ckpt_path", str(run / "checkpoints" / "last.ckpt"), "--out", str(out)])
     assert exit_info.value.code == 2 and out.read_bytes() == before
 
+    # udit validate: the checkpoint's validation loss, and nothing written beside the runs.
+    validated = UditCLI(["validate", *tiny(lift_hdf5, runs)[1:], "--ckpt_path", str(last), "--wandb.mode", "disabled"])
+    assert float(validated.trainer.callback_metrics["val/loss"]) > 0
+    assert sorted(p.name for p in runs.iterdir()) == ["version_0"]
+
     # notebooks/quickstart.ipynb reads the run, from notebooks/ as Jupyter starts it: the curve and episodes.
     import nbformat
     from nbclient import NotebookClient

@@ -116,6 +116,12 @@ class SaveConfig(SaveConfigCallback):
     """config.yaml in the run directory, and the same resolved config (data, trainer, rollout, EMA,
     checkpoints and seed as well as the model) in the wandb run's config."""
 
+    def setup(self, trainer: Any, pl_module: Any, stage: str) -> None:
+        # validate / test read a checkpoint and train nothing: they have no run folder of their own,
+        # and a config.yaml in --trainer.default_root_dir would sit beside the runs, in none of them.
+        if stage == "fit":
+            super().setup(trainer, pl_module, stage)
+
     def save_config(self, trainer: Any, pl_module: Any, stage: str) -> None:
         import yaml
         from lightning.pytorch.loggers import WandbLogger
