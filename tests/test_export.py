@@ -5,6 +5,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import stat
 from pathlib import Path
 from typing import Any
@@ -237,11 +238,21 @@ def test_a_hub_id_loads_the_same_policy_from_the_hub_cache_offline(tmp_path: Pat
     monkeypatch.setattr(huggingface_hub.constants, "HF_HUB_OFFLINE", True)
     monkeypatch.chdir(tmp_path)
     obs = observations(load_policy(ckpt), 9, seed=2)
-    np.testing.assert_array_equal(episode(load_policy("someone/lift-udit"), obs, 3), episode(load_policy(ckpt), obs, 3))
-    for missing in ("someone/other", "someone/lift-udit@v2"):
-        with pytest.raises(UditError, match=rf"^{missing}: no such local checkpoint or folder, and not found on the "
-                                            r"Hub or in its cache \(.*\)$"):
+    np.testing.assert_array_equal(episode(load_policy("hf://someone/lift-udit"), obs, 3),
+                                  episode(load_policy(ckpt), obs, 3))
+    for missing in ("hf://someone/other", "hf://someone/lift-udit@v2"):
+        with pytest.raises(UditError, match=rf"^{missing}: not found on the Hub or in its cache \(.*\)$"):
             load_policy(missing)
+    # Without the prefix, a name is a path: a missing one (a typo, a dangling link) is never looked up.
+    for path in ("someone/lift-udit", "runs/nonexistent", "lift.ckpt"):
+        hint = f" (a Hub model is named hf://{path})" if path != "lift.ckpt" else ""
+        with pytest.raises(UditError, match=rf"^{re.escape(path)}: no such checkpoint or folder{re.escape(hint)}$"):
+            load_policy(path)
+    (tmp_path / "dangling").symlink_to(tmp_path / "gone.ckpt")
+    with pytest.raises(UditError, match=r"dangling: no such checkpoint or folder$"):
+        load_policy(tmp_path / "dangling")
+    with pytest.raises(UditError, match=r"^hf://nope: a Hub model is named hf://owner/name"):
+        load_policy("hf://nope")
 
 
 def test_udit_export_on_the_command_line(tmp_path: Path, udit_here: Any, monkeypatch: pytest.MonkeyPatch) -> None:

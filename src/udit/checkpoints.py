@@ -5,8 +5,9 @@ A policy loads from any of three sources, none of which can run code:
 - a Lightning checkpoint (``.ckpt``), read with ``torch.load(weights_only=True)``;
 - an exported folder (``udit export``, :mod:`udit.serve.export`): ``config.json`` and safetensors
   files, read with ``json`` and ``safetensors``, never ``torch.load``;
-- a Hugging Face Hub id (``owner/name``, optionally ``@revision``): the same folder, downloaded (or
-  found in the local cache) with ``huggingface_hub``, its other files never fetched.
+- a Hugging Face Hub model, named ``hf://owner/name`` (optionally ``@revision``): the same folder,
+  downloaded (or found in the local cache) with ``huggingface_hub``, its other files never fetched.
+  Only that prefix goes to the Hub: a path that does not exist is an error, not a Hub id.
 """
 
 from __future__ import annotations
@@ -28,18 +29,27 @@ from udit.policy import DiffusionPolicy, Policy, policy_classes
 
 
 def load_policy(ckpt_path: str | Path, device: str = "cpu") -> Policy:
-    """The policy of a udit checkpoint, exported folder or Hub id, of whichever class trained it, in eval
-    mode with its EMA weights.
+    """The policy of a udit checkpoint, exported folder or Hub model (``hf://owner/name[@revision]``),
+    of whichever class trained it, in eval mode with its EMA weights. A path that does not exist is an
+    error, never a Hub lookup.
 
     A checkpoint is read with ``weights_only=True`` (tensors and plain data only: a pickled payload is
     refused, never run), a folder with ``json`` and ``safetensors``; the policy class is looked up among
     udit's policies, never imported by name.
     """
+    text = str(ckpt_path)
+    if text.startswith(HUB_PREFIX):  # the Hub only when asked for by name: never for a path that is missing
+        repo = text.removeprefix(HUB_PREFIX)
+        if not hub_id(repo):
+            raise UditError(f"{text}: a Hub model is named {HUB_PREFIX}owner/name or {HUB_PREFIX}owner/name@revision")
+        return _from_folder(download(repo), text, device)
     path = Path(ckpt_path)
     if path.is_dir():
         return _from_folder(path, str(path), device)
-    if not path.exists() and hub_id(str(ckpt_path)):
-        return _from_folder(download(str(ckpt_path)), str(ckpt_path), device)
+    if not path.exists():
+        # A typo or a dangling link is not a Hub id: a squatted name would load a stranger's policy.
+        hint = f" (a Hub model is named {HUB_PREFIX}{text})" if hub_id(text) else ""
+        raise UditError(f"{text}: no such checkpoint or folder{hint}")
     checkpoint = read_checkpoint(path, device)
     policy_class = policy_class_of(path, checkpoint)
     return checked_policy(policy_class, checkpoint["hyper_parameters"], checkpoint["state_dict"], str(path), device)
@@ -112,14 +122,16 @@ def _from_folder(folder: Path, where: str, device: str) -> Policy:
     return checked_policy(known[name], config["hyper_parameters"], state, where, device)
 
 
+HUB_PREFIX = "hf://"  # hf://owner/name[@revision]: the one form load_policy fetches from the Hub
+
+
 def hub_id(text: str) -> bool:
-    """Whether ``text`` reads as a Hub model id, ``owner/name`` or ``owner/name@revision`` (asked only
-    when no such local path exists)."""
+    """Whether ``text`` reads as a Hub model id, ``owner/name`` or ``owner/name@revision``."""
     return re.fullmatch(r"[A-Za-z0-9][\w.-]*/[\w.-]+(@[\w./-]+)?", text) is not None and not text.endswith(".ckpt")
 
 
 def download(repo: str) -> Path:
-    """The folder of Hub id ``repo`` (``owner/name[@revision]``): from the local cache when it is there
+    """The folder of Hub model ``repo`` (``owner/name[@revision]``): from the local cache when it is there
     (and always with ``HF_HUB_OFFLINE=1``), else from the Hub; only the exported files are fetched."""
     from huggingface_hub import snapshot_download
     from huggingface_hub.errors import HfHubHTTPError
@@ -128,8 +140,8 @@ def download(repo: str) -> Path:
     try:
         return Path(snapshot_download(repo_id, revision=revision or None, allow_patterns=HUB_FILES))
     except (HfHubHTTPError, OSError, ValueError) as e:  # offline and not cached, no such repo, no network
-        raise UditError(f"{repo}: no such local checkpoint or folder, and not found on the Hub or in its cache "
-                        f"({str(e).splitlines()[0]})") from None
+        reason = str(e).splitlines()[0]
+        raise UditError(f"{HUB_PREFIX}{repo}: not found on the Hub or in its cache ({reason})") from None
 
 
 def read_checkpoint(path: Path, device: str = "cpu", mmap: bool = False) -> dict[str, Any]:

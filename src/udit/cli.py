@@ -113,7 +113,7 @@ def eval_main(argv: list[str]) -> None:
     """udit eval: success rate of a checkpoint (or of a policy udit serve serves) over seeded robosuite episodes."""
     p = ToolParser(prog="udit eval", description=eval_main.__doc__)
     p.add_argument("--ckpt_path",
-                   help="a checkpoint (.ckpt), a folder from udit export, or a Hub id (owner/name[@revision])")
+                   help="a checkpoint (.ckpt), a folder from udit export, or a Hub model (hf://owner/name[@revision])")
     p.add_argument("--server", metavar="URL", help="instead of --ckpt_path: act through udit serve at "
                    "tcp://HOST:PORT (the environment is the served policy's)")
     p.add_argument("--token", help="the --server's token, if it was started with one")
@@ -195,7 +195,7 @@ def serve_main(argv: list[str]) -> None:
     """udit serve: a policy behind a ZeroMQ socket, for PolicyClient and udit eval --server (localhost by default)."""
     p = ToolParser(prog="udit serve", description=serve_main.__doc__)
     p.add_argument("--ckpt_path", required=True,
-                   help="a checkpoint (.ckpt), a folder from udit export, or a Hub id (owner/name[@revision])")
+                   help="a checkpoint (.ckpt), a folder from udit export, or a Hub model (hf://owner/name[@revision])")
     p.add_argument("--host", default="127.0.0.1", help="the address to listen on; any but loopback needs --token")
     p.add_argument("--port", type=int, default=5555, help="the TCP port (0: a free one, printed)")
     p.add_argument("--token", help="a secret every request must carry")

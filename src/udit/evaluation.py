@@ -84,7 +84,7 @@ class EvalSpec:
 
 
 def evaluate_checkpoint(ckpt_path: str, spec: EvalSpec) -> Evaluation | None:
-    """``udit eval``: the policy of a checkpoint, exported folder or Hub id over ``spec``'s seeds;
+    """``udit eval``: the policy of a checkpoint, exported folder or Hub model (hf://) over ``spec``'s seeds;
     prints the result and writes it to ``spec.out`` in the rollout callback's schema, plus the
     sampling it used (``spec``'s sampler, step count and spacing override the checkpoint's). With
     ``n_episodes`` 0 only the contact sheet is written, and None is returned."""
@@ -96,7 +96,7 @@ def evaluate_checkpoint(ckpt_path: str, spec: EvalSpec) -> Evaluation | None:
     if not env_args:
         raise UditError(f"{ckpt_path}: the checkpoint has no env_args to build its environment")
     ckpt = Path(ckpt_path)
-    local = ckpt.exists()  # else a Hub id: its videos and a rescued result go to the working folder
+    local = ckpt.exists()  # else a Hub model (hf://): its videos and a rescued result go to the working folder
     record = {"ckpt_path": str(ckpt_path), "checkpoint": file_stamp(ckpt), "seed": spec.seed, "sampling": sampling}
     return evaluate_agent(policy, env_args, spec, str(ckpt_path), record, stem=ckpt.stem,
                           folder=run_folder(ckpt) if local else Path("."),
@@ -105,7 +105,7 @@ def evaluate_checkpoint(ckpt_path: str, spec: EvalSpec) -> Evaluation | None:
 
 def file_stamp(path: Path) -> dict[str, int] | None:
     """Which version of a checkpoint file a result is of (last.ckpt is rewritten as training goes on):
-    its size and modification time; None for a folder or a Hub id."""
+    its size and modification time; None for a folder or a Hub model."""
     if not path.is_file():
         return None
     stat = path.stat()

@@ -231,7 +231,8 @@ def model_card(config: dict[str, Any], name: str) -> str:
         lines.append(f"None recorded with the checkpoint: `udit eval --ckpt_path {name} --n_episodes 50`.")
     lines += [
         "", "## Use", "", "```python", "import udit", "",
-        f'policy = udit.load_policy("{name}")  # this folder, or its Hub id', "policy.reset(seed=0)",
+        f'policy = udit.load_policy("{name}")  # this folder; from the Hub: "hf://<owner>/<name>"',
+        "policy.reset(seed=0)",
         "action = policy.act(obs)  # obs[key]: one step's array, env units", "```", "",
         f"`udit eval --ckpt_path {name}` runs it in robosuite. Loading reads JSON and safetensors only.", "",
     ]
