@@ -336,3 +336,36 @@ def test_udit_eval_through_udit_serve_gives_the_in_process_episodes(tmp_path: Pa
     assert strip["--ckpt_path--perturb distractors=2"] == strip["--server--perturb distractors=2"]
     assert conditions == {"--ckpt_path": [], "--server": [], "--ckpt_path--perturb distractors=2": ["distractors=2"],
                           "--server--perturb distractors=2": ["distractors=2"]}
+
+
+def test_no_non_finite_action_leaves_the_policy_the_server_or_the_client(monkeypatch: pytest.MonkeyPatch) -> None:
+    """A finite but absurd observation (every value 1e30) overflowed the normaliser, and the server
+    replied ok with an all-NaN chunk: now it is refused where the policy acts, the server's reply to a
+    non-finite chunk is an error, and the client refuses one whatever the server sends."""
+    import udit.actions as actions_lib
+
+    policy = small("udit")
+    good = {k: np.zeros((2, *s), np.float32) for k, s in OBS.items()}
+    huge = {**good, "object": np.full((2, 10), 1e30, np.float32)}
+    policy.reset(seed=0)
+    with pytest.raises(UditError, match=r"^observation 'object' is far outside the range the policy was trained on "
+                                        r"\(normalised [0-9.e+]+; the training data spans \[-1, 1\] and beyond 100 is "
+                                        r"refused\): no action is computed from it$"):
+        policy.act({k: v[0] for k, v in huge.items()})
+    with served(policy) as server, PolicyClient(server.url) as client:
+        client.reset(seed=0)
+        with pytest.raises(UditError, match=r"refused: the policy failed: UditError: observation 'object' is far "):
+            client.predict(huge)
+        client.reset(seed=0)
+        assert np.isfinite(client.predict(good)).all()  # the server serves on
+
+        nan_chunk = torch.full((1, policy.hparams.horizon, 7), float("nan"))
+        monkeypatch.setattr(policy, "env_chunk", lambda obs, generators=None: nan_chunk)
+        client.reset(seed=0)
+        with pytest.raises(UditError, match=r"the policy computed a non-finite action \(NaN or inf\): no action is "
+                                            r"sent$"):
+            client.predict(good)
+        monkeypatch.setattr(actions_lib, "to_env", lambda actions, space: actions)  # a server that sends it anyway
+        client.reset(seed=0)
+        with pytest.raises(UditError, match=r": the server sent a non-finite action \(NaN or inf\): refused"):
+            client.predict(good)

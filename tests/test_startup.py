@@ -54,3 +54,12 @@ def test_a_tools_help_shows_defaults_and_groups_its_flags(udit_here: Callable, t
     assert "\nvideos:\n" in text and "\nsampling:\n" in text and "(default: None)" not in text
     grid = udit_here("grid", "--help", cwd=tmp_path).stdout
     assert "\nSLURM:\n" in grid and "SLURM job (default: 8)" in " ".join(grid.split())
+
+
+def test_a_reader_that_leaves_early_gets_no_traceback(tmp_path: Path) -> None:
+    """`udit configs | head -3`: the pipe closes before udit has written; it ends as SIGPIPE would, quietly."""
+    proc = subprocess.Popen([sys.executable, "-m", "udit.cli", "configs"], stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, cwd=tmp_path)
+    assert proc.stdout is not None and proc.stderr is not None
+    proc.stdout.close()  # long before the interpreter has started
+    assert proc.stderr.read() == b"" and proc.wait(timeout=60) == 141

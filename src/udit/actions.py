@@ -16,6 +16,8 @@ import numpy as np
 import torch
 from scipy.spatial.transform import Rotation
 
+from udit.errors import NonFiniteAction
+
 ActionSpace = Literal["delta", "absolute", "absolute_6d"]
 ACTION_SPACES: tuple[str, ...] = ("delta", "absolute", "absolute_6d")
 
@@ -72,9 +74,14 @@ def from_dataset(actions: np.ndarray, space: str, reference: np.ndarray | None =
 
 
 def to_env(actions: torch.Tensor, space: str) -> torch.Tensor:
-    """Policy actions [..., action_dim] (env units) -> what the env's controller takes [..., 7]."""
-    if space != "absolute_6d":
-        return actions
-    flat = actions.detach().cpu().double().numpy()
-    rotvec = torch.from_numpy(rot6d_to_rotvec(flat[..., 3:9])).to(actions)
-    return torch.cat([actions[..., :3], rotvec, actions[..., 9:]], dim=-1)
+    """Policy actions [..., action_dim] (env units) -> what the env's controller takes [..., 7].
+
+    Every action a policy hands to an environment or a robot passes here (acting, ``udit eval``,
+    rollouts, ``udit serve``), so this is where a non-finite one is stopped: nothing is sent."""
+    if space == "absolute_6d":
+        flat = actions.detach().cpu().double().numpy()
+        rotvec = torch.from_numpy(rot6d_to_rotvec(flat[..., 3:9])).to(actions)
+        actions = torch.cat([actions[..., :3], rotvec, actions[..., 9:]], dim=-1)
+    if not bool(torch.isfinite(actions).all()):
+        raise NonFiniteAction("the policy computed a non-finite action (NaN or inf): no action is sent")
+    return actions

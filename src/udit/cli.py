@@ -7,6 +7,7 @@ from __future__ import annotations
 import argparse
 import json
 import logging
+import os
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -482,6 +483,11 @@ def main(argv: list[str] | None = None) -> None:
         # A policy's argument errors name the argument; here it was a --model.<name> flag (or --sampler's alias).
         sys.stderr.write(f"udit: error: {e.as_flags() if isinstance(e, ArgumentError) else e}\n")
         raise SystemExit(2) from None
+    except BrokenPipeError:
+        # `udit configs | head`: the reader left. Python would print a traceback when it flushes stdout
+        # at exit; point stdout at /dev/null and end as a process killed by SIGPIPE does.
+        os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
+        raise SystemExit(128 + 13) from None
 
 
 if __name__ == "__main__":

@@ -11,6 +11,11 @@ class UditError(Exception):
     """A user-facing error: the message names the file, key or flag and what was expected."""
 
 
+class NonFiniteAction(UditError):
+    """A policy computed a NaN or inf action: it is stopped before it reaches an environment or a robot
+    (:func:`udit.actions.to_env`); the episode loop adds where it happened."""
+
+
 class ArgumentError(UditError):
     """A bad value of a policy's (model) argument. The library names each argument it speaks of in
     backticks, as Python spells it (`` `lr`=0.0: must be a number > 0 ``); the command line, where

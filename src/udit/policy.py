@@ -66,6 +66,9 @@ def knobs(init: Any, args: dict[str, Any], names: dict[str, str]) -> dict[str, K
 
 # The contract arguments every component of a kind takes (README: "how to add a component").
 ENCODER_CONTRACT = {"obs_shapes"}
+# How far outside its training range (normalised to [-1, 1]) an observation may be before acting on it
+# is refused: 100 is 50 training ranges away, far past any real drift, short of an overflow.
+OBS_LIMIT = 100.0
 BACKBONE_CONTRACT = {"action_dim", "horizon", "cond_dim", "n_obs_steps"}
 
 
@@ -249,7 +252,20 @@ class Policy(L.LightningModule, abc.ABC):
         if not bool(self.normalizer.fitted):
             raise UditError("the policy's normaliser was never fitted: train it (udit fit) before acting")
         obs = {k: v.to(self.device) for k, v in obs.items()}
+        self.check_observations(obs)
         return self.normalizer.unnormalize("action", self.normalized_chunk(self.condition(obs), generator))
+
+    def check_observations(self, obs: dict[str, Tensor]) -> None:
+        """Refuse a low-dim observation far outside what the policy was trained on: normalised, the
+        training data spans [-1, 1], and a value beyond ``OBS_LIMIT`` (50 training ranges away: a
+        unit error, a broken sensor, 1e30) would overflow the network into arbitrary or NaN actions."""
+        for key in self.obs_encoder.keys:
+            if key in self.normalizer.ranges and key in obs:
+                worst = float(self.normalizer.normalize(key, obs[key].float()).abs().max())
+                if not worst <= OBS_LIMIT:
+                    raise UditError(f"observation {key!r} is far outside the range the policy was trained on "
+                                    f"(normalised {worst:.3g}; the training data spans [-1, 1] and beyond "
+                                    f"{OBS_LIMIT:g} is refused): no action is computed from it")
 
     @torch.inference_mode()
     def predict_action(self, obs: dict[str, Tensor], generator: Generators = None) -> Tensor:

@@ -143,7 +143,12 @@ class PolicyClient:
 
     def _chunk(self, reply: tuple[dict[str, Any], dict[str, np.ndarray]]) -> np.ndarray:
         self._chunks_received += 1
-        return reply[1]["action"]
+        action = reply[1]["action"]
+        # Checked again here, whatever the server: a non-finite action never reaches the robot.
+        if not np.isfinite(action).all():
+            raise UditError(f"{self.url}: the server sent a non-finite action (NaN or inf): refused, act again "
+                            "after a reset or stop the robot")
+        return action
 
     def _ensembled(self) -> np.ndarray:
         m = self.temporal_ensemble

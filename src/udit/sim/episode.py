@@ -14,7 +14,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from udit.data.robomimic import Demo
-from udit.errors import UditError
+from udit.errors import NonFiniteAction, UditError
 from udit.sim.env import absolute_action, observation, render, reset, set_cameras
 from udit.sim.tasks import success_check
 
@@ -111,6 +111,8 @@ def _checked(agent: Any, act: Any, obs: Any, seeds: list[int], step: int) -> np.
 
     try:
         action = np.asarray(act(obs))
+    except NonFiniteAction:  # the policy stopped it itself; say where
+        raise UditError(f"{type(agent).__name__} returned a non-finite action at {where()}: none was sent") from None
     except UditError:
         raise
     except Exception as e:
