@@ -17,22 +17,26 @@ from udit.training.cli import UditCLI
 from udit.training.runs import AtomicCheckpointIO, wandb_logger, wandb_mode
 
 
-def checkpoint(step: int, value: float) -> dict:
-    return {"global_step": step, "state_dict": {"w": torch.full((64,), value)}}
+def checkpoint(step: int, value: float, bookkeeping: str = "") -> dict:
+    return {"global_step": step, "state_dict": {"w": torch.full((64,), value)}, "callbacks": {"best": bookkeeping}}
 
 
-def test_checkpoints_with_the_same_bytes_are_one_file_and_a_new_save_leaves_the_others(tmp_path: Path) -> None:
+def test_the_checkpoints_of_one_step_are_one_file_and_a_new_step_leaves_them(tmp_path: Path) -> None:
     io = AtomicCheckpointIO()
-    io.save_checkpoint(checkpoint(5, 1.0), tmp_path / "epoch0004-step000005.ckpt")
-    io.save_checkpoint(checkpoint(5, 1.0), tmp_path / "last.ckpt")
-    io.save_checkpoint(checkpoint(5, 2.0), tmp_path / "other.ckpt")  # same step, other bytes: its own file
-    epoch, last, other = (tmp_path / n for n in ("epoch0004-step000005.ckpt", "last.ckpt", "other.ckpt"))
-    assert epoch.stat().st_ino == last.stat().st_ino and epoch.stat().st_nlink == 2
-    assert other.stat().st_ino != epoch.stat().st_ino
-    io.save_checkpoint(checkpoint(10, 3.0), last)  # last.ckpt moves on; the step-5 file keeps its weights
-    assert torch.load(epoch, weights_only=True)["state_dict"]["w"][0] == 1.0 and epoch.stat().st_nlink == 1
+    epoch, best, last = (tmp_path / n for n in ("epoch0004-step000005.ckpt", "best-step000005.ckpt", "last.ckpt"))
+    io.save_checkpoint(checkpoint(5, 1.0), epoch)
+    io.save_checkpoint(checkpoint(5, 1.0, "best-step000005.ckpt"), best)  # the callbacks' bookkeeping moves on
+    io.save_checkpoint(checkpoint(5, 1.0, "best-step000005.ckpt, last.ckpt"), last)
+    assert epoch.stat().st_ino == best.stat().st_ino == last.stat().st_ino and last.stat().st_nlink == 3
+    assert torch.load(epoch, weights_only=True)["callbacks"] == {"best": "best-step000005.ckpt, last.ckpt"}
+    weights = tmp_path / "weights-step000005.ckpt"  # another kind of checkpoint (weights only): its own file
+    io.save_checkpoint({"global_step": 5, "state_dict": {"w": torch.ones(64)}}, weights)
+    assert weights.stat().st_ino != last.stat().st_ino and last.stat().st_nlink == 3
+    io.save_checkpoint(checkpoint(10, 3.0), last)  # last.ckpt moves on; the step-5 names keep their file
+    assert torch.load(epoch, weights_only=True)["state_dict"]["w"][0] == 1.0 and epoch.stat().st_nlink == 2
     assert torch.load(last, weights_only=True)["global_step"] == 10
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["epoch0004-step000005.ckpt", "last.ckpt", "other.ckpt"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == [
+        "best-step000005.ckpt", "epoch0004-step000005.ckpt", "last.ckpt", "weights-step000005.ckpt"]
 
 
 @pytest.mark.slow

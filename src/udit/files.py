@@ -11,7 +11,6 @@ dead writer's leftover from a live one's file (:func:`remove_stale_tmps`).
 from __future__ import annotations
 
 import contextlib
-import filecmp
 import json
 import os
 import re
@@ -52,17 +51,9 @@ def atomic_path(path: str | Path, keep_suffix: bool = False) -> Iterator[Path]:
         tmp.unlink(missing_ok=True)
 
 
-def same_bytes(a: Path, b: Path) -> bool:
-    """Whether two files hold the same bytes (``a`` missing: no)."""
-    try:
-        return a.stat().st_size == b.stat().st_size and filecmp.cmp(a, b, shallow=False)
-    except FileNotFoundError:
-        return False
-
-
 def link_over(source: Path, target: Path) -> None:
     """Make ``target`` another name of ``source``'s file (a hard link), replacing it atomically; where
-    the filesystem has no hard links, ``target`` is left as it is (a copy of the same bytes)."""
+    the filesystem has no hard links, ``target`` is left as it is (a file of its own)."""
     alias = tmp_path(target)
     try:
         os.link(source, alias)

@@ -21,7 +21,7 @@ from lightning.pytorch.utilities.exceptions import SIGTERMException
 from lightning.pytorch.utilities.rank_zero import rank_zero_info, rank_zero_only, rank_zero_warn
 
 from udit.errors import UditError
-from udit.files import atomic_path, link_over, remove_stale_tmps, same_bytes, write_text
+from udit.files import atomic_path, link_over, remove_stale_tmps, write_text
 
 WANDB_ID_FILE = "wandb_run_id"
 ROLLOUTS = "rollouts.jsonl"  # one line per in-training rollout (udit.training.callback)
@@ -63,27 +63,43 @@ class AtomicCheckpointIO(TorchCheckpointIO):
 
     def __init__(self) -> None:
         super().__init__()
-        self._saved: dict[int, list[Path]] = {}  # global step -> the checkpoints written at it
+        # global step -> (path, inode, the checkpoint's top-level keys) of each checkpoint written at it
+        self._saved: dict[Any, list[tuple[Path, int, frozenset[str]]]] = {}
 
     def save_checkpoint(self, checkpoint: dict[str, Any], path: str | Path, storage_options: Any = None) -> None:
         path = Path(path)
         remove_stale_tmps(path.parent)  # a killed save's partial checkpoint, which no one will finish
-        step = checkpoint.get("global_step")
+        step, keys = checkpoint.get("global_step"), frozenset(checkpoint)
         try:
             with atomic_path(path) as tmp:
                 super().save_checkpoint(checkpoint, tmp, storage_options)
-                # last.ckpt, the periodic one and a best one saved at one step are usually the same
-                # bytes: one file with several names (hard links), not a copy each.
-                twin = next((p for p in self._saved.get(step, []) if same_bytes(p, tmp)), None)
-                if twin is not None:
-                    link_over(twin, tmp)
-            self._saved.setdefault(step, []).append(path)
         except (OSError, RuntimeError) as e:  # torch reports a failed zip write as RuntimeError
             reason = e.strerror if isinstance(e, OSError) and e.strerror else " ".join(str(e).split())[:200]
             saved = any(path.parent.glob("*.ckpt"))
             kept = "the checkpoints saved before it are intact" if saved else "no checkpoint was saved"
             raise CheckpointNotWritten(f"{path}: cannot be written ({reason}) at step {checkpoint.get('global_step')}; "
                                        f"training stopped and {kept}") from None
+        self._share_step(path, step, keys)
+
+    def _share_step(self, path: Path, step: Any, keys: frozenset[str]) -> None:
+        """Make the checkpoints of one training step one file. The periodic checkpoint, a best one and
+        last.ckpt saved at the same step hold the same weights, optimizer and loop state; they differ
+        only in the checkpoint callbacks' bookkeeping, which the newest save has complete (best is
+        saved before last, so that last records it). Each earlier name of the step becomes a hard link
+        to the newest file, unless it was replaced since or holds other parts (weights only)."""
+        newest = path.stat().st_ino
+        kept = []
+        for earlier, inode, their_keys in self._saved.get(step, []):
+            try:
+                unchanged = earlier != path and earlier.stat().st_ino == inode
+            except FileNotFoundError:
+                continue
+            if unchanged and their_keys == keys:
+                link_over(path, earlier)
+                inode = earlier.stat().st_ino  # the newest file's, where the link was made
+            if earlier != path:
+                kept.append((earlier, inode, their_keys))
+        self._saved[step] = [*kept, (path, newest, keys)]
 
 
 class CheckpointNotWritten(UditError):
