@@ -22,9 +22,10 @@ def folder() -> Path:
     source checkout's (an editable install, whose package folder is ``<checkout>/src/udit``)."""
     package = Path(__file__).resolve().parent
     checkout = package.parents[1]
-    for candidate in (package / "configs", checkout / "configs"):
-        if candidate.is_dir() and (candidate is not checkout / "configs" or (checkout / "pyproject.toml").is_file()):
-            return candidate
+    if (package / "configs").is_dir():
+        return package / "configs"
+    if (checkout / "configs").is_dir() and (checkout / "pyproject.toml").is_file():
+        return checkout / "configs"
     raise UditError(f"udit's configs are missing from {package} (a broken install: reinstall udit)")
 
 
@@ -75,8 +76,7 @@ def bases(name: str) -> list[str]:
         content = yaml.safe_load((root / current).read_text())
         parents = content.get("base", []) if isinstance(content, dict) else []
         parents = [parents] if isinstance(parents, str) else parents
-        grid_bases = [c for c in _grid_configs(content)]
-        for parent in [*parents, *grid_bases]:
+        for parent in [*parents, *_grid_configs(content)]:
             path = (root / current).parent / parent
             if path.is_file() and root in path.resolve().parents:
                 todo.append(path.resolve().relative_to(root.resolve()).as_posix())
