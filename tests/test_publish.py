@@ -102,6 +102,46 @@ def test_the_wilson_interval_is_scipys_for_a_whole_count(k: int, n: int) -> None
     assert wilson95(k / n, n) == (pytest.approx(ci.low, abs=1e-12), pytest.approx(ci.high, abs=1e-12))
 
 
+def test_the_paired_bootstrap_with_one_seed_a_side_is_scipys_paired_interval() -> None:
+    """With one training each, only the start states vary: the crossed bootstrap is scipy's paired one."""
+    import numpy as np
+    from scipy import stats
+
+    from udit.study.stats import paired_bootstrap95
+
+    rng = np.random.default_rng(1)
+    a, b = (rng.random((1, 50)) < 0.6).astype(float), (rng.random((1, 50)) < 0.4).astype(float)
+    ci = stats.bootstrap((a[0], b[0]), lambda x, y, axis=-1: x.mean(axis) - y.mean(axis), paired=True,
+                         vectorized=True, method="percentile", n_resamples=10_000, random_state=0).confidence_interval
+    diff, low, high = paired_bootstrap95(a, b)
+    assert diff == pytest.approx(a.mean() - b.mean())
+    assert (low, high) == (pytest.approx(ci.low, abs=0.03), pytest.approx(ci.high, abs=0.03))
+    assert paired_bootstrap95(a, b) == (diff, low, high)  # seeded: the page recomputes exactly
+
+
+def test_the_paired_bootstrap_cancels_shared_start_states_and_keeps_the_variation_between_trainings() -> None:
+    """Start states that are hard for every method cancel in a paired difference (a narrower interval
+    than scoring the methods on separate draws would give), while seeds that disagree widen it."""
+    import numpy as np
+
+    from udit.study.stats import paired_bootstrap95
+
+    rng = np.random.default_rng(0)
+    easy = rng.random(50) < 0.5  # a start state either method solves, or neither does
+    a = np.tile(easy, (5, 1)).astype(float)
+    b = a.copy()
+    b[:, np.flatnonzero(easy)[:5]] = 0  # b fails 5 of the easy states: a is 0.1 better, on every seed
+    diff, low, high = paired_bootstrap95(a, b)
+    assert diff == pytest.approx(0.1) and 0 < low < 0.1 < high
+    unpaired = paired_bootstrap95(a, b[:, rng.permutation(50)])  # the pairing broken
+    assert high - low < 0.6 * (unpaired[2] - unpaired[1])
+    noisy = a.copy()
+    noisy[:2] = 0  # two of a's trainings learned nothing: the seeds now vary
+    assert paired_bootstrap95(noisy, b)[2] - paired_bootstrap95(noisy, b)[1] > 2 * (high - low)
+    with pytest.raises(ValueError, match="same start states"):
+        paired_bootstrap95(a, b[:, :40])
+
+
 def test_two_one_seed_cells_are_ordered_by_the_interval_of_their_episodes(tmp_path: Path) -> None:
     """A study run at one training seed (the robustness grid) still decides what its episodes can:
     the difference of two success rates by Newcombe's interval, said to be over episodes only."""

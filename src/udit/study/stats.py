@@ -6,6 +6,10 @@ A cell's score is a mean over training seeds, so its interval is Student's t ove
 between episodes: a success rate's Wilson interval (:func:`wilson95`) and two rates' Newcombe
 interval (:func:`newcombe95`, which scipy lacks), which hold nothing of the variation between
 trainings.
+
+Where two methods were scored on the same start states (every grid's protocol draws the same seed
+blocks for every run), :func:`paired_bootstrap95` pairs them: its interval of the difference keeps both
+sources of variation, training seeds and start states, and lets the shared start states cancel.
 """
 
 from __future__ import annotations
@@ -13,6 +17,7 @@ from __future__ import annotations
 import math
 import statistics
 
+import numpy as np
 from scipy import stats
 
 Z95 = float(stats.norm.ppf(0.975))
@@ -70,3 +75,33 @@ def newcombe95(p1: float, n1: int, p2: float, n2: int) -> tuple[float, float, fl
     l2, u2 = wilson95(p2, n2)
     diff = p1 - p2
     return diff, diff - math.sqrt((p1 - l1) ** 2 + (u2 - p2) ** 2), diff + math.sqrt((u1 - p1) ** 2 + (p2 - l2) ** 2)
+
+
+def paired_bootstrap95(a: np.ndarray, b: np.ndarray, n_boot: int = 10_000,
+                       seed: int = 0) -> tuple[float, float, float]:
+    """mean(a) - mean(b) and its 95% percentile interval, for two methods whose outcomes are tables
+    ``[training seed, start state]`` over the same start states (columns in the same order; the
+    methods' training seeds are separate trainings, so their rows need not pair or number alike).
+
+    Seeds and start states are crossed (every training is scored on every start state), so each
+    replicate resamples both factors at once, as Owen's pigeonhole bootstrap does for crossed
+    designs: each method's training seeds with replacement, and one draw of start states shared by
+    both methods, which is the pairing. scipy's ``bootstrap`` resamples one axis of independent
+    observations (with ``paired=True``, one shared axis), so it holds either level but not both; with
+    one seed a side this equals its paired percentile interval of the per-start-state differences (a
+    test holds that). Fixed ``seed``: the page's numbers recompute exactly."""
+    a, b = np.asarray(a, dtype=float), np.asarray(b, dtype=float)
+    if a.ndim != 2 or b.ndim != 2 or a.shape[1] != b.shape[1] or a.shape[1] == 0:
+        raise ValueError(f"outcome tables of shapes {a.shape} and {b.shape}: expected [seeds, start states] "
+                         "over the same start states")
+    rng = np.random.default_rng(seed)
+    n_states = a.shape[1]
+
+    def counts(n: int) -> np.ndarray:  # [n_boot, n]: how often each row (or column) is drawn
+        draws = rng.integers(0, n, size=(n_boot, n))
+        return np.stack([np.bincount(row, minlength=n) for row in draws])
+
+    states = counts(n_states)
+    means = [np.einsum("rs,se,re->r", counts(len(t)), t, states) / (len(t) * n_states) for t in (a, b)]
+    low, high = np.percentile(means[0] - means[1], [2.5, 97.5])
+    return float(a.mean() - b.mean()), float(low), float(high)
