@@ -72,8 +72,9 @@ def test_an_explicit_cell_list_runs_only_those_cells(tmp_path: Path) -> None:
     ({"protocol": {"episodes": True}}, "protocol.episodes must be an integer >= 1, got True"),
     ({"protocol": {"last": "no"}}, "protocol.last must be true or false, got 'no'"),
     ({"protocol": {"last": 0}}, "protocol.last must be true or false, got 0"),
-    ({"protocol": {"blocks": 3}}, "protocol takes episodes, seed_blocks, top_k, max_steps, n_workers, last; "
+    ({"protocol": {"blocks": 3}}, "protocol takes episodes, seed_blocks, top_k, max_steps, n_workers, last, rank; "
                                   "got ['blocks']"),
+    ({"protocol": {"rank": "best"}}, "protocol.rank must be one of rollouts, own, got 'best'"),
     ({"base": "nope.yaml"}, "base 'nope.yaml': no such config"),
     ({"axes": {"block": []}}, "axes.block must map each value name to a list of flags"),
     ({"axes": {"block": {"a": "--model.block=film"}}}, "axes.block.a must be a list of udit fit flags"),
@@ -156,8 +157,8 @@ def test_a_killed_grid_run_again_completes_only_the_missing_runs(lift_hdf5: Path
     assert "evaluating" not in again.stdout  # its report found every evaluation cached
 
     # The grid ended with its report: every kept checkpoint of every run over both seed blocks.
-    assert "| cell | top-3 mean | std | 95% interval | last ckpt mean | seeds | episodes per ckpt | train min |" in (
-        done.stdout)
+    assert ("| cell | top-3 mean | std | 95% interval | last ckpt mean | top-3 by own score | seeds | episodes per ckpt "
+            "| train min |") in done.stdout
     out = tmp_path / "runs" / "report"
     rows = list(csv.DictReader((out / "results.csv").open()))
     assert len(rows) == 8 and {r["kind"] for r in rows} == {"best", "last"}  # 1 best (one rollout) + last, x 4
@@ -275,6 +276,9 @@ def test_a_runs_score_is_the_mean_of_its_top_checkpoints_by_rollout_success(tmp_
     assert run_score(scored, top_k=2) == (pytest.approx(0.6), 0.2)  # 1.00 then the earlier 0.90
     assert run_score(scored, top_k=3) == (pytest.approx(0.7), 0.2)
     assert run_score(scored[3:], top_k=3) == (0.2, 0.2)  # no rollouts: the last checkpoint alone
+    # The paper's rule ranks by the fresh scores themselves: never below udit's, which they do not pick.
+    assert run_score(scored, top_k=2, rank="own") == (pytest.approx(0.8), 0.2)  # 0.9 and 0.7
+    assert run_score(scored, top_k=1, rank="own")[0] >= run_score(scored, top_k=1)[0]
     assert interval95([0.5, 0.7, 0.9]) == pytest.approx(4.302653 * 0.2 / 3 ** 0.5)
 
 
@@ -457,8 +461,8 @@ def test_a_protocol_without_the_last_checkpoint_scores_the_top_ones_alone(
         (with_best.cell, "best-epoch0001-step000010-success1.00.ckpt"), (without.cell, "last.ckpt")]
     page = (folder / "results.md").read_text()
     assert "the last checkpoint is not scored (protocol last: false)" in page
-    assert f"| {with_best.cell} | 0.500 | n/a | n/a (one seed) | n/a | 1 of 2 | 4 | 1.0 |" in page
-    assert f"| {without.cell} | 0.250 | n/a | n/a (one seed) | 0.250 | 1 of 2 | 4 | 1.0 |" in page
+    assert f"| {with_best.cell} | 0.500 | n/a | n/a (one seed) | n/a | 0.500 | 1 of 2 | 4 | 1.0 |" in page
+    assert f"| {without.cell} | 0.250 | n/a | n/a (one seed) | 0.250 | 0.250 | 1 of 2 | 4 | 1.0 |" in page
     cells = cell_table(grid.runs, 3, scored)
     assert [c["top"] for c in cells] == [[0.5], [0.25]]
 

@@ -50,7 +50,8 @@ def study(tmp_path: Path) -> Path:
         "title": "A study", "intro": "Made from CSVs.",
         "sections": [{"grid": "backbones", "title": "Backbones", "paper": {"udit": 0.74, "dit": 0.56},
                       "paper_note": "real robot, mean of 4 tasks",
-                      "claims": [["udit", "dit"], ["udit", "unet"], ["udit", "act"], ["udit", "dp_t"]]},
+                      "claims": [["udit", "dit", 0.4], ["udit", "unet", 0.05], ["udit", "act"], ["udit", "dp_t"]],
+                      "observations": [["act", "unet"], ["dit", "unet"]]},
                      {"grid": "ablations", "title": "Ablations"}]}))
     return tmp_path / "results.md"
 
@@ -67,19 +68,67 @@ def test_the_page_is_made_from_the_csvs_alone_and_the_same_csvs_give_the_same_by
 
     text = page.read_text()
     # udit: the top-3 mean of 0.80, 0.82, 0.78; its t interval over the 3 seeds; the last checkpoint 0.1 lower.
-    assert "| udit | 0.800 | [0.750, 0.850] | 0.700 | 3 | 50 | 2.0 | 0.74 |" in text
+    assert "| udit | 0.800 | [0.750, 0.850] | 0.700 | 0.800 | 3 | 50 | 2.0 | 0.74 |" in text
     # unet's t interval reaches 1.197: a success rate's is clipped at 1.0.
-    assert "| unet | 0.700 | [0.203, 1.000] | 0.600 | 3 | 50 | 2.0 | |" in text
+    assert "| unet | 0.700 | [0.203, 1.000] | 0.600 | 0.700 | 3 | 50 | 2.0 | |" in text
     assert "Paper: real robot, mean of 4 tasks" in text
     assert "## Ablations" in text and "Not run yet" in text
 
 
 def test_each_ordering_of_the_paper_is_decided_by_its_interval(tmp_path: Path) -> None:
     text = publish(study(tmp_path)).read_text()
-    assert "| Backbones | udit | dit | +0.300 |" in text and text.count("| agrees |") == 1
-    assert "| Backbones | udit | unet | +0.100 |" in text and "| undecided |" in text
-    assert "| Backbones | udit | act | -0.100 |" in text and "| disagrees |" in text
-    assert "| Backbones | udit | dp_t | | | not run yet |" in text
+    claims, observations = text.split("## The paper's claims, here")[1].split("## Other orderings read here")
+    # udit - dit +0.30 [+0.19, +0.41]: agrees, and holds the paper's margin of 0.4 (a smaller effect too)
+    assert "| Backbones | udit | dit | +0.400 | +0.300 | [+0.193, +0.407] | agrees | holds it |" in claims
+    assert claims.count("| agrees |") == 1
+    assert "| Backbones | udit | unet | +0.050 | +0.100 |" in claims and "| undecided | holds it |" in claims
+    assert "| Backbones | udit | act | | -0.100 |" in claims and "| disagrees | |" in claims
+    assert "| Backbones | udit | dp_t | | | | not run yet | |" in claims
+    # Orderings the paper does not claim are read apart, with no verdict on the paper
+    assert "| Backbones | act | unet | +0.200 |" in observations and "| dit | unet | -0.200 |" in observations
+    assert "agrees" not in observations and "| undecided |" in observations  # act - unet +0.2, [-0.29, +0.69]
+
+
+def test_an_interval_below_the_papers_margin_rules_the_papers_effect_out(tmp_path: Path) -> None:
+    """Undecided is not the whole reading: an interval that holds zero but ends below the paper's
+    margin still excludes an effect of the paper's size."""
+    folder = tmp_path / "results"
+    write_grid_csv(folder, "backbones", {"udit": [0.78, 0.80, 0.76], "dit": [0.80, 0.81, 0.79]})
+    (folder / "study.yaml").write_text(yaml.safe_dump({"sections": [
+        {"grid": "backbones", "title": "B", "claims": [["udit", "dit", 0.06]]}]}))
+    text = publish(tmp_path / "results.md").read_text()
+    row = next(line for line in text.splitlines() if line.startswith("| B | udit | dit |"))
+    assert "| undecided | rules it out: below the paper's +0.060 |" in row
+    with_margin = yaml.safe_dump({"sections": [{"grid": "backbones", "claims": [["udit", "dit", "big"]]}]})
+    (folder / "study.yaml").write_text(with_margin)
+    with pytest.raises(UditError, match=r"study.yaml: sections\[0\].claims\[0\] must be \[above, below\] or "
+                                        r"\[above, below, margin\], got \['udit', 'dit', 'big'\]"):
+        publish(tmp_path / "results.md")
+
+
+def test_a_robustness_claim_compares_each_policys_drop_from_its_own_normal_score(tmp_path: Path) -> None:
+    """A policy that starts higher keeps a higher score under a perturbation without being more
+    robust: with relative_to, the claim reads each policy's change from its own unperturbed score."""
+    folder = tmp_path / "results"
+    write_grid_csv(folder, "robust", {"udit-normal": [0.70], "udit-dark": [0.28], "unet-normal": [0.42],
+                                      "unet-dark": [0.18]})
+    rows = list(csv.DictReader((folder / "robust.csv").open()))
+    for row in rows:
+        row["training"], row["perturb"] = row["cell"].split("-")
+        row["condition"] = "" if row["perturb"] == "normal" else "light=0.12"
+    with open(folder / "robust.csv", "w", newline="") as f:
+        writer = csv.DictWriter(f, list(rows[0]))
+        writer.writeheader()
+        writer.writerows(rows)
+    (folder / "study.yaml").write_text(yaml.safe_dump({"sections": [
+        {"grid": "robust", "title": "R", "seeds": 1, "relative_to": "normal",
+         "claims": [["udit-dark", "unet-dark", 0.1]]}]}))
+    text = publish(tmp_path / "results.md").read_text()
+    # U-DiT 0.28 against DP-U 0.18 in the dark, but it fell 0.42 from its own 0.70, DP-U 0.24 from 0.42
+    assert "| udit | dark | 0.280 | -0.420 |" in text and "| unet | dark | 0.180 | -0.240 |" in text
+    row = next(line for line in text.splitlines() if line.startswith("| R | udit-dark | unet-dark |"))
+    assert "| +0.100 | -0.180 | [" in row and "(changes from normal; one seed: over the episodes)" in row
+    assert "| undecided |" in row or "| disagrees |" in row
 
 
 def test_the_welch_interval_of_a_difference() -> None:
@@ -155,8 +204,8 @@ def test_two_one_seed_cells_are_ordered_by_the_interval_of_their_episodes(tmp_pa
         {"grid": "robust", "title": "R", "seeds": 1, "claims": [["udit", "unet"], ["udit", "dit"]]}]}))
     text = publish(tmp_path / "results.md").read_text()
     # 35/50 against 15/50 is decided; 35/50 against 30/50 is not
-    assert "| R | udit | unet | +0.400 | [+0.206, +0.554] (one seed each: over the episodes) | agrees |" in text
-    assert "| R | udit | dit | +0.100 | [-0.085, +0.276] (one seed each: over the episodes) | undecided |" in text
+    assert "| R | udit | unet | | +0.400 | [+0.206, +0.554] (one seed each: over the episodes) | agrees |" in text
+    assert "| R | udit | dit | | +0.100 | [-0.085, +0.276] (one seed each: over the episodes) | undecided |" in text
 
 
 def test_a_one_seed_cell_shows_the_wilson_interval_over_its_episodes(tmp_path: Path) -> None:
@@ -164,7 +213,7 @@ def test_a_one_seed_cell_shows_the_wilson_interval_over_its_episodes(tmp_path: P
     (tmp_path / "results" / "study.yaml").write_text(yaml.safe_dump({"sections": [{"grid": "pilot", "seeds": 1}]}))
     text = publish(tmp_path / "results.md").read_text()
     # 42 of 50: Wilson's 95% interval is [0.715, 0.917] (a normal approximation would reach 0.942)
-    assert "| lift | 0.840 | [0.715, 0.917] (one seed: over its 50 episodes) | 0.740 | 1 | 50 | 2.0 |" in text
+    assert "| lift | 0.840 | [0.715, 0.917] (one seed: over its 50 episodes) | 0.740 | 0.840 | 1 | 50 | 2.0 |" in text
 
 
 def test_a_grid_that_scored_no_last_checkpoint_says_so_instead_of_a_number(tmp_path: Path) -> None:
@@ -172,7 +221,7 @@ def test_a_grid_that_scored_no_last_checkpoint_says_so_instead_of_a_number(tmp_p
     (tmp_path / "results" / "study.yaml").write_text(yaml.safe_dump({"sections": [{"grid": "pilot", "seeds": 1}]}))
     text = publish(tmp_path / "results.md").read_text()
     assert "each evaluated over 1 block(s) of 50 episodes per checkpoint (the last checkpoint is not scored);" in text
-    assert "| lift | 0.840 | [0.715, 0.917] (one seed: over its 50 episodes) | n/a | 1 | 50 | 2.0 |" in text
+    assert "| lift | 0.840 | [0.715, 0.917] (one seed: over its 50 episodes) | n/a | 0.840 | 1 | 50 | 2.0 |" in text
 
 
 def test_a_tuned_grid_shows_each_method_at_its_pick_and_every_setting_at_the_tuning_seed(tmp_path: Path) -> None:
@@ -183,9 +232,9 @@ def test_a_tuned_grid_shows_each_method_at_its_pick_and_every_setting_at_the_tun
     (tmp_path / "results" / "study.yaml").write_text(yaml.safe_dump({"sections": [
         {"grid": "backbones", "title": "Backbones", "paper": {"udit": 0.74}, "claims": [["udit", "dit"]]}]}))
     text = publish(tmp_path / "results.md").read_text()
-    assert "| udit (udit-lr2) | 0.800 | [0.750, 0.850] | 0.700 | 3 | 50 | 2.0 | 0.74 |" in text
+    assert "| udit (udit-lr2) | 0.800 | [0.750, 0.850] | 0.700 | 0.800 | 3 | 50 | 2.0 | 0.74 |" in text
     assert "| dit (dit-lr1) | 0.500 |" in text and "| udit-lr1 |" not in text.split("Tuning:")[0]
-    assert "| Backbones | udit | dit | +0.300 |" in text  # the paper's claims name methods
+    assert "| Backbones | udit | dit | | +0.300 |" in text  # the paper's claims name methods
     assert "| udit | udit-lr1 | 0.700 | 0.600 | 2.0 | |" in text
     assert "| udit | udit-lr2 | 0.800 | 0.700 | 2.0 | picked |" in text
     assert "| dit | dit-lr2 | 0.500 | 0.400 | 2.0 | |" in text

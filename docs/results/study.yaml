@@ -2,11 +2,43 @@
 # page from the committed CSVs with: udit grid report --publish docs/results.md
 title: "udit's study: the paper's comparisons in simulation, on a 2-core CPU"
 intro: |
+  **In one minute.** udit retrained the paper's comparisons at 1/33 of its size (2.78M-parameter
+  policies, low-dim observations, 10 scripted demonstrations) on robosuite's Lift and Stack, 3
+  training seeds a cell and 50 fresh episodes per scored checkpoint, on a 2-core CPU. Supported:
+  U-DiT far above DP-T and ACT (which have not learned Lift at this budget), and the full model
+  above cross-attention conditioning. Contradicted: none of the paper's claims. Ruled out at the
+  paper's size (no verdict on the sign, but the interval excludes the paper's margin): U-DiT's lead
+  over DiT (the interval ends at +0.028, below the paper's +0.06), the causal mask's cost on the
+  two-stage Stack (at most +0.05, against the paper's +0.20), and U-DiT's robustness to light
+  (it loses as much as DP-U in weak light and more in darkness; one seed). Undecided: U-DiT
+  against DP-U, and the symmetric decoder. Not tested: RLBench, the real arm, cameras at the
+  paper's scale, the paper's horizon at 3 seeds (issue 35's paired comparison is under way).
+
   The U-DiT paper's evidence is RLBench and a real arm, neither of which runs here. This page is
   udit's own evidence: robosuite tasks with udit's scripted demonstrations, low-dim observations,
-  the 2.78M-parameter policies of `configs/cpu/`, and the paper's protocol (each kept checkpoint
-  evaluated on episodes the training never chose it by, a run scored by the mean of its top 3,
-  3 training seeds per cell). Every number below is made from the CSVs in
+  the 2.78M-parameter policies of `configs/cpu/`, and udit's protocol, which is not the paper's.
+  udit keeps each run's 3 best checkpoints by in-training rollouts of 10 episodes and its last,
+  scores each on 50 fresh episodes the rollouts never saw, and scores the run by the mean of the
+  3 the rollouts ranked highest (3 training seeds per cell): the scores measure and do not pick.
+  The paper scores every checkpoint (about 30 a run) on 100 episodes and averages the top 3 by
+  those same scores, which pick and measure at once and so read high. Each table shows the paper's
+  rule beside udit's, over the checkpoints udit kept (`paper's rule`). With 4 rollouts a run, the
+  kept checkpoints are steps 1000, 1500 and 2000 in 28 of 30 backbone runs and in all 21 ablation
+  runs: at this budget a score measures how far a method has come at 2000 steps, not its best.
+
+  **How to read the verdicts.** `undecided` means the 95% interval holds zero, not that nothing
+  was learned: where the paper gives a margin, the claims table says whether the interval holds it
+  or rules it out. U-DiT − DiT is at most +0.028 here, which excludes the paper's 6-point lead on
+  RLBench; Stack's full model − causal mask, [-0.25, +0.05], excludes the paper's 20-point cost of
+  the mask. The claims table holds only orderings the paper claims (U-DiT above each baseline, the
+  full model above each ablation, U-DiT above DP-U under perturbation); the other orderings read
+  from the same runs are in a table of their own. At horizon 16 the CPU U-DiT's stages are 16, 8
+  and 4 steps, not the paper's 32, 16 and 8; only the one-seed `h32_padded` cells (and issue 35's
+  paired comparison, under way) test the paper's shape. Every method's best setting sits at the
+  edge of the tuning sweep (lr 1e-3, 2000 steps), and DP-T and ACT have not learned Lift at that
+  budget: every comparison here is at this budget.
+
+  Every number below is made from the CSVs in
   [`docs/results/`](results/) by `udit grid report --publish docs/results.md`, and each table names
   the grid file that reruns it. The paper's numbers beside them come from another benchmark (RLBench
   from two cameras, or a real arm, at 93M parameters); they are there for the ordering, not to be
@@ -55,7 +87,10 @@ sections:
       at 32 scores as it does at 16. The study runs at horizon 16. Lift with 10
       demonstrations gives the largest gap (U-DiT 0.84 against DP-U's 0.60 at its best
       checkpoint, 0.74 at its last) at the lowest cost (15-18 minutes a run, and short successful
-      episodes), so it is the study's benchmark. NutAssemblySquare is at zero for both at this
+      episodes), so it is the study's benchmark. Picking the task by its largest one-seed lead is a
+      winner's curse: over three seeds the lead vanished (U-DiT 0.776 against DP-U 0.769 in
+      the backbone table). The pick favoured the paper's ordering, so it makes the null result
+      below stronger, not weaker. NutAssemblySquare is at zero for both at this
       budget (no in-training rollout above 0.0; over 50 episodes 0.00 for both at the best
       checkpoint, U-DiT 0.04 and DP-U 0.00 at the last), and Door is at
       the ceiling (U-DiT 1.00, DP-U 0.92 / 0.96): neither can carry an ordering. PickPlaceCan
@@ -115,8 +150,9 @@ sections:
     paper_note: >-
       the real arm's mean over its 4 tasks, 20 trials each (table 2). On RLBench the paper gives
       only the gaps: U-DiT 6 points above DiT, 10 above DP-U and 17 above DP-T (mean of 12 tasks).
-    claims: [[udit, dit], [udit, unet], [udit, transformer], [udit, act], [dit, unet], [dit, transformer], [dit, act],
-             [act, unet], [act, transformer], [unet, transformer]]
+    # Margins: RLBench's gaps for DiT, DP-U and DP-T (mean of 12 tasks); ACT is only on the real arm.
+    claims: [[udit, dit, 0.06], [udit, unet, 0.10], [udit, transformer, 0.17], [udit, act, 0.1875]]
+    observations: [[dit, unet], [dit, transformer], [dit, act], [act, unet], [act, transformer], [unet, transformer]]
   - grid: ablations
     title: "Ablations of U-DiT (Lift from 10 demonstrations; Stack for the causal mask)"
     text: |
@@ -159,9 +195,10 @@ sections:
     paper_note: >-
       the real arm's ablation table, mean over its 4 tasks (its symmetric row prints 67.5 where
       its tasks average 68.75); for the Stack cells, its two-stage Stack Fruit task.
-    claims: [[lift_d10-adaln, lift_d10-cross_attn], [lift_d10-adaln, lift_d10-symmetric],
-             [lift_d10-adaln, lift_d10-causal], [lift_d10-symmetric, lift_d10-cross_attn],
-             [lift_d10-causal, lift_d10-cross_attn], [stack-adaln, stack-causal]]
+    # Margins: the real arm's ablation table (mean of 4 tasks); the causal mask's on Stack Fruit.
+    claims: [[lift_d10-adaln, lift_d10-cross_attn, 0.2625], [lift_d10-adaln, lift_d10-symmetric, 0.0625],
+             [lift_d10-adaln, lift_d10-causal, 0.0875], [stack-adaln, stack-causal, 0.20]]
+    observations: [[lift_d10-symmetric, lift_d10-cross_attn], [lift_d10-causal, lift_d10-cross_attn]]
   - grid: data_scaling
     title: "Data scaling: U-DiT against DiT from 10 and 100 demonstrations (Lift)"
     text: |
@@ -183,7 +220,8 @@ sections:
       for DiT, two fits at a time with little else beside them; `benchmarks/` measures speed.
     paper: {udit-d10: 0.23, dit-d10: 0.18}
     paper_note: RLBench with 10 demonstrations, mean of 12 tasks (stated in its text; its table's values average 23.07 and 18.3).
-    claims: [[udit-d10, dit-d10], [udit-d100, dit-d100]]
+    claims: [[udit-d10, dit-d10, 0.05]]
+    observations: [[udit-d100, dit-d100]]
   - grid: diagnostics
     title: "Diagnostics: where U-DiT and DiT part, changed one way at a time (Lift, 10 demonstrations)"
     seeds: 1
@@ -227,7 +265,9 @@ sections:
       On demos several times the chunk long the default padding leaves out only a short tail; the
       GPU-sized grids (`configs/grid/paper/`, horizon 32 on the same short scripted demos) train
       with `pad_after: horizon` for this reason.
-    claims: [[udit-table, dit-table], [udit-h32, dit-h32], [udit-h32_padded, dit-h32_padded], [udit-long, dit-long]]
+    # At the paper's shape (horizon 32, every step a window's present): its RLBench gap over DiT.
+    claims: [[udit-h32_padded, dit-h32_padded, 0.06]]
+    observations: [[udit-table, dit-table], [udit-h32, dit-h32], [udit-long, dit-long]]
   - grid: robustness
     title: "Robustness: two-camera U-DiT against DP-U under light, distractors, table and camera changes (Lift)"
     top_k: 1
@@ -243,11 +283,14 @@ sections:
       degrees. `udit eval --perturb ... --contact_sheet` draws each condition's first frame.
 
       Read at seed 0 (1 of 3 seeds): U-DiT is already 0.28 above DP-U unperturbed (0.70 against
-      0.42), and the orderings under each condition mostly carry that gap. Against its own
-      unperturbed score, neither policy loses much to weak light, distractors, the re-coloured
-      table or the moved cameras (within their 50-episode intervals), and both lose most in
-      darkness (U-DiT 0.70 to 0.28, DP-U 0.42 to 0.18); unlike the paper's real arm, the changed
-      table does not defeat either policy here.
+      0.42), so a higher score under a condition is mostly that gap carried over. The paper's
+      claim is that U-DiT loses less, so the claims table compares each policy's change from its
+      own unperturbed score (the table of changes below). In weak light U-DiT loses 0.04 and DP-U
+      0.02; in darkness U-DiT loses 0.42 (0.70 to 0.28) and DP-U 0.24 (0.42 to 0.18): no sign
+      here that U-DiT is the more robust, and in darkness it loses more. Neither policy loses
+      much to distractors, the re-coloured table or the moved cameras (within their 50-episode
+      intervals); unlike the paper's real arm, the changed table defeats neither. One seed; the
+      image recipe was set on U-DiT and reused for DP-U, which can only favour U-DiT.
     paper: {udit-normal: 1.0, udit-weak_light: 0.7, udit-dark: 0.1, unet-normal: 1.0, unet-weak_light: 0.3,
             unet-dark: 0.0}
     paper_note: >-
@@ -255,5 +298,9 @@ sections:
       pooled: U-DiT 4/5 + 3/5 in weak light, 0/5 + 1/5 in darkness; DP-U 2/5 + 1/5 and 0/5 + 0/5). Its
       distractor tests report no numbers: comparable in light clutter, U-DiT "slightly better" with
       distractors of similar colour, neither succeeding with the changed table background.
-    claims: [[udit-weak_light, unet-weak_light], [udit-dark, unet-dark],
+    # The paper's robustness claim is that U-DiT loses less than DP-U: each policy's change from its
+    # own normal score is compared (margins: the real arm's light table, U-DiT 1.0 -> 0.7 and 0.1,
+    # DP-U 1.0 -> 0.3 and 0.0; no number for distractors).
+    relative_to: normal
+    claims: [[udit-weak_light, unet-weak_light, 0.4], [udit-dark, unet-dark, 0.1],
              [udit-similar_distractors, unet-similar_distractors]]

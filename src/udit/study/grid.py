@@ -109,11 +109,14 @@ class Run:
 
 @dataclass(frozen=True)
 class Protocol:
-    """How ``udit grid report`` scores a run: the paper evaluates each kept checkpoint (the best
-    ``top_k`` by in-training rollout success, and the last) over ``seed_blocks`` blocks of
-    ``episodes`` episodes, and reports the mean of the top ``top_k`` (100 episodes x 3 seeds, top 3).
-    The blocks start at seed 200000 + 10000 * b, away from the rollout seeds (100000 on) that chose
-    the checkpoints, so the selection does not inflate the score."""
+    """How ``udit grid report`` scores a run. udit's rule (``rank: rollouts``): each kept checkpoint
+    (the best ``top_k`` by in-training rollout success, and the last) is evaluated over
+    ``seed_blocks`` blocks of ``episodes`` fresh episodes, and the run scores the mean of the top
+    ``top_k`` by the rollouts that kept them. The blocks start at seed 200000 + 10000 * b, away from
+    the rollout seeds (100000 on) that chose the checkpoints, so the selection does not inflate the
+    score. The paper's rule (``rank: own``) ranks the scored checkpoints by those same fresh scores
+    and averages the top ``top_k``: the scores both pick and measure, which is optimistic (the paper
+    scores every checkpoint, about 30 a run, on 100 episodes; here only the kept ones)."""
 
     episodes: int = 50
     seed_blocks: int = 3
@@ -123,6 +126,7 @@ class Protocol:
     # False: the top_k alone are scored, and last.ckpt only for a run that kept no best checkpoint
     # (a robustness grid, whose table is the top-k under each condition, halves its evaluations).
     last: bool = True
+    rank: str = "rollouts"  # rollouts (udit's rule) | own (the paper's rule: by the fresh scores themselves)
 
     def seeds(self, block: int) -> list[int]:
         return [200000 + 10000 * block + i for i in range(self.episodes)]
@@ -254,12 +258,20 @@ def _conditions(path: Path, value: str, spec: Any) -> tuple[str, ...]:
         raise UditError(f"{path}: axes.{PERTURB}.{value}: {e}") from None
 
 
+RANKS = ("rollouts", "own")  # Protocol.rank
+
+
 def _protocol(path: Path, spec: Any) -> Protocol:
-    fields = {f: getattr(Protocol(), f) for f in ("episodes", "seed_blocks", "top_k", "max_steps", "n_workers", "last")}
+    fields = {f: getattr(Protocol(), f) for f in ("episodes", "seed_blocks", "top_k", "max_steps", "n_workers", "last",
+                                                   "rank")}
     if not isinstance(spec, dict) or set(spec) - set(fields):
         unknown = sorted(set(spec) - set(fields)) if isinstance(spec, dict) else spec
         raise UditError(f"{path}: protocol takes {', '.join(fields)}; got {unknown}")
     for key, value in spec.items():
+        if key == "rank":
+            if value not in RANKS:
+                raise UditError(f"{path}: protocol.rank must be one of {', '.join(RANKS)}, got {value!r}")
+            continue
         if key == "last":
             if not isinstance(value, bool):
                 raise UditError(f"{path}: protocol.last must be true or false, got {value!r}")

@@ -16,7 +16,11 @@ page's layout, the paper's numbers and the orderings the paper claims are data, 
         text: text under the heading
         paper: {udit: 0.82, dit: 0.74}    # the paper's number per cell, where it has one
         paper_note: RLBench, mean over 6 tasks
-        claims: [[udit, dit], [dit, unet]]   # the paper's orderings: first above second
+        claims: [[udit, dit, 0.06], [udit, unet]]   # the paper's orderings: first above second, and
+                                          # where the paper gives one, its margin (success rate)
+        observations: [[dit, unet]]       # other orderings worth reading, which the paper does not claim
+        relative_to: normal               # a perturb grid: compare each policy's change from its own
+                                          # score under this condition, not the raw scores
 
 A tuned grid (``tune`` in its grid file) is shown one row per method, at the cell its tuning picked,
 and named by the method (``udit``, not ``udit-lr0.001-k2``: ``paper`` and ``claims`` name methods),
@@ -24,7 +28,12 @@ with a second table of every setting's score at the tuning seed.
 
 An ordering is decided by the 95% Welch interval of the difference between the two cells' mean
 scores over training seeds: above zero agrees with the paper, below zero disagrees, and an interval
-holding zero cannot decide it.
+holding zero cannot decide it. Where the paper gives its margin, the table also says whether the
+interval holds it or rules it out: an undecided interval that lies below the paper's margin still
+excludes an effect of the paper's size.
+
+Each cell's score is udit's rule (top k by the in-training rollouts that kept them, scored on fresh
+episodes); the paper's rule (top k by those fresh scores themselves, optimistic) is beside it.
 """
 
 from __future__ import annotations
@@ -56,7 +65,7 @@ from udit.study.report import (
     scored_rows,
     tuning_picks,
 )
-from udit.study.stats import interval95, newcombe95, success_interval, verdict, welch95, wilson95
+from udit.study.stats import interval95, mover95, newcombe95, success_interval, verdict, welch95, wilson95
 
 
 def folder_of(page: Path) -> Path:
@@ -214,17 +223,79 @@ def publish(page: str | Path) -> Path:
         raise UditError(f"{layout_path}: expected a mapping with title, intro and a list of sections")
     lines = [f"# {layout.get('title', 'Results')}", "", str(layout.get("intro", "")).strip(), ""]
     summary: list[str] = []
+    observed: list[str] = []
     body: list[str] = []
     for i, section in enumerate(layout["sections"]):
         if not isinstance(section, dict) or "grid" not in section:
             raise UditError(f"{layout_path}: sections[{i}] must name its grid")
-        body += _section(section, folder, page, summary)
+        for key in ("claims", "observations"):
+            section[key] = _orderings(layout_path, i, key, section.get(key))
+        body += _section(section, folder, page, summary, observed)
     if summary:
-        lines += ["## The paper's orderings, here", "",
-                  "| section | paper: above | paper: below | here: difference | 95% interval | verdict |",
-                  "|---|---|---|---:|---|---|", *summary, ""]
+        lines += ["## The paper's claims, here", "",
+                  "| section | paper: above | paper: below | paper's margin | here: difference | 95% interval | "
+                  "verdict | the interval and the paper's margin |",
+                  "|---|---|---|---:|---:|---|---|---|", *summary, ""]
+    if observed:
+        lines += ["## Other orderings read here (not claims of the paper)", "",
+                  "| section | above | below | difference | 95% interval | reading |",
+                  "|---|---|---|---:|---|---|", *observed, ""]
     write_text(page, "\n".join(lines + body).rstrip() + "\n")
     return page
+
+
+def _orderings(layout: Path, i: int, key: str, spec: Any) -> list[tuple[str, str, float | None]]:
+    """A section's ``claims`` or ``observations``: [above, below] pairs, a claim with the paper's margin third."""
+    out: list[tuple[str, str, float | None]] = []
+    for j, item in enumerate(spec or []):
+        margin_ok = key == "claims" and len(item) == 3 and isinstance(item[2], (int, float)) and not isinstance(
+            item[2], bool) if isinstance(item, list) else False
+        if not isinstance(item, list) or not (len(item) == 2 or margin_ok) or not all(
+                isinstance(name, str) for name in item[:2]):
+            form = "[above, below] or [above, below, margin]" if key == "claims" else "[above, below]"
+            raise UditError(f"{layout}: sections[{i}].{key}[{j}] must be {form}, got {item!r}")
+        out.append((item[0], item[1], float(item[2]) if len(item) == 3 else None))
+    return out
+
+
+def _against_margin(low: float, high: float, margin: float | None) -> str:
+    """What an interval of a difference says of the paper's margin: held, ruled out, or exceeded."""
+    if margin is None or math.isnan(low):
+        return ""
+    if high < margin:
+        return f"rules it out: below the paper's {margin:+.3f}"
+    if low > margin:
+        return f"above the paper's {margin:+.3f}"
+    return "holds it"
+
+
+def _compare(a: dict[str, Any], b: dict[str, Any]) -> tuple[float, float, float, str]:
+    """a's score minus b's, its 95% interval and how the interval was made: Welch's over training
+    seeds, or with one seed each Newcombe's over the episodes."""
+    if len(a["top"]) == 1 and len(b["top"]) == 1:  # one training each: decided over its episodes
+        diff, low, high = newcombe95(a["top"][0], a["episodes"], b["top"][0], b["episodes"])
+        return diff, low, high, " (one seed each: over the episodes)"
+    diff, low, high = welch95(a["top"], b["top"])
+    return diff, low, high, ""
+
+
+def _change(cell: dict[str, Any], ref: dict[str, Any]) -> tuple[float, float, float, str]:
+    """A policy's change from its own score under the reference condition (the same training, scored
+    under both): per seed and by the t interval over seeds, or with one seed over the episodes."""
+    if len(cell["top"]) == 1:
+        diff, low, high = newcombe95(cell["top"][0], cell["episodes"], ref["top"][0], ref["episodes"])
+        return diff, low, high, " (one seed: over the episodes)"
+    changes = [x - y for x, y in zip(cell["top"], ref["top"])]
+    mean, half = statistics.mean(changes), interval95(changes)
+    return mean, mean - half, mean + half, ""
+
+
+def _relative(a: dict[str, Any], b: dict[str, Any], ref_a: dict[str, Any],
+              ref_b: dict[str, Any]) -> tuple[float, float, float, str]:
+    """a's change from its reference minus b's (which policy loses less), MOVER on the two changes."""
+    (da, la, ua, how), (db, lb, ub, _) = _change(a, ref_a), _change(b, ref_b)
+    diff, low, high = mover95((da, la, ua), (db, lb, ub))
+    return diff, low, high, f" (changes from {ref_a['perturb']}{'; ' + how.strip(' ()') if how else ''})"
 
 
 def _tuning_table(cells: list[dict[str, Any]], top_k: int) -> list[str]:
@@ -241,7 +312,7 @@ def _tuning_table(cells: list[dict[str, Any]], top_k: int) -> list[str]:
     return out
 
 
-def _section(section: dict[str, Any], folder: Path, page: Path, summary: list[str]) -> list[str]:
+def _section(section: dict[str, Any], folder: Path, page: Path, summary: list[str], observed: list[str]) -> list[str]:
     name, title = str(section["grid"]), str(section.get("title", section["grid"]))
     top_k, planned = int(section.get("top_k", 3)), int(section.get("seeds", 3))
     out = [f"## {title}", "", str(section.get("text", "")).strip(), ""]
@@ -256,19 +327,21 @@ def _section(section: dict[str, Any], folder: Path, page: Path, summary: list[st
             return out + ["No method has finished its tuning runs yet.", *_tuning_table(tuning, top_k), ""]
     paper = section.get("paper") or {}
     unscored = all(math.isnan(v) for c in cells for v in c["last"])  # a protocol with last: false
-    out += [f"Each run's score is the mean of its top {top_k} checkpoints by in-training rollout success, each "
-            f"evaluated over {protocol}{' (the last checkpoint is not scored)' if unscored else ''}; mean and 95% "
-            "t interval (clipped to [0, 1]) over training seeds. Data: "
+    out += [f"Each run's score is the mean of its top {top_k} checkpoints by in-training rollout success (udit's "
+            f"rule), each evaluated over {protocol}{' (the last checkpoint is not scored)' if unscored else ''}; mean "
+            "and 95% t interval (clipped to [0, 1]) over training seeds. Beside it, the paper's rule: the top "
+            f"{top_k} of the same scored checkpoints by those fresh scores themselves, which both pick and measure "
+            "(optimistic). Data: "
             f"[`{csv_path.name}`]({folder.name}/{csv_path.name}).", "",
-            f"| cell | top-{top_k} mean | 95% interval | last ckpt mean | seeds | episodes per ckpt | train min "
-            f"(this CPU) |" + (" paper |" if paper else ""),
-            "|---|---:|---|---:|---:|---:|---:|" + ("---:|" if paper else "")]
+            f"| cell | top-{top_k} mean | 95% interval | last ckpt mean | paper's rule | seeds | episodes per ckpt | "
+            "train min (this CPU) |" + (" paper |" if paper else ""),
+            "|---|---:|---|---:|---:|---:|---:|---:|" + ("---:|" if paper else "")]
     for c in cells:
         mean, ci = _mean_ci(c["top"], c["episodes"])
         seeds = str(c["seeds"]) if c["seeds"] >= planned else f"{c['seeds']} of {planned}"
         label = f"{c['cell']} ({c['setting']})" if "setting" in c else c["cell"]
-        row = (f"| {label} | {mean} | {ci} | {last_mean(c['last'])} | {seeds} | {c['episodes']} | "
-               f"{c['minutes']:.1f} |")
+        row = (f"| {label} | {mean} | {ci} | {last_mean(c['last'])} | {statistics.mean(c['own']):.3f} | {seeds} | "
+               f"{c['episodes']} | {c['minutes']:.1f} |")
         if paper:
             row += f" {paper[c['cell']]} |" if c["cell"] in paper else " |"
         out.append(row)
@@ -282,18 +355,25 @@ def _section(section: dict[str, Any], folder: Path, page: Path, summary: list[st
             out += ["", "What each condition looks like (the first frame of the first evaluation seed):", "",
                     f"![{title}: the conditions]({folder.name}/{name}_{CONDITIONS})"]
     by_cell = {c["cell"]: c for c in cells}
-    for above, below in section.get("claims") or []:
-        if above in by_cell and below in by_cell:
+    relative = section.get("relative_to")
+    if relative is not None:
+        out += ["", *_changes_table(cells, str(relative))]
+    for kind, rows in (("claims", summary), ("observations", observed)):
+        for above, below, margin in section[kind]:
+            shown = "" if margin is None else f"{margin:+.3f}"
+            refs = [_reference(by_cell, by_cell.get(name), relative) for name in (above, below)]
+            paper = [shown] if kind == "claims" else []
+            if above not in by_cell or below not in by_cell or None in refs and relative is not None:
+                rows.append(_row(title, above, below, *paper, "", "", "not run yet", *([""] if paper else [])))
+                continue
             a, b = by_cell[above], by_cell[below]
-            if len(a["top"]) == 1 and len(b["top"]) == 1:  # one training each: decided over its episodes
-                diff, low, high = newcombe95(a["top"][0], a["episodes"], b["top"][0], b["episodes"])
-                ci = f"[{low:+.3f}, {high:+.3f}] (one seed each: over the episodes)"
+            diff, low, high, how = _compare(a, b) if relative is None else _relative(a, b, *refs)
+            ci = "n/a" if math.isnan(low) else f"[{low:+.3f}, {high:+.3f}]{how}"
+            if kind == "claims":
+                rows.append(_row(title, above, below, shown, f"{diff:+.3f}", ci, verdict(low, high),
+                                 _against_margin(low, high, margin)))
             else:
-                diff, low, high = welch95(a["top"], b["top"])
-                ci = "n/a" if math.isnan(low) else f"[{low:+.3f}, {high:+.3f}]"
-            summary.append(f"| {title} | {above} | {below} | {diff:+.3f} | {ci} | {verdict(low, high)} |")
-        else:
-            summary.append(f"| {title} | {above} | {below} | | | not run yet |")
+                rows.append(_row(title, above, below, f"{diff:+.3f}", ci, _reading(low, high)))
     save_plot(folder / f"{name}_cells.png", plot_cells, title, top_k, cells)
     out += ["", f"![{title}: per cell]({folder.name}/{name}_cells.png)"]
     by_step = read_curves(folder / f"{name}.rollouts.csv")
@@ -303,3 +383,37 @@ def _section(section: dict[str, Any], folder: Path, page: Path, summary: list[st
         save_plot(folder / f"{name}_curves.png", plot_curves, title, by_step)
         out.append(f"![{title}: in-training rollouts]({folder.name}/{name}_curves.png)")
     return out + [""]
+
+
+def _reading(low: float, high: float) -> str:
+    """An observation's interval in words, as a verdict without a claim to agree with."""
+    return {"agrees": "first above", "disagrees": "second above"}.get(verdict(low, high), verdict(low, high))
+
+
+def _reference(by_cell: dict[str, dict[str, Any]], cell: dict[str, Any] | None,
+               relative: Any) -> dict[str, Any] | None:
+    """The cell of the same training under the ``relative_to`` condition, where the section has one."""
+    if relative is None or cell is None:
+        return None
+    return next((c for c in by_cell.values() if c.get("training") == cell.get("training")
+                 and c.get("perturb") == str(relative)), None)
+
+
+def _changes_table(cells: list[dict[str, Any]], relative: str) -> list[str]:
+    """Each training's change from its own score under ``relative``, per condition, with its interval."""
+    out = [f"Each policy against its own score under `{relative}` (change and 95% interval; one seed: Newcombe's "
+           "over the episodes):", "", "| training | condition | score | change | 95% interval |", "|---|---|---:|---:|---|"]
+    by_training = {c["training"]: c for c in cells if c.get("perturb") == relative}
+    for c in cells:
+        ref = by_training.get(c.get("training"))
+        if ref is None or c is ref:
+            continue
+        diff, low, high, _ = _change(c, ref)
+        out.append(f"| {c['training']} | {c['perturb']} | {statistics.mean(c['top']):.3f} | {diff:+.3f} | "
+                   f"[{low:+.3f}, {high:+.3f}] |")
+    return out
+
+
+def _row(*fields: str) -> str:
+    """A markdown table row; an empty field is one space wide."""
+    return "|" + "|".join(f" {f} " if f else " " for f in fields) + "|"

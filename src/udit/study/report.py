@@ -149,15 +149,19 @@ def _step(ckpt: Path) -> int:
     return int(read_checkpoint(ckpt, mmap=True).get("global_step", -1))
 
 
-def run_score(scored: list[Scored], top_k: int) -> tuple[float, float]:
+def run_score(scored: list[Scored], top_k: int, rank: str = "rollouts") -> tuple[float, float]:
     """(mean eval success of the top ``top_k`` kept checkpoints, the last checkpoint's: NaN where a
-    protocol with ``last: false`` did not score it). Top by in-training rollout success, which chose
-    them; without best checkpoints, the last alone."""
-    best = [s for s in scored if s.kind == "best"]
-    # best-...-successX.XX[-vN]: the rollout score that ranked them; ties keep the earlier step.
-    best.sort(key=lambda s: (-_rollout_score(s.checkpoint), s.step))
+    protocol with ``last: false`` did not score it). ``rank`` rollouts (udit's rule): top by the
+    in-training rollout success that kept them, and without best checkpoints the last alone; own
+    (the paper's rule, optimistic): top by the eval scores themselves, over every scored checkpoint."""
     last = next((s for s in scored if s.kind == "last"), None)
-    chosen = best[:top_k] or [last]
+    if rank == "own":
+        chosen = sorted(scored, key=lambda s: (-s.success, s.step))[:top_k]  # ties keep the earlier step
+    else:
+        best = [s for s in scored if s.kind == "best"]
+        # best-...-successX.XX[-vN]: the rollout score that ranked them; ties keep the earlier step.
+        best.sort(key=lambda s: (-_rollout_score(s.checkpoint), s.step))
+        chosen = best[:top_k] or [last]
     return sum(s.success for s in chosen) / len(chosen), math.nan if last is None else last.success
 
 
@@ -190,7 +194,7 @@ def tuning_picks(grid: Grid, scored: dict[str, list[Scored]]) -> dict[str, str]:
         if not all(scored.get(r.name) for r in runs):
             picks.update({r.cell: "undecided" for r in runs})
             continue
-        best = max(runs, key=lambda r: run_score(scored[r.name], grid.protocol.top_k)[0])  # max keeps the first
+        best = max(runs, key=lambda r: run_score(scored[r.name], grid.protocol.top_k, grid.protocol.rank)[0])  # max keeps the first
         picks.update({r.cell: "picked" if r is best else "not picked" for r in runs})
     return picks
 
@@ -231,7 +235,7 @@ def report(grid: Grid, progress: bool = True, cached_only: bool = False, stop: A
     _write_csv(out / "results.csv", grid, scored, picks)
     _write_rollouts_csv(out / "rollouts.csv", grid)
     _write_episodes_csv(out / EPISODES, grid, scored)
-    cells = cell_table(grid.runs, grid.protocol.top_k, scored)
+    cells = cell_table(grid.runs, grid.protocol.top_k, scored, grid.protocol.rank)
     write_text(out / "results.md", _markdown(grid, cells, len(scored), picks))
     save_plot(out / "success_per_cell.png", plot_cells, grid.name, grid.protocol.top_k, cells)
     save_plot(out / "success_vs_step.png", plot_curves, grid.name, curves(grid))
@@ -463,16 +467,19 @@ def _curve_points(grid: Grid) -> list[tuple[Run, int, float, int]]:
     return points
 
 
-def cell_table(runs: list[Run], top_k: int, scored: dict[str, list[Scored]]) -> list[dict[str, Any]]:
-    """Per cell of ``runs``: each seed's top-k score and last-checkpoint score, seeds, episodes and minutes."""
+def cell_table(runs: list[Run], top_k: int, scored: dict[str, list[Scored]],
+               rank: str = "rollouts") -> list[dict[str, Any]]:
+    """Per cell of ``runs``: each seed's top-k score under ``rank`` (and ``own``: under the paper's
+    rule), last-checkpoint score, seeds, episodes and minutes."""
     cells: list[dict[str, Any]] = []
     for cell in dict.fromkeys(r.cell for r in runs):
         scored_runs = [r for r in runs if r.cell == cell and scored.get(r.name)]
         if not scored_runs:
             continue
-        tops, lasts = zip(*(run_score(scored[r.name], top_k) for r in scored_runs))
+        tops, lasts = zip(*(run_score(scored[r.name], top_k, rank) for r in scored_runs))
         cells.append({"cell": cell, "seeds": len(scored_runs), "of": sum(r.cell == cell for r in runs),
                       "top": list(tops), "last": list(lasts),
+                      "own": [run_score(scored[r.name], top_k, "own")[0] for r in scored_runs],
                       "minutes": statistics.mean(scored[r.name][0].train_minutes for r in scored_runs),
                       "episodes": scored[scored_runs[0].name][0].episodes})
     return cells
@@ -491,8 +498,11 @@ def _markdown(grid: Grid, cells: list[dict[str, Any]], n_finished: int, picks: d
     lines = [
         f"# {grid.name}",
         "",
-        f"Each run's score is the mean evaluation success of its top {p.top_k} checkpoints by in-training rollout "
-        f"success; each checkpoint is evaluated over {p.seed_blocks} seed block(s) of {p.episodes} episodes "
+        f"Each run's score is the mean evaluation success of its top {p.top_k} checkpoints by "
+        + ("in-training rollout success (udit's rule)" if p.rank == "rollouts" else
+           "those same evaluation scores (the paper's rule, protocol rank: own; optimistic, as the scores both pick "
+           "and measure)")
+        + f"; each checkpoint is evaluated over {p.seed_blocks} seed block(s) of {p.episodes} episodes "
         f"(seeds from 200000), max steps {p.max_steps or 'the task budget'}"
         + ("" if p.last else "; the last checkpoint is not scored (protocol last: false)")
         + ". Mean, standard deviation and "
@@ -501,15 +511,17 @@ def _markdown(grid: Grid, cells: list[dict[str, Any]], n_finished: int, picks: d
         *([f"Tuned over {', '.join(grid.tune.axes)} at seed {grid.tune.seed}: only each method's pick (marked) "
            "runs the other seeds."] if grid.tune else []),
         "",
-        f"| cell | top-{p.top_k} mean | std | 95% interval | last ckpt mean | seeds | episodes per ckpt | "
-        "train min |",
-        "|---|---|---|---|---|---|---|---|",
+        f"| cell | top-{p.top_k} mean | std | 95% interval | last ckpt mean | "
+        + (f"top-{p.top_k} by own score | " if p.rank == "rollouts" else "")
+        + "seeds | episodes per ckpt | train min |",
+        "|---|---|---|---|---|---|---|---|" + ("---|" if p.rank == "rollouts" else ""),
     ]
     for c in cells:
         mean, std, ci = _fmt(c["top"])
         seeds = f"{c['seeds']}" if c["seeds"] == c["of"] else f"{c['seeds']} of {c['of']}"
         name = c["cell"] + {"picked": " (picked)", "undecided": " (tuning)"}.get(picks.get(c["cell"], ""), "")
-        lines.append(f"| {name} | {mean} | {std} | {ci} | {last_mean(c['last'])} | {seeds} | "
+        own = f"{statistics.mean(c['own']):.3f} | " if p.rank == "rollouts" else ""
+        lines.append(f"| {name} | {mean} | {std} | {ci} | {last_mean(c['last'])} | {own}{seeds} | "
                      f"{c['episodes']} | {c['minutes']:.1f} |")
     if grid.runs and PERTURB in grid.runs[0].values:
         lines += ["", *robustness_table(with_conditions(cells, grid.runs), p.top_k)]

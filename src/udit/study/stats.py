@@ -71,10 +71,17 @@ def wilson95(p: float, n: int) -> tuple[float, float]:
 def newcombe95(p1: float, n1: int, p2: float, n2: int) -> tuple[float, float, float]:
     """p1 - p2 and its 95% interval from the two Wilson intervals (Newcombe 1998, method 10): two
     success rates over n1 and n2 episodes, where each side has a single training seed."""
-    l1, u1 = wilson95(p1, n1)
-    l2, u2 = wilson95(p2, n2)
-    diff = p1 - p2
-    return diff, diff - math.sqrt((p1 - l1) ** 2 + (u2 - p2) ** 2), diff + math.sqrt((u1 - p1) ** 2 + (p2 - l2) ** 2)
+    return mover95((p1, *wilson95(p1, n1)), (p2, *wilson95(p2, n2)))
+
+
+def mover95(a: tuple[float, float, float], b: tuple[float, float, float]) -> tuple[float, float, float]:
+    """a - b and its 95% interval from each side's own (estimate, low, high), by recovering the
+    variances from those intervals (MOVER, Zou and Donner 2008; Newcombe's method 10 is it on two
+    Wilson intervals): also a difference of two differences, such as two policies' drops from their
+    own unperturbed scores."""
+    (x, lx, ux), (y, ly, uy) = a, b
+    diff = x - y
+    return diff, diff - math.sqrt((x - lx) ** 2 + (uy - y) ** 2), diff + math.sqrt((ux - x) ** 2 + (y - ly) ** 2)
 
 
 def paired_bootstrap95(a: np.ndarray, b: np.ndarray, n_boot: int = 10_000,
