@@ -22,9 +22,10 @@ intro: |
   3 the rollouts ranked highest (3 training seeds per cell): the scores measure and do not pick.
   The paper scores every checkpoint (about 30 a run) on 100 episodes and averages the top 3 by
   those same scores, which pick and measure at once and so read high. Each table shows the paper's
-  rule beside udit's, over the checkpoints udit kept (`paper's rule`). With 4 rollouts a run, the
-  kept checkpoints are steps 1000, 1500 and 2000 in 28 of 30 backbone runs and in all 21 ablation
-  runs: at this budget a score measures how far a method has come at 2000 steps, not its best.
+  rule beside udit's, over the checkpoints udit kept (`paper's rule`). With 4 or 5 rollouts a run,
+  the kept checkpoints are the run's last three rollout steps in 25 of 30 backbone runs and 17 of
+  21 ablation runs (counted from the committed CSVs): at this budget a score measures how far a
+  method has come by the end of its steps, not its best.
 
   **How to read the verdicts.** `undecided` means the 95% interval holds zero, not that nothing
   was learned: where the paper gives a margin, the claims table says whether the interval holds it
