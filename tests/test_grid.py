@@ -419,6 +419,7 @@ def test_every_scored_episode_is_recorded_published_and_pairs_two_methods_by_sta
     assert [(r["cell"], r["episode_seed"], r["success"], r["length"]) for r in rows] == [
         (run.cell, str(200000 + i), str(int(w)), "90" if w else "400")
         for run in (adaln, causal) for i, w in enumerate(wins[run.cell])]
+    assert {r["counted"] for r in rows} == {"1"}  # each run's one best checkpoint is its score
     copy_results(folder, grid, tmp_path / "results.md")
     published = tmp_path / "results" / "tiny.episodes.csv"
     assert published.read_bytes() == (folder / "episodes.csv").read_bytes()

@@ -368,3 +368,40 @@ def test_publishing_a_perturb_grid_keeps_other_machines_trainings_and_drops_chan
     assert kept == ["udit-normal/seed1", "unet-normal/seed1", "unet-dark/seed1"] and dropped == ["udit-dark/seed1"]
     curves = list(csv.DictReader((tmp_path / "results" / "robustness.rollouts.csv").open()))
     assert [(r["cell"], r["seed"]) for r in curves] == [("udit", "0"), ("udit", "1"), ("unet", "1")]
+
+
+def test_a_grid_with_its_episodes_is_paired_over_shared_start_states_and_the_page_says_how_to_recompute_it(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch, capsys: pytest.CaptureFixture) -> None:
+    """Where the episodes CSV is committed, each ordering gets its paired interval beside the unpaired
+    one, and the page's own lines recompute the paired numbers from the CSV alone."""
+    import random
+    import re
+
+    folder = tmp_path / "results"
+    write_grid_csv(folder, "paired", {"udit": [0.60, 0.62, 0.58], "dit": [0.50, 0.52, 0.48]})
+    rng = random.Random(0)
+    hard = {200000 + i for i in range(50) if rng.random() < 0.4}  # start states no method solves
+    with open(folder / "paired.episodes.csv", "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["grid", "cell", "seed", "checkpoint", "kind", "step", "episode_seed", "success", "length",
+                         "counted"])
+        for cell, p in (("udit", 0.95), ("dit", 0.8)):
+            for seed in range(3):
+                for i in range(3):
+                    for start in range(200000, 200050):
+                        win = start not in hard and rng.random() < p
+                        writer.writerow(["paired", cell, seed, f"best-{i}.ckpt", "best", 100 * i, start, int(win),
+                                         90, 1])
+                for start in range(200000, 200050):  # the last checkpoint is scored but not counted
+                    writer.writerow(["paired", cell, seed, "last.ckpt", "last", 300, start, 1, 90, 0])
+    (folder / "study.yaml").write_text(yaml.safe_dump({"sections": [
+        {"grid": "paired", "title": "P", "claims": [["udit", "dit", 0.1]]}]}))
+    text = publish(tmp_path / "results.md").read_text()
+    row = next(line for line in text.splitlines() if line.startswith("| udit | dit | +"))
+    diff, low, high = (float(x) for x in re.findall(r"[+-]\d\.\d{3}", row)[:3])
+    assert low < diff < high and row.endswith("| 50 |")
+    snippet = text.split("```python\n")[1].split("```")[0]
+    monkeypatch.chdir(tmp_path)
+    exec(compile(snippet, "page", "exec"), {})
+    printed = [float(x) for x in capsys.readouterr().out.strip("()\n").split(",")]
+    assert [round(x, 3) for x in printed] == [diff, low, high]

@@ -45,6 +45,7 @@ import statistics
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import yaml
 
 from udit.errors import UditError
@@ -65,7 +66,16 @@ from udit.study.report import (
     scored_rows,
     tuning_picks,
 )
-from udit.study.stats import interval95, mover95, newcombe95, success_interval, verdict, welch95, wilson95
+from udit.study.stats import (
+    interval95,
+    mover95,
+    newcombe95,
+    paired_bootstrap95,
+    success_interval,
+    verdict,
+    welch95,
+    wilson95,
+)
 
 
 def folder_of(page: Path) -> Path:
@@ -374,6 +384,8 @@ def _section(section: dict[str, Any], folder: Path, page: Path, summary: list[st
                                  _against_margin(low, high, margin)))
             else:
                 rows.append(_row(title, above, below, f"{diff:+.3f}", ci, _reading(low, high)))
+    if relative is None and (folder / f"{name}.{EPISODES}").is_file():
+        out += ["", *_paired_table(folder / f"{name}.{EPISODES}", by_cell, section)]
     save_plot(folder / f"{name}_cells.png", plot_cells, title, top_k, cells)
     out += ["", f"![{title}: per cell]({folder.name}/{name}_cells.png)"]
     by_step = read_curves(folder / f"{name}.rollouts.csv")
@@ -417,3 +429,71 @@ def _changes_table(cells: list[dict[str, Any]], relative: str) -> list[str]:
 def _row(*fields: str) -> str:
     """A markdown table row; an empty field is one space wide."""
     return "|" + "|".join(f" {f} " if f else " " for f in fields) + "|"
+
+
+def outcome_tables(path: Path) -> dict[str, tuple[list[int], np.ndarray]]:
+    """Per cell of an episodes CSV: its start seeds and its table [training seed, start state] of
+    success, each the mean over the checkpoints its run's score counts."""
+    sums: dict[str, dict[tuple[int, int], list[int]]] = {}
+    with open(path, newline="") as f:
+        for row in csv.DictReader(f):
+            if row["counted"] == "1":
+                cell = sums.setdefault(row["cell"], {})
+                cell.setdefault((int(row["seed"]), int(row["episode_seed"])), []).append(int(row["success"]))
+    tables = {}
+    for cell, by_key in sums.items():
+        seeds, starts = sorted({k[0] for k in by_key}), sorted({k[1] for k in by_key})
+        table = np.full((len(seeds), len(starts)), np.nan)
+        for (seed, start), wins in by_key.items():
+            table[seeds.index(seed), starts.index(start)] = sum(wins) / len(wins)
+        tables[cell] = (starts, table)
+    return tables
+
+
+PAIRED_SNIPPET = """```python
+import csv, numpy as np
+from udit.study.stats import paired_bootstrap95
+
+# from the page's own folder (docs/ for docs/results.md)
+rows = [r for r in csv.DictReader(open("{path}")) if r["counted"] == "1"]
+
+def table(cell):  # [training seed, start state]: success over the checkpoints the run's score counts
+    mine = [r for r in rows if r["cell"] == cell]
+    seeds, starts = sorted({{r["seed"] for r in mine}}), sorted({{int(r["episode_seed"]) for r in mine}})
+    t, n = np.zeros((len(seeds), len(starts))), np.zeros((len(seeds), len(starts)))
+    for r in mine:
+        i, j = seeds.index(r["seed"]), starts.index(int(r["episode_seed"]))
+        t[i, j], n[i, j] = t[i, j] + int(r["success"]), n[i, j] + 1
+    return t / n
+
+print(paired_bootstrap95(table("{above}"), table("{below}")))  # difference, low, high
+```"""
+
+
+def _paired_table(path: Path, by_cell: dict[str, dict[str, Any]], section: dict[str, Any]) -> list[str]:
+    """The section's orderings paired over their shared start states (from its episodes CSV), beside
+    the unpaired intervals over seeds, and the lines that recompute them."""
+    tables = outcome_tables(path)
+    out = ["Paired over the start states both cells were scored on (every episode of every counted checkpoint: "
+           f"[`{path.name}`]({path.parent.name}/{path.name})): the crossed bootstrap resamples training seeds and "
+           "start states (`udit.study.stats.paired_bootstrap95`, 10,000 replicates, seed 0), beside the interval "
+           "over seeds alone.", "",
+           "| above | below | paired difference | paired 95% interval | unpaired 95% interval | start states |",
+           "|---|---|---:|---|---|---:|"]
+    first = None
+    for above, below, _ in [*section["claims"], *section["observations"]]:
+        if above not in tables or below not in tables or above not in by_cell or below not in by_cell:
+            continue
+        (starts_a, a), (starts_b, b) = tables[above], tables[below]
+        if starts_a != starts_b or np.isnan(a).any() or np.isnan(b).any():
+            out.append(_row(above, below, "", "not paired: other start states", "", ""))
+            continue
+        diff, low, high = paired_bootstrap95(a, b)
+        _, ulow, uhigh, how = _compare(by_cell[above], by_cell[below])
+        unpaired = "n/a" if math.isnan(ulow) else f"[{ulow:+.3f}, {uhigh:+.3f}]{how}"
+        out.append(_row(above, below, f"{diff:+.3f}", f"[{low:+.3f}, {high:+.3f}]", unpaired, str(len(starts_a))))
+        first = first or (above, below)
+    if first:
+        out += ["", "Each paired row recomputes from the CSV alone (here the first):", "",
+                PAIRED_SNIPPET.format(path=f"{path.parent.name}/{path.name}", above=first[0], below=first[1])]
+    return out

@@ -9,8 +9,9 @@ finished, evaluates only what is new. Written to ``<root>/report/``:
 - ``results.csv``: one row per run and checkpoint (a grid with a ``perturb`` axis: per condition,
   each scored under its own, the cached evaluation named after it);
 - ``rollouts.csv``: one row per run and in-training rollout (the curves);
-- ``episodes.csv``: one row per scored episode (run, checkpoint, start seed, success, steps), which
-  pairs two methods on the start states both were scored on;
+- ``episodes.csv``: one row per scored episode (run, checkpoint, start seed, success, steps, and
+  whether the run's score counts the checkpoint), which pairs two methods on the start states both
+  were scored on;
 - ``results.md``: per cell, mean, standard deviation and 95% interval over seeds, seeds, episodes
   and training minutes (with a ``perturb`` axis, also a table of each training under each condition);
 - ``success_per_cell.png`` and ``success_vs_step.png`` (from each run's ``rollouts.jsonl``);
@@ -155,14 +156,18 @@ def run_score(scored: list[Scored], top_k: int, rank: str = "rollouts") -> tuple
     in-training rollout success that kept them, and without best checkpoints the last alone; own
     (the paper's rule, optimistic): top by the eval scores themselves, over every scored checkpoint."""
     last = next((s for s in scored if s.kind == "last"), None)
+    counted = chosen(scored, top_k, rank)
+    return sum(s.success for s in counted) / len(counted), math.nan if last is None else last.success
+
+
+def chosen(scored: list[Scored], top_k: int, rank: str = "rollouts") -> list[Scored]:
+    """The scored checkpoints a run's score averages (:func:`run_score`)."""
     if rank == "own":
-        chosen = sorted(scored, key=lambda s: (-s.success, s.step))[:top_k]  # ties keep the earlier step
-    else:
-        best = [s for s in scored if s.kind == "best"]
-        # best-...-successX.XX[-vN]: the rollout score that ranked them; ties keep the earlier step.
-        best.sort(key=lambda s: (-_rollout_score(s.checkpoint), s.step))
-        chosen = best[:top_k] or [last]
-    return sum(s.success for s in chosen) / len(chosen), math.nan if last is None else last.success
+        return sorted(scored, key=lambda s: (-s.success, s.step))[:top_k]  # ties keep the earlier step
+    best = [s for s in scored if s.kind == "best"]
+    # best-...-successX.XX[-vN]: the rollout score that ranked them; ties keep the earlier step.
+    best.sort(key=lambda s: (-_rollout_score(s.checkpoint), s.step))
+    return best[:top_k] or [s for s in scored if s.kind == "last"]
 
 
 def last_mean(values: list[float]) -> str:
@@ -246,7 +251,8 @@ def report(grid: Grid, progress: bool = True, cached_only: bool = False, stop: A
 
 CONDITIONS = "conditions.png"
 EPISODES = "episodes.csv"  # every scored episode: the record a paired analysis reads
-EPISODE_COLUMNS = ["grid", "cell", "seed", "checkpoint", "kind", "step", "episode_seed", "success", "length"]
+# counted: 1 where the checkpoint is one of those its run's score averages (its top k under the protocol)
+EPISODE_COLUMNS = ["grid", "cell", "seed", "checkpoint", "kind", "step", "episode_seed", "success", "length", "counted"]
 
 
 def _condition_index(grid: Grid, run: Run) -> int:
@@ -435,10 +441,11 @@ def _write_episodes_csv(path: Path, grid: Grid, scored: dict[str, list[Scored]])
         writer = csv.writer(f)
         writer.writerow(EPISODE_COLUMNS)
         for items in scored.values():
+            counted = {id(s) for s in chosen(items, grid.protocol.top_k, grid.protocol.rank)}
             for s in items:
                 for seed, success, length in s.outcomes:
                     writer.writerow([grid.name, s.run.cell, s.run.seed, s.checkpoint, s.kind, s.step, seed,
-                                     int(success), length])
+                                     int(success), length, int(id(s) in counted)])
 
 
 def rollout_records(run: Run) -> list[dict[str, Any]]:
