@@ -20,14 +20,31 @@ if _workers > 1:
     os.environ.setdefault("OMP_NUM_THREADS", str(max(1, (os.cpu_count() or 1) // _workers)))
 
 
+def shared_file(tmp_path_factory: pytest.TempPathFactory, name: str, make: Callable[[Path], None]) -> Path:
+    """A session's data file, made once for all of its pytest-xdist workers (each made its own before,
+    a simulated collection apiece): under xdist every worker's temporary folder lies in one folder of
+    this run, where the first worker makes the file while the others wait on its lock. Without xdist
+    that folder would be shared with later runs, so the file is this process's own."""
+    import filelock
+
+    if "PYTEST_XDIST_WORKER" not in os.environ:
+        out = tmp_path_factory.mktemp("data") / name
+        make(out)
+        return out
+    out = tmp_path_factory.getbasetemp().parent / "shared-data" / name
+    out.parent.mkdir(exist_ok=True)
+    with filelock.FileLock(out.with_name(f"{name}.lock")):
+        if not out.is_file():  # collect writes through a temporary name: a file here is whole
+            make(out)
+    return out
+
+
 @pytest.fixture(scope="session")
 def lift_hdf5(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Six scripted Lift demonstrations in the robomimic layout (5 train, 1 valid)."""
     from udit.sim.collect import collect
 
-    out = tmp_path_factory.mktemp("data") / "lift6.hdf5"
-    collect("Lift", 6, out, seed=0, progress=False)
-    return out
+    return shared_file(tmp_path_factory, "lift6.hdf5", lambda out: collect("Lift", 6, out, seed=0, progress=False))
 
 
 @pytest.fixture(scope="session")
@@ -35,9 +52,8 @@ def camera_hdf5(tmp_path_factory: pytest.TempPathFactory) -> Path:
     """Two scripted Lift demonstrations with 84 x 84 front and wrist camera images."""
     from udit.sim.collect import collect
 
-    out = tmp_path_factory.mktemp("data") / "lift2_cams.hdf5"
-    collect("Lift", 2, out, seed=0, progress=False, cameras=["agentview", "robot0_eye_in_hand"], image_size=84)
-    return out
+    return shared_file(tmp_path_factory, "lift2_cams.hdf5", lambda out: collect(
+        "Lift", 2, out, seed=0, progress=False, cameras=["agentview", "robot0_eye_in_hand"], image_size=84))
 
 
 @pytest.fixture
