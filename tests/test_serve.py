@@ -22,7 +22,7 @@ from test_export import OBS, POLICIES, fitted, observations, save
 from udit.errors import UditError
 from udit.policy import ACTPolicy, DiffusionPolicy, Policy
 from udit.serve.client import PolicyClient
-from udit.serve.protocol import encode
+from udit.serve.protocol import decode_arrays, decode_header, encode
 from udit.serve.server import PolicyServer
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -179,7 +179,7 @@ def test_eight_clients_at_once_each_get_their_own_chunks() -> None:
 def test_malformed_requests_get_error_replies_and_the_server_keeps_serving() -> None:
     policy = small("udit")
     good = {k: np.zeros((2, *s), np.float32) for k, s in OBS.items()}
-    token = {"token": "s3cret", "session": "raw"}
+    token = {"token": "s3cret-s3cret-s3cret", "session": "raw"}
 
     def act(arrays: dict[str, np.ndarray], chunk: int = 0, **header: object) -> list[bytes]:
         return encode({"op": "act", "id": 7, **token, "chunk": chunk, **header}, arrays)
@@ -207,7 +207,7 @@ def test_malformed_requests_get_error_replies_and_the_server_keeps_serving() -> 
         (act(good, chunk=5), 7, "header 'chunk' is 5, session 'raw' expects 0: a request was lost or repeated"),
         (act({**good, "object": np.zeros((2, 10, 40000), np.float32)}), None, "over the server's --max_message_mb 1"),
     ]
-    with served(policy, token="s3cret", max_message_mb=1) as server:
+    with served(policy, token="s3cret-s3cret-s3cret", max_message_mb=1) as server:
         raw = zmq.Context.instance().socket(zmq.DEALER)
         raw.setsockopt(zmq.LINGER, 0)
         raw.connect(server.url)
@@ -216,11 +216,12 @@ def test_malformed_requests_get_error_replies_and_the_server_keeps_serving() -> 
             answer = reply(raw, frames)
             assert answer["ok"] is False and error in answer["error"], (error, answer)
             assert answer["id"] == request_id and "\n" not in answer["error"]
-        raw.close()
         # The session survived the burst: its first chunk is still chunk 0 of seed 5's noise.
-        with PolicyClient(server.url, token="s3cret") as client:
-            client.session = "raw"
-            chunk = client.predict(good)
+        raw.send_multipart(act(good))
+        assert raw.poll(5000), "the server did not answer"
+        frames = raw.recv_multipart()
+        chunk = decode_arrays(decode_header(frames[0]), frames[1:])["action"]
+        raw.close()
         expected = policy.predict_action({k: torch.from_numpy(v)[None] for k, v in good.items()},
                                          [torch.Generator().manual_seed(5)])[0].numpy()
         assert np.array_equal(chunk, expected)
@@ -235,11 +236,11 @@ def test_tokens_and_binds(udit_here: Callable, tmp_path: Path) -> None:
     assert done.returncode == 2 and done.stderr.splitlines() == [
         "udit: error: --host 0.0.0.0 is reachable from other machines: give --token SECRET (clients send it), "
         "or serve on 127.0.0.1"]
-    with served(policy, token="s3cret") as server:
-        for token in (None, "s3cre", "s3cret!"):
+    with served(policy, token="s3cret-s3cret-s3cret") as server:
+        for token in (None, "s3cret-s3cret-s3cre", "s3cret-s3cret-s3cret!"):
             with pytest.raises(UditError, match="info refused: missing or wrong token"):
                 PolicyClient(server.url, token=token)
-        with PolicyClient(server.url, token="s3cret") as client:
+        with PolicyClient(server.url, token="s3cret-s3cret-s3cret") as client:
             client.reset(seed=0)
             assert client.act(observations(policy, 1, seed=0)[0]).shape == (7,)
     with pytest.raises(UditError, match=r"no reply to request 1 in 0\.2 s \(is udit serve running there\?\)"):
@@ -291,10 +292,11 @@ def test_temporal_ensembling_on_the_client_is_acts_own() -> None:
 @pytest.mark.parametrize("args, error", [
     ([], "give exactly one of --ckpt_path (evaluate a checkpoint here) and --server URL (through udit serve)"),
     (["--ckpt_path", "x.ckpt", "--server", "tcp://127.0.0.1:5555"], "give exactly one of --ckpt_path"),
-    (["--ckpt_path", "x.ckpt", "--token", "s3cret"], "--token is the --server's: a checkpoint evaluated here needs"),
+    (["--ckpt_path", "x.ckpt", "--token", "s3cret-s3cret-s3cret"],
+     "--token is the --server's: a checkpoint evaluated here needs"),
     (["--server", "tcp://127.0.0.1:5555", "--n_workers", "2"],
      "--n_workers applies to a policy evaluated here, not to --server (the server samples as its checkpoint was "
-     "trained and answers one request at a time)"),
+     "trained, clips or reports as its --out_of_range says, and answers one request at a time)"),
 ])
 def test_udit_eval_takes_a_checkpoint_or_a_server(args: list[str], error: str, udit_here: Callable,
                                                   tmp_path: Path) -> None:

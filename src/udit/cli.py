@@ -117,7 +117,13 @@ def eval_main(argv: list[str]) -> None:
                    help="a checkpoint (.ckpt), a folder from udit export, or a Hub model (hf://owner/name[@revision])")
     p.add_argument("--server", metavar="URL", help="instead of --ckpt_path: act through udit serve at "
                    "tcp://HOST:PORT (the environment is the served policy's)")
-    p.add_argument("--token", help="the --server's token, if it was started with one")
+    server = p.add_argument_group("server", "with --server: how to reach it")
+    server.add_argument("--token", help="the --server's token, if it was started with one (visible in ps: prefer "
+                        "--token_file or UDIT_TOKEN)")
+    server.add_argument("--token_file", metavar="PATH", help="a file holding the --server's token (default: the "
+                        "UDIT_TOKEN environment variable, if set)")
+    server.add_argument("--curve_keys", metavar="DIR", help="a folder with udit serve keygen's client.key_secret and "
+                        "server.key, for a server started with --curve_keys (encrypted traffic)")
     p.add_argument("--n_episodes", type=int, default=50, help="episodes, each from its own seed")
     p.add_argument("--seed", type=int, default=100000, help="episode i starts from seed + i")
     p.add_argument("--max_steps", type=int, default=None, help="control steps per episode (default: the task's)")
@@ -127,6 +133,9 @@ def eval_main(argv: list[str]) -> None:
                    help="N: step N environments in lockstep here, the policy acting for all in one call")
     p.add_argument("--device", default="auto", help="auto: cuda where torch sees a GPU, else cpu")
     p.add_argument("--out", help="write a JSON result here (an existing file is never overwritten)")
+    p.add_argument("--out_of_range", choices=["clip", "report"], default="clip",
+                   help="action values outside the training data's range: clip them to it, or send them as they "
+                        "are and count them (report)")
     videos = p.add_argument_group("videos", "film the first N episodes")
     videos.add_argument("--video", type=int, default=0, metavar="N",
                    help="film the first N episodes as mp4 files in --video_dir")
@@ -155,8 +164,9 @@ def eval_main(argv: list[str]) -> None:
     a = p.parse_args(argv)
     if (a.ckpt_path is None) == (a.server is None):
         p.error("give exactly one of --ckpt_path (evaluate a checkpoint here) and --server URL (through udit serve)")
-    if a.token is not None and a.server is None:
-        p.error("--token is the --server's: a checkpoint evaluated here needs none")
+    given = flags_given(argv, ("--token", "--token_file", "--curve_keys"))
+    if given and a.server is None:
+        p.error(f"{given[0]} is the --server's: a checkpoint evaluated here needs none")
     # Filming flags without --video would be recorded in the shell history and change nothing.
     filming = flags_given(argv, ("--video_dir", "--video_camera", "--video_size", "--video_fps"))
     if filming and a.video == 0:
@@ -176,7 +186,8 @@ def _eval_spec(a: argparse.Namespace) -> Any:
                     n_envs=a.n_envs, out=a.out, n_videos=a.video, video_dir=a.video_dir, video_camera=a.video_camera,
                     video_size=a.video_size, video_fps=a.video_fps, perturb=a.perturb or [],
                     contact_sheet=a.contact_sheet, device=a.device if a.server else _device(a.device),
-                    sampler=a.sampler, num_inference_steps=a.num_inference_steps, timestep_spacing=a.timestep_spacing)
+                    sampler=a.sampler, num_inference_steps=a.num_inference_steps, timestep_spacing=a.timestep_spacing,
+                    out_of_range=a.out_of_range)
 
 
 def _eval_through_server(p: ToolParser, a: argparse.Namespace, argv: list[str]) -> None:
@@ -185,30 +196,69 @@ def _eval_through_server(p: ToolParser, a: argparse.Namespace, argv: list[str]) 
     # The served policy samples as the server loaded it, one request at a time: these flags have no say here.
     local = flags_given(argv, ("--n_workers", "--n_envs", "--device", "--sampler", "--model.sampler",
                                "--num_inference_steps", "--model.num_inference_steps", "--timestep_spacing",
-                               "--model.timestep_spacing"))
+                               "--model.timestep_spacing", "--out_of_range"))
     if local:
         p.error(f"{local[0]} applies to a policy evaluated here, not to --server (the server samples as its "
-                "checkpoint was trained and answers one request at a time)")
-    evaluate_server(a.server, a.token, _eval_spec(a))
+                "checkpoint was trained, clips or reports as its --out_of_range says, and answers one request at "
+                "a time)")
+    evaluate_server(a.server, _token(a, "udit eval"), _eval_spec(a), curve=a.curve_keys)
+
+
+def _token(a: argparse.Namespace, prog: str) -> str | None:
+    """The token of --token, --token_file or UDIT_TOKEN; --token is said to be visible to every local user."""
+    from udit.serve.protocol import read_token
+
+    if a.token is not None:
+        sys.stderr.write(f"{prog}: warning: --token is visible to every user of this machine (ps); give it with "
+                         "--token_file PATH or the UDIT_TOKEN environment variable\n")
+    return read_token(a.token, a.token_file)
 
 
 def serve_main(argv: list[str]) -> None:
     """udit serve: a policy behind a ZeroMQ socket, for PolicyClient and udit eval --server (localhost by default)."""
-    p = ToolParser(prog="udit serve", description=serve_main.__doc__)
+    if argv[:1] == ["keygen"]:
+        return keygen_main(argv[1:])
+    p = ToolParser(prog="udit serve", description=serve_main.__doc__, epilog="udit serve keygen DIR: make the "
+                   "key pairs for --curve_keys (udit serve keygen --help)")
     p.add_argument("--ckpt_path", required=True,
                    help="a checkpoint (.ckpt), a folder from udit export, or a Hub model (hf://owner/name[@revision])")
-    p.add_argument("--host", default="127.0.0.1", help="the address to listen on; any but loopback needs --token")
+    p.add_argument("--host", default="127.0.0.1",
+                   help="the address to listen on; any but loopback needs a token or --curve_keys")
     p.add_argument("--port", type=int, default=5555, help="the TCP port (0: a free one, printed)")
-    p.add_argument("--token", help="a secret every request must carry")
+    p.add_argument("--token", help="a secret of at least 16 characters every request must carry (visible in ps: "
+                   "prefer --token_file or UDIT_TOKEN)")
+    p.add_argument("--token_file", metavar="PATH", help="a file holding the token (default: the UDIT_TOKEN "
+                   "environment variable, if set)")
+    p.add_argument("--curve_keys", metavar="DIR", help="encrypt the traffic with ZeroMQ CURVE, with udit serve "
+                   "keygen DIR's server key; only clients holding a secret key whose public half (*.key) is in DIR "
+                   "may connect")
     p.add_argument("--device", default="auto", help="auto: cuda where torch sees a GPU, else cpu")
     p.add_argument("--max_message_mb", type=float, default=16.0, help="a larger request is refused")
-    p.add_argument("--max_sessions", type=int, default=1024, help="client sessions kept (the oldest is dropped)")
+    p.add_argument("--max_sessions", type=int, default=1024, help="client sessions kept (then the oldest of the "
+                   "client holding the most is dropped)")
+    p.add_argument("--max_sessions_per_client", type=int, default=16,
+                   help="sessions each connection keeps (then its own oldest is dropped)")
+    p.add_argument("--out_of_range", choices=["clip", "report"], default="clip",
+                   help="action values outside the training data's range: clip them to it, or send them as they "
+                        "are (report); each reply counts them")
     p.add_argument("--threads", type=int, default=1, help="torch threads (1: the arithmetic of in-process udit eval)")
     a = p.parse_args(argv)
     from udit.serve.server import serve_checkpoint
 
-    serve_checkpoint(a.ckpt_path, a.host, a.port, a.token, _device(a.device), a.max_message_mb, a.max_sessions,
-                     a.threads)
+    serve_checkpoint(a.ckpt_path, a.host, a.port, _token(a, "udit serve"), _device(a.device), a.max_message_mb,
+                     a.max_sessions, a.threads, a.max_sessions_per_client, a.out_of_range, a.curve_keys)
+
+
+def keygen_main(argv: list[str]) -> None:
+    """udit serve keygen DIR: a server and a client CURVE key pair for udit serve --curve_keys DIR (the
+    server keeps server.key_secret and client.key; the robot side client.key_secret and server.key)."""
+    p = ToolParser(prog="udit serve keygen", description=keygen_main.__doc__)
+    p.add_argument("dir", metavar="DIR", help="the folder to write them to (made if absent; keys are never replaced)")
+    a = p.parse_args(argv)
+    from udit.serve.protocol import write_curve_keys
+
+    written = write_curve_keys(a.dir)
+    print(f"wrote {', '.join(written)} (the *.key_secret files are secrets: readable by you only)")
 
 
 def _device(device: str) -> str:
@@ -439,6 +489,7 @@ SUBCOMMANDS = {
     "eval": "success rate of a checkpoint over seeded robosuite episodes",
     "export": "a checkpoint's policy as a folder of JSON and safetensors, loadable with no pickle (and the Hub)",
     "serve": "serve a policy over ZeroMQ for a robot-side PolicyClient and udit eval --server",
+    "serve keygen": "a server and a client CURVE key pair for udit serve --curve_keys (encrypted traffic)",
     "collect": "scripted-expert demonstrations in robosuite, written as a robomimic HDF5 file",
     "data info": "what a robomimic HDF5 file holds: demos, lengths, keys and shapes, action ranges, filter keys",
     "data play": "replay a demo's stored simulator states into an mp4 (--demo N --out demo.mp4)",

@@ -16,6 +16,11 @@ class NonFiniteAction(UditError):
     (:func:`udit.actions.to_env`); the episode loop adds where it happened."""
 
 
+class DeadlineExceeded(UditError):
+    """No reply from ``udit serve`` within the deadline a robot loop gave ``PolicyClient.act``: the loop
+    holds the robot or stops it, then resets the client (a late reply is never taken for a later request's)."""
+
+
 class ArgumentError(UditError):
     """A bad value of a policy's (model) argument. The library names each argument it speaks of in
     backticks, as Python spells it (`` `lr`=0.0: must be a number > 0 ``); the command line, where

@@ -46,6 +46,7 @@ class EvalSpec:
     sampler: str | None = None  # None: the checkpoint's own
     num_inference_steps: int | None = None
     timestep_spacing: str | None = None
+    out_of_range: str = "clip"  # or report: action values outside the training range are sent as they are
 
     @property
     def seeds(self) -> list[int]:
@@ -70,6 +71,9 @@ class EvalSpec:
             raise UditError(f"--n_workers {self.n_workers}: must be 0 (this process) or more")
         if self.n_envs < 1:
             raise UditError(f"--n_envs {self.n_envs}: must be at least 1")
+        if self.out_of_range == "report" and self.n_workers > 0:
+            raise UditError(f"--out_of_range report counts the values in this process: it does not combine with "
+                            f"--n_workers {self.n_workers} (--n_envs N steps N environments here)")
         if self.n_envs > 1 and self.n_workers > 0:
             raise UditError(f"--n_envs {self.n_envs} steps its environments in this process: it does not combine "
                             f"with --n_workers {self.n_workers}; choose one of the two")
@@ -92,6 +96,7 @@ def evaluate_checkpoint(ckpt_path: str, spec: EvalSpec) -> Evaluation | None:
     check_device(spec.device)
     policy = load_policy(ckpt_path, spec.device)
     sampling = with_sampling(policy, spec.sampler, spec.num_inference_steps, spec.timestep_spacing)
+    policy.set_out_of_range(spec.out_of_range)
     env_args = policy.hparams.get("env_args")
     if not env_args:
         raise UditError(f"{ckpt_path}: the checkpoint has no env_args to build its environment")
@@ -144,8 +149,9 @@ def evaluate_agent(agent: Any, env_args: dict[str, Any], spec: EvalSpec, source:
           f"({source}{sampled}{condition})")
     if result.errors:
         print(f"{len(result.errors)} episodes crashed and count as failures: seeds {[e.seed for e in result.errors]}")
+    counted = out_of_range(agent, spec.n_workers)
     if spec.out:
-        written = {**record, **result.to_dict()}
+        written = {**record, **({"out_of_range": counted} if counted else {}), **result.to_dict()}
         try:
             write_json(Path(spec.out), written)
         except OSError as e:
@@ -160,6 +166,20 @@ def evaluate_agent(agent: Any, env_args: dict[str, Any], spec: EvalSpec, source:
         if e.frames is not None:
             print(f"video: {write_video(videos / f'eval_{stem}_seed{e.seed}.mp4', e.frames, video.fps)}")
     return result
+
+
+def out_of_range(agent: Any, n_workers: int) -> dict[str, Any] | None:
+    """How many action values ``agent`` (a policy, or a client of a served one) found outside the
+    training data's range, said in one line when there were any; None where this process did not see
+    every chunk (worker processes) or the agent does not count them."""
+    mode = getattr(agent, "out_of_range", None)
+    if mode is None or n_workers > 0:
+        return None
+    n = agent.out_of_range_values
+    if n:
+        done = "clipped to it" if mode == "clip" else "sent as they were (out_of_range report)"
+        print(f"{n} action values were outside the training data's range: {done}")
+    return {"mode": mode, "values": n}
 
 
 def run_folder(ckpt: Path) -> Path:

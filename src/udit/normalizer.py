@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import torch
 from torch import Tensor, nn
 
@@ -16,12 +18,24 @@ def is_rotation(key: str) -> bool:
 
 
 class _Range(nn.Module):
-    """``y = x * scale + offset`` for one key."""
+    """``y = x * scale + offset`` for one key, and the training data's ``low`` and ``high`` (env units)."""
 
     def __init__(self, dim: int) -> None:
         super().__init__()
         self.register_buffer("scale", torch.ones(dim))
         self.register_buffer("offset", torch.zeros(dim))
+        self.register_buffer("low", -torch.ones(dim))
+        self.register_buffer("high", torch.ones(dim))
+
+    def _load_from_state_dict(self, state_dict: dict[str, Tensor], prefix: str, *args: Any) -> None:
+        # Checkpoints and exported folders older than low/high still load: their range is what the
+        # normaliser maps to [-1, 1], exactly the data's for every dimension that varied in training
+        # (one constant in training gets the constant +- 1, the widest range it can have been).
+        scale, offset = state_dict.get(f"{prefix}scale"), state_dict.get(f"{prefix}offset")
+        if scale is not None and offset is not None and f"{prefix}low" not in state_dict:
+            state_dict[f"{prefix}low"] = (-1.0 - offset) / scale
+            state_dict[f"{prefix}high"] = (1.0 - offset) / scale
+        super()._load_from_state_dict(state_dict, prefix, *args)
 
 
 class Normalizer(nn.Module):
@@ -48,6 +62,8 @@ class Normalizer(nn.Module):
                 offset = torch.where(constant, -lo, -1.0 - lo * scale)
             r.scale.copy_(scale)
             r.offset.copy_(offset)
+            r.low.copy_(lo)
+            r.high.copy_(hi)
         self.fitted.fill_(True)
 
     def normalize(self, key: str, x: Tensor) -> Tensor:
@@ -57,3 +73,8 @@ class Normalizer(nn.Module):
     def unnormalize(self, key: str, y: Tensor) -> Tensor:
         r = self.ranges[key]
         return (y - r.offset) / r.scale
+
+    def bounds(self, key: str) -> tuple[Tensor, Tensor]:
+        """The smallest and largest value of each dimension of ``key`` in the training data (env units)."""
+        r = self.ranges[key]
+        return r.low, r.high

@@ -70,6 +70,8 @@ ENCODER_CONTRACT = {"obs_shapes"}
 # is refused: 100 is 50 training ranges away, far past any real drift, short of an overflow.
 OBS_LIMIT = 100.0
 BACKBONE_CONTRACT = {"action_dim", "horizon", "cond_dim", "n_obs_steps"}
+# What a policy does with an action value outside its training data's range (Policy.env_actions).
+OUT_OF_RANGE = ("clip", "report")
 
 
 class Policy(L.LightningModule, abc.ABC):
@@ -83,6 +85,11 @@ class Policy(L.LightningModule, abc.ABC):
         action_dim, obs_shapes, env_args, action_space: filled in from the dataset by the CLI
             (``action_space`` says how predicted actions become env actions; :mod:`udit.actions`).
     """
+
+    # Set by set_out_of_range, not an argument: how a trained policy is run, as its sampling is.
+    out_of_range: str = "clip"
+    out_of_range_values: int = 0
+    last_out_of_range: int = 0
 
     def __init__(
         self,
@@ -272,8 +279,36 @@ class Policy(L.LightningModule, abc.ABC):
         """Raw observations [B, To, ...] -> the env actions to execute [B, n_action_steps, 7] (env units;
         ``absolute_6d`` chunks are 10 wide and come back as the controller's 7). ``generator`` may be
         a list, one per row: row i's noise is then what it would be in a batch of its own."""
-        executed = self.env_chunk(obs, generator)[:, self.geometry.executed]
-        return actions_lib.to_env(executed, self.hparams.action_space)
+        return self.env_actions(self.env_chunk(obs, generator)[:, self.geometry.executed])
+
+    def set_out_of_range(self, mode: str) -> Policy:
+        """``clip`` (the default) or ``report`` the action values outside the training data's range
+        (``udit eval`` / ``udit serve --out_of_range``); see :meth:`env_actions`."""
+        if mode not in OUT_OF_RANGE:
+            raise UditError(f"--out_of_range {mode!r}: expected one of {', '.join(OUT_OF_RANGE)}")
+        self.out_of_range = mode
+        return self
+
+    def env_actions(self, chunk: Tensor) -> Tensor:
+        """Actions in the policy's space (env units) -> the env actions to send: :meth:`in_range`, then
+        :func:`udit.actions.to_env`. Every chunk a policy hands out passes here."""
+        return actions_lib.to_env(self.in_range(chunk), self.hparams.action_space)
+
+    def in_range(self, chunk: Tensor) -> Tensor:
+        """``chunk`` (the policy's action space, env units) within the range of the training data's actions.
+
+        A value outside it (the normaliser's ``low``/``high``) is clipped to it, or with
+        ``out_of_range`` ``report`` left as it is; either way :attr:`last_out_of_range` counts such
+        values in this chunk and :attr:`out_of_range_values` since the policy was loaded. The range
+        applies in the policy's action space, before ``to_env``: for ``delta`` and ``absolute``
+        actions that is the env's 7-D space itself; ``absolute_6d`` clips its 6-D rotation column by
+        column before it becomes a rotation vector, since a box of rotation vectors is no set of
+        rotations (r and r - 2 pi r/|r| are the same one). A NaN is left for ``to_env`` to refuse."""
+        low, high = (b.to(chunk.device) for b in self.normalizer.bounds("action"))
+        n = int(((chunk < low) | (chunk > high)).sum())
+        self.last_out_of_range = n
+        self.out_of_range_values += n
+        return torch.clamp(chunk, low, high) if n and self.out_of_range == "clip" else chunk
 
     # ---- acting: the agent contract (reset, act) that udit.sim's episode loop drives ---------------
 
@@ -591,7 +626,7 @@ class ACTPolicy(Policy):
         if m is None:
             return super().predict_action(obs, generator)
         # The chunk predicted k steps ago covers this step at index k from its present step.
-        self._chunks.append(self.env_chunk(obs)[:, self.geometry.now :])
+        self._chunks.append(self.in_range(self.env_chunk(obs)[:, self.geometry.now :]))
         self._chunks = self._chunks[-self._chunks[-1].shape[1] :]  # older chunks no longer cover this step
         covering = [(k, c) for k, c in enumerate(reversed(self._chunks)) if k < c.shape[1]]
         oldest_first = covering[::-1]
