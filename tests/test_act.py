@@ -61,6 +61,7 @@ def test_temporal_ensemble_weights_older_chunks_more(dm: RobomimicDataModule, mo
     policy = small_act(dm, temporal_ensemble=m, n_action_steps=1).eval()
     calls = iter(range(100))
     # Chunk number n predicts the value n for every step, so the ensemble's output shows its weights.
+    policy.set_out_of_range("report")  # the chunks' values 0, 1, 2... lie outside the data's range, unclipped
     monkeypatch.setattr(policy, "env_chunk", lambda obs, generator=None: torch.full((1, 16, 7), float(next(calls))))
     obs = {}
     outputs = [policy.predict_action(obs)[0, 0, 0].item() for _ in range(3)]
@@ -75,6 +76,7 @@ def test_temporal_ensemble_weights_older_chunks_more(dm: RobomimicDataModule, mo
 def test_only_chunks_that_cover_the_step_are_averaged(dm: RobomimicDataModule, monkeypatch) -> None:
     policy = small_act(dm, temporal_ensemble=0.0, n_action_steps=1).eval()  # equal weights: a plain mean
     calls = iter(range(100))
+    policy.set_out_of_range("report")  # the chunks' values 0, 1, 2... lie outside the data's range, unclipped
     monkeypatch.setattr(policy, "env_chunk", lambda obs, generator=None: torch.full((1, 16, 7), float(next(calls))))
     # After the observation window (To = 2) a chunk covers 15 steps, so call 20 averages calls 6..20.
     outputs = [policy.predict_action({})[0, 0, 0].item() for _ in range(21)]
@@ -84,6 +86,7 @@ def test_only_chunks_that_cover_the_step_are_averaged(dm: RobomimicDataModule, m
 def test_act_predicts_at_every_step_with_the_ensemble(dm: RobomimicDataModule, monkeypatch) -> None:
     policy = small_act(dm, temporal_ensemble=0.0, n_action_steps=1).eval()
     calls = iter(range(100))
+    policy.set_out_of_range("report")  # the chunks' values 0, 1, 2... lie outside the data's range, unclipped
     monkeypatch.setattr(policy, "env_chunk", lambda obs, generator=None: torch.full((1, 16, 7), float(next(calls))))
     obs = {k: v[0] for k, v in dm.train_demos.obs.items()}
     policy.reset(None, seed=0)

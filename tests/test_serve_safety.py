@@ -19,7 +19,7 @@ from test_export import OBS, fitted, observations, save
 from test_serve import reply, served, small
 
 from udit.checkpoints import load_policy
-from udit.errors import DeadlineExceeded, UditError
+from udit.errors import DeadlineExceeded, NonFiniteAction, UditError
 from udit.evaluation import EvalSpec
 from udit.policy import DiffusionPolicy
 from udit.serve.client import PolicyClient
@@ -54,6 +54,11 @@ def test_a_chunk_outside_the_training_range_comes_back_clipped_or_with_report_un
     assert policy.last_out_of_range == n * 7 and policy.out_of_range_values == 2 * n * 7
     with pytest.raises(UditError, match=r"^--out_of_range 'wrap': expected one of clip, report$"):
         policy.set_out_of_range("wrap")
+    monkeypatch.setattr(policy, "env_chunk", lambda obs, generators=None: torch.full_like(chunk, float("inf")))
+    policy.set_out_of_range("clip").reset(seed=0)
+    with pytest.raises(NonFiniteAction):  # an overflow is never clipped into an action
+        policy.act(obs)
+    monkeypatch.setattr(policy, "env_chunk", lambda obs, generators=None: chunk)
 
     for mode, expected in (("clip", np.broadcast_to(high, (n, 7))), ("report", chunk[0, :n].numpy())):
         with served(policy, out_of_range=mode) as server, PolicyClient(server.url) as client:

@@ -283,7 +283,7 @@ class Policy(L.LightningModule, abc.ABC):
 
     def set_out_of_range(self, mode: str) -> Policy:
         """``clip`` (the default) or ``report`` the action values outside the training data's range
-        (``udit eval`` / ``udit serve --out_of_range``); see :meth:`env_actions`."""
+        (``udit eval`` / ``udit serve --out_of_range``); see :meth:`in_range`."""
         if mode not in OUT_OF_RANGE:
             raise UditError(f"--out_of_range {mode!r}: expected one of {', '.join(OUT_OF_RANGE)}")
         self.out_of_range = mode
@@ -303,12 +303,15 @@ class Policy(L.LightningModule, abc.ABC):
         applies in the policy's action space, before ``to_env``: for ``delta`` and ``absolute``
         actions that is the env's 7-D space itself; ``absolute_6d`` clips its 6-D rotation column by
         column before it becomes a rotation vector, since a box of rotation vectors is no set of
-        rotations (r and r - 2 pi r/|r| are the same one). A NaN is left for ``to_env`` to refuse."""
+        rotations (r and r - 2 pi r/|r| are the same one). NaN and inf are left for ``to_env`` to refuse:
+        clipped, an overflow would pass for an action."""
         low, high = (b.to(chunk.device) for b in self.normalizer.bounds("action"))
         n = int(((chunk < low) | (chunk > high)).sum())
         self.last_out_of_range = n
         self.out_of_range_values += n
-        return torch.clamp(chunk, low, high) if n and self.out_of_range == "clip" else chunk
+        if n and self.out_of_range == "clip":
+            return torch.where(torch.isfinite(chunk), torch.clamp(chunk, low, high), chunk)
+        return chunk
 
     # ---- acting: the agent contract (reset, act) that udit.sim's episode loop drives ---------------
 
