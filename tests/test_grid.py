@@ -124,6 +124,19 @@ def test_slurm_dry_run_prints_each_job_and_submits_nothing(tmp_path: Path, capsy
     assert not (tmp_path / "runs").exists()
 
 
+def test_dry_run_lines_paste_into_a_shell_as_the_arguments_each_run_gets(tmp_path: Path,
+                                                                      udit_here: Callable) -> None:
+    folder = tmp_path / "with space"
+    folder.mkdir()
+    path = grid_file(folder, cells=[{"block": "adaln", "decoder": "asymmetric"}], seeds=[0])
+    done = udit_here("grid", str(path), "--dry_run", cwd=tmp_path)
+    (line,) = done.stdout.strip().splitlines()
+    command = line.split(": udit ", 1)[1]
+    # What a shell makes of the pasted line: the tags' JSON and the folder's space survive it.
+    pasted = subprocess.run(["bash", "-c", f"printf '%s\\n' {command}"], capture_output=True, text=True)
+    assert pasted.stdout.splitlines() == load_grid(path).runs[0].args
+
+
 def completed_fits(run_folder: Path) -> int:
     log = run_folder / "fit.log"
     return log.read_text().count("(last.ckpt at step") if log.exists() else 0  # udit fit's closing line

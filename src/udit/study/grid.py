@@ -57,6 +57,7 @@ import json
 import math
 import os
 import re
+import shlex
 import signal
 import socket
 import subprocess
@@ -78,6 +79,12 @@ from udit.training.runs import read_run_config
 GRID_KEYS = {"name", "base", "flags", "axes", "cells", "seeds", "root", "protocol", "tune", "reuse"}
 PERTURB = "perturb"  # the axis of robustness conditions: evaluated, never trained
 NAME = re.compile(r"[A-Za-z0-9_.]+")
+NAME_MAX = 255  # bytes in a file or folder name (ext4, xfs, btrfs, APFS)
+# What a name becomes on disk: a cell is a folder of the grid's root; a grid's name is the stem of the
+# files --publish writes beside a page, the longest of them its conditions picture, each first written
+# under a temporary name (udit.files.tmp_path) with a host of up to 64 bytes, a pid of up to 7 digits.
+GRID_FILE_SUFFIX = "_conditions.png"
+TMP_NAME_EXTRA = len("." + "." + "h" * 64 + ".4194304" + ".0123abcd" + ".tmp")
 
 
 @dataclass(frozen=True)
@@ -174,8 +181,7 @@ def load_grid(path: str | Path, root: str | Path | None = None) -> Grid:
         raise UditError(f"{path}: unknown key(s) {', '.join(unknown)}; a grid file takes "
                         f"{', '.join(sorted(GRID_KEYS))}")
     name = str(spec.get("name", path.stem))
-    if not NAME.fullmatch(name):
-        raise UditError(f"{path}: name {name!r} may hold only letters, digits, '_' and '.'")
+    check_name(path, "name", "the grid's name", name, NAME_MAX - len(GRID_FILE_SUFFIX) - TMP_NAME_EXTRA)
     bases = spec.get("base")
     bases = [bases] if isinstance(bases, str) else bases
     if not bases or not all(isinstance(b, str) for b in bases):
@@ -191,8 +197,7 @@ def load_grid(path: str | Path, root: str | Path | None = None) -> Grid:
         if not isinstance(values, dict) or not values:
             raise UditError(f"{path}: axes.{axis} must map each value name to a list of flags")
         for value, value_flags in values.items():
-            if not NAME.fullmatch(str(value)):
-                raise UditError(f"{path}: axes.{axis}.{value}: a value name may hold only letters, digits, '_' and '.'")
+            check_name(path, f"axes.{axis}", "value name", str(value), NAME_MAX)
             if axis == PERTURB:
                 _conditions(path, value, value_flags)
             else:
@@ -217,6 +222,10 @@ def load_grid(path: str | Path, root: str | Path | None = None) -> Grid:
         cell = "-".join(values.values())
         # The runs of one training, whatever the condition they are evaluated under, share its folder.
         training = "-".join(v for a, v in values.items() if a != PERTURB)
+        if len(cell.encode()) > NAME_MAX:  # its folder's name (a perturb axis's cells: their training's, shorter)
+            raise UditError(f"{path}: cells: the cell {_shown(cell)!r} of "
+                            f"{', '.join(f'{a}={_shown(v)}' for a, v in values.items())} is {len(cell.encode())} "
+                            f"bytes, longer than a folder name can be ({NAME_MAX}): shorten its values' names")
         conditions = _conditions(path, values[PERTURB], axes[PERTURB][values[PERTURB]]) if PERTURB in values else ()
         cell_flags = [f for axis, value in values.items() if axis != PERTURB
                       for f in _flag_list(path, f"axes.{axis}.{value}", axes[axis][value])]
@@ -240,6 +249,28 @@ def load_grid(path: str | Path, root: str | Path | None = None) -> Grid:
     if twice:
         raise UditError(f"{path}: cells lists {', '.join(twice)} more than once")
     return grid
+
+
+def check_name(path: Path, key: str, what: str, name: str, limit: int) -> None:
+    """Refuse a grid or axis-value name that is not a plain folder name (``..`` put a run and its
+    done.json beside the grid's root, ``.`` or an empty name in the root itself), or that is too long
+    for the file names udit makes of it (``limit`` bytes). A cell joins its values with ``-``, so the
+    values' names keep every cell folder inside the root."""
+    if not name:
+        raise UditError(f"{path}: {key}: {what} may not be empty")
+    if not NAME.fullmatch(name):
+        raise UditError(f"{path}: {key}: {what} {_shown(name)!r} may hold only letters, digits, '_' and '.'")
+    if name.startswith("."):
+        # '.' and '..' are the folder itself and its parent; any other leading dot hides the folder.
+        raise UditError(f"{path}: {key}: {what} {name!r} starts with '.'; start it with a letter, digit or '_'")
+    if len(name.encode()) > limit:
+        raise UditError(f"{path}: {key}: {what} {_shown(name)!r} is {len(name.encode())} bytes; at most {limit} "
+                        "fit the file names udit makes of it")
+
+
+def _shown(text: str) -> str:
+    """``text`` as an error line shows it: a name too long to fit a file name is too long for a line too."""
+    return text if len(text) <= 40 else f"{text[:20]}...{text[-8:]}"
 
 
 def _conditions(path: Path, value: str, spec: Any) -> tuple[str, ...]:
@@ -563,7 +594,8 @@ def run_grid(grid: Grid, executor: str = "local", jobs: int = 1, dry_run: bool =
     threads = slurm.cpus_per_task if executor == "slurm" else max(1, (cores or os.cpu_count() or 1) // max(1, jobs))
     if dry_run:
         for run in todo:
-            print(f"would run {run.training_name} ({executor}): udit {' '.join(run.args)}")
+            # Quoted as a shell reads it (the tags are JSON, a path may hold spaces), so a line can be pasted.
+            print(f"would run {run.training_name} ({executor}): udit {shlex.join(run.args)}")
         if executor == "slurm":
             print(f"each as one SLURM job: {', '.join(f'{k}={v}' for k, v in vars(slurm).items())}")
         return todo
