@@ -28,6 +28,7 @@ scene is untouched. Distractors enter through the task's model (``merge_objects`
 
 from __future__ import annotations
 
+import re
 import zlib
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass
@@ -80,11 +81,14 @@ class Perturbation:
         return self.kind in VISUAL_KINDS
 
 
+# Numbers as a user types them. str.isdigit, int() and float() also take other scripts' digits
+# ('٣', '３'), and isdigit takes '²', which int() then refuses with a traceback; float() takes '1_0'.
+COUNT = re.compile(r"[0-9]+", re.ASCII)
+DECIMAL = re.compile(r"([0-9]+\.?[0-9]*|\.[0-9]+)([eE][+-]?[0-9]+)?", re.ASCII)
+
+
 def _number(text: str, flag: str, spec: str, what: str, low: float, high: float) -> float:
-    try:
-        value = float(text)
-    except ValueError:
-        value = float("nan")
+    value = float(text) if DECIMAL.fullmatch(text) else float("nan")
     if not low < value <= high:
         raise UditError(f"{flag} {spec}: expected {what}, got {text!r}")
     return value
@@ -123,7 +127,7 @@ def parse_one(text: str, flag: str = "--perturb") -> Perturbation:
     if kind in ("table", "floor"):
         return Perturbation(kind, given, colour=_colour(value, flag, given, ["random", *PALETTE]))
     count_text, *options = value.split(":")
-    if not count_text.isdigit() or not 1 <= int(count_text) <= MAX_DISTRACTORS:
+    if not COUNT.fullmatch(count_text) or not 1 <= int(count_text) <= MAX_DISTRACTORS:
         raise UditError(f"{flag} {given}: expected distractors=N[:colour][:shape] with N in "
                         f"1..{MAX_DISTRACTORS}, got {count_text!r}")
     shapes = [o for o in options if o in (*SHAPES, "mixed")]
