@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+import os
 import shutil
 from pathlib import Path
 
@@ -59,3 +60,48 @@ def test_dataset_with_robosuite_14_env_args_rolls_out(lift_hdf5: Path, tmp_path:
     policy.normalizer.fit(dm.stats())
     episodes = roll_out(policy.eval(), policy.hparams.env_args, [100000], max_steps=8).episodes
     assert episodes[0].error is None and episodes[0].length == 8
+
+
+# env_kwargs a dataset, checkpoint or server may hold that would open a window or pick a GPU: robosuite's
+# viewer (GLFW), its OpenCV window, a camera of no such name for it, and the fifth GPU.
+ON_SCREEN = [{"has_renderer": True}, {"has_renderer": True, "renderer": "mujoco"},
+             {"has_renderer": True, "render_camera": "no_such_camera", "renderer_config": {"cam_config": {}}},
+             {"render_gpu_device_id": 4, "has_offscreen_renderer": True}]
+
+
+@pytest.mark.parametrize("kwargs", ON_SCREEN)
+def test_env_args_from_a_file_build_a_headless_environment_on_the_default_device(kwargs: dict) -> None:
+    from udit.sim.env import default_env_args
+
+    env_args = default_env_args("Lift")
+    env_args["env_kwargs"].update(kwargs)
+    env = make_env(env_args)
+    assert (env.has_renderer, env.render_gpu_device_id, env.renderer, env.viewer) == (False, -1, "mjviewer", None)
+    env.close()
+
+
+def test_every_path_that_builds_an_environment_from_a_file_steps_it_on_a_headless_machine(lift_hdf5: Path,
+                                                                                            tmp_path: Path) -> None:
+    """A viewer needs a display: robosuite's ends the process with 'could not initialize GLFW' at the
+    first step, in a rollout of udit fit or udit eval (in-process, workers, or from a server's env_args)."""
+    import subprocess
+    import sys
+
+    script = (
+        "import sys, json\n"
+        "from udit.policy import DiffusionPolicy\n"
+        "from udit.sim.rollouts import roll_out\n"
+        "from udit.training.datamodule import RobomimicDataModule\n"
+        "dm = RobomimicDataModule(path=sys.argv[1])\n"
+        "env_args = {**dm.env_args, 'env_kwargs': {**dm.env_args['env_kwargs'], **json.loads(sys.argv[2])}}\n"
+        "policy = DiffusionPolicy(width=16, head_dim=8, action_dim=dm.action_dim, obs_shapes=dm.obs_shapes,\n"
+        "                         env_args=env_args)\n"
+        "policy.normalizer.fit(dm.stats())\n"
+        "for workers in (0, 1):\n"
+        "    episodes = roll_out(policy.eval(), env_args, [100000], max_steps=4, n_workers=workers).episodes\n"
+        "    print('episode', workers, episodes[0].error, episodes[0].length)\n")
+    done = subprocess.run([sys.executable, "-c", script, str(lift_hdf5), json.dumps({"has_renderer": True})],
+                          capture_output=True, text=True, timeout=300, env={**os.environ, "DISPLAY": ""})
+    assert done.returncode == 0, done.stderr[-2000:]
+    assert done.stdout.splitlines() == ["episode 0 None 4", "episode 1 None 4"]
+    assert "GLFW" not in done.stderr

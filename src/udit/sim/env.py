@@ -102,11 +102,9 @@ def default_env_args(
 
 
 def make_env(env_args: dict[str, Any]) -> Any:
-    """Build the robosuite environment described by robomimic-style env_args."""
-    missing = [key for key in ("env_name", "env_kwargs") if key not in env_args]
-    if missing:
-        raise UditError(f"env_args lacks {', '.join(missing)}; got keys {sorted(env_args)}")
+    """Build the robosuite environment described by robomimic-style env_args, headless (:func:`headless`)."""
     robosuite = _robosuite()
+    env_args = headless(check_env_args(env_args, "env_args"))
     global RENDERER_CREATED
     RENDERER_CREATED |= renders(env_args)
     kwargs = upgrade_env_args(env_args)["env_kwargs"]
@@ -118,6 +116,25 @@ def make_env(env_args: dict[str, Any]) -> Any:
     if env_args["env_name"] not in REGISTERED_ENVS:
         raise UditError(f"env_name {env_args['env_name']!r} is not a robosuite environment")
     return _gated(perturbed_class(REGISTERED_ENVS[env_args["env_name"]])(udit_perturbations=conditions, **kwargs))
+
+
+# env_kwargs that open a window or choose a device. env_args come from files (a dataset, a checkpoint,
+# an export's config.json, a server's info for udit eval --server), which record the display and GPU
+# of the machine that wrote them: a viewer there is "could not initialize GLFW" on a headless one
+# after the work has started, and a GPU id is another user's device on a shared one. None changes
+# the scene or what a camera observes, so each is forced to robosuite's headless value rather than
+# refused (which would make a dataset recorded with a viewer unusable); the EGL device is then
+# robosuite's pick from MUJOCO_EGL_DEVICE_ID and CUDA_VISIBLE_DEVICES. Offscreen rendering
+# (has_offscreen_renderer, the camera observations) is udit's own decision, made from the cameras
+# a policy observes and the videos asked for.
+HEADLESS = {"has_renderer": False, "render_camera": None, "render_gpu_device_id": -1}
+VIEWER_ONLY = ("renderer", "renderer_config")  # which on-screen viewer, and its camera: robosuite's defaults
+
+
+def headless(env_args: dict[str, Any]) -> dict[str, Any]:
+    """``env_args`` that open no window and choose no device (see :data:`HEADLESS`)."""
+    kwargs = {k: v for k, v in env_args["env_kwargs"].items() if k not in VIEWER_ONLY}
+    return {**env_args, "env_kwargs": {**kwargs, **HEADLESS}}
 
 
 def _gated(env: Any) -> Any:
@@ -155,7 +172,7 @@ def check_env(env_args: Any, where: str) -> tuple[str, ...]:
     """Build the environment once, without cameras, so an unknown env_name, robot or controller is a
     one-line error before training rather than a crash at its first rollout; returns its camera names."""
     quiet = copy.deepcopy(check_env_args(env_args, where))
-    quiet["env_kwargs"].update(has_renderer=False, has_offscreen_renderer=False, use_camera_obs=False)
+    quiet["env_kwargs"].update(has_offscreen_renderer=False, use_camera_obs=False)  # make_env: no window either
     env = build_env(quiet, where)
     cameras = tuple(env.sim.model.camera_names)
     env.close()
