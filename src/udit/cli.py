@@ -8,6 +8,7 @@ import argparse
 import json
 import logging
 import os
+import signal
 import sys
 from dataclasses import replace
 from pathlib import Path
@@ -416,14 +417,18 @@ def fit_main(argv: list[str] | None) -> None:
     from lightning.pytorch.utilities.exceptions import SIGTERMException
 
     from udit.training.cli import UditCLI
-    from udit.training.runs import discard_unused_runs
+    from udit.training.runs import ctrl_c_as_sigterm, discard_unused_runs, stop_code
 
     try:
-        UditCLI(args=argv)
+        with ctrl_c_as_sigterm():
+            UditCLI(args=argv)
     except BaseException as e:
         discard_unused_runs()
         if isinstance(e, SIGTERMException):
-            raise SystemExit(128 + 15) from None  # as if ended by the signal, after saving last.ckpt
+            raise SystemExit(stop_code()) from None  # as if ended by the signal, after saving last.ckpt
+        if stop_code() == 128 + signal.SIGINT:
+            # Ctrl+C before the Trainer's loops (Lightning answers its KeyboardInterrupt with exit 1).
+            raise KeyboardInterrupt from None
         raise
 
 
@@ -471,6 +476,8 @@ def main(argv: list[str] | None = None) -> None:
             raise UditError(f"{args[0]!r} is not a udit command; the commands are {known} (udit --help says what "
                             "each does)")
         elif args and args[0] in TOOLS:
+            if args[0] in STOPPED_BY_SIGTERM:
+                signal.signal(signal.SIGTERM, _terminated)
             TOOLS[args[0]](args[1:])
         elif args[:1] and args[0] in LIGHTNING and ("--help" in args or "-h" in args):
             from udit.training.flags import fit_help  # read from the source: no torch, no Lightning
@@ -488,6 +495,31 @@ def main(argv: list[str] | None = None) -> None:
         # at exit; point stdout at /dev/null and end as a process killed by SIGPIPE does.
         os.dup2(os.open(os.devnull, os.O_WRONLY), sys.stdout.fileno())
         raise SystemExit(128 + 13) from None
+    except KeyboardInterrupt:
+        _stopped(args, "interrupted by Ctrl+C", signal.SIGINT)
+    except Terminated:
+        _stopped(args, "stopped by SIGTERM", signal.SIGTERM)
+
+
+class Terminated(BaseException):
+    """A SIGTERM to a tool that runs worker pools or writes a file (:data:`STOPPED_BY_SIGTERM`), raised
+    where the tool is, as Ctrl+C's KeyboardInterrupt is: its pools end their workers and a file being
+    written is removed on the way out. Killed where it stood, ``udit collect --n_workers 2`` left its
+    workers writing episodes into a closed pipe, each printing a BrokenPipeError traceback."""
+
+
+STOPPED_BY_SIGTERM = ("collect", "data", "eval")  # grid handles its own (its fits save last.ckpt first)
+
+
+def _terminated(signum: int, frame: Any) -> None:
+    raise Terminated
+
+
+def _stopped(args: list[str], what: str, signum: int) -> None:
+    """End a command that a signal stopped: one line (no traceback), and the shell's exit code for it."""
+    command = " ".join(args[:2]) if args[:1] == ["data"] or args[:2] == ["grid", "report"] else " ".join(args[:1])
+    sys.stderr.write(f"udit {command}: {what}\n")
+    raise SystemExit(128 + signum) from None
 
 
 if __name__ == "__main__":

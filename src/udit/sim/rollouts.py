@@ -231,6 +231,10 @@ def _single_threaded() -> None:
     # A forked worker inherits the trainer's SIGTERM handler, which only sets a flag: the pool's
     # terminate() (a SIGTERM) must end it, and a SIGTERM to every process (SLURM) must not hang it.
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    # Ctrl+C reaches every process of the terminal's group: the one that asked for the episodes
+    # decides (udit fit saves last.ckpt, udit eval and udit collect stop) and its pool ends the
+    # workers, each of which would otherwise print its own KeyboardInterrupt traceback.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
     # And the death of the process that asked for the episodes (a kill of udit eval or udit grid
     # report, by any signal) ends the worker at once, instead of the worker finishing its episode
     # into a closed pipe and printing the pool's traceback. (Not the kernel's parent-death signal:
@@ -334,5 +338,24 @@ def episodes_in_workers(make_agent: Callable[[], Agent], env_args: dict[str, Any
             _worker.pop("env").close()
             _worker.clear()
         return
+    if context.get_start_method() == "forkserver":
+        _start_forkserver()
     with context.Pool(n, _init_worker, (make_agent, env_args, run)) as pool:
         yield from _results(pool, seeds, stop)
+
+
+def _start_forkserver() -> None:
+    """Start this process's forkserver, if it has none, ignoring Ctrl+C. It imports torch for seconds
+    before its own code ignores SIGINT, and a Ctrl+C meanwhile printed its KeyboardInterrupt
+    traceback; an ignored signal stays ignored through fork and exec (where a blocked one is
+    unblocked), in the server and in the workers it forks. (Only the main thread sets handlers.)"""
+    from multiprocessing import forkserver
+
+    if threading.current_thread() is not threading.main_thread():
+        forkserver.ensure_running()
+        return
+    previous = signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        forkserver.ensure_running()  # returns once the server is started, before its imports
+    finally:
+        signal.signal(signal.SIGINT, previous)

@@ -464,6 +464,7 @@ def _holder_alive(holder: dict[str, Any]) -> bool:
 # this the grid would die alone and leave its fits running with no one to record how they end.
 _fits: set[subprocess.Popen] = set()
 _stopping = threading.Event()
+_stopped_by: list[int] = [signal.SIGTERM]  # the signal that set _stopping
 
 
 def stopping() -> bool:
@@ -472,6 +473,8 @@ def stopping() -> bool:
 
 
 def _stop_fits(signum: int, frame: Any) -> None:
+    if not _stopping.is_set():
+        _stopped_by[:] = [signum]
     _stopping.set()
     for fit in list(_fits):
         fit.terminate()
@@ -534,8 +537,9 @@ ANSI = re.compile(r"\x1b\[[0-9;]*m")
 def last_words(log: Path, code: int | None) -> str:
     """How a fit that did not succeed ended, in one line for ``--status``: a stop by SIGTERM says so,
     else its udit error, else its last line that is not wandb's sign-off (terminal colours removed)."""
-    if code == 128 + signal.SIGTERM:
-        return "stopped by SIGTERM after saving last.ckpt; the next udit grid continues it"
+    if code in (128 + signal.SIGTERM, 128 + signal.SIGINT):
+        name = "SIGTERM" if code == 128 + signal.SIGTERM else "Ctrl+C"
+        return f"stopped by {name} after saving last.ckpt; the next udit grid continues it"
     text = log.read_text(errors="replace") if log.is_file() else ""
     lines = [ANSI.sub("", line).strip() for line in text.splitlines()]
     lines = [line for line in lines if line]
@@ -634,16 +638,22 @@ def run_grid(grid: Grid, executor: str = "local", jobs: int = 1, dry_run: bool =
                 return
             finished(run, record)
     main_thread = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGTERM, _stop_fits) if main_thread else None
+    # Ctrl+C as SIGTERM: a KeyboardInterrupt here would leave the fits to end on their own SIGINT (a
+    # terminal's reaches them too; a `kill -INT` of the grid would not), while queued runs still start.
+    stops = (signal.SIGTERM, signal.SIGINT)
+    previous = {s: signal.signal(s, _stop_fits) for s in stops} if main_thread else {}
     try:
         with ThreadPoolExecutor(max_workers=jobs) as pool:
             list(pool.map(start, todo))
     finally:
-        if main_thread:  # None: a handler installed outside Python, which the default stands for
-            signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
+        for s, handler in previous.items():  # None: a handler installed outside Python, which the default stands for
+            signal.signal(s, signal.SIG_DFL if handler is None else handler)
     if _stopping.is_set():
         _stopping.clear()
-        raise SystemExit(128 + signal.SIGTERM)  # as if ended by the signal, after every fit saved last.ckpt
+        name = "SIGTERM" if _stopped_by[0] == signal.SIGTERM else "Ctrl+C"
+        print(f"udit grid: stopped by {name}: each fit it ran saved last.ckpt; the same command continues them",
+              file=sys.stderr)
+        raise SystemExit(128 + _stopped_by[0])  # as if ended by the signal, after every fit saved last.ckpt
     return todo
 
 

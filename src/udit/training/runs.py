@@ -2,13 +2,17 @@
 
 from __future__ import annotations
 
+import contextlib
 import json
+import logging
 import netrc
 import os
 import re
+import signal
 import socket
+import threading
 import uuid
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from functools import partial
 from pathlib import Path
 from typing import Any
@@ -137,7 +141,7 @@ def final_epoch(trainer: Any) -> bool:
 class Checkpoints(ModelCheckpoint):
     """ModelCheckpoint whose schedule ends with the end of training: the final epoch is saved too, so
     ``last.ckpt`` is the final model whether or not ``max_steps`` falls on a checkpoint interval.
-    A SIGTERM (SLURM preemption, ``timeout``) saves ``last.ckpt`` at the step reached, which
+    A SIGTERM (SLURM preemption, ``timeout``) or Ctrl+C saves ``last.ckpt`` at the step reached, which
     ``--ckpt_path last`` continues."""
 
     def on_train_epoch_end(self, trainer: Any, pl_module: Any) -> None:
@@ -170,8 +174,53 @@ class Checkpoints(ModelCheckpoint):
         if self._last_global_step_saved != trainer.global_step or not path.is_file():
             self.last_model_path = str(path)  # recorded in the checkpoint's own callback state
             trainer.save_checkpoint(path, weights_only=False)  # all of it: optimizer and loops too
-        rank_zero_info(f"SIGTERM at step {trainer.global_step}: saved {path}; the same command with "
+        rank_zero_info(f"{stop_name()} at step {trainer.global_step}: saved {path}; the same command with "
                        f"--ckpt_path last continues the run")
+
+
+_ctrl_c: list[int] = []  # the SIGINTs this process has handled as SIGTERMs (ctrl_c_as_sigterm)
+
+
+@contextlib.contextmanager
+def ctrl_c_as_sigterm() -> Iterator[None]:
+    """Within the block, Ctrl+C (SIGINT) stops a fit, validate or test as SIGTERM does: at the next
+    batch, with ``last.ckpt`` saved at the step reached (:class:`Checkpoints`), the run folder kept and
+    the rollout and DataLoader workers ended by their pools. Lightning would take the KeyboardInterrupt
+    as a crash: exit 1, nothing saved, and ``discard_unused_runs`` then removed a run folder whose first
+    checkpoint was not written yet. SIGINT is handed to whatever handles SIGTERM at that moment:
+    Lightning's flag once the Trainer's loops run; before them (parsing, reading the data), nothing is
+    trained to save, and it stays a KeyboardInterrupt. :func:`stop_name` says which signal it was."""
+    def handler(signum: int, frame: Any) -> None:
+        _ctrl_c.append(signum)
+        on_sigterm = signal.getsignal(signal.SIGTERM)
+        if not callable(on_sigterm):  # SIG_DFL: no Trainer is running
+            raise KeyboardInterrupt
+        # Lightning's handler logs "Received SIGTERM", which the user who pressed Ctrl+C did not send.
+        said = logging.getLogger(on_sigterm.__module__ or "")
+        disabled, said.disabled = said.disabled, True
+        try:
+            on_sigterm(signal.SIGTERM, frame)
+        finally:
+            said.disabled = disabled
+
+    if threading.current_thread() is not threading.main_thread():  # only the main thread sets handlers
+        yield
+        return
+    previous = signal.signal(signal.SIGINT, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGINT, previous)
+
+
+def stop_name() -> str:
+    """What stopped training: Ctrl+C (a SIGINT, :func:`ctrl_c_as_sigterm`) or a SIGTERM."""
+    return "Ctrl+C (SIGINT)" if _ctrl_c else "SIGTERM"
+
+
+def stop_code() -> int:
+    """The exit code of a run stopped by a signal, as a shell reports a process the signal ended."""
+    return 128 + (signal.SIGINT if _ctrl_c else signal.SIGTERM)
 
 
 def _version(path: Path) -> int:
