@@ -769,6 +769,7 @@ def test_a_failed_runs_last_line_is_its_error_not_wandbs_sign_off(tmp_path: Path
     log.write_text("Traceback (most recent call last):\nRuntimeError: boom\n\x1b[1;34mwandb\x1b[0m: sync\n")
     assert last_words(log, 1) == "RuntimeError: boom"
     assert last_words(tmp_path / "none.log", -9) == "interrupted"
+    assert last_words(log, 130) == "stopped by Ctrl+C after saving last.ckpt; the next udit grid continues it"
 
 
 def wrote_config(run, *changed: str) -> None:

@@ -203,6 +203,7 @@ def ctrl_c_as_sigterm() -> Iterator[None]:
         finally:
             said.disabled = disabled
 
+    _ctrl_c.clear()  # a fit stopped earlier in this process (a notebook) says nothing of this one
     if threading.current_thread() is not threading.main_thread():  # only the main thread sets handlers
         yield
         return
