@@ -5,11 +5,14 @@ function that does the work."""
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import logging
 import os
 import signal
 import sys
+import threading
+from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -476,9 +479,8 @@ def main(argv: list[str] | None = None) -> None:
             raise UditError(f"{args[0]!r} is not a udit command; the commands are {known} (udit --help says what "
                             "each does)")
         elif args and args[0] in TOOLS:
-            if args[0] in STOPPED_BY_SIGTERM:
-                signal.signal(signal.SIGTERM, _terminated)
-            TOOLS[args[0]](args[1:])
+            with _sigterm_raises(args[0] in STOPPED_BY_SIGTERM):
+                TOOLS[args[0]](args[1:])
         elif args[:1] and args[0] in LIGHTNING and ("--help" in args or "-h" in args):
             from udit.training.flags import fit_help  # read from the source: no torch, no Lightning
 
@@ -509,6 +511,20 @@ class Terminated(BaseException):
 
 
 STOPPED_BY_SIGTERM = ("collect", "data", "eval")  # grid handles its own (its fits save last.ckpt first)
+
+
+@contextlib.contextmanager
+def _sigterm_raises(on: bool) -> Iterator[None]:
+    """Within the block, a SIGTERM raises :class:`Terminated` (``on``, in the main thread, which alone
+    sets handlers); the handler before it is put back after, for a caller of main() in-process."""
+    if not on or threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _terminated)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
 
 
 def _terminated(signum: int, frame: Any) -> None:
