@@ -57,6 +57,7 @@ import json
 import math
 import os
 import re
+import shlex
 import signal
 import socket
 import subprocess
@@ -78,6 +79,12 @@ from udit.training.runs import read_run_config
 GRID_KEYS = {"name", "base", "flags", "axes", "cells", "seeds", "root", "protocol", "tune", "reuse"}
 PERTURB = "perturb"  # the axis of robustness conditions: evaluated, never trained
 NAME = re.compile(r"[A-Za-z0-9_.]+")
+NAME_MAX = 255  # bytes in a file or folder name (ext4, xfs, btrfs, APFS)
+# What a name becomes on disk: a cell is a folder of the grid's root; a grid's name is the stem of the
+# files --publish writes beside a page, the longest of them its conditions picture, each first written
+# under a temporary name (udit.files.tmp_path) with a host of up to 64 bytes, a pid of up to 7 digits.
+GRID_FILE_SUFFIX = "_conditions.png"
+TMP_NAME_EXTRA = len("." + "." + "h" * 64 + ".4194304" + ".0123abcd" + ".tmp")
 
 
 @dataclass(frozen=True)
@@ -178,8 +185,7 @@ def load_grid(path: str | Path, root: str | Path | None = None) -> Grid:
         raise UditError(f"{path}: unknown key(s) {', '.join(unknown)}; a grid file takes "
                         f"{', '.join(sorted(GRID_KEYS))}")
     name = str(spec.get("name", path.stem))
-    if not NAME.fullmatch(name):
-        raise UditError(f"{path}: name {name!r} may hold only letters, digits, '_' and '.'")
+    check_name(path, "name", "the grid's name", name, NAME_MAX - len(GRID_FILE_SUFFIX) - TMP_NAME_EXTRA)
     bases = spec.get("base")
     bases = [bases] if isinstance(bases, str) else bases
     if not bases or not all(isinstance(b, str) for b in bases):
@@ -195,8 +201,7 @@ def load_grid(path: str | Path, root: str | Path | None = None) -> Grid:
         if not isinstance(values, dict) or not values:
             raise UditError(f"{path}: axes.{axis} must map each value name to a list of flags")
         for value, value_flags in values.items():
-            if not NAME.fullmatch(str(value)):
-                raise UditError(f"{path}: axes.{axis}.{value}: a value name may hold only letters, digits, '_' and '.'")
+            check_name(path, f"axes.{axis}", "value name", str(value), NAME_MAX)
             if axis == PERTURB:
                 _conditions(path, value, value_flags)
             else:
@@ -221,6 +226,10 @@ def load_grid(path: str | Path, root: str | Path | None = None) -> Grid:
         cell = "-".join(values.values())
         # The runs of one training, whatever the condition they are evaluated under, share its folder.
         training = "-".join(v for a, v in values.items() if a != PERTURB)
+        if len(cell.encode()) > NAME_MAX:  # its folder's name (a perturb axis's cells: their training's, shorter)
+            raise UditError(f"{path}: cells: the cell {_shown(cell)!r} of "
+                            f"{', '.join(f'{a}={_shown(v)}' for a, v in values.items())} is {len(cell.encode())} "
+                            f"bytes, longer than a folder name can be ({NAME_MAX}): shorten its values' names")
         conditions = _conditions(path, values[PERTURB], axes[PERTURB][values[PERTURB]]) if PERTURB in values else ()
         cell_flags = [f for axis, value in values.items() if axis != PERTURB
                       for f in _flag_list(path, f"axes.{axis}.{value}", axes[axis][value])]
@@ -244,6 +253,28 @@ def load_grid(path: str | Path, root: str | Path | None = None) -> Grid:
     if twice:
         raise UditError(f"{path}: cells lists {', '.join(twice)} more than once")
     return grid
+
+
+def check_name(path: Path, key: str, what: str, name: str, limit: int) -> None:
+    """Refuse a grid or axis-value name that is not a plain folder name (``..`` put a run and its
+    done.json beside the grid's root, ``.`` or an empty name in the root itself), or that is too long
+    for the file names udit makes of it (``limit`` bytes). A cell joins its values with ``-``, so the
+    values' names keep every cell folder inside the root."""
+    if not name:
+        raise UditError(f"{path}: {key}: {what} may not be empty")
+    if not NAME.fullmatch(name):
+        raise UditError(f"{path}: {key}: {what} {_shown(name)!r} may hold only letters, digits, '_' and '.'")
+    if name.startswith("."):
+        # '.' and '..' are the folder itself and its parent; any other leading dot hides the folder.
+        raise UditError(f"{path}: {key}: {what} {name!r} starts with '.'; start it with a letter, digit or '_'")
+    if len(name.encode()) > limit:
+        raise UditError(f"{path}: {key}: {what} {_shown(name)!r} is {len(name.encode())} bytes; at most {limit} "
+                        "fit the file names udit makes of it")
+
+
+def _shown(text: str) -> str:
+    """``text`` as an error line shows it: a name too long to fit a file name is too long for a line too."""
+    return text if len(text) <= 40 else f"{text[:20]}...{text[-8:]}"
 
 
 def _conditions(path: Path, value: str, spec: Any) -> tuple[str, ...]:
@@ -445,6 +476,7 @@ def _holder_alive(holder: dict[str, Any]) -> bool:
 # this the grid would die alone and leave its fits running with no one to record how they end.
 _fits: set[subprocess.Popen] = set()
 _stopping = threading.Event()
+_stopped_by: list[int] = [signal.SIGTERM]  # the signal that set _stopping
 
 
 def stopping() -> bool:
@@ -453,6 +485,8 @@ def stopping() -> bool:
 
 
 def _stop_fits(signum: int, frame: Any) -> None:
+    if not _stopping.is_set():
+        _stopped_by[:] = [signum]
     _stopping.set()
     for fit in list(_fits):
         fit.terminate()
@@ -515,8 +549,9 @@ ANSI = re.compile(r"\x1b\[[0-9;]*m")
 def last_words(log: Path, code: int | None) -> str:
     """How a fit that did not succeed ended, in one line for ``--status``: a stop by SIGTERM says so,
     else its udit error, else its last line that is not wandb's sign-off (terminal colours removed)."""
-    if code == 128 + signal.SIGTERM:
-        return "stopped by SIGTERM after saving last.ckpt; the next udit grid continues it"
+    if code in (128 + signal.SIGTERM, 128 + signal.SIGINT):
+        name = "SIGTERM" if code == 128 + signal.SIGTERM else "Ctrl+C"
+        return f"stopped by {name} after saving last.ckpt; the next udit grid continues it"
     text = log.read_text(errors="replace") if log.is_file() else ""
     lines = [ANSI.sub("", line).strip() for line in text.splitlines()]
     lines = [line for line in lines if line]
@@ -575,7 +610,8 @@ def run_grid(grid: Grid, executor: str = "local", jobs: int = 1, dry_run: bool =
     threads = slurm.cpus_per_task if executor == "slurm" else max(1, (cores or os.cpu_count() or 1) // max(1, jobs))
     if dry_run:
         for run in todo:
-            print(f"would run {run.training_name} ({executor}): udit {' '.join(run.args)}")
+            # Quoted as a shell reads it (the tags are JSON, a path may hold spaces), so a line can be pasted.
+            print(f"would run {run.training_name} ({executor}): udit {shlex.join(run.args)}")
         if executor == "slurm":
             print(f"each as one SLURM job: {', '.join(f'{k}={v}' for k, v in vars(slurm).items())}")
         return todo
@@ -614,16 +650,22 @@ def run_grid(grid: Grid, executor: str = "local", jobs: int = 1, dry_run: bool =
                 return
             finished(run, record)
     main_thread = threading.current_thread() is threading.main_thread()
-    previous = signal.signal(signal.SIGTERM, _stop_fits) if main_thread else None
+    # Ctrl+C as SIGTERM: a KeyboardInterrupt here would leave the fits to end on their own SIGINT (a
+    # terminal's reaches them too; a `kill -INT` of the grid would not), while queued runs still start.
+    stops = (signal.SIGTERM, signal.SIGINT)
+    previous = {s: signal.signal(s, _stop_fits) for s in stops} if main_thread else {}
     try:
         with ThreadPoolExecutor(max_workers=jobs) as pool:
             list(pool.map(start, todo))
     finally:
-        if main_thread:  # None: a handler installed outside Python, which the default stands for
-            signal.signal(signal.SIGTERM, signal.SIG_DFL if previous is None else previous)
+        for s, handler in previous.items():  # None: a handler installed outside Python, which the default stands for
+            signal.signal(s, signal.SIG_DFL if handler is None else handler)
     if _stopping.is_set():
         _stopping.clear()
-        raise SystemExit(128 + signal.SIGTERM)  # as if ended by the signal, after every fit saved last.ckpt
+        name = "SIGTERM" if _stopped_by[0] == signal.SIGTERM else "Ctrl+C"
+        print(f"udit grid: stopped by {name}: each fit it ran saved last.ckpt; the same command continues them",
+              file=sys.stderr)
+        raise SystemExit(128 + _stopped_by[0])  # as if ended by the signal, after every fit saved last.ckpt
     return todo
 
 
