@@ -393,7 +393,7 @@ def report_main(argv: list[str]) -> None:
 
 def _report(grid: Any, cached: bool = False, wandb_mode: str = "auto", page: str | None = None) -> None:
     """udit grid report of a loaded grid (its record read already): tables, plots, wandb, the page."""
-    from udit.study.publish import copy_results, publish
+    from udit.study.publish import copy_results, page_lock, publish
     from udit.study.report import log_to_wandb, report
 
     out = report(grid, cached_only=cached)
@@ -402,13 +402,15 @@ def _report(grid: Any, cached: bool = False, wandb_mode: str = "auto", page: str
     print(f"report: {out}/results.csv, rollouts.csv, episodes.csv, results.md, success_per_cell.png, "
           "success_vs_step.png")
     if page:
-        kept, dropped = copy_results(out, grid, Path(page))
-        if kept:
-            print(f"kept {len(kept)} runs of the committed results that this machine does not have: {', '.join(kept)}")
-        if dropped:
-            print(f"dropped {len(dropped)} runs of the committed results whose cell left the grid or that were scored "
-                  f"under another protocol (git keeps them): {', '.join(dropped)}")
-        print(f"wrote {publish(page)}")
+        with page_lock(page):  # the merged CSVs and the page made from them, as one
+            kept, dropped = copy_results(out, grid, Path(page))
+            if kept:
+                print(f"kept {len(kept)} runs of the committed results that this machine does not have: "
+                      f"{', '.join(kept)}")
+            if dropped:
+                print(f"dropped {len(dropped)} runs of the committed results whose cell left the grid or that were "
+                      f"scored under another protocol (git keeps them): {', '.join(dropped)}")
+            print(f"wrote {publish(page)}")
 
 
 def fit_main(argv: list[str] | None) -> None:

@@ -2,8 +2,9 @@
 cross-process lock.
 
 Every result udit writes (JSON records, CSVs, pages, plots, checkpoints, datasets) goes through
-:func:`atomic_path`: the content is written to a temporary file beside the target and renamed over
-it, so a kill or a full disk leaves the old file or the new one, never a torn one. The temporary
+:func:`atomic_path`: the content is written to a temporary file beside the target, flushed to the
+disk and renamed over it, so a kill, a full disk or a power cut leaves the old file or the new one,
+never a torn one. The temporary
 name carries the host and the process, so two writers never share one and a later run can tell a
 dead writer's leftover from a live one's file (:func:`remove_stale_tmps`).
 """
@@ -16,6 +17,7 @@ import os
 import re
 import shutil
 import socket
+import threading
 import uuid
 from collections.abc import Iterator
 from pathlib import Path
@@ -46,9 +48,29 @@ def atomic_path(path: str | Path, keep_suffix: bool = False) -> Iterator[Path]:
     tmp = tmp_path(path, keep_suffix)
     try:
         yield tmp
+        sync(tmp)  # else a power cut after the rename can leave the new name on an empty or partial file
         os.replace(tmp, path)
+        sync(path.parent)  # the rename itself, so the old file does not come back after a crash
     finally:
         tmp.unlink(missing_ok=True)
+
+
+def sync(path: Path) -> None:
+    """Flush ``path`` (a file, or a folder's entries) to the disk. A folder cannot be opened on
+    Windows, and some filesystems refuse to sync one: there the rename is as durable as they make it."""
+    try:
+        fd = os.open(path, os.O_RDONLY)
+    except OSError:
+        if path.is_dir():
+            return
+        raise
+    try:
+        os.fsync(fd)
+    except OSError:
+        if not path.is_dir():
+            raise
+    finally:
+        os.close(fd)
 
 
 def link_over(source: Path, target: Path) -> None:
@@ -138,14 +160,31 @@ def exclusive(lock_file: Path, waiting: str) -> Iterator[None]:
     """Hold an exclusive lock on ``lock_file`` across processes (filelock: ``flock`` on POSIX,
     ``msvcrt`` on Windows), printing ``waiting`` first if another process holds it. The operating
     system releases a dead holder's lock, so a killed process holds nobody up. The file is left in
-    place: removing it would let a newcomer lock a fresh file while a waiter holds the old one."""
+    place: removing it would let a newcomer lock a fresh file while a waiter holds the old one.
+
+    Reentrant within one thread (a page's publish inside the block that merges its CSVs): a second
+    ``flock`` of the same file from the same process would wait for itself forever. Another thread
+    waits as another process does."""
+    key = (str(Path(lock_file).resolve()), threading.get_ident())
+    if key in _held:
+        _held[key] += 1
+        try:
+            yield
+        finally:
+            _held[key] -= 1
+        return
     lock = filelock.FileLock(lock_file)
     try:
         lock.acquire(timeout=0)
     except filelock.Timeout:
         print(waiting, flush=True)
         lock.acquire()
+    _held[key] = 1
     try:
         yield
     finally:
+        del _held[key]
         lock.release()
+
+
+_held: dict[tuple[str, int], int] = {}  # the locks this process holds: (lock file, thread) -> depth

@@ -29,21 +29,24 @@ holding zero cannot decide it.
 
 from __future__ import annotations
 
+import contextlib
 import csv
 import math
 import shutil
 import statistics
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any
 
 import yaml
 
 from udit.errors import UditError
-from udit.files import atomic_path, write_text
+from udit.files import atomic_path, exclusive, write_text
 from udit.study.grid import PERTURB, Grid, Run
 from udit.study.report import (
     CONDITIONS,
     EPISODES,
+    LOCK,
     cell_table,
     last_mean,
     plot_cells,
@@ -70,8 +73,12 @@ def copy_results(report_dir: Path, grid: Grid, page: Path) -> tuple[list[str], l
     does not (made on another machine) keep their rows, after the report's, unless their cell has
     left the grid or they were scored under another protocol (those are dropped: git keeps them).
     A tuned grid's picks are made again over the rows kept and new. Returns (kept, dropped) runs."""
+    with page_lock(page):
+        return _copy_results(report_dir, grid, page)
+
+
+def _copy_results(report_dir: Path, grid: Grid, page: Path) -> tuple[list[str], list[str]]:
     folder = folder_of(page)
-    folder.mkdir(parents=True, exist_ok=True)
     target, curves_target = folder / f"{grid.name}.csv", folder / f"{grid.name}.rollouts.csv"
     header, new = _rows(report_dir / "results.csv")
     old_header, old = _rows(target) if target.is_file() else (header, [])
@@ -101,6 +108,17 @@ def copy_results(report_dir: Path, grid: Grid, page: Path) -> tuple[list[str], l
         with atomic_path(folder / f"{grid.name}_{CONDITIONS}") as tmp:
             shutil.copyfile(report_dir / CONDITIONS, tmp)
     return kept, dropped
+
+
+@contextlib.contextmanager
+def page_lock(page: str | Path) -> Iterator[None]:
+    """Hold the results page's folder for this process while its CSVs, plots and page are rewritten:
+    each file is atomic, but two publishers (two machines' udit grid --publish on a shared disk, a
+    udit grid report beside them) would otherwise merge rows from a CSV the other is replacing."""
+    folder = folder_of(Path(page))
+    folder.mkdir(parents=True, exist_ok=True)
+    with exclusive(folder / LOCK, f"waiting for another process publishing to {folder}"):
+        yield
 
 
 def _merge_rows(report: Path, target: Path, kept: set[str], skip_empty: bool = False) -> None:
@@ -133,8 +151,9 @@ def publisher(grid: Grid, page: str | Path) -> Any:
             except EvaluationStopped:
                 print(f"{run.training_name}: stopped while scoring; the next udit grid report scores it", flush=True)
                 return
-            copy_results(out, grid, Path(page))
-            print(f"{run.training_name}: scored, and published to {publish(page)}", flush=True)
+            with page_lock(page):  # the merged CSVs and the page made from them, as one
+                copy_results(out, grid, Path(page))
+                print(f"{run.training_name}: scored, and published to {publish(page)}", flush=True)
 
     return after
 
@@ -212,6 +231,13 @@ def publish(page: str | Path) -> Path:
     layout = yaml.safe_load(layout_path.read_text())
     if not isinstance(layout, dict) or not isinstance(layout.get("sections"), list):
         raise UditError(f"{layout_path}: expected a mapping with title, intro and a list of sections")
+    with page_lock(page):  # the plots and the page of one set of CSVs
+        _publish(page, layout, layout_path)
+    return page
+
+
+def _publish(page: Path, layout: dict[str, Any], layout_path: Path) -> None:
+    folder = folder_of(page)
     lines = [f"# {layout.get('title', 'Results')}", "", str(layout.get("intro", "")).strip(), ""]
     summary: list[str] = []
     body: list[str] = []
@@ -224,7 +250,6 @@ def publish(page: str | Path) -> Path:
                   "| section | paper: above | paper: below | here: difference | 95% interval | verdict |",
                   "|---|---|---|---:|---|---|", *summary, ""]
     write_text(page, "\n".join(lines + body).rstrip() + "\n")
-    return page
 
 
 def _tuning_table(cells: list[dict[str, Any]], top_k: int) -> list[str]:

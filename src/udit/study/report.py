@@ -30,7 +30,7 @@ from typing import Any
 
 from udit.errors import UditError
 from udit.evaluation import file_stamp
-from udit.files import atomic_path, write_json, write_text
+from udit.files import atomic_path, exclusive, write_json, write_text
 from udit.sim.perturb import SCENE_VERSION, condition_name, perturbed
 from udit.study.grid import DONE, PERTURB, Grid, Protocol, Run, grid_status, read_json, run_dir, status, trainings
 from udit.study.stats import interval95, success_interval
@@ -227,17 +227,23 @@ def report(grid: Grid, progress: bool = True, cached_only: bool = False, stop: A
     finished = [r for r in finished if r.name in scored]
     out = grid.root / "report"
     out.mkdir(parents=True, exist_ok=True)
-    picks = tuning_picks(grid, scored)
-    _write_csv(out / "results.csv", grid, scored, picks)
-    _write_rollouts_csv(out / "rollouts.csv", grid)
-    _write_episodes_csv(out / EPISODES, grid, scored)
-    cells = cell_table(grid.runs, grid.protocol.top_k, scored)
-    write_text(out / "results.md", _markdown(grid, cells, len(scored), picks))
-    save_plot(out / "success_per_cell.png", plot_cells, grid.name, grid.protocol.top_k, cells)
-    save_plot(out / "success_vs_step.png", plot_curves, grid.name, curves(grid))
-    if PERTURB in grid.runs[0].values and finished:  # drawn from a checkpoint here
-        conditions_sheet(out / CONDITIONS, grid, finished)
+    # Each file is atomic, the folder is not: two reports of one grid (udit grid report beside a
+    # udit grid --publish) would otherwise interleave into a results.csv of one and a results.md of the other.
+    with exclusive(out / LOCK, f"waiting for another process writing {out}"):
+        picks = tuning_picks(grid, scored)
+        _write_csv(out / "results.csv", grid, scored, picks)
+        _write_rollouts_csv(out / "rollouts.csv", grid)
+        _write_episodes_csv(out / EPISODES, grid, scored)
+        cells = cell_table(grid.runs, grid.protocol.top_k, scored)
+        write_text(out / "results.md", _markdown(grid, cells, len(scored), picks))
+        save_plot(out / "success_per_cell.png", plot_cells, grid.name, grid.protocol.top_k, cells)
+        save_plot(out / "success_vs_step.png", plot_curves, grid.name, curves(grid))
+        if PERTURB in grid.runs[0].values and finished:  # drawn from a checkpoint here
+            conditions_sheet(out / CONDITIONS, grid, finished)
     return out
+
+
+LOCK = ".lock"  # held by the process writing a report folder or a results page's folder (udit.files.exclusive)
 
 
 CONDITIONS = "conditions.png"
