@@ -183,6 +183,95 @@ def test_an_export_that_cannot_be_made_writes_nothing(tmp_path: Path) -> None:
     assert sorted(p.name for p in tmp_path.iterdir()) == ["nan.ckpt", "other.json", "p.ckpt", "taken"]
 
 
+def changed_weight(folder: Path) -> None:
+    """One finite weight of model.safetensors changed in its lowest mantissa bit: a damaged or edited
+    copy that loads and acts, slightly otherwise, unless its bytes are checked."""
+    data = bytearray((folder / "model.safetensors").read_bytes())
+    size = int.from_bytes(data[:8], "little")
+    header = json.loads(data[8:8 + size])
+    name = next(k for k, v in header.items() if k != "__metadata__" and v["dtype"] == "F32")
+    data[8 + size + header[name]["data_offsets"][0]] ^= 0x01
+    (folder / "model.safetensors").write_bytes(bytes(data))
+    assert torch.isfinite(safetensors.torch.load_file(folder / "model.safetensors")[name]).all()
+
+
+def test_an_export_records_the_sha256_of_its_weights_and_loading_checks_them(
+        tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+    import hashlib
+
+    folder = export_checkpoint(save(fitted(POLICIES["udit"]()), tmp_path / "p.ckpt"), tmp_path / "x")
+    config = json.loads((folder / "config.json").read_text())
+    digest = {name: hashlib.sha256((folder / name).read_bytes()).hexdigest()
+              for name in ("config.json", "model.safetensors", "normalizer.safetensors")}
+    assert config["sha256"] == {k: v for k, v in digest.items() if k != "config.json"}
+    assert load_policy(folder).loaded_files == {f"{folder}/{name}": d for name, d in digest.items()}
+    changed_weight(folder)
+    with pytest.raises(UditError, match=rf"^{folder}/model.safetensors: its sha256 is [0-9a-f]{{64}}, config.json "
+                                        rf"records {digest['model.safetensors']}: the file changed after udit export"):
+        load_policy(folder)
+    # An export from before hashes were recorded loads, with a one-line note saying it is unverified.
+    (folder / "config.json").write_text(json.dumps({k: v for k, v in config.items() if k != "sha256"}))
+    capsys.readouterr()
+    assert isinstance(load_policy(folder), DiffusionPolicy)
+    note = capsys.readouterr().err
+    assert note.startswith(f"udit: note: {folder}/config.json records no sha256 of model.safetensors and "
+                           "normalizer.safetensors (exported by an older udit): they are loaded unverified")
+    assert note.count("\n") == 1
+
+
+def test_a_checkpoint_loads_with_its_sha256(tmp_path: Path) -> None:
+    import hashlib
+
+    ckpt = save(fitted(POLICIES["act"]()), tmp_path / "p.ckpt")
+    assert load_policy(ckpt).loaded_files == {str(ckpt): hashlib.sha256(ckpt.read_bytes()).hexdigest()}
+
+
+def test_sizes_in_a_config_are_checked_against_the_weights_before_anything_is_allocated(tmp_path: Path) -> None:
+    """width 65536 would build a 17 GB network before load_state_dict compared it with the weights: under
+    a 2 GiB address-space limit the load is still the one-line refusal naming the key."""
+    import subprocess
+    import sys
+
+    folder = export_checkpoint(save(fitted(POLICIES["udit"]()), tmp_path / "p.ckpt"), tmp_path / "x")
+    config = json.loads((folder / "config.json").read_text())
+    config["hyper_parameters"]["width"] = 65536
+    (folder / "config.json").write_text(json.dumps(config))
+    script = f"""
+import re, resource
+from udit.checkpoints import load_policy
+from udit.errors import UditError
+used = int(re.search(r"VmSize:\\s+(\\d+) kB", open("/proc/self/status").read())[1]) * 1024
+resource.setrlimit(resource.RLIMIT_AS, (used + 2 * 2**30, resource.RLIM_INFINITY))
+try:
+    load_policy({str(folder)!r})
+except UditError as e:
+    print(e)
+"""
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=300)
+    assert done.returncode == 0 and done.stdout.count("\n") == 1, done.stderr[-2000:]
+    assert done.stdout.startswith(f"{folder}: its weights do not fit a DiffusionPolicy built from its own "
+                                  "hyperparameters (state_dict['"), done.stdout
+    assert "from the hyperparameters, which set width 65536); checked before any of it was allocated" in done.stdout
+
+
+def test_the_model_card_front_matter_holds_any_name_as_one_value(tmp_path: Path) -> None:
+    """A newline, quote or '---' in the checkpoint's env_name must not end the Hub's YAML front matter
+    or add keys to it."""
+    import yaml
+
+    from udit.serve.export import model_card
+
+    folder = export_checkpoint(save(fitted(POLICIES["udit"]()), tmp_path / "p.ckpt"), tmp_path / "x")
+    config = json.loads((folder / "config.json").read_text())
+    hostile = 'Lift"]\n---\nlicense: evil\npipeline_tag: "x'
+    config["hyper_parameters"]["env_args"] = {"env_name": hostile}
+    card = model_card(config, "x")
+    assert card.startswith("---\n") and card.count("\n---\n") == 1  # the front matter's end, and no other
+    front = yaml.safe_load(card.split("\n---\n")[0].removeprefix("---\n"))
+    assert front == {"library_name": "udit", "pipeline_tag": "robotics",
+                     "tags": ["robotics", "diffusion-policy", "robosuite", hostile, "udit"]}
+
+
 def test_a_damaged_folder_is_a_one_line_error_naming_the_file(tmp_path: Path) -> None:
     folder = export_checkpoint(save(fitted(POLICIES["udit"]()), tmp_path / "p.ckpt"), tmp_path / "x")
     config = json.loads((folder / "config.json").read_text())
@@ -203,8 +292,12 @@ def test_a_damaged_folder_is_a_one_line_error_naming_the_file(tmp_path: Path) ->
         "its policy_class 'os.system' is not one of udit's policies": lambda d: (d / "config.json").write_text(
             json.dumps({**config, "policy_class": "os.system"})),
         "normalizer.safetensors is missing": lambda d: (d / "normalizer.safetensors").unlink(),
-        "model.safetensors: not a readable safetensors file": lambda d: (d / "model.safetensors").write_bytes(
-            b"\x80\x04garbage"),
+        "model.safetensors: not a readable safetensors file": lambda d: (  # an older export: no hashes to check
+            (d / "model.safetensors").write_bytes(b"\x80\x04garbage"),
+            (d / "config.json").write_text(json.dumps({k: v for k, v in config.items() if k != "sha256"}))),
+        "model.safetensors: its sha256 is ": changed_weight,
+        "config.json: \"sha256\" must map model.safetensors and normalizer.safetensors": lambda d: (
+            d / "config.json").write_text(json.dumps({**config, "sha256": {"model.safetensors": "abc"}})),
         "its weights do not fit a DiffusionPolicy": lambda d: (d / "config.json").write_text(
             json.dumps({**config, "hyper_parameters": {**config["hyper_parameters"], "width": 32}})),
         "not an exported udit policy (no config.json)": lambda d: (d / "config.json").unlink(),

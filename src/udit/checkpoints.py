@@ -12,10 +12,12 @@ A policy loads from any of three sources, none of which can run code:
 
 from __future__ import annotations
 
+import hashlib
 import json
 import pickle
 import pickletools
 import re
+import sys
 import warnings
 import zipfile
 from pathlib import Path
@@ -25,6 +27,7 @@ import safetensors.torch
 import torch
 
 from udit.errors import UditError
+from udit.files import sha256
 from udit.policy import DiffusionPolicy, Policy, policy_classes
 
 
@@ -50,9 +53,20 @@ def load_policy(ckpt_path: str | Path, device: str = "cpu") -> Policy:
         # A typo or a dangling link is not a Hub id: a squatted name would load a stranger's policy.
         hint = f" (a Hub model is named {HUB_PREFIX}{text})" if hub_id(text) else ""
         raise UditError(f"{text}: no such checkpoint or folder{hint}")
+    digest = sha256(path)  # before the read: a file replaced while loading then fails the round trip, not silently
     checkpoint = read_checkpoint(path, device)
     policy_class = policy_class_of(path, checkpoint)
-    return checked_policy(policy_class, checkpoint["hyper_parameters"], checkpoint["state_dict"], str(path), device)
+    policy = checked_policy(policy_class, checkpoint["hyper_parameters"], checkpoint["state_dict"], str(path), device)
+    policy.loaded_files = {str(path): digest}
+    return policy
+
+
+def loaded_line(policy: Policy) -> str:
+    """The one line ``udit eval`` and ``udit serve`` print of what they loaded: each file and its sha256,
+    so a result or a robot's log says which bytes acted (a Hub model's revision can move, a last.ckpt
+    is rewritten as training goes on)."""
+    files = getattr(policy, "loaded_files", {})
+    return "loaded " + ", ".join(f"{name} (sha256 {digest})" for name, digest in files.items())
 
 
 def checked_policy(policy_class: type[Policy], hparams: dict[str, Any], state: dict[str, torch.Tensor], where: str,
@@ -63,13 +77,44 @@ def checked_policy(policy_class: type[Policy], hparams: dict[str, Any], state: d
     broken = next((k for k, v in state.items() if v.is_floating_point() and not bool(torch.isfinite(v).all())), None)
     if broken is not None:
         raise UditError(f"{where}: its state_dict['{broken}'] holds NaN or inf; the policy cannot act from it")
+    _check_sizes(policy_class, hparams, state, where)
     try:
         # The state dict holds the EMA weights: Lightning's WeightAveraging swaps them in when saving.
         policy = policy_class.rebuild(hparams, state)
     except (RuntimeError, TypeError, KeyError, ValueError) as e:
         raise UditError(f"{where}: its weights do not fit a {policy_class.__name__} built from its own "
-                        f"hyperparameters ({str(e).splitlines()[0]})") from None
+                        f"hyperparameters ({_first_reason(e)})") from None
     return policy.to(device).eval()
+
+
+def _check_sizes(policy_class: type[Policy], hparams: dict[str, Any], state: dict[str, torch.Tensor],
+                 where: str) -> None:
+    """Refuse hyperparameters whose networks do not have the weights' shapes before any is allocated:
+    built on torch's meta device (shapes, no memory), a config.json with width 65536 asks for
+    [65536, ...] tensors of 17 GB that the real build would fill before finding the mismatch."""
+    try:
+        with torch.device("meta"), warnings.catch_warnings():
+            warnings.filterwarnings("ignore", message=".*copying from a non-meta parameter")  # the point
+            policy_class.rebuild(hparams, state)
+    except RuntimeError as e:
+        mismatch = re.search(r"size mismatch for (\S+): copying a param with shape torch.Size\((\[.*?\])\) from "
+                             r"checkpoint, the shape in current model is torch.Size\((\[.*?\])\)", str(e))
+        if mismatch is None:
+            return  # not a shape: the real build names it
+        key, held, asked = mismatch[1], json.loads(mismatch[2]), json.loads(mismatch[3])
+        named = [f"{k} {v}" for k, v in hparams.items() if type(v) is int and v in asked and v not in held]
+        because = f", which set {', '.join(named)}" if named else ""
+        raise UditError(f"{where}: its weights do not fit a {policy_class.__name__} built from its own "
+                        f"hyperparameters (state_dict['{key}'] is {held} in the weights, {asked} from the "
+                        f"hyperparameters{because}); checked before any of it was allocated") from None
+    except Exception:  # noqa: BLE001 - code that cannot run on the meta device: the real build decides
+        return
+
+
+def _first_reason(e: Exception) -> str:
+    """load_state_dict's first error line under its 'Error(s) in loading state_dict' heading."""
+    lines = [line.strip() for line in str(e).splitlines() if line.strip()]
+    return lines[1] if len(lines) > 1 and lines[0].startswith("Error(s) in loading") else (lines or [""])[0]
 
 
 # ---- exported folders (written by udit.serve.export) --------------------------------------------
@@ -80,15 +125,19 @@ CONFIG, WEIGHTS, NORMALIZER, CARD = "config.json", "model.safetensors", "normali
 HUB_FILES = [CONFIG, WEIGHTS, NORMALIZER, CARD]  # all a Hub download fetches, whatever else the repo holds
 
 
-def read_folder(folder: Path, where: str | None = None) -> tuple[dict[str, Any], dict[str, torch.Tensor]]:
-    """An exported folder's config.json and its state dict (networks and normaliser), each checked;
-    anything else is a one-line error naming the file."""
+def read_folder(folder: Path, where: str | None = None
+                ) -> tuple[dict[str, Any], dict[str, torch.Tensor], dict[str, str]]:
+    """An exported folder's config.json, its state dict (networks and normaliser) and the sha256 of
+    each of the three files (named as ``where``/file), each checked: the weights against the hashes
+    config.json records; anything else is a one-line error naming the file."""
     where = where or str(folder)
     config_path = folder / CONFIG
     if not config_path.is_file():
         raise UditError(f"{where}: not an exported udit policy (no {CONFIG}); export one with udit export")
+    raw = config_path.read_bytes()
+    hashes = {f"{where}/{CONFIG}": hashlib.sha256(raw).hexdigest()}
     try:
-        config = json.loads(config_path.read_text())
+        config = json.loads(raw)
     except (UnicodeDecodeError, json.JSONDecodeError) as e:
         raise UditError(f"{where}/{CONFIG}: not valid JSON ({e})") from None
     if not isinstance(config, dict) or config.get("format") != FORMAT:
@@ -100,26 +149,55 @@ def read_folder(folder: Path, where: str | None = None) -> tuple[dict[str, Any],
     for key, kind in (("policy_class", str), ("hyper_parameters", dict)):
         if not isinstance(config.get(key), kind):
             raise UditError(f"{where}/{CONFIG}: \"{key}\" must be {_a(kind())}, got {_a(config.get(key))}")
+    recorded = _recorded_hashes(config, where)
     state: dict[str, torch.Tensor] = {}
     for name in (WEIGHTS, NORMALIZER):
         if not (folder / name).is_file():
             raise UditError(f"{where}: {name} is missing; an exported policy holds {CONFIG}, {WEIGHTS} and "
                             f"{NORMALIZER}")
+        data = (folder / name).read_bytes()  # hashed and parsed from one read: the bytes checked are the bytes loaded
+        digest = hashlib.sha256(data).hexdigest()
+        if recorded is not None and digest != recorded[name]:
+            raise UditError(f"{where}/{name}: its sha256 is {digest}, {CONFIG} records {recorded[name]}: the file "
+                            "changed after udit export (damaged, or edited); refused")
+        hashes[f"{where}/{name}"] = digest
         try:
-            state.update(safetensors.torch.load_file(folder / name, device="cpu"))
+            state.update(safetensors.torch.load(data))
         except Exception as e:  # noqa: BLE001 - safetensors raises SafetensorError, OSError or ValueError by damage
             raise UditError(f"{where}/{name}: not a readable safetensors file ({str(e).splitlines()[0]})") from None
-    return config, state
+    return config, state, hashes
+
+
+def _recorded_hashes(config: dict[str, Any], where: str) -> dict[str, str] | None:
+    """config.json's sha256 of each safetensors file. An export by a udit from before they were recorded
+    has none: it loads, unverified, with a note. Refusing it would gain nothing against an attacker,
+    who can edit config.json's hashes as easily as remove them, and would break every such export;
+    the note says how to get the check, and the hashes udit eval and udit serve print say which
+    bytes were loaded either way."""
+    recorded = config.get("sha256")
+    if recorded is None:
+        print(f"udit: note: {where}/{CONFIG} records no sha256 of {WEIGHTS} and {NORMALIZER} (exported by an "
+              "older udit): they are loaded unverified; udit export the checkpoint again to record them",
+              file=sys.stderr, flush=True)
+        return None
+    if not (isinstance(recorded, dict)
+            and all(isinstance(recorded.get(n), str) and re.fullmatch(r"[0-9a-f]{64}", recorded[n])
+                    for n in (WEIGHTS, NORMALIZER))):
+        raise UditError(f"{where}/{CONFIG}: \"sha256\" must map {WEIGHTS} and {NORMALIZER} to their sha256 "
+                        "(64 hexadecimal digits), as udit export writes it")
+    return recorded
 
 
 def _from_folder(folder: Path, where: str, device: str) -> Policy:
-    config, state = read_folder(folder, where)
+    config, state, hashes = read_folder(folder, where)
     known = policy_classes()
     name = config["policy_class"]
     if name not in known:
         raise UditError(f"{where}/{CONFIG}: its policy_class {name!r} is not one of udit's policies "
                         f"({', '.join(sorted(c for c in known if c.count('.') > 1))})")
-    return checked_policy(known[name], config["hyper_parameters"], state, where, device)
+    policy = checked_policy(known[name], config["hyper_parameters"], state, where, device)
+    policy.loaded_files = hashes
+    return policy
 
 
 HUB_PREFIX = "hf://"  # hf://owner/name[@revision]: the one form load_policy fetches from the Hub

@@ -13,7 +13,7 @@ from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
-from udit.checkpoints import check_device, load_policy, with_sampling
+from udit.checkpoints import check_device, load_policy, loaded_line, with_sampling
 from udit.errors import UditError
 from udit.files import check_writable, write_json
 from udit.sim.env import check_env
@@ -85,19 +85,21 @@ class EvalSpec:
 
 def evaluate_checkpoint(ckpt_path: str, spec: EvalSpec) -> Evaluation | None:
     """``udit eval``: the policy of a checkpoint, exported folder or Hub model (hf://) over ``spec``'s seeds;
-    prints the result and writes it to ``spec.out`` in the rollout callback's schema, plus the
-    sampling it used (``spec``'s sampler, step count and spacing override the checkpoint's). With
+    prints the sha256 of the files loaded and the result, and writes it to ``spec.out`` in the rollout
+    callback's schema, plus those hashes and the sampling it used (``spec``'s sampler, step count and spacing override the checkpoint's). With
     ``n_episodes`` 0 only the contact sheet is written, and None is returned."""
     spec.check()
     check_device(spec.device)
     policy = load_policy(ckpt_path, spec.device)
+    print(loaded_line(policy), flush=True)
     sampling = with_sampling(policy, spec.sampler, spec.num_inference_steps, spec.timestep_spacing)
     env_args = policy.hparams.get("env_args")
     if not env_args:
         raise UditError(f"{ckpt_path}: the checkpoint has no env_args to build its environment")
     ckpt = Path(ckpt_path)
     local = ckpt.exists()  # else a Hub model (hf://): its videos and a rescued result go to the working folder
-    record = {"ckpt_path": str(ckpt_path), "checkpoint": file_stamp(ckpt), "seed": spec.seed, "sampling": sampling}
+    record = {"ckpt_path": str(ckpt_path), "checkpoint": file_stamp(ckpt), "sha256": policy.loaded_files,
+              "seed": spec.seed, "sampling": sampling}
     return evaluate_agent(policy, env_args, spec, str(ckpt_path), record, stem=ckpt.stem,
                           folder=run_folder(ckpt) if local else Path("."),
                           rescue_folder=ckpt.parent if local else Path("."))

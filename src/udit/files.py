@@ -12,6 +12,7 @@ dead writer's leftover from a live one's file (:func:`remove_stale_tmps`).
 from __future__ import annotations
 
 import contextlib
+import hashlib
 import json
 import os
 import re
@@ -95,6 +96,15 @@ def link_or_copy(source: Path, target: Path) -> None:
 def write_text(path: str | Path, text: str) -> None:
     with atomic_path(path) as tmp:
         tmp.write_text(text)
+
+
+def sha256(path: Path) -> str:
+    """``path``'s sha256, read in 1 MB blocks: a checkpoint of gigabytes is hashed in constant memory."""
+    digest = hashlib.sha256()
+    with open(path, "rb") as f:
+        while block := f.read(2**20):
+            digest.update(block)
+    return digest.hexdigest()
 
 
 def read_json(path: Path) -> Any:

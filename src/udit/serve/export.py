@@ -13,6 +13,7 @@ and the loops' state; none of it acts, so none of it is exported.
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 import os
@@ -23,6 +24,7 @@ from typing import Any
 
 import safetensors.torch
 import torch
+import yaml
 
 from udit.checkpoints import (
     CARD,
@@ -39,7 +41,7 @@ from udit.checkpoints import (
 )
 from udit.errors import UditError
 from udit.evaluation import file_stamp, run_folder
-from udit.files import read_json
+from udit.files import read_json, sync
 from udit.shapes import is_image
 from udit.sim.perturb import condition_name
 from udit.training.runs import read_rollouts, read_run_config
@@ -73,6 +75,13 @@ def export_checkpoint(ckpt_path: str | Path, out: str | Path, evaluations: list[
         "evaluations": evaluation_records(ckpt, checkpoint, evaluations or [], with_sampling(original, None, None)),
         "parameters": original.parameter_counts(),
     }
+    # safetensors refuses tensors that share memory or are not contiguous: the saved copies are plain.
+    meta = {"format": FORMAT, "version": str(FORMAT_VERSION)}
+    weights = {name: safetensors.torch.save({k: v.contiguous().clone() for k, v in state.items()
+                                              if k.startswith(NORMALIZER_PREFIX) == (name == NORMALIZER)}, metadata=meta)
+               for name in (WEIGHTS, NORMALIZER)}
+    # Loading verifies them: a changed byte in the weights (a damaged copy, an edit) is refused, not acted on.
+    config["sha256"] = {name: hashlib.sha256(data).hexdigest() for name, data in weights.items()}
     try:
         text = json.dumps(config, indent=2, allow_nan=False)
     except (TypeError, ValueError) as e:
@@ -81,21 +90,20 @@ def export_checkpoint(ckpt_path: str | Path, out: str | Path, evaluations: list[
     tmp = Path(tempfile.mkdtemp(dir=out.parent, prefix=f".{out.name}."))  # its own, whatever else is there
     try:
         (tmp / CONFIG).write_text(text + "\n")
-        # safetensors refuses tensors that share memory or are not contiguous: the saved copies are plain.
-        networks = {k: v.contiguous().clone() for k, v in state.items() if not k.startswith(NORMALIZER_PREFIX)}
-        ranges = {k: v.contiguous().clone() for k, v in state.items() if k.startswith(NORMALIZER_PREFIX)}
-        meta = {"format": FORMAT, "version": str(FORMAT_VERSION)}
-        # As bytes written by Python, so the files get the user's usual permissions (save_file makes them 0600).
-        (tmp / WEIGHTS).write_bytes(safetensors.torch.save(networks, metadata=meta))
-        (tmp / NORMALIZER).write_bytes(safetensors.torch.save(ranges, metadata=meta))
+        for name, data in weights.items():
+            # As bytes written by Python, so the files get the user's usual permissions (save_file makes them 0600).
+            (tmp / name).write_bytes(data)
         (tmp / CARD).write_text(model_card(config, out.name))
         _check_round_trip(original, tmp)
         tmp.chmod(0o777 & ~_umask())  # mkdtemp makes it private; the folder is meant to be shared
+        for f in [*tmp.iterdir(), tmp]:
+            sync(f)  # on the disk before the folder has its name, as atomic_path does for one file
         try:
             os.rename(tmp, out)
         except OSError:
             raise UditError(f"--out {out}: appeared while the export was written (another export?); "
                             "nothing of this one was kept") from None
+        sync(out.parent)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
@@ -202,12 +210,15 @@ def model_card(config: dict[str, Any], name: str) -> str:
     else:
         source = "demonstrations not recorded beside the checkpoint (no run config.yaml was found)"
     demos = f", {data['n_demos']} of them used for training" if data.get("n_demos") else ""
+    # The Hub reads the front matter as YAML: a quote, bracket or newline in a name read from the checkpoint
+    # stays inside its value (double-quoted and escaped, on one line), never ends it or adds a key or a '---'.
+    tags = ["robotics", "diffusion-policy", "robosuite", str(env), *([str(backbone)] if backbone else [])]
+    quoted = yaml.safe_dump(tags, default_style='"', default_flow_style=True, allow_unicode=True, width=math.inf)
     lines = [
-        "---", "library_name: udit", "pipeline_tag: robotics",
-        f"tags: [robotics, diffusion-policy, robosuite, {env}{', ' + backbone if backbone else ''}]", "---", "",
+        "---", "library_name: udit", "pipeline_tag: robotics", f"tags: {quoted.rstrip()}", "---", "",
         f"# {name}", "",
         f"A {kind} ({'backbone ' + backbone + ', ' if backbone else ''}{n_params / 1e6:.2f}M parameters) for "
-        f"robosuite {env}, exported by udit (`udit export`): EMA weights in "
+        f"robosuite {' '.join(str(env).split())}, exported by udit (`udit export`): EMA weights in "
         f"`{WEIGHTS}`, the normaliser in `{NORMALIZER}`, every argument in `{CONFIG}`.", "",
         "## Training", "",
         f"- data: {source}{demos}; observations {', '.join(data.get('obs_keys') or hp.get('obs_shapes') or [])}",

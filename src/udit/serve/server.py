@@ -232,7 +232,7 @@ def serve_checkpoint(ckpt_path: str, host: str, port: int, token: str | None, de
     import signal
     import threading
 
-    from udit.checkpoints import check_device, load_policy, with_sampling
+    from udit.checkpoints import check_device, load_policy, loaded_line, with_sampling
 
     check_bind(host, token)  # before the checkpoint is read
     if threads < 1:
@@ -243,9 +243,10 @@ def serve_checkpoint(ckpt_path: str, host: str, port: int, token: str | None, de
     # One thread by default, as in-process evaluation acts, so both compute the same arithmetic.
     torch.set_num_threads(threads)
     policy = load_policy(ckpt_path, device)
+    print(loaded_line(policy), flush=True)
     server = PolicyServer(policy, host, port, token, max_message_mb, max_sessions)
     # So a result made through the server says what it evaluated, as udit eval --out does in-process.
-    server.info.update(source=str(ckpt_path), sampling=with_sampling(policy, None, None))
+    server.info.update(source=str(ckpt_path), sha256=policy.loaded_files, sampling=with_sampling(policy, None, None))
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
