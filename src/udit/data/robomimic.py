@@ -8,6 +8,7 @@ steps before and after the demonstration repeat its edge frame.
 from __future__ import annotations
 
 import json
+import math
 import os
 import re
 from dataclasses import dataclass
@@ -156,10 +157,104 @@ def open_robomimic(path: Path) -> h5py.File:
         f = h5py.File(path, "r")
     except OSError as e:
         raise UditError(f"{path}: not a readable HDF5 file ({str(e).splitlines()[0]})") from None
-    if "data" not in f or not any(demo_index(n) >= 0 for n in f["data"]):
+    try:
+        check_contained(path, f)  # before any name is looked up: a lookup follows an external link
+        if "data" not in f or not any(demo_index(n) >= 0 for n in f["data"]):
+            raise UditError(f"{path}: not a robomimic dataset (expected groups data/demo_<i>)")
+    except BaseException:
         f.close()
-        raise UditError(f"{path}: not a robomimic dataset (expected groups data/demo_<i>)")
+        raise
     return f
+
+
+def check_contained(path: Path, f: h5py.File) -> None:
+    """Refuse, in one line naming the dataset, an HDF5 file that is not wholly its own: an external link
+    (to any file, HDF5 or not), a dataset whose raw data lives in another file (``dset.external``:
+    /etc/passwd read as actions) or is a virtual view of others, a soft link to nothing, or a link
+    type HDF5 does not define; and any dataset whose declared shape is not backed by stored data
+    (:func:`check_stored`). Every link is listed without being followed; only hard-linked datasets
+    are opened."""
+    stat = path.stat()
+    version = (str(path.resolve()), stat.st_size, stat.st_mtime_ns)
+    if version in _contained:  # a run opens its file several times (layout, training and validation demos)
+        return
+    links: list[tuple[str, int]] = []  # (name, link type): h5py hands every call the same LinkInfo, refilled
+    f.id.links.visit(lambda name, info: links.append((name.decode(errors="replace"), info.type)), info=True)
+    for name, kind in links:
+        if kind == h5py.h5l.TYPE_EXTERNAL:
+            file, target = (v.decode(errors="replace") for v in f.id.links.get_val(name.encode()))
+            raise UditError(f"{path}: {name} is an external link to {target} in {file}; udit reads only "
+                            "self-contained HDF5 files (copy the data in: h5copy, or h5py's copy)")
+        if kind not in (h5py.h5l.TYPE_HARD, h5py.h5l.TYPE_SOFT):
+            raise UditError(f"{path}: {name} is a user-defined link; udit reads only self-contained HDF5 files")
+    for name, kind in links:
+        if kind == h5py.h5l.TYPE_SOFT:
+            target = f.id.links.get_val(name.encode()).decode(errors="replace")
+            if not _resolves(f, target):
+                raise UditError(f"{path}: {name} is a soft link to {target}, which is not in the file")
+            continue
+        # The low-level API: a file of 4,000 datasets is checked in a fraction of a second, not seconds.
+        dataset = h5py.h5o.open(f.id, name.encode())
+        if not isinstance(dataset, h5py.h5d.DatasetID):
+            continue
+        plist = dataset.get_create_plist()
+        if plist.get_layout() == h5py.h5d.VIRTUAL:
+            raise UditError(f"{path}: {name} is a virtual dataset (a view of other files' data); udit reads only "
+                            "self-contained HDF5 files")
+        if plist.get_external_count():
+            raise UditError(f"{path}: {name} keeps its data outside the file (in "
+                            f"{plist.get_external(0)[0].decode(errors='replace')}); udit reads only self-contained "
+                            "HDF5 files")
+        check_stored(path, name, dataset, plist)
+    _contained.add(version)
+
+
+_contained: set[tuple[str, int, int]] = set()  # the files (path, size, mtime) this process found self-contained
+
+
+def _resolves(f: h5py.File, target: str) -> bool:
+    """Whether a soft link's target is an object of ``f`` (whose external links were refused already)."""
+    try:
+        return target in f
+    except (KeyError, RuntimeError, OSError, ValueError):  # a loop of soft links, a malformed path
+        return False
+
+
+def check_stored(path: Path, name: str, dataset: h5py.h5d.DatasetID, plist: h5py.h5p.PropDCID) -> None:
+    """Refuse a dataset whose declared shape is more than the file stores, before anything is allocated
+    for it: a demo declaring 10**9 steps in a file of kilobytes (its chunks never written read back
+    as zeros) asked for 26 GiB. The rule compares what is declared with what is stored, not sizes:
+    compressed chunks are legitimately far smaller than the data they hold (a black camera frame),
+    so a chunked dataset must have every chunk its shape spans allocated (HDF5 writes a chunk for
+    every one written, whatever its content, so udit collect's, robomimic's and h5py's files have
+    them all), and a contiguous or compact one must store all its bytes. A dataset larger than this
+    machine's memory is refused too: reading it whole could only fail."""
+    shape, kind = dataset.get_space().shape, dataset.get_type()
+    if not shape or 0 in shape or kind.get_class() == h5py.h5t.VLEN or (
+            kind.get_class() == h5py.h5t.STRING and kind.is_variable_str()):
+        return  # scalar or empty, or strings of any length, stored apart from the dataset
+    declared = math.prod(shape) * kind.get_size()
+    if plist.get_layout() == h5py.h5d.CHUNKED:
+        spans = math.prod(-(-n // c) for n, c in zip(shape, plist.get_chunk()))
+        stored = dataset.get_num_chunks()
+        if stored < spans:
+            raise UditError(f"{path}: {name} declares shape {list(shape)} but stores {stored} of the {spans} chunks "
+                            "it spans (the rest would read as zeros); refused before reading it")
+    elif dataset.get_storage_size() < declared:
+        raise UditError(f"{path}: {name} declares shape {list(shape)} ({declared:,} bytes) but stores "
+                        f"{dataset.get_storage_size():,}; refused before reading it")
+    memory = _memory_bytes()
+    if memory and declared > memory:
+        raise UditError(f"{path}: {name} declares shape {list(shape)}, {declared / 2**30:.1f} GiB, more than this "
+                        f"machine's {memory / 2**30:.1f} GiB of memory; refused before reading it")
+
+
+def _memory_bytes() -> int | None:
+    """This machine's physical memory, where the OS says (not on Windows)."""
+    try:
+        return os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):
+        return None
 
 
 def get_dataset(path: Path, group: h5py.Group, key: str) -> h5py.Dataset:
