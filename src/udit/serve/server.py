@@ -243,7 +243,6 @@ def serve_checkpoint(ckpt_path: str, host: str, port: int, token: str | None, de
     # One thread by default, as in-process evaluation acts, so both compute the same arithmetic.
     torch.set_num_threads(threads)
     policy = load_policy(ckpt_path, device)
-    print(loaded_line(policy), flush=True)
     server = PolicyServer(policy, host, port, token, max_message_mb, max_sessions)
     # So a result made through the server says what it evaluated, as udit eval --out does in-process.
     server.info.update(source=str(ckpt_path), sha256=policy.loaded_files, sampling=with_sampling(policy, None, None))
@@ -252,6 +251,7 @@ def serve_checkpoint(ckpt_path: str, host: str, port: int, token: str | None, de
         signal.signal(sig, lambda *_: stop.set())
     print(f"serving {ckpt_path} ({server.info['policy']}) on {server.url}"
           f"{' (token required)' if token else ''}; Ctrl+C stops", flush=True)
+    print(loaded_line(policy), flush=True)  # after the banner, which clients read as the first line
     try:
         server.serve(stop)
     finally:
