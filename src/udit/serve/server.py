@@ -289,7 +289,7 @@ def serve_checkpoint(ckpt_path: str, host: str, port: int, token: str | None, de
     import signal
     import threading
 
-    from udit.checkpoints import check_device, load_policy, with_sampling
+    from udit.checkpoints import check_device, load_policy, loaded_line, with_sampling
 
     check_bind(host, token, curve)  # before the checkpoint is read
     if curve:
@@ -305,12 +305,13 @@ def serve_checkpoint(ckpt_path: str, host: str, port: int, token: str | None, de
     server = PolicyServer(policy, host, port, token, max_message_mb, max_sessions, max_sessions_per_client,
                           out_of_range, curve)
     # So a result made through the server says what it evaluated, as udit eval --out does in-process.
-    server.info.update(source=str(ckpt_path), sampling=with_sampling(policy, None, None))
+    server.info.update(source=str(ckpt_path), sha256=policy.loaded_files, sampling=with_sampling(policy, None, None))
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     print(f"serving {ckpt_path} ({server.info['policy']}) on {server.url}"
           f"{' (token required)' if token else ''}{' (CURVE encrypted)' if curve else ''}; Ctrl+C stops", flush=True)
+    print(loaded_line(policy), flush=True)  # after the banner, which clients read as the first line
     try:
         server.serve(stop)
     finally:
