@@ -83,7 +83,8 @@ def test_fit_then_eval_end_to_end(lift_hdf5: Path, tmp_path: Path, capsys: pytes
     fields = {"seed", "success", "return", "length", "seconds", "error"}
     assert all(set(e) == fields for e in result["episodes"] + record["episodes"])
     assert set(record) - set(result) == {"step", "epoch", "minutes"}
-    assert set(result) - set(record) == {"ckpt_path", "checkpoint", "sha256", "seed", "sampling", "perturb"}
+    assert set(result) - set(record) == {"ckpt_path", "checkpoint", "sha256", "seed", "sampling", "perturb",
+                                         "out_of_range"}
     assert result["perturb"] == []  # evaluated in the unperturbed scene
     last = run / "checkpoints" / "last.ckpt"  # which version of the file was evaluated (it is rewritten)
     assert result["checkpoint"] == {"size": last.stat().st_size, "mtime_ns": last.stat().st_mtime_ns}

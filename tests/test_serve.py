@@ -318,7 +318,9 @@ def test_udit_eval_through_udit_serve_gives_the_in_process_episodes(tmp_path: Pa
         banner = server.stdout.readline()
         assert banner.startswith(f"serving {ckpt} (DiffusionPolicy) on tcp://127.0.0.1:"), server.stderr.read()
         url = banner.split(" on ")[1].split(";")[0]
-        results, conditions = {}, {}
+        # Read here: communicate() reads the pipe itself, past what readline's buffer already holds.
+        loaded = server.stdout.readline().rstrip("\n")
+        results, conditions, hashes = {}, {}, []
         for source in (["--ckpt_path", str(ckpt), "--device", "cpu"], ["--server", url]):
             # And under a robustness condition: the environment is built here in both cases, perturbed alike.
             for perturb in ([], ["--perturb", "distractors=2"]):
@@ -329,10 +331,13 @@ def test_udit_eval_through_udit_serve_gives_the_in_process_episodes(tmp_path: Pa
                 result = json.loads(out.read_text())
                 results[source[0] + " ".join(perturb)] = result["episodes"]
                 conditions[source[0] + " ".join(perturb)] = result["perturb"]
+                hashes.append(result["sha256"])
     finally:
         server.terminate()  # SIGTERM: it stops cleanly
         rest, err = server.communicate(timeout=30)
-    assert server.returncode == 0 and rest.startswith("stopped after ") and "Traceback" not in err, err
+    assert server.returncode == 0 and "Traceback" not in err, err
+    assert loaded == f"loaded {ckpt} (sha256 {hashes[0][str(ckpt)]})" and rest.startswith("stopped after ")
+    assert hashes == [hashes[0]] * 4  # a result through the server names the bytes the server loaded
     strip = {k: [{f: e[f] for f in ("seed", "success", "return", "length")} for e in r] for k, r in results.items()}
     assert strip["--ckpt_path"] == strip["--server"] and [e["length"] for e in strip["--server"]] == [30, 30, 30]
     assert strip["--ckpt_path--perturb distractors=2"] == strip["--server--perturb distractors=2"]
