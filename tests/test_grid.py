@@ -170,8 +170,8 @@ def test_a_killed_grid_run_again_completes_only_the_missing_runs(lift_hdf5: Path
     assert "evaluating" not in again.stdout  # its report found every evaluation cached
 
     # The grid ended with its report: every kept checkpoint of every run over both seed blocks.
-    assert ("| cell | top-3 mean | std | 95% interval | last ckpt mean | top-3 by own score | seeds | episodes per ckpt "
-            "| train min |") in done.stdout
+    assert ("| cell | top-3 mean | std | 95% interval | last ckpt mean | top-3 by own score | seeds | "
+            "episodes per ckpt | train min |") in done.stdout
     out = tmp_path / "runs" / "report"
     rows = list(csv.DictReader((out / "results.csv").open()))
     assert len(rows) == 8 and {r["kind"] for r in rows} == {"best", "last"}  # 1 best (one rollout) + last, x 4

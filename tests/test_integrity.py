@@ -9,8 +9,8 @@ import json
 from pathlib import Path
 
 import pytest
-
 from test_export import POLICIES, fitted, save
+
 from udit.errors import UditError
 
 
@@ -45,7 +45,6 @@ def hostile_files(tmp_path: Path) -> dict[str, tuple[Path, str]]:
     import shutil
 
     import h5py
-    import numpy as np
     from robomimic_layout import published_file
 
     base = published_file(tmp_path / "base.hdf5", "lift", images=False)

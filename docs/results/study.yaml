@@ -60,7 +60,12 @@ intro: |
   from its `last.ckpt` (so far DP-T's seed 1, the symmetric decoder's seeds 1 and 2, and
   `stack-causal` seed 1) draws other random
   numbers from there than an unbroken run would (its checkpoint holds no random generator
-  state); those reruns repeat the cell only within its interval.
+  state); those reruns repeat the cell only within its interval. Every run here acted unclipped:
+  since 2026-12-24 udit clips each action to its training data's range (`--out_of_range clip`,
+  the default of `udit eval` and of the in-training rollouts), which changes an episode only
+  where a policy's action leaves the demonstrations' range, so a rerun on today's udit is
+  expected to repeat a cell within its interval, and episode for episode only where no action
+  left that range.
 
   **Cost.** The study does not fit the 8 hours of this CPU it was planned for. Its grids
   (robustness aside) hold 72 trainings, 32.4 hours of training minutes summed from the

@@ -90,8 +90,9 @@ class EvalSpec:
 def evaluate_checkpoint(ckpt_path: str, spec: EvalSpec) -> Evaluation | None:
     """``udit eval``: the policy of a checkpoint, exported folder or Hub model (hf://) over ``spec``'s seeds;
     prints the sha256 of the files loaded and the result, and writes it to ``spec.out`` in the rollout
-    callback's schema, plus those hashes and the sampling it used (``spec``'s sampler, step count and spacing override the checkpoint's). With
-    ``n_episodes`` 0 only the contact sheet is written, and None is returned."""
+    callback's schema, plus those hashes and the sampling it used (``spec``'s sampler, step count and
+    spacing override the checkpoint's). With ``n_episodes`` 0 only the contact sheet is written, and
+    None is returned."""
     spec.check()
     check_device(spec.device)
     policy = load_policy(ckpt_path, spec.device)

@@ -78,7 +78,8 @@ def export_checkpoint(ckpt_path: str | Path, out: str | Path, evaluations: list[
     # safetensors refuses tensors that share memory or are not contiguous: the saved copies are plain.
     meta = {"format": FORMAT, "version": str(FORMAT_VERSION)}
     weights = {name: safetensors.torch.save({k: v.contiguous().clone() for k, v in state.items()
-                                              if k.startswith(NORMALIZER_PREFIX) == (name == NORMALIZER)}, metadata=meta)
+                                             if k.startswith(NORMALIZER_PREFIX) == (name == NORMALIZER)},
+                                            metadata=meta)
                for name in (WEIGHTS, NORMALIZER)}
     # Loading verifies them: a changed byte in the weights (a damaged copy, an edit) is refused, not acted on.
     config["sha256"] = {name: hashlib.sha256(data).hexdigest() for name, data in weights.items()}

@@ -439,7 +439,8 @@ def _reference(by_cell: dict[str, dict[str, Any]], cell: dict[str, Any] | None,
 def _changes_table(cells: list[dict[str, Any]], relative: str) -> list[str]:
     """Each training's change from its own score under ``relative``, per condition, with its interval."""
     out = [f"Each policy against its own score under `{relative}` (change and 95% interval; one seed: Newcombe's "
-           "over the episodes):", "", "| training | condition | score | change | 95% interval |", "|---|---|---:|---:|---|"]
+           "over the episodes):", "", "| training | condition | score | change | 95% interval |",
+           "|---|---|---:|---:|---|"]
     by_training = {c["training"]: c for c in cells if c.get("perturb") == relative}
     for c in cells:
         ref = by_training.get(c.get("training"))

@@ -199,7 +199,8 @@ def tuning_picks(grid: Grid, scored: dict[str, list[Scored]]) -> dict[str, str]:
         if not all(scored.get(r.name) for r in runs):
             picks.update({r.cell: "undecided" for r in runs})
             continue
-        best = max(runs, key=lambda r: run_score(scored[r.name], grid.protocol.top_k, grid.protocol.rank)[0])  # max keeps the first
+        # max keeps the first
+        best = max(runs, key=lambda r: run_score(scored[r.name], grid.protocol.top_k, grid.protocol.rank)[0])
         picks.update({r.cell: "picked" if r is best else "not picked" for r in runs})
     return picks
 
