@@ -561,7 +561,7 @@ def test_a_rollout_that_fails_on_one_ddp_rank_stops_every_rank_in_one_line(lift_
     """The other rank would otherwise wait in the gather of the rollout's episodes."""
     errors = ddp_errors(FAIL_RANK_1_ROLLOUT, tmp_path, *tiny(lift_hdf5, tmp_path / "runs", "--trainer.max_steps",
                                                              "4", "--rollout.n_episodes", "2",
-                                                             "--rollout.max_steps", "8"))
+                                                             "--rollout.max_steps", "8", "--rollout.n_videos", "0"))
     assert errors == [
         "udit: error: DiffusionPolicy failed at step 0 of seed 100001: RuntimeError: out of memory",
         "udit: error: a rollout failed in another process, whose line says why: every process stopped",

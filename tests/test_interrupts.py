@@ -85,15 +85,6 @@ def udit_lines(lines: list[str]) -> list[str]:
             and "s/it" not in line and not line.startswith(("collect ", "Epoch ", "rollout"))]
 
 
-@pytest.fixture(scope="module")
-def demos(tmp_path_factory: pytest.TempPathFactory) -> Path:
-    from udit.sim.collect import collect
-
-    out = tmp_path_factory.mktemp("interrupts") / "lift4.hdf5"
-    collect("Lift", 4, out, seed=0, progress=False)
-    return out
-
-
 @pytest.mark.parametrize("signum, code, said", [(signal.SIGINT, 130, "udit collect: interrupted by Ctrl+C"),
                                                 (signal.SIGTERM, 143, "udit collect: stopped by SIGTERM")])
 def test_collect_with_workers_stops_in_one_line_and_writes_nothing(signum: int, code: int, said: str,
@@ -111,10 +102,10 @@ def test_collect_with_workers_stops_in_one_line_and_writes_nothing(signum: int, 
 
 @pytest.mark.slow
 def test_ctrl_c_in_a_fit_saves_last_ckpt_keeps_the_run_and_exits_130_and_eval_stops_in_one_line(
-        demos: Path, tmp_path: Path) -> None:
+        lift_hdf5: Path, tmp_path: Path) -> None:
     # Rollouts at every epoch, in two workers: most of the fit is spent in them, where SIGINT had
     # ended it with exit 1 before its first checkpoint and deleted the run folder.
-    udit = Udit("fit", "--data.path", str(demos), "--model.width", "16", "--model.head_dim", "8",
+    udit = Udit("fit", "--data.path", str(lift_hdf5), "--model.width", "16", "--model.head_dim", "8",
                 "--data.batch_size", "32", "--trainer.max_steps", "100000", "--trainer.default_root_dir", "runs",
                 "--rollout.every_n_epochs", "1", "--rollout.n_episodes", "20", "--rollout.n_workers", "2",
                 "--rollout.max_steps", "100", "--rollout.n_videos", "0", "--data.num_workers", "1", cwd=tmp_path)
