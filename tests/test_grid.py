@@ -75,7 +75,7 @@ def test_an_explicit_cell_list_runs_only_those_cells(tmp_path: Path) -> None:
     ({"protocol": {"blocks": 3}}, "protocol takes episodes, seed_blocks, top_k, max_steps, n_workers, last, rank; "
                                   "got ['blocks']"),
     ({"protocol": {"rank": "best"}}, "protocol.rank must be one of rollouts, own, got 'best'"),
-    ({"base": "nope.yaml"}, "base 'nope.yaml': no such config"),
+    ({"base": "nope.yaml"}, "base 'nope.yaml': no such config ("),
     ({"axes": {"block": []}}, "axes.block must map each value name to a list of flags"),
     ({"axes": {"block": {"a": "--model.block=film"}}}, "axes.block.a must be a list of udit fit flags"),
     ({"cells": [{"block": "film", "decoder": "symmetric"}]}, "cells[0].block: 'film' is not one of adaln, cross_attn"),

@@ -14,6 +14,7 @@ import pytest
 import yaml
 
 from udit import shipped
+from udit.errors import UditError
 from udit.study.grid import load_grid
 from udit.training.cli import UditCLI
 
@@ -35,6 +36,23 @@ def test_a_shipped_config_is_found_by_name_from_any_directory(tmp_path: Path, mo
     assert parsed("--config", "cpu/dit") == by_name == parsed("--config=udit://cpu/dit.yaml")
     assert load_grid("grid/pilot.yaml").path == ROOT / "configs" / "grid" / "pilot.yaml"
     assert list(tmp_path.iterdir()) == []
+
+
+def test_a_grid_file_of_ones_own_names_shipped_configs_by_name(tmp_path: Path) -> None:
+    """A grid written in an empty folder bases itself on udit.yaml and swaps in cpu/dit as --config
+    does; a config beside the grid file still wins, and a name that is neither is one line."""
+    grid = tmp_path / "mine.yaml"
+    grid.write_text(yaml.safe_dump({"base": "udit.yaml", "axes": {"backbone": {
+        "udit": [], "dit": ["--config", "cpu/dit"]}}, "seeds": [0]}))
+    runs = load_grid(grid).runs
+    shipped_base = str(ROOT / "configs" / "udit.yaml")
+    assert [r.args[1:3] for r in runs] == [["--config", shipped_base]] * 2
+    assert str(ROOT / "configs" / "cpu" / "dit.yaml") in next(r for r in runs if r.cell == "dit").args
+    (tmp_path / "udit.yaml").write_text("model:\n  width: 24\n")
+    assert load_grid(grid).runs[0].args[1:3] == ["--config", str(tmp_path / "udit.yaml")]
+    grid.write_text(yaml.safe_dump({"base": "nope.yaml", "axes": {"backbone": {"udit": []}}, "seeds": [0]}))
+    with pytest.raises(UditError, match=r"mine.yaml: base 'nope.yaml': no such config \(.*nope.yaml, nor a shipped "):
+        load_grid(grid)
 
 
 def test_a_file_on_disk_wins_and_the_prefix_always_means_the_shipped_one(tmp_path: Path,

@@ -190,9 +190,7 @@ def load_grid(path: str | Path, root: str | Path | None = None) -> Grid:
     bases = [bases] if isinstance(bases, str) else bases
     if not bases or not all(isinstance(b, str) for b in bases):
         raise UditError(f"{path}: base must be a config path or a list of them, relative to the grid file")
-    for base in bases:
-        if not (path.parent / base).is_file():
-            raise UditError(f"{path}: base {base!r}: no such config ({path.parent / base})")
+    bases = [_config(path, "base", base) for base in bases]
     flags = _flag_list(path, "flags", spec.get("flags", []))
     axes = spec.get("axes")
     if not isinstance(axes, dict) or not axes:
@@ -240,7 +238,7 @@ def load_grid(path: str | Path, root: str | Path | None = None) -> Grid:
         tags = [f"{a}={v}" for a, v in values.items() if a != PERTURB]
         for seed in seeds:
             folder = root / training / f"seed{seed}"
-            args = ["fit", *[a for b in bases for a in ("--config", str(path.parent / b))], *cell_configs, *flags,
+            args = ["fit", *[a for b in bases for a in ("--config", b)], *cell_configs, *flags,
                     *cell_flags,
                     "--seed_everything", str(seed), "--trainer.default_root_dir", str(folder),
                     "--wandb.name", f"{name}/{training}/seed{seed}", "--wandb.group", name,
@@ -341,6 +339,18 @@ def _tune(path: Path, spec: Any, axes: dict[str, Any], seeds: list[int]) -> Tune
     return Tune(tuple(map(str, tuned)), spec["seed"])
 
 
+def _config(path: Path, key: str, given: str) -> str:
+    """A config a grid file names: relative to the grid file where such a file is, else a shipped
+    config of that name (``udit.yaml``, ``cpu/dit``), as ``--config`` finds them from any directory."""
+    if (path.parent / given).is_file():
+        return str(path.parent / given)
+    found = shipped.resolve(given)  # given itself where it names no shipped config
+    if found != given:
+        return found
+    raise UditError(f"{path}: {key} {given!r}: no such config ({path.parent / given}, nor a shipped one: udit "
+                    "configs lists them)")
+
+
 def _flag_list(path: Path, key: str, value: Any) -> list[str]:
     """A flag set, with each ``--config`` path taken relative to the grid file, as ``base`` is."""
     if not isinstance(value, list) or not all(isinstance(v, (str, int, float)) for v in value):
@@ -349,9 +359,7 @@ def _flag_list(path: Path, key: str, value: Any) -> list[str]:
     for i, flag in enumerate(flags):
         config = flags[i + 1] if flag == "--config" and i + 1 < len(flags) else flag.removeprefix("--config=")
         if config != flag or flag == "--config":
-            if not (path.parent / config).is_file():
-                raise UditError(f"{path}: {key}: --config {config}: no such config ({path.parent / config})")
-            resolved = str(path.parent / config)
+            resolved = _config(path, f"{key}: --config", config)
             if flag == "--config":
                 flags[i + 1] = resolved
             else:
