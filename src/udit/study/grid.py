@@ -4,7 +4,7 @@ A grid file names the configs every run starts from, named axes of flag sets, th
 the runs go::
 
     name: ablations_cpu
-    base: ../udit.yaml                 # one config or a list, relative to this file
+    base: ../udit.yaml                 # one config or a list, relative to this file (or shipped: udit.yaml)
     flags: [--trainer.max_steps, "2000"]
     axes:
       block:
@@ -189,7 +189,8 @@ def load_grid(path: str | Path, root: str | Path | None = None) -> Grid:
     bases = spec.get("base")
     bases = [bases] if isinstance(bases, str) else bases
     if not bases or not all(isinstance(b, str) for b in bases):
-        raise UditError(f"{path}: base must be a config path or a list of them, relative to the grid file")
+        raise UditError(f"{path}: base must be a config path or a list of them, relative to the grid file (or a "
+                        "shipped config's name)")
     bases = [_config(path, "base", base) for base in bases]
     flags = _flag_list(path, "flags", spec.get("flags", []))
     axes = spec.get("axes")
