@@ -11,7 +11,6 @@ import logging
 import os
 import signal
 import sys
-import threading
 from collections.abc import Iterator
 from dataclasses import replace
 from pathlib import Path
@@ -570,14 +569,10 @@ STOPPED_BY_SIGTERM = ("collect", "data", "eval")  # grid handles its own (its fi
 def _sigterm_raises(on: bool) -> Iterator[None]:
     """Within the block, a SIGTERM raises :class:`Terminated` (``on``, in the main thread, which alone
     sets handlers); the handler before it is put back after, for a caller of main() in-process."""
-    if not on or threading.current_thread() is not threading.main_thread():
+    from udit.files import handling
+
+    with handling(signal.SIGTERM, _terminated) if on else contextlib.nullcontext():
         yield
-        return
-    previous = signal.signal(signal.SIGTERM, _terminated)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGTERM, previous)
 
 
 def _terminated(signum: int, frame: Any) -> None:

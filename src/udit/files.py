@@ -1,5 +1,5 @@
-"""Files: JSON in and out, atomic writes, output-path checks, process liveness and the
-cross-process lock.
+"""Files: JSON in and out, atomic writes, output-path checks, process liveness, the
+cross-process lock and a signal handler for the length of a block.
 
 Every result udit writes (JSON records, CSVs, pages, plots, checkpoints, datasets) goes through
 :func:`atomic_path`: the content is written to a temporary file beside the target, flushed to the
@@ -17,10 +17,11 @@ import json
 import os
 import re
 import shutil
+import signal
 import socket
 import threading
 import uuid
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
@@ -198,3 +199,18 @@ def exclusive(lock_file: Path, waiting: str) -> Iterator[None]:
 
 
 _held: dict[tuple[str, int], int] = {}  # the locks this process holds: (lock file, thread) -> depth
+
+
+@contextlib.contextmanager
+def handling(signum: int, handler: Callable[[int, Any], None]) -> Iterator[None]:
+    """``handler`` for ``signum`` within the block, the handler before it put back after (a caller of
+    udit's main() in-process keeps its own). Off the main thread, where ``signal.signal`` raises,
+    nothing is installed."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    previous = signal.signal(signum, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signum, previous)

@@ -10,7 +10,6 @@ import os
 import re
 import signal
 import socket
-import threading
 import uuid
 from collections.abc import Callable, Iterator
 from functools import partial
@@ -25,7 +24,7 @@ from lightning.pytorch.utilities.exceptions import SIGTERMException
 from lightning.pytorch.utilities.rank_zero import rank_zero_info, rank_zero_only, rank_zero_warn
 
 from udit.errors import UditError
-from udit.files import atomic_path, link_over, remove_stale_tmps, write_text
+from udit.files import atomic_path, handling, link_over, remove_stale_tmps, write_text
 
 WANDB_ID_FILE = "wandb_run_id"
 ROLLOUTS = "rollouts.jsonl"  # one line per in-training rollout (udit.training.callback)
@@ -204,14 +203,8 @@ def ctrl_c_as_sigterm() -> Iterator[None]:
             said.disabled = disabled
 
     _ctrl_c.clear()  # a fit stopped earlier in this process (a notebook) says nothing of this one
-    if threading.current_thread() is not threading.main_thread():  # only the main thread sets handlers
+    with handling(signal.SIGINT, handler):
         yield
-        return
-    previous = signal.signal(signal.SIGINT, handler)
-    try:
-        yield
-    finally:
-        signal.signal(signal.SIGINT, previous)
 
 
 def stop_name() -> str:
