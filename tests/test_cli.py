@@ -84,8 +84,8 @@ def test_fit_then_eval_end_to_end(lift_hdf5: Path, tmp_path: Path, capsys: pytes
     assert all(set(e) == fields for e in result["episodes"] + record["episodes"])
     assert set(record) - set(result) == {"step", "epoch", "minutes"}
     assert set(result) - set(record) == {"ckpt_path", "checkpoint", "sha256", "seed", "sampling", "perturb",
-                                         "out_of_range"}
-    assert result["perturb"] == []  # evaluated in the unperturbed scene
+                                         "out_of_range", "acting"}
+    assert result["perturb"] == [] and result["acting"] == "frozen"  # unperturbed, one graph per chunk
     last = run / "checkpoints" / "last.ckpt"  # which version of the file was evaluated (it is rewritten)
     assert result["checkpoint"] == {"size": last.stat().st_size, "mtime_ns": last.stat().st_mtime_ns}
     assert result["sampling"] == {"objective": "epsilon", "sampler": "ddim", "num_inference_steps": 10,

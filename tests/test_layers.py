@@ -3,7 +3,8 @@
 ground      errors, registry, shapes, actions (the action codec), normalizer, chunking, files, shipped: no
             network, data or simulator code
 nn          networks: the ground only
-policy      the policies, their samplers and checkpoint loading: nn and the ground, never data or sim
+policy      the policies, their samplers, frozen acting and checkpoint loading: nn and the ground, never data
+            or sim
 data        robomimic files: the ground only, never nn or sim
 sim         environments, experts, episodes, rollouts: the ground and data, never a policy's code
 evaluation  udit eval's pipeline: everything below it
@@ -39,7 +40,7 @@ ALLOWED = {name: below | {name} for name, below in BELOW.items()}
 def layer(module: str) -> str:
     if module in GROUND:
         return "ground"
-    if module in ("udit.policy", "udit.samplers", "udit.checkpoints"):
+    if module in ("udit.policy", "udit.samplers", "udit.frozen", "udit.checkpoints"):
         return "policy"
     if module in ("udit.evaluation", "udit.cli"):
         return module.split(".")[1]

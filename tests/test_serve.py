@@ -320,7 +320,8 @@ def test_udit_eval_through_udit_serve_gives_the_in_process_episodes(tmp_path: Pa
         url = banner.split(" on ")[1].split(";")[0]
         # Read here: communicate() reads the pipe itself, past what readline's buffer already holds.
         loaded = server.stdout.readline().rstrip("\n")
-        results, conditions, hashes = {}, {}, []
+        acting = server.stdout.readline().rstrip("\n")
+        results, conditions, hashes, records = {}, {}, [], []
         for source in (["--ckpt_path", str(ckpt), "--device", "cpu"], ["--server", url]):
             # And under a robustness condition: the environment is built here in both cases, perturbed alike.
             for perturb in ([], ["--perturb", "distractors=2"]):
@@ -332,12 +333,14 @@ def test_udit_eval_through_udit_serve_gives_the_in_process_episodes(tmp_path: Pa
                 results[source[0] + " ".join(perturb)] = result["episodes"]
                 conditions[source[0] + " ".join(perturb)] = result["perturb"]
                 hashes.append(result["sha256"])
+                records.append(result)
     finally:
         server.terminate()  # SIGTERM: it stops cleanly
         rest, err = server.communicate(timeout=30)
     assert server.returncode == 0 and "Traceback" not in err, err
     assert loaded == f"loaded {ckpt} (sha256 {hashes[0][str(ckpt)]})" and rest.startswith("stopped after ")
     assert hashes == [hashes[0]] * 4  # a result through the server names the bytes the server loaded
+    assert acting.startswith("acting: frozen") and {r["acting"] for r in records} == {"frozen"}
     strip = {k: [{f: e[f] for f in ("seed", "success", "return", "length")} for e in r] for k, r in results.items()}
     assert strip["--ckpt_path"] == strip["--server"] and [e["length"] for e in strip["--server"]] == [30, 30, 30]
     assert strip["--ckpt_path--perturb distractors=2"] == strip["--server--perturb distractors=2"]

@@ -31,15 +31,20 @@ from udit.files import sha256
 from udit.policy import DiffusionPolicy, Policy, policy_classes
 
 
-def load_policy(ckpt_path: str | Path, device: str = "cpu") -> Policy:
+def load_policy(ckpt_path: str | Path, device: str = "cpu", acting: str = "frozen") -> Policy:
     """The policy of a udit checkpoint, exported folder or Hub model (``hf://owner/name[@revision]``),
-    of whichever class trained it, in eval mode with its EMA weights. A path that does not exist is an
-    error, never a Hub lookup.
+    of whichever class trained it, in eval mode with its EMA weights, acting ``frozen`` (its chunks
+    from one ONNX Runtime graph of these weights, :meth:`udit.policy.Policy.set_acting`) or ``eager``.
+    A path that does not exist is an error, never a Hub lookup.
 
     A checkpoint is read with ``weights_only=True`` (tensors and plain data only: a pickled payload is
     refused, never run), a folder with ``json`` and ``safetensors``; the policy class is looked up among
     udit's policies, never imported by name.
     """
+    return _load(ckpt_path, device).set_acting(acting)
+
+
+def _load(ckpt_path: str | Path, device: str) -> Policy:
     text = str(ckpt_path)
     if text.startswith(HUB_PREFIX):  # the Hub only when asked for by name: never for a path that is missing
         repo = text.removeprefix(HUB_PREFIX)

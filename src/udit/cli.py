@@ -113,6 +113,11 @@ def data_main(argv: list[str]) -> None:
           f"({done['size']} px, {done['fps']} fps)")
 
 
+ACTING_HELP = ("frozen: each chunk from one ONNX Runtime graph of the checkpoint's fixed weights, traced once "
+               "(a sampler that draws noise at every step, ddpm, or a GPU acts eagerly, and says so); eager: "
+               "PyTorch, op by op, as training's rollouts act")
+
+
 def eval_main(argv: list[str]) -> None:
     """udit eval: success rate of a checkpoint (or of a policy udit serve serves) over seeded robosuite episodes."""
     p = ToolParser(prog="udit eval", description=eval_main.__doc__)
@@ -139,6 +144,7 @@ def eval_main(argv: list[str]) -> None:
     p.add_argument("--out_of_range", choices=["clip", "report"], default="clip",
                    help="action values outside the training data's range: clip them to it, or send them as they "
                         "are and count them (report)")
+    p.add_argument("--acting", choices=["frozen", "eager"], default="frozen", help=ACTING_HELP)
     videos = p.add_argument_group("videos", "film the first N episodes")
     videos.add_argument("--video", type=int, default=0, metavar="N",
                    help="film the first N episodes as mp4 files in --video_dir")
@@ -190,7 +196,7 @@ def _eval_spec(a: argparse.Namespace) -> Any:
                     video_size=a.video_size, video_fps=a.video_fps, perturb=a.perturb or [],
                     contact_sheet=a.contact_sheet, device=a.device if a.server else _device(a.device),
                     sampler=a.sampler, num_inference_steps=a.num_inference_steps, timestep_spacing=a.timestep_spacing,
-                    out_of_range=a.out_of_range)
+                    out_of_range=a.out_of_range, acting=a.acting)
 
 
 def _eval_through_server(p: ToolParser, a: argparse.Namespace, argv: list[str]) -> None:
@@ -199,7 +205,7 @@ def _eval_through_server(p: ToolParser, a: argparse.Namespace, argv: list[str]) 
     # The served policy samples as the server loaded it, one request at a time: these flags have no say here.
     local = flags_given(argv, ("--n_workers", "--n_envs", "--device", "--sampler", "--model.sampler",
                                "--num_inference_steps", "--model.num_inference_steps", "--timestep_spacing",
-                               "--model.timestep_spacing", "--out_of_range"))
+                               "--model.timestep_spacing", "--out_of_range", "--acting"))
     if local:
         p.error(f"{local[0]} applies to a policy evaluated here, not to --server (the server samples as its "
                 "checkpoint was trained, clips or reports as its --out_of_range says, and answers one request at "
@@ -244,12 +250,13 @@ def serve_main(argv: list[str]) -> None:
     p.add_argument("--out_of_range", choices=["clip", "report"], default="clip",
                    help="action values outside the training data's range: clip them to it, or send them as they "
                         "are (report); each reply counts them")
+    p.add_argument("--acting", choices=["frozen", "eager"], default="frozen", help=ACTING_HELP)
     p.add_argument("--threads", type=int, default=1, help="torch threads (1: the arithmetic of in-process udit eval)")
     a = p.parse_args(argv)
     from udit.serve.server import serve_checkpoint
 
     serve_checkpoint(a.ckpt_path, a.host, a.port, _token(a, "udit serve"), _device(a.device), a.max_message_mb,
-                     a.max_sessions, a.threads, a.max_sessions_per_client, a.out_of_range, a.curve_keys)
+                     a.max_sessions, a.threads, a.max_sessions_per_client, a.out_of_range, a.curve_keys, a.acting)
 
 
 def keygen_main(argv: list[str]) -> None:

@@ -47,6 +47,7 @@ class EvalSpec:
     num_inference_steps: int | None = None
     timestep_spacing: str | None = None
     out_of_range: str = "clip"  # or report: action values outside the training range are sent as they are
+    acting: str = "frozen"  # or eager (udit.policy.Policy.set_acting)
 
     @property
     def seeds(self) -> list[int]:
@@ -95,9 +96,10 @@ def evaluate_checkpoint(ckpt_path: str, spec: EvalSpec) -> Evaluation | None:
     None is returned."""
     spec.check()
     check_device(spec.device)
-    policy = load_policy(ckpt_path, spec.device)
+    policy = load_policy(ckpt_path, spec.device, spec.acting)
     print(loaded_line(policy), flush=True)
     sampling = with_sampling(policy, spec.sampler, spec.num_inference_steps, spec.timestep_spacing)
+    print(policy.acting_line(), flush=True)  # after the sampling it applies to is set
     policy.set_out_of_range(spec.out_of_range)
     env_args = policy.hparams.get("env_args")
     if not env_args:
@@ -105,7 +107,7 @@ def evaluate_checkpoint(ckpt_path: str, spec: EvalSpec) -> Evaluation | None:
     ckpt = Path(ckpt_path)
     local = ckpt.exists()  # else a Hub model (hf://): its videos and a rescued result go to the working folder
     record = {"ckpt_path": str(ckpt_path), "checkpoint": file_stamp(ckpt), "sha256": policy.loaded_files,
-              "seed": spec.seed, "sampling": sampling}
+              "seed": spec.seed, "sampling": sampling, "acting": policy.acting}
     return evaluate_agent(policy, env_args, spec, str(ckpt_path), record, stem=ckpt.stem,
                           folder=run_folder(ckpt) if local else Path("."),
                           rescue_folder=ckpt.parent if local else Path("."))

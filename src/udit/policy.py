@@ -32,7 +32,7 @@ from diffusers.optimization import get_cosine_schedule_with_warmup
 from torch import Tensor
 
 from udit import actions as actions_lib
-from udit import registry
+from udit import frozen, registry
 from udit.chunking import ChunkGeometry
 from udit.errors import ArgumentError, UditError
 from udit.nn.act import ACTTransformer
@@ -72,6 +72,8 @@ OBS_LIMIT = 100.0
 BACKBONE_CONTRACT = {"action_dim", "horizon", "cond_dim", "n_obs_steps"}
 # What a policy does with an action value outside its training data's range (Policy.env_actions).
 OUT_OF_RANGE = ("clip", "report")
+# How a trained policy computes its chunks (Policy.set_acting).
+ACTING = ("frozen", "eager")
 
 
 class Policy(L.LightningModule, abc.ABC):
@@ -90,6 +92,11 @@ class Policy(L.LightningModule, abc.ABC):
     out_of_range: str = "clip"
     out_of_range_values: int = 0
     last_out_of_range: int = 0
+    # Set by set_acting, as out_of_range is.
+    acting: str = "eager"
+    acting_asked: str = "eager"
+    acting_note: str | None = None
+    _frozen: frozen.FrozenFunction | None = None
 
     def __init__(
         self,
@@ -260,7 +267,11 @@ class Policy(L.LightningModule, abc.ABC):
             raise UditError("the policy's normaliser was never fitted: train it (udit fit) before acting")
         obs = {k: v.to(self.device) for k, v in obs.items()}
         self.check_observations(obs)
-        return self.normalizer.unnormalize("action", self.normalized_chunk(self.condition(obs), generator))
+        if self._frozen is not None:
+            chunk = self._frozen(*self.chunk_inputs(obs, generator)).to(self.device)
+        else:
+            chunk = self.normalized_chunk(self.condition(obs), generator)
+        return self.normalizer.unnormalize("action", chunk)
 
     def check_observations(self, obs: dict[str, Tensor]) -> None:
         """Refuse a low-dim observation far outside what the policy was trained on: normalised, the
@@ -280,6 +291,51 @@ class Policy(L.LightningModule, abc.ABC):
         ``absolute_6d`` chunks are 10 wide and come back as the controller's 7). ``generator`` may be
         a list, one per row: row i's noise is then what it would be in a batch of its own."""
         return self.env_actions(self.env_chunk(obs, generator)[:, self.geometry.executed])
+
+    # ---- frozen acting (udit.frozen): where the weights no longer change ----------------------------
+
+    def set_acting(self, mode: str) -> Policy:
+        """``frozen``: every chunk from one graph of fixed weights run by ONNX Runtime (``udit eval``,
+        ``udit serve`` and the grid's scoring, where the weights do not change); where this policy
+        cannot be frozen, it acts eagerly and :attr:`acting_note` says why. ``eager``: PyTorch, op by
+        op, as in training's rollouts of the live EMA weights. :meth:`acting_line` says which."""
+        if mode not in ACTING:
+            raise UditError(f"--acting {mode!r}: expected one of {', '.join(ACTING)}")
+        self.acting_asked, self._frozen, self.acting, self.acting_note = mode, None, "eager", None
+        if mode == "frozen":
+            self.acting_note = frozen.unavailable() or self.cannot_freeze()
+            if self.acting_note is None:
+                self._frozen, self.acting = frozen.FrozenFunction(self, self.chunk_from), "frozen"
+        return self
+
+    def prepare_acting(self, batch: int = 1) -> None:
+        """Trace the frozen graph for ``batch`` observations now rather than at the first chunk."""
+        if self._frozen is None:
+            return
+        obs = {k: torch.zeros(batch, self.geometry.n_obs_steps, *s, dtype=torch.uint8 if is_image(s) else torch.float32)
+               for k, s in (self.hparams.obs_shapes or {}).items() if k in self.obs_encoder.keys}
+        self._frozen.prepare(*self.chunk_inputs(obs, torch.Generator().manual_seed(0)))
+
+    def acting_line(self) -> str:
+        """The line ``udit eval`` and ``udit serve`` print of how the policy acts."""
+        if self.acting == "frozen":
+            return "acting: frozen (one ONNX Runtime graph per chunk)"
+        why = f": frozen acting does not apply, {self.acting_note}" if self.acting_note else ""
+        return f"acting: eager (PyTorch){why}"
+
+    def cannot_freeze(self) -> str | None:
+        """Why this policy's chunks cannot be one frozen graph, or None."""
+        if self.device.type != "cpu":
+            return f"ONNX Runtime runs udit's graphs on the CPU, and this policy is on {self.device}"
+        return None
+
+    def chunk_inputs(self, obs: dict[str, Tensor], generator: Generators) -> list[Tensor]:
+        """What the frozen graph takes for one chunk: the observations [B, To, ...] in encoder order."""
+        return [obs[k] for k in self.obs_encoder.keys]
+
+    def chunk_from(self, *inputs: Tensor) -> Tensor:
+        """The normalised chunk of :meth:`chunk_inputs`' tensors: the function the frozen graph traces."""
+        return self.normalized_chunk(self.condition(dict(zip(self.obs_encoder.keys, inputs, strict=True))))
 
     def set_out_of_range(self, mode: str) -> Policy:
         """``clip`` (the default) or ``report`` the action values outside the training data's range
@@ -491,7 +547,8 @@ class DiffusionPolicy(Policy):
         self.sampler = registry.build_with("scheduler", args["sampler"], {}, self.sampler_knobs(args), {})
         for key in changes:
             self.hparams[key] = args[key]
-        return self
+        # A frozen graph holds the old sampler's steps; and whether the new one can be frozen is its own.
+        return self.set_acting(self.acting_asked)
 
     @staticmethod
     def backbone_knobs(args: dict[str, Any]) -> dict[str, Knob]:
@@ -518,17 +575,38 @@ class DiffusionPolicy(Policy):
     @torch.inference_mode()
     def normalized_chunk(self, cond: Tensor, generator: Generators = None) -> Tensor:
         """Sample a whole chunk [B, horizon, Da] (normalised units) from Gaussian noise."""
-        hp = self.hparams
-        x = gaussian((len(cond), hp.horizon, hp.action_dim), cond.device, generator)
-        self.sampler.set_timesteps(hp.num_inference_steps)
+        return self.denoise(self.noise(len(cond), cond.device, generator), cond, generator)
+
+    def noise(self, batch: int, device: torch.device, generator: Generators) -> Tensor:
+        """The Gaussian noise [B, horizon, Da] a chunk is sampled from."""
+        return gaussian((batch, self.hparams.horizon, self.hparams.action_dim), device, generator)
+
+    def denoise(self, x: Tensor, cond: Tensor, generator: Generators = None) -> Tensor:
+        """The sampler's steps from the noise ``x`` [B, horizon, Da] to the chunk, given encoder features."""
+        self.sampler.set_timesteps(self.hparams.num_inference_steps)
         steps = self.sampler.timesteps
         conditions = self.step_conditions(steps.to(cond.device), cond)
-        network = self.network()
+        network = self.noise_net if torch.onnx.is_in_onnx_export() else self.network()
         for t, conditioning in zip(steps, conditions, strict=True):
             t_batch = t.to(cond.device).expand(len(cond))
             prediction = network(x, t_batch, cond) if conditioning is None else network(x, t_batch, cond, conditioning)
             x = self.sampler.step(prediction, t, x, generator=generator).prev_sample
         return x
+
+    def cannot_freeze(self) -> str | None:
+        if not getattr(registry.get("scheduler", self.hparams.sampler), "deterministic", False):
+            return (f"the {self.hparams.sampler} sampler draws fresh noise at every step (a deterministic one, "
+                    "e.g. --sampler ddim, is frozen whole)")
+        return super().cannot_freeze()
+
+    def chunk_inputs(self, obs: dict[str, Tensor], generator: Generators) -> list[Tensor]:
+        """The initial noise, drawn here from ``generator`` as eager sampling draws it, then the observations:
+        a deterministic sampler draws nothing else, so the frozen chunk is the eager one."""
+        first = obs[self.obs_encoder.keys[0]]
+        return [self.noise(len(first), first.device, generator), *super().chunk_inputs(obs, generator)]
+
+    def chunk_from(self, noise: Tensor, *obs: Tensor) -> Tensor:
+        return self.denoise(noise, self.condition(dict(zip(self.obs_encoder.keys, obs, strict=True))))
 
     def step_conditions(self, steps: Tensor, cond: Tensor, max_rows: int = 256) -> list[Any]:
         """What the noise network takes from each sampling step and the observations, computed for

@@ -34,11 +34,14 @@ from udit.registry import register
 T = TypeVar("T", bound=Callable[..., Any])
 
 
-def samples(objective: str) -> Callable[[T], T]:
-    """Mark a registered scheduler as a sampler for ``objective``'s networks."""
+def samples(objective: str, deterministic: bool = True) -> Callable[[T], T]:
+    """Mark a registered scheduler as a sampler for ``objective``'s networks; ``deterministic`` if its
+    steps draw no noise (the chunk is a function of the initial noise alone, so a frozen graph of the
+    whole loop samples it: :mod:`udit.frozen`)."""
 
     def decorator(factory: T) -> T:
         factory.objective = objective  # type: ignore[attr-defined]
+        factory.deterministic = deterministic  # type: ignore[attr-defined]
         return factory
 
     return decorator
@@ -98,11 +101,27 @@ class Flow:
 CLIP_X0 = dict(thresholding=True, dynamic_thresholding_ratio=0.995, sample_max_value=1.0)
 
 
+class _Clamped:
+    """Thresholding at ``sample_max_value`` 1 as the clamp it is: diffusers clamps the quantile it
+    computes to [1, sample_max_value], so at 1 the quantile never matters and the result is
+    ``clamp(x, -1, 1)``, bit for bit. Without the quantile the loop also exports to ONNX, which
+    has no quantile operator (frozen acting, :mod:`udit.frozen`)."""
+
+    def _threshold_sample(self, sample: Tensor) -> Tensor:
+        if self.config.sample_max_value != 1.0:
+            return super()._threshold_sample(sample)  # type: ignore[misc]
+        return torch.clamp(sample, -1.0, 1.0)
+
+
+class _DPMSolver(_Clamped, DPMSolverMultistepScheduler):
+    pass
+
+
 TIMESTEP_SPACINGS = ("leading", "linspace", "trailing")
 
 
 @register("scheduler", "ddpm")
-@samples("epsilon")
+@samples("epsilon", deterministic=False)
 def ddpm(num_train_timesteps: int = 100, beta_schedule: str = "squaredcos_cap_v2",
          timestep_spacing: str | None = None) -> DDPMScheduler:
     """Diffusion Policy's DDPM: 100 steps, squared-cosine betas, clipped epsilon prediction."""
@@ -127,13 +146,13 @@ def dpm_solver(num_train_timesteps: int = 100, beta_schedule: str = "squaredcos_
                timestep_spacing: str | None = None) -> DPMSolverMultistepScheduler:
     """DPM-Solver++ (2nd order, multistep), first order on its last step, as diffusers recommends
     for fewer than 15 steps; its clean-chunk predictions are clipped to [-1, 1] as DDPM's are."""
-    return DPMSolverMultistepScheduler(num_train_timesteps=num_train_timesteps, beta_schedule=beta_schedule,
+    return _DPMSolver(num_train_timesteps=num_train_timesteps, beta_schedule=beta_schedule,
                                        prediction_type="epsilon", algorithm_type="dpmsolver++", solver_order=2,
                                        lower_order_final=True, timestep_spacing=timestep_spacing or "linspace",
                                        **CLIP_X0)
 
 
-class _UniPC(UniPCMultistepScheduler):
+class _UniPC(_Clamped, UniPCMultistepScheduler):
     """UniPC is deterministic: its step takes no generator, which the policy passes to every sampler."""
 
     def step(self, model_output: Tensor, timestep: Any, sample: Tensor, generator: Any = None) -> Any:

@@ -28,6 +28,7 @@ def evaluate_server(url: str, token: str | None, spec: EvalSpec, timeout_s: floa
             raise UditError(f"--server {url}: the served policy has no env_args to build its environment")
         # The server's own account of what it loaded (its files' sha256), as udit eval --out records in-process.
         record = {"server": client.url, "policy": client.info.get("policy"), "ckpt_path": client.info.get("source"),
-                  "sha256": client.info.get("sha256"), "seed": spec.seed, "sampling": client.info.get("sampling")}
+                  "sha256": client.info.get("sha256"), "seed": spec.seed, "sampling": client.info.get("sampling"),
+                  "acting": client.info.get("acting")}
         return evaluate_agent(client, env_args, spec, client.url, record, stem="server", folder=Path("."),
                               rescue_folder=Path("."))

@@ -283,7 +283,7 @@ def _id(header: dict[str, Any]) -> Any:
 
 def serve_checkpoint(ckpt_path: str, host: str, port: int, token: str | None, device: str, max_message_mb: float,
                      max_sessions: int, threads: int, max_sessions_per_client: int = 16, out_of_range: str = "clip",
-                     curve: str | None = None) -> None:
+                     curve: str | None = None, acting: str = "frozen") -> None:
     """``udit serve``: load ``ckpt_path`` and serve it until SIGINT or SIGTERM (``curve``: a folder of
     ``udit serve keygen``'s keys)."""
     import signal
@@ -301,17 +301,20 @@ def serve_checkpoint(ckpt_path: str, host: str, port: int, token: str | None, de
     check_device(device)
     # One thread by default, as in-process evaluation acts, so both compute the same arithmetic.
     torch.set_num_threads(threads)
-    policy = load_policy(ckpt_path, device)
+    policy = load_policy(ckpt_path, device, acting)
+    policy.prepare_acting(1)  # the graph of a robot's one observation, traced before the first request
     server = PolicyServer(policy, host, port, token, max_message_mb, max_sessions, max_sessions_per_client,
                           out_of_range, curve)
     # So a result made through the server says what it evaluated, as udit eval --out does in-process.
-    server.info.update(source=str(ckpt_path), sha256=policy.loaded_files, sampling=with_sampling(policy, None, None))
+    server.info.update(source=str(ckpt_path), sha256=policy.loaded_files, sampling=with_sampling(policy, None, None),
+                       acting=policy.acting)
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
     print(f"serving {ckpt_path} ({server.info['policy']}) on {server.url}"
           f"{' (token required)' if token else ''}{' (CURVE encrypted)' if curve else ''}; Ctrl+C stops", flush=True)
     print(loaded_line(policy), flush=True)  # after the banner, which clients read as the first line
+    print(policy.acting_line(), flush=True)
     try:
         server.serve(stop)
     finally:

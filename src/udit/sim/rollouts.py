@@ -267,9 +267,9 @@ def _worker_episode(seed: int) -> EpisodeResult:
                        w["steps_after_success"])
 
 
-def _rebuilt(policy_class: type, hparams: dict[str, Any], state: dict[str, torch.Tensor]) -> Agent:
+def _rebuilt(policy_class: type, hparams: dict[str, Any], state: dict[str, torch.Tensor], acting: str) -> Agent:
     with torch.random.fork_rng(devices=[]):  # the random init it overwrites must not move a trainer's RNG
-        return policy_class.rebuild(hparams, state).eval()
+        return policy_class.rebuild(hparams, state).eval().set_acting(acting)
 
 
 def _context(start_method: str | None = None) -> mp.context.BaseContext:
@@ -312,7 +312,9 @@ def _run_in_workers(agent: Any, env_args: dict[str, Any], seeds: list[int], max_
                     stop: Callable[[], bool]) -> list[EpisodeResult]:
     # A CPU copy of the policy per worker, rebuilt from its hyperparameters and weights.
     state = {k: v.detach().cpu() for k, v in agent.state_dict().items()}
-    make_agent = functools.partial(_rebuilt, type(agent), dict(agent.hparams), state)
+    # Acting as the policy asked to (frozen: each worker traces its own graph, on its one thread).
+    make_agent = functools.partial(_rebuilt, type(agent), dict(agent.hparams), state,
+                                   getattr(agent, "acting_asked", "eager"))
     return _progress(progress, seeds, episodes_in_workers(make_agent, env_args, seeds, max_steps, n_workers, video,
                                                           start_method=start_method, stop=stop))
 

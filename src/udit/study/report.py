@@ -106,7 +106,8 @@ def score_kept(run: Run, grid: Grid, progress: bool = True, cached_only: bool = 
                     print(f"evaluating {run.name} {ckpt.name}, seeds {seeds[0]}..{seeds[-1]}{under}", flush=True)
                 result = roll_out(policy, env_args, seeds, protocol.max_steps, n_workers=protocol.n_workers,
                                   stop=stop)
-                record = {"step": _step(ckpt), "perturb": list(run.perturb), **result.to_dict()}
+                record = {"step": _step(ckpt), "perturb": list(run.perturb), "acting": policy.acting,
+                          **result.to_dict()}
                 if run.perturb:
                     record["scene"] = SCENE_VERSION
             records[b] = {**record, "checkpoint": stamp}

@@ -140,7 +140,9 @@ class RolloutCallback(L.Callback):
         if step == 0 or not at_epoch_end or not final or step in recorded:
             return
         rank_zero_info(f"rollout at step {step} was cut short before this resume: running it first")
-        record = self.run_rollout(trainer, pl_module, load_policy(ckpt, str(pl_module.device)), step, epoch)
+        # Eager, as the rollouts of the live EMA weights it stands in for act.
+        policy = load_policy(ckpt, str(pl_module.device), acting="eager")
+        record = self.run_rollout(trainer, pl_module, policy, step, epoch)
         for best in trainer.callbacks:
             if isinstance(best, BestCheckpoints):
                 best.adopt(trainer, ckpt, record["success_rate"], step, epoch)
