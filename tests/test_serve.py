@@ -68,7 +68,7 @@ from udit_client import PolicyClient
 assert importlib.util.find_spec("torch") is None and importlib.util.find_spec("udit") is None
 with PolicyClient(sys.argv[1]) as policy:
     policy.reset(seed=3)
-    obs = {k: np.zeros(s, np.float32) for k, s in ((k, v["shape"][1:]) for k, v in policy.info["obs"].items())}
+    obs = {k: np.zeros(v["shape"], np.float32) for k, v in policy.info["obs"].items()}  # one step's shape
     actions = np.stack([policy.act(obs) for _ in range(3)])
 np.save(sys.argv[2], actions)
 """
@@ -130,8 +130,10 @@ def test_acting_through_the_server_is_policy_act_exactly(kind: str) -> None:
             assert remote.dtype == local.dtype and np.array_equal(remote, local)
         info = client.info
     assert info["n_obs_steps"] == 2 and info["n_action_steps"] == policy.geometry.n_action_steps
-    assert info["obs"] == {k: {"shape": [2, *s], "dtype": "uint8" if len(s) == 3 else "float32"}
+    # One step's shape of each key, as act takes it; the window's length is n_obs_steps.
+    assert info["obs"] == {k: {"shape": s, "dtype": "uint8" if len(s) == 3 else "float32"}
                            for k, s in policy.hparams.obs_shapes.items()}
+    assert info["version"] == 2 and info["action_dim"] == 7 and remote.shape == (20, 7)
 
 
 def test_eight_clients_at_once_each_get_their_own_chunks() -> None:
@@ -247,22 +249,27 @@ def test_tokens_and_binds(udit_here: Callable, tmp_path: Path) -> None:
         PolicyClient(server.url, timeout_s=0.2)  # that server has stopped
 
 
-def test_prefetch_conditions_each_later_chunk_one_step_earlier() -> None:
+@pytest.mark.parametrize("ahead", [True, 3])
+def test_prefetch_conditions_each_later_chunk_k_steps_earlier_and_acts_on_time(ahead: bool | int) -> None:
     policy = small("udit")
     obs = observations(policy, 20, seed=2)
-    n = policy.geometry.n_action_steps
-    with served(policy) as server, PolicyClient(server.url, prefetch=True) as client:
+    n, now, k = policy.geometry.n_action_steps, policy.geometry.now, int(ahead)
+    with served(policy) as server, PolicyClient(server.url, prefetch=ahead) as client:
         client.reset(seed=9)
         remote = np.stack([client.act(o) for o in obs])
     # As documented: chunk 0 from the window at step 0; chunk j >= 1 from the window ending at step
-    # j * n - 1, the observation the previous chunk's last action was chosen for; the same noise.
+    # j * n - k, the observation the action that left k - 1 queued was chosen for, and of all it
+    # predicts from there the n actions for steps j * n .. j * n + n - 1; the same noise.
     generators = [torch.Generator().manual_seed(9)]
     padded = [obs[0], *obs]  # the first observation fills the whole window
 
     def window(end: int) -> dict[str, torch.Tensor]:
         return {k: torch.from_numpy(np.stack([padded[end][k], padded[end + 1][k]]))[None] for k in OBS}
 
-    chunks = [policy.predict_action(window(0 if j == 0 else j * n - 1), generators)[0].numpy() for j in range(3)]
+    chunks = [policy.predict_action(window(0), generators)[0].numpy()]
+    for j in (1, 2):
+        future = policy.env_actions(policy.env_chunk(window(j * n - k), generators)[:, now:])[0].numpy()
+        chunks.append(future[k:k + n])
     assert np.array_equal(remote, np.concatenate(chunks)[:20])
     policy.reset(seed=9)
     assert np.array_equal(remote[:n], np.stack([policy.act(o) for o in obs[:n]]))  # the first chunk is exact

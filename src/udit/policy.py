@@ -82,8 +82,10 @@ class Policy(L.LightningModule, abc.ABC):
             size, and its own options (e.g. ``{crop: 76, weights: path/to/resnet18.pt}`` for cameras).
         horizon, n_obs_steps, n_action_steps: the chunk geometry (:mod:`udit.chunking`).
         lr, weight_decay, betas, warmup_steps: AdamW with a cosine schedule after a linear warm-up.
-        action_dim, obs_shapes, env_args, action_space: filled in from the dataset by the CLI
-            (``action_space`` says how predicted actions become env actions; :mod:`udit.actions`).
+        action_dim, obs_shapes, env_args, action_space, control_hz: filled in from the dataset by the CLI
+            (``action_dim``: the data's action width, any; ``action_space`` says how predicted actions
+            become env actions, :mod:`udit.actions`; ``control_hz``: the rate the data was recorded at,
+            its env_args' ``control_freq`` or ``--data.control_hz``, None when unknown).
     """
 
     # Set by set_out_of_range, not an argument: how a trained policy is run, as its sampling is.
@@ -107,6 +109,7 @@ class Policy(L.LightningModule, abc.ABC):
         obs_shapes: dict[str, list[int]] | None = None,
         env_args: dict[str, Any] | None = None,
         action_space: actions_lib.ActionSpace = "delta",
+        control_hz: float | None = None,
     ) -> None:
         super().__init__()
         self.save_hyperparameters()  # collects the subclass's own arguments too
@@ -133,6 +136,9 @@ class Policy(L.LightningModule, abc.ABC):
             raise ArgumentError(f"`betas`={betas}: must be two numbers in [0, 1)")
         if warmup < 0:
             raise ArgumentError(f"`warmup_steps`={warmup}: must be at least 0")
+        hz = args.get("control_hz")
+        if hz is not None and not (math.isfinite(hz) and hz > 0):
+            raise ArgumentError(f"`control_hz`={hz}: must be a number of control steps per second > 0, or null")
         if args["obs_feature_dim"] < 1:
             raise ArgumentError(f"`obs_feature_dim`={args['obs_feature_dim']}: must be at least 1")
         registry.check_with("obs_encoder", args["obs_encoder"], ENCODER_CONTRACT, cls.encoder_knobs(args),
@@ -276,8 +282,9 @@ class Policy(L.LightningModule, abc.ABC):
 
     @torch.inference_mode()
     def predict_action(self, obs: dict[str, Tensor], generator: Generators = None) -> Tensor:
-        """Raw observations [B, To, ...] -> the env actions to execute [B, n_action_steps, 7] (env units;
-        ``absolute_6d`` chunks are 10 wide and come back as the controller's 7). ``generator`` may be
+        """Raw observations [B, To, ...] -> the env actions to execute [B, n_action_steps, env width] (env
+        units: the data's action width; ``absolute_6d`` chunks are 10 wide and come back as the controller's
+        7, :func:`udit.actions.env_action_dim`). ``generator`` may be
         a list, one per row: row i's noise is then what it would be in a batch of its own."""
         return self.env_actions(self.env_chunk(obs, generator)[:, self.geometry.executed])
 
@@ -301,7 +308,7 @@ class Policy(L.LightningModule, abc.ABC):
         ``out_of_range`` ``report`` left as it is; either way :attr:`last_out_of_range` counts such
         values in this chunk and :attr:`out_of_range_values` since the policy was loaded. The range
         applies in the policy's action space, before ``to_env``: for ``delta`` and ``absolute``
-        actions that is the env's 7-D space itself; ``absolute_6d`` clips its 6-D rotation column by
+        actions that is the env's space itself (of the data's width); ``absolute_6d`` clips its 6-D rotation column by
         column before it becomes a rotation vector, since a box of rotation vectors is no set of
         rotations (r and r - 2 pi r/|r| are the same one). NaN and inf are left for ``to_env`` to refuse:
         clipped, an overflow would pass for an action."""
@@ -321,7 +328,8 @@ class Policy(L.LightningModule, abc.ABC):
         self.reset_envs([seed])
 
     def act(self, obs: dict[str, np.ndarray]) -> np.ndarray:
-        """One environment's observation (per-step arrays, env units) -> the env action to take now [7]."""
+        """One environment's observation (per-step arrays, env units) -> the env action to take now
+        [env width] (:meth:`predict_action`)."""
         return self.act_envs([obs])[0]
 
     def reset_envs(self, seeds: list[int | None]) -> None:
@@ -333,7 +341,7 @@ class Policy(L.LightningModule, abc.ABC):
         self._generators = None if None in seeds else [torch.Generator(device=device).manual_seed(s) for s in seeds]
 
     def act_envs(self, observations: list[dict[str, np.ndarray]]) -> np.ndarray:
-        """Each environment's observation -> the env action each takes now [N, 7], in one policy call.
+        """Each environment's observation -> the env action each takes now [N, env width], in one policy call.
 
         Predicts a chunk for all environments when the queue of ``n_action_steps`` actions runs out
         (receding horizon). The first observation of an episode fills the whole observation window.
@@ -343,7 +351,7 @@ class Policy(L.LightningModule, abc.ABC):
         if not self._queue:
             window = {k: torch.from_numpy(np.stack([np.stack([o[k] for o in h]) for h in self._history]))
                       for k in self.obs_encoder.keys}  # [N, To, ...]
-            chunk = self.predict_action(window, self._generators).cpu().numpy()  # [N, n_action_steps, 7]
+            chunk = self.predict_action(window, self._generators).cpu().numpy()  # [N, n_action_steps, width]
             self._queue.extend(chunk.swapaxes(0, 1))
         return self._queue.popleft()
 
@@ -623,7 +631,7 @@ class ACTPolicy(Policy):
 
     @torch.inference_mode()
     def predict_action(self, obs: dict[str, Tensor], generator: Generators = None) -> Tensor:
-        """With ``temporal_ensemble``, the ensembled action for this step [B, 1, 7]; it remembers the
+        """With ``temporal_ensemble``, the ensembled action for this step [B, 1, env width]; it remembers the
         chunk, so it is called once per step of an episode (``act`` does)."""
         m = self.hparams.temporal_ensemble
         if m is None:

@@ -381,6 +381,7 @@ def read_layout(path: Path, obs_keys: list[str], action_space: str, train_filter
         key = actions_lib.dataset_key(action_space)
         action = read_dataset(path, first, key)
         check_action_shape(path, f"data/{demos[0]}/{key}", action)
+        actions_lib.check_width(action_space, int(action.shape[1]), f"{path}: data/{demos[0]}/{key}")
         env_args = f["data"].attrs.get("env_args")
         image_bytes = sum(np.prod(f["data"][name]["obs"][k].shape, dtype=np.int64)
                           for name in demos for k in obs_keys if is_image(obs_shapes[k]))

@@ -11,9 +11,11 @@ is documented in :mod:`udit.serve.server`.
 from __future__ import annotations
 
 import collections
+import difflib
 import math
 import time
 import uuid
+from collections.abc import Mapping
 from typing import Any
 
 import numpy as np
@@ -42,6 +44,13 @@ def endpoint(url: str) -> str:
     return address
 
 
+def step_specs(info: dict[str, Any]) -> dict[str, tuple[tuple[int, ...], str]]:
+    """{key: (one step's shape, dtype)} from a server's ``info``; protocol version 1 listed the
+    window's shape, ``[n_obs_steps, *shape]``."""
+    lead = 1 if info.get("version", 1) < 2 else 0
+    return {k: (tuple(spec["shape"][lead:]), spec["dtype"]) for k, spec in info["obs"].items()}
+
+
 class PolicyClient:
     """A policy served at ``url``; the agent contract of ``udit.sim.episode`` (``reset``, ``act``).
 
@@ -53,13 +62,18 @@ class PolicyClient:
             server started with ``--curve_keys`` (the traffic is then encrypted).
         timeout_s: how long to wait for each reply before raising (``act``'s ``deadline_s`` is the
             robot loop's own, shorter, bound).
-        prefetch: latency hiding. Off (the default), the next chunk is requested when the queue runs
-            out, from the window that ends with that step's observation: exactly ``Policy.act``.
-            On, it is requested one step earlier, right after the last queued action is handed out,
-            from the window ending with the observation that action was chosen for; the server
-            computes while the robot executes that action, and the next ``act`` only collects the
-            reply. Each chunk after the first is then conditioned on observations one step older
-            than in-process (the same noise: the session's generator advances chunk by chunk).
+        prefetch: latency hiding, in control steps (True: 1). Off (the default), the next chunk is
+            requested when the queue runs out, from the window that ends with that step's
+            observation: exactly ``Policy.act``. With ``prefetch=k`` it is requested k steps earlier,
+            when the action handed out leaves k - 1 queued, from the window ending with the
+            observation that action was chosen for, as every action the policy predicts from that
+            present on (``span: future``); the server computes while the robot executes those k
+            actions, and the ``act`` that finds the queue empty only collects the reply and queues
+            its ``n_action_steps`` actions from k steps past that present, the steps they were
+            predicted for. Each chunk after the first is then conditioned on observations k steps
+            older than in-process (the same noise: the session's generator advances chunk by
+            chunk). k is at most ``n_action_steps`` and ``horizon - n_obs_steps + 1 -
+            n_action_steps`` (a chunk must reach past the k steps it skips).
         temporal_ensemble: ACT's m (e.g. 0.01). Requests a chunk at every step (``span: future``,
             every predicted action from the present on) and returns the average of the actions that
             all chunks still covering this step give it, weighted ``exp(-m * i)`` with i = 0 for the
@@ -68,7 +82,7 @@ class PolicyClient:
             does not combine with ``prefetch``.
     """
 
-    def __init__(self, url: str, token: str | None = None, timeout_s: float = 10.0, prefetch: bool = False,
+    def __init__(self, url: str, token: str | None = None, timeout_s: float = 10.0, prefetch: bool | int = False,
                  temporal_ensemble: float | None = None, token_file: str | None = None,
                  curve: str | None = None) -> None:
         if not timeout_s > 0:
@@ -81,7 +95,9 @@ class PolicyClient:
         self.token = read_token(token, token_file)
         self.curve = curve
         keys = curve_keys(curve, CLIENT_KEY, SERVER_KEY) if curve else None
-        self.prefetch, self.temporal_ensemble = prefetch, temporal_ensemble
+        if not (isinstance(prefetch, int) and prefetch >= 0):  # a bool is an int: True is 1
+            raise UditError(f"prefetch {prefetch!r}: must be False, True or a number of control steps >= 1")
+        self.prefetch, self.temporal_ensemble = int(prefetch), temporal_ensemble
         self.session = uuid.uuid4().hex
         self.socket = zmq.Context.instance().socket(zmq.DEALER)
         self.socket.setsockopt(zmq.LINGER, 0)
@@ -100,8 +116,13 @@ class PolicyClient:
             raise
         self.n_obs_steps = self.info["n_obs_steps"]
         self.out_of_range = self.info.get("out_of_range")  # the server's: clip or report
+        self.obs_specs = step_specs(self.info)
+        # A server of protocol version 1 served 7-D actions only, and did not say so.
+        self.action_dim: int = self.info.get("action_dim", 7)
+        self.control_hz: float | None = self.info.get("control_hz")  # None: the server does not know it
         # The server sends images as uint8 and everything else as float32 (udit.serve.protocol).
-        self.camera_keys = [k for k, spec in self.info["obs"].items() if spec["dtype"] == "uint8"]
+        self.camera_keys = [k for k, (_, dtype) in self.obs_specs.items() if dtype == "uint8"]
+        self._check_prefetch()
         self._reset_state()
 
     # ---- the agent contract -----------------------------------------------------------------------
@@ -120,11 +141,15 @@ class PolicyClient:
         self._reset_state()
 
     def act(self, obs: dict[str, np.ndarray], deadline_s: float | None = None) -> np.ndarray:
-        """One observation (per-step arrays, env units) -> the env action to take now [7].
+        """One observation (per-step arrays, env units) -> the env action to take now [action_dim].
 
+        ``obs`` holds at least the policy's keys (``info["obs"]``, one step's shape each; other keys
+        are ignored): a missing key, a wrong shape or dtype, or a non-finite value is refused with a
+        :class:`~udit.errors.UditError` before anything is sent (:meth:`check_observation`).
         ``deadline_s``: when a chunk must be asked for, the seconds its reply may take; later,
         :class:`~udit.errors.DeadlineExceeded` is raised, for the robot loop to hold or stop, and the
         client refuses to act until ``reset`` (the server may have moved the session on)."""
+        self.check_observation(obs)
         deadline = self._deadline(deadline_s)
         self._history.extend([obs] * (self._history.maxlen if not self._history else 1))
         if self.temporal_ensemble is not None:
@@ -132,28 +157,63 @@ class PolicyClient:
         if not self._queue:
             if self._pending is not None:
                 pending, self._pending = self._pending, None  # cleared first: a failed receive must not stick
-                chunk = self._chunk(self._receive(pending, deadline))
+                ahead = self.prefetch  # the future chunk's first k actions are for steps already taken
+                chunk = self._chunk(self._receive(pending, deadline))[ahead:ahead + self.info["n_action_steps"]]
             else:
                 chunk = self._chunk(self.request("act", self.window(), deadline=deadline, chunk=self._chunks_received))
             self._queue.extend(chunk)
         action = self._queue.popleft()
-        if self.prefetch and not self._queue:
-            self._pending = self._send("act", self.window(), chunk=self._chunks_received)
+        if self.prefetch and self._pending is None and len(self._queue) == self.prefetch - 1:
+            self._pending = self._send("act", self.window(), chunk=self._chunks_received, span="future")
         return action
 
     def predict(self, window: dict[str, np.ndarray], span: str = "executed", deadline_s: float | None = None,
                 deadline: float | None = None) -> np.ndarray:
-        """One chunk for ``window`` (``[n_obs_steps, ...]`` per key): ``executed`` -> [n_action_steps, 7],
-        ``future`` -> every predicted action from the present on. It advances the session's noise.
-        ``deadline_s`` as in :meth:`act` (``deadline``: the same as a ``time.monotonic()`` instant)."""
+        """One chunk for ``window`` (``[n_obs_steps, ...]`` per key, checked as :meth:`act` checks a step):
+        ``executed`` -> [n_action_steps, action_dim], ``future`` -> every predicted action from the present
+        on. It advances the session's noise. ``deadline_s`` as in :meth:`act` (``deadline``: the same as a
+        ``time.monotonic()`` instant)."""
+        self.check_observation(window, steps=self.n_obs_steps)
         deadline = self._deadline(deadline_s) if deadline is None else deadline
         return self._chunk(self.request("act", window, deadline=deadline, chunk=self._chunks_received, span=span))
 
     def window(self) -> dict[str, np.ndarray]:
         """The observation window as the server takes it: float32 for low-dim keys (the policy casts
         them to float32 before normalising, so nothing changes), uint8 camera images."""
-        return {k: np.stack([np.asarray(o[k]) for o in self._history]).astype(spec["dtype"], copy=False)
-                for k, spec in self.info["obs"].items()}
+        return {k: np.stack([np.asarray(o[k]) for o in self._history]).astype(dtype, copy=False)
+                for k, (_, dtype) in self.obs_specs.items()}
+
+    def check_observation(self, obs: Any, steps: int | None = None) -> None:
+        """Refuse in one line what the server would refuse, before it is sent: ``obs`` must hold every
+        key of ``info["obs"]`` (a close match to a missing one is named), each of its per-step shape
+        (``steps``: a window, ``[steps, *shape]``), camera images as uint8, low-dim values as finite
+        real numbers (cast to float32 when sent)."""
+        what = "observation" if steps is None else "observation window"
+        if not isinstance(obs, Mapping):
+            raise UditError(f"{what}: expected a dict of arrays keyed {', '.join(self.obs_specs)}, "
+                            f"got {type(obs).__name__}")
+        missing = [k for k in self.obs_specs if k not in obs]
+        if missing:
+            close = difflib.get_close_matches(missing[0], [str(k) for k in obs if k not in self.obs_specs], n=1)
+            hint = f" (is {close[0]!r} it?)" if close else ""
+            raise UditError(f"{what} is missing key {missing[0]!r}{hint}: the policy takes "
+                            f"{', '.join(self.obs_specs)}; it has {', '.join(map(str, obs)) or 'none'}")
+        for key, (shape, dtype) in self.obs_specs.items():
+            value = np.asarray(obs[key])
+            want = shape if steps is None else (steps, *shape)
+            if value.shape != want:
+                hint = ""
+                if steps is None and value.shape == (self.n_obs_steps, *shape):
+                    hint = f" (a window of {self.n_obs_steps} steps: act takes one step, predict a window)"
+                elif steps is None:
+                    hint = " (one step)"
+                raise UditError(f"{what} {key!r} has shape {list(value.shape)}, expected {list(want)}{hint}")
+            if dtype == "uint8" and value.dtype != np.uint8:
+                raise UditError(f"{what} {key!r} has dtype {value.dtype}, expected uint8 (a camera image, 0..255)")
+            if dtype != "uint8" and value.dtype.kind not in "biuf":
+                raise UditError(f"{what} {key!r} has dtype {value.dtype}, expected real numbers (sent as float32)")
+            if dtype != "uint8" and not np.isfinite(value.astype(np.float32)).all():
+                raise UditError(f"{what} {key!r} holds a non-finite value (NaN or inf): nothing was sent")
 
     def close(self) -> None:
         self.socket.close()
@@ -172,6 +232,16 @@ class PolicyClient:
         self._chunks: list[np.ndarray] = []  # temporal ensembling: the chunks that may still cover a step
         self._chunks_received = 0
 
+    def _check_prefetch(self) -> None:
+        """Refuse a ``prefetch`` that the served chunk cannot cover (see the class's docstring)."""
+        k, info = self.prefetch, self.info
+        most = min(info["n_action_steps"], info["horizon"] - info["n_obs_steps"] + 1 - info["n_action_steps"])
+        if k > most:
+            self.socket.close()
+            raise UditError(f"prefetch {k}: the served policy allows at most {most} (n_action_steps "
+                            f"{info['n_action_steps']}, horizon {info['horizon']}, n_obs_steps {info['n_obs_steps']}: "
+                            "a chunk predicted k steps ahead must still hold n_action_steps actions)")
+
     def _deadline(self, deadline_s: float | None) -> float | None:
         if self._missed is not None:
             raise UditError(f"{self.url}: {self._missed}; reset() before acting again")
@@ -186,8 +256,9 @@ class PolicyClient:
         count = reply[0].get("out_of_range")
         self.out_of_range_values += count if isinstance(count, int) else 0
         action = reply[1].get("action")
-        if not (isinstance(action, np.ndarray) and action.ndim == 2 and action.shape[1] == 7):
-            raise UditError(f"{self.url}: the server's chunk is not an array of 7-D actions: refused")
+        if not (isinstance(action, np.ndarray) and action.ndim == 2 and action.shape[1] == self.action_dim):
+            raise UditError(f"{self.url}: the server's chunk is not an array of {self.action_dim}-D actions "
+                            "(its info's action_dim): refused")
         # Checked again here, whatever the server: a non-finite action never reaches the robot.
         if not np.isfinite(action).all():
             raise UditError(f"{self.url}: the server sent a non-finite action (NaN or inf): refused, act again "

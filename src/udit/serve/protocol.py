@@ -20,7 +20,9 @@ import numpy as np
 
 from ..errors import UditError  # relative: the udit-client distribution ships this file as udit_client.serve
 
-VERSION = 1
+# 2: ``info["obs"]`` gives one step's shape of each key (1: the window's), and ``info`` says the
+# action width, what the actions mean and the control rate; requests and replies are unchanged.
+VERSION = 2
 # A fixed list, so a header can never name an object or structured dtype.
 DTYPES = {"uint8": np.dtype("<u1"), "float32": np.dtype("<f4"), "float64": np.dtype("<f8"),
           "int64": np.dtype("<i8")}

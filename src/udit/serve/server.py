@@ -18,14 +18,26 @@ and the server answers requests one at a time, in arrival order. Messages follow
              float32 for low-dimensional keys and uint8 for camera images (``info`` lists them)
 
 A reply's header holds ``id``, ``op``, ``ok`` and, on success, ``server_ms`` (the server's compute
-time) and: for ``info`` an ``info`` object (the format's ``version``, the policy class, ``obs`` {key: {shape, dtype}},
-``n_obs_steps``, ``n_action_steps``, ``horizon``, ``action_dim`` 7, ``env_args``, ``out_of_range``
-(``clip`` or ``report``), and from ``udit serve`` the ``source`` it loaded and the ``sampling`` it
-samples with); for ``act``, ``chunk``, ``out_of_range`` (how many of the chunk's values were outside
-the training data's action range: clipped to it, or under ``report`` sent as they were) and one
-array ``action``, float32 ``[n, 7]``. A refused request gets ``ok: false`` and
-``error``, one line naming the problem (``id`` null when the header could not be read), and the
-server goes on serving.
+time) and: for ``info`` an ``info`` object (below); for ``act``, ``chunk``, ``out_of_range`` (how
+many of the chunk's values were outside the training data's action range: clipped to it, or under
+``report`` sent as they were) and one array ``action``, float32 ``[n, action_dim]``. A refused
+request gets ``ok: false`` and ``error``, one line naming the problem (``id`` null when the header
+could not be read), and the server goes on serving.
+
+``info`` (the contract a robot loop follows; format ``version`` 2):
+
+``policy``          the policy class
+``obs``             {key: {shape, dtype}}: ONE step's shape of each observation key (``act`` sends
+                    ``[n_obs_steps, *shape]``); version 1 gave the window's, ``[n_obs_steps, *shape]``
+``n_obs_steps``     the window length; ``n_action_steps``, ``horizon``: the chunk
+``action_dim``      the width of each action sent (the data's; ``absolute_6d``: 7)
+``action``          what the actions mean (:func:`udit.actions.semantics`): ``known``, ``space``,
+                    ``kind`` (delta or absolute), ``controller``, ``position``, ``rotation``,
+                    ``gripper``; for data without env_args ``known: false`` and a ``note``
+``control_hz``      the rate the policy was trained at (env_args' ``control_freq``, or the
+                    ``--data.control_hz`` it was trained with), null when unknown
+``env_args``, ``out_of_range`` (``clip`` or ``report``), and from ``udit serve`` the ``source`` it
+loaded, its ``sha256`` and the ``sampling`` it samples with.
 
 Seeding: ``reset`` with a seed makes the session its own ``torch.Generator`` seeded so, as
 ``Policy.reset(seed=...)`` does in-process, and each ``act`` draws the next chunk's noise from it,
@@ -50,6 +62,7 @@ import numpy as np
 import torch
 import zmq
 
+from udit import actions as actions_lib
 from udit.errors import UditError
 from udit.policy import Policy
 from udit.serve.protocol import (
@@ -122,11 +135,13 @@ class PolicyServer:
         hp, geometry = policy.hparams, policy.geometry
         self.expected = {k: ([geometry.n_obs_steps, *s], "uint8" if is_image(s) else "float32")
                          for k, s in (hp.obs_shapes or {}).items() if k in policy.obs_encoder.keys}
+        space, env_args = hp.action_space, hp.get("env_args")
         self.info = {"version": VERSION, "policy": type(policy).__name__,
-                     "obs": {k: {"shape": s, "dtype": d} for k, (s, d) in self.expected.items()},
+                     "obs": {k: {"shape": s[1:], "dtype": d} for k, (s, d) in self.expected.items()},
                      "n_obs_steps": geometry.n_obs_steps, "n_action_steps": geometry.n_action_steps,
-                     "horizon": geometry.horizon, "action_dim": 7, "env_args": hp.get("env_args"),
-                     "out_of_range": out_of_range}
+                     "horizon": geometry.horizon, "action_dim": actions_lib.env_action_dim(space, hp.action_dim),
+                     "action": actions_lib.semantics(space, hp.action_dim, env_args),
+                     "control_hz": hp.get("control_hz"), "env_args": env_args, "out_of_range": out_of_range}
         # A context of its own: CURVE's authenticator answers every socket of its context.
         self.context, self.authenticator = zmq.Context(), None
         self.socket = self.context.socket(zmq.ROUTER)

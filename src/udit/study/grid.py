@@ -681,13 +681,14 @@ def run_grid(grid: Grid, executor: str = "local", jobs: int = 1, dry_run: bool =
 # Settings that say where a run is written and what wandb calls it, or that a run's config.yaml holds
 # only once it ran (its checkpoint folder, the checkpoint it continued and how it loaded that) or never
 # (what udit fit links from the model's chunk and from the dataset, which the settings compared already
-# fix), or how its rollout videos are played (no outcome depends on it): two runs that differ only in
-# these are the same training.
+# fix), or how its rollout videos are played or at what rate a robot plays it (no outcome depends on
+# either): two runs that differ only in these are the same training.
 NOT_TRAINING = ("config", "trainer.default_root_dir", "wandb.name", "wandb.group", "wandb.tags",
                 "checkpoint.dirpath", "ckpt_path", "weights_only", "data.horizon", "data.n_obs_steps",
                 "data.n_action_steps", "model.init_args.action_dim", "model.init_args.action_space",
-                "model.init_args.obs_shapes", "model.init_args.env_args", "rollout.video_fps",
-                "trainer.enable_model_summary", "trainer.enable_progress_bar")
+                "model.init_args.obs_shapes", "model.init_args.env_args", "model.init_args.control_hz",
+                "data.control_hz", "rollout.video_fps", "trainer.enable_model_summary",
+                "trainer.enable_progress_bar")
 
 
 def _training(config: dict[str, Any]) -> dict[str, Any]:

@@ -211,7 +211,7 @@ class UditCLI(LightningCLI):
         for key in ("horizon", "n_obs_steps", "n_action_steps"):
             parser.link_arguments(f"model.init_args.{key}", f"data.{key}")
         parser.link_arguments("data.action_space", "model.init_args.action_space")
-        for key in ("action_dim", "obs_shapes", "env_args"):
+        for key in ("action_dim", "obs_shapes", "env_args", "control_hz"):
             parser.link_arguments(f"data.{key}", f"model.init_args.{key}", apply_on="instantiate")
 
     def before_instantiate_classes(self) -> None:
@@ -272,6 +272,9 @@ class UditCLI(LightningCLI):
             # lines, so a bad file is the only line; the trainer's own setup then finds it loaded.
             self.datamodule.setup("fit")
         rollout = self.section(self.config_init, "rollout")
+        if self.subcommand is not None and isinstance(rollout, RolloutCallback):
+            if rollouts_off_without_simulator(rollout, self.datamodule, self._args):
+                self.section(self.config, "rollout").n_episodes = 0  # so the run's config.yaml says so
         if self.subcommand == "fit" and isinstance(rollout, RolloutCallback):
             rollout.check_environment(self.datamodule.env_args, self.datamodule.path, self.model.camera_keys)
         config = self.section(self.config_init, "trainer", default={})
@@ -295,6 +298,26 @@ def _udit_cause(e: BaseException | None) -> UditError | None:
     while e is not None and not isinstance(e, UditError):
         e = e.__cause__ or e.__context__
     return e
+
+
+# What rollouts read from the command line: none of it can take effect without a simulator.
+ROLLOUT_FLAGS = ("--rollout.n_episodes", "--rollout.every_n_epochs", "--rollout.max_steps", "--rollout.perturb",
+                 "--rollout.n_workers", "--rollout.n_envs", "--rollout.n_videos", "--rollout.video_camera",
+                 "--rollout.video_size", "--rollout.video_fps", "--rollout.seed")
+
+
+def rollouts_off_without_simulator(rollout: RolloutCallback, datamodule: Any, args: list[str]) -> bool:
+    """Data without env_args (a robot's own) has no simulator to roll out in: its rollouts are turned
+    off, in one line (True: they were on), and a rollout flag on the command line is refused."""
+    if getattr(datamodule, "env_args", None) or rollout.n_episodes == 0:
+        return False
+    why = f"{datamodule.path} has no data.attrs['env_args'], so there is no simulator to roll out in"
+    given = flags_given(args, ROLLOUT_FLAGS)
+    if given:
+        raise UditError(f"{given[0]} sets rollouts, and {why}: drop it")
+    rank_zero_info(f"rollouts: off ({why})")
+    rollout.n_episodes = 0
+    return True
 
 
 def refuse_unused_filming(args: list[str], n_videos: int, n_episodes: int) -> None:

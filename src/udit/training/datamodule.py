@@ -9,7 +9,7 @@ from typing import Any
 
 import lightning as L
 import torch
-from jsonargparse.typing import NonNegativeFloat, NonNegativeInt, PositiveInt
+from jsonargparse.typing import NonNegativeFloat, NonNegativeInt, PositiveFloat, PositiveInt
 from lightning.pytorch.utilities.rank_zero import rank_zero_only
 from torch.utils.data import DataLoader
 
@@ -53,6 +53,9 @@ class RobomimicDataModule(L.LightningDataModule):
         pad_after: how far a training window may run past a demo's end
             (:meth:`udit.chunking.ChunkGeometry.window_starts`): ``action_steps`` (Diffusion
             Policy's) or ``horizon`` (every step of a demo is the present of one window).
+        control_hz: the rate the demonstrations were recorded at (control steps per second), for data
+            without env_args (a robot's own); saved with the policy and reported by ``udit serve``. A
+            file with env_args has its ``control_freq``, and another value is refused.
     """
 
     def __init__(
@@ -77,6 +80,7 @@ class RobomimicDataModule(L.LightningDataModule):
         action_space: actions_lib.ActionSpace = "delta",
         images_in_memory_gb: NonNegativeFloat = 8.0,
         pad_after: PadAfter = "action_steps",
+        control_hz: PositiveFloat | None = None,
     ) -> None:
         super().__init__()
         name = f"{demo_task.lower()}_scripted_{demo_episodes}" + (f"_{demo_image_size}px" if demo_cameras else "")
@@ -92,7 +96,7 @@ class RobomimicDataModule(L.LightningDataModule):
         self.train_filter, self.valid_filter = train_filter, valid_filter
         self.demo_task, self.demo_episodes, self.demo_seed = demo_task, demo_episodes, demo_seed
         self.action_space, self.images_in_memory_gb = action_space, images_in_memory_gb
-        self.pad_after = pad_after
+        self.pad_after, self.given_control_hz = pad_after, control_hz
         self._meta: dict[str, Any] | None = None
         self.train_demos: Demos | None = None
         self.valid_demos: Demos | None = None
@@ -143,6 +147,7 @@ class RobomimicDataModule(L.LightningDataModule):
                 "action_dim": actions_lib.action_dim(self.action_space, layout.stored_action_dim),
                 "reference": layout.reference,
                 "env_args": env_args,
+                "control_hz": self._control_hz(env_args),
                 "images_in_memory": layout.image_bytes <= self.images_in_memory_gb * 2**30,
                 "train": layout.train,
                 "train_steps": layout.train_steps,
@@ -162,6 +167,20 @@ class RobomimicDataModule(L.LightningDataModule):
     @property
     def env_args(self) -> dict[str, Any] | None:
         return self._read_meta()["env_args"]
+
+    @property
+    def control_hz(self) -> float | None:
+        return self._read_meta()["control_hz"]
+
+    def _control_hz(self, env_args: dict[str, Any] | None) -> float | None:
+        """The data's control rate: its env_args' ``control_freq``, else ``--data.control_hz`` (or None)."""
+        recorded = ((env_args or {}).get("env_kwargs") or {}).get("control_freq")
+        if recorded is None:
+            return None if self.given_control_hz is None else float(self.given_control_hz)
+        if self.given_control_hz is not None and float(self.given_control_hz) != float(recorded):
+            raise UditError(f"--data.control_hz {self.given_control_hz}: {self.path} was recorded at "
+                            f"{recorded} Hz (its env_args' control_freq); leave the flag out")
+        return float(recorded)
 
     def setup(self, stage: str) -> None:
         meta = self._read_meta()

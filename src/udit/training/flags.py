@@ -21,7 +21,7 @@ from udit.registry import ENTRY_POINT_GROUP
 
 PACKAGE = Path(__file__).resolve().parents[1]
 # Flags that another section sets (LightningCLI links them), so they are not the user's to give.
-LINKED = {"model": {"action_dim", "obs_shapes", "env_args", "action_space"},
+LINKED = {"model": {"action_dim", "obs_shapes", "env_args", "action_space", "control_hz"},
           "data": {"horizon", "n_obs_steps", "n_action_steps"}}
 # The sections read from udit's classes: (file, classes, the first of which owns the docstring).
 SECTIONS = {
