@@ -93,10 +93,11 @@ def lift_demos(seeds: list[int], cameras: tuple[str, ...] = (), size: int = 84) 
     return args, demos
 
 
-def write_robomimic(path: Path, args: dict[str, Any], demos: list[dict[str, Any]],
+def write_robomimic(path: Path, args: dict[str, Any] | None, demos: list[dict[str, Any]],
                     masks: dict[str, list[str]] | None = None) -> Path:
     """Write ``demos`` in robomimic's layout; ``masks`` default to a train/valid split with the last
-    demo for validation, and a 20_percent key as the published files have."""
+    demo for validation, and a 20_percent key as the published files have. ``args`` None: no
+    env_args, as a robot's own recording has none."""
     names = [f"demo_{i}" for i in range(len(demos))]
     if masks is None:
         masks = {"train": names[:-1], "valid": names[-1:], "20_percent": names[: max(1, len(names) // 5)]}
@@ -106,9 +107,11 @@ def write_robomimic(path: Path, args: dict[str, Any], demos: list[dict[str, Any]
             group = data.create_group(name)
             n = len(demo["actions"])
             group.attrs["num_samples"] = n
-            group.attrs["model_file"] = demo["model_file"]
+            if "model_file" in demo:  # a simulator's: a robot's own recording has neither it nor states
+                group.attrs["model_file"] = demo["model_file"]
             group.create_dataset("actions", data=np.asarray(demo["actions"], dtype=np.float64))
-            group.create_dataset("states", data=np.asarray(demo["states"], dtype=np.float64))
+            if "states" in demo:
+                group.create_dataset("states", data=np.asarray(demo["states"], dtype=np.float64))
             group.create_dataset("rewards", data=np.asarray(demo["rewards"], dtype=np.float64))
             dones = (np.asarray(demo["rewards"]) > 0).astype(np.int64)  # done mode 2: at success and at the end
             dones[-1] = 1
@@ -117,7 +120,8 @@ def write_robomimic(path: Path, args: dict[str, Any], demos: list[dict[str, Any]
                 for key, value in demo[kind].items():
                     group.create_dataset(f"{kind}/{key}", data=value)
         data.attrs["total"] = sum(len(d["actions"]) for d in demos)
-        data.attrs["env_args"] = json.dumps(args, indent=4)
+        if args is not None:
+            data.attrs["env_args"] = json.dumps(args, indent=4)
         for key, listed in masks.items():
             f[f"mask/{key}"] = np.array(listed, dtype="S")
     return path
@@ -131,3 +135,18 @@ def published_file(path: Path, task: str, images: bool, n_demos: int = 3, length
     rng = np.random.default_rng(seed)
     demos = [synthetic_demo(env_name, length + i, cameras, size, rng) for i in range(n_demos)]
     return write_robomimic(path, env_args(env_name, cameras, size), demos)
+
+
+def robot_file(path: Path, action_dim: int, state_dims: dict[str, int], n_demos: int = 3, length: int = 30,
+               seed: int = 0) -> Path:
+    """A robot's own recording in robomimic's layout: ``action_dim``-wide actions (14: a bimanual pair
+    of arms, 6: a 6-joint arm), low-dim keys of the given widths, and no env_args, simulator states or
+    model: random numbers of those shapes, which is all training reads."""
+    rng = np.random.default_rng(seed)
+    demos = []
+    for i in range(n_demos):
+        n = length + i
+        steps = {k: rng.normal(size=(n + 1, d)) for k, d in state_dims.items()}
+        demos.append({"actions": rng.uniform(-1, 1, (n, action_dim)), "rewards": np.zeros(n),
+                      "obs": {k: v[:-1] for k, v in steps.items()}, "next_obs": {k: v[1:] for k, v in steps.items()}})
+    return write_robomimic(path, None, demos)

@@ -26,6 +26,7 @@ import safetensors.torch
 import torch
 import yaml
 
+from udit.actions import env_action_dim
 from udit.checkpoints import (
     CARD,
     CONFIG,
@@ -198,7 +199,10 @@ def evaluation_records(ckpt: Path, checkpoint: dict[str, Any], files: list[str],
 def model_card(config: dict[str, Any], name: str) -> str:
     """The folder's README.md: what the policy is, what it was trained on, how well it did, how to load it."""
     hp, training = config["hyper_parameters"], config["training"]
-    env = (hp.get("env_args") or {}).get("env_name", "unknown")
+    env = (hp.get("env_args") or {}).get("env_name")
+    space = hp.get("action_space", "delta")
+    width = env_action_dim(space, hp.get("action_dim") or 7)
+    hz = hp.get("control_hz")
     data = training.get("data") or {}
     kind = config["policy_class"].rsplit(".", 1)[-1]
     backbone = hp.get("backbone", "act" if kind == "ACTPolicy" else "")
@@ -213,18 +217,23 @@ def model_card(config: dict[str, Any], name: str) -> str:
     demos = f", {data['n_demos']} of them used for training" if data.get("n_demos") else ""
     # The Hub reads the front matter as YAML: a quote, bracket or newline in a name read from the checkpoint
     # stays inside its value (double-quoted and escaped, on one line), never ends it or adds a key or a '---'.
-    tags = ["robotics", "diffusion-policy", "robosuite", str(env), *([str(backbone)] if backbone else [])]
+    tags = ["robotics", "diffusion-policy", *(["robosuite", str(env)] if env else []),
+            *([str(backbone)] if backbone else [])]
+    # A robot's own data (no env_args) names no simulator: its actions are the data's, as stored.
+    target = (f"robosuite {' '.join(str(env).split())}" if env
+              else f"a robot's own data ({width}-D actions, no simulator)")
     quoted = yaml.safe_dump(tags, default_style='"', default_flow_style=True, allow_unicode=True, width=math.inf)
     lines = [
         "---", "library_name: udit", "pipeline_tag: robotics", f"tags: {quoted.rstrip()}", "---", "",
         f"# {name}", "",
         f"A {kind} ({'backbone ' + backbone + ', ' if backbone else ''}{n_params / 1e6:.2f}M parameters) for "
-        f"robosuite {' '.join(str(env).split())}, exported by udit (`udit export`): EMA weights in "
+        f"{target}, exported by udit (`udit export`): EMA weights in "
         f"`{WEIGHTS}`, the normaliser in `{NORMALIZER}`, every argument in `{CONFIG}`.", "",
         "## Training", "",
         f"- data: {source}{demos}; observations {', '.join(data.get('obs_keys') or hp.get('obs_shapes') or [])}",
         f"- chunk: horizon {hp.get('horizon')}, {hp.get('n_obs_steps')} observation steps, "
-        f"{hp.get('n_action_steps')} actions executed per chunk; action space {hp.get('action_space')}",
+        f"{hp.get('n_action_steps')} actions executed per chunk; action space {space}, {width}-D actions; "
+        f"control rate {f'{hz:g} Hz' if hz else 'not recorded'}",
         f"- steps: {training.get('step')} (epoch {training.get('epoch')}) of max_steps {training.get('max_steps')}, "
         f"seed {training.get('seed')}, lr {hp.get('lr')}",
         f"- source checkpoint: `{training.get('checkpoint')}`", "",
@@ -246,7 +255,8 @@ def model_card(config: dict[str, Any], name: str) -> str:
         f'policy = udit.load_policy("{name}")  # this folder; from the Hub: "hf://<owner>/<name>"',
         "policy.reset(seed=0)",
         "action = policy.act(obs)  # obs[key]: one step's array, env units", "```", "",
-        f"`udit eval --ckpt_path {name}` runs it in robosuite. Loading reads JSON and safetensors only.", "",
+        (f"`udit eval --ckpt_path {name}` runs it in robosuite. " if env else "")
+        + "Loading reads JSON and safetensors only.", "",
     ]
     return "\n".join(lines)
 
