@@ -383,3 +383,79 @@ def test_no_non_finite_action_leaves_the_policy_the_server_or_the_client(monkeyp
         client.reset(seed=0)
         with pytest.raises(UditError, match=r": the server sent a non-finite action \(NaN or inf\): refused"):
             client.predict(good)
+
+
+def test_a_wrong_observation_is_one_line_on_the_client_before_anything_is_sent() -> None:
+    policy = small("image")  # agentview_image [32, 32, 3] uint8 and robot0_eef_pos [3]
+    good = {"agentview_image": np.zeros((32, 32, 3), np.uint8), "robot0_eef_pos": np.zeros(3)}
+    cases = [
+        ({"agentview_image": good["agentview_image"], "robot0_eef_position": np.zeros(3)},
+         "observation is missing key 'robot0_eef_pos' (is 'robot0_eef_position' it?): the policy takes "
+         "agentview_image, robot0_eef_pos; it has agentview_image, robot0_eef_position"),
+        ({**good, "robot0_eef_pos": np.zeros((2, 3))},
+         "observation 'robot0_eef_pos' has shape [2, 3], expected [3] (a window of 2 steps: act takes one step, "
+         "predict a window)"),
+        ({**good, "robot0_eef_pos": np.zeros(4)},
+         "observation 'robot0_eef_pos' has shape [4], expected [3] (one step)"),
+        ({**good, "agentview_image": np.zeros((32, 32, 3), np.float32)},
+         "observation 'agentview_image' has dtype float32, expected uint8 (a camera image, 0..255)"),
+        ({**good, "robot0_eef_pos": np.array(["a", "b", "c"])},
+         "observation 'robot0_eef_pos' has dtype <U1, expected real numbers (sent as float32)"),
+        ({**good, "robot0_eef_pos": np.array([0.0, np.nan, 0.0])},
+         "observation 'robot0_eef_pos' holds a non-finite value (NaN or inf): nothing was sent"),
+        ([1, 2], "observation: expected a dict of arrays keyed agentview_image, robot0_eef_pos, got list"),
+    ]
+    with served(policy) as server, PolicyClient(server.url) as client:
+        client.reset(seed=0)
+        before = server.n_requests
+        for obs, error in cases:
+            with pytest.raises(UditError) as refused:
+                client.act(obs)
+            assert str(refused.value) == error
+        with pytest.raises(UditError, match=r"^observation window 'agentview_image' has shape \[32, 32, 3\], "
+                                            r"expected \[2, 32, 32, 3\]$"):
+            client.predict(good)
+        assert server.n_requests == before  # refused here: nothing reached the server
+        extra = {**good, "robot0_joint_pos": np.zeros(7)}  # a robot's whole observation: other keys are not sent
+        assert client.act(extra).shape == (7,) and server.n_requests == before + 1
+
+
+def test_info_is_the_contract_a_robot_loop_follows_and_an_older_server_is_still_read() -> None:
+    from udit.serve.client import step_specs
+    from udit.sim.env import default_env_args, with_input_type
+
+    torch.manual_seed(0)
+    lift = fitted(DiffusionPolicy(obs_shapes=OBS, width=16, head_dim=8, control_hz=20.0,
+                                  env_args=with_input_type(default_env_args("Lift"), "delta")))
+    six_d = fitted(DiffusionPolicy(obs_shapes=OBS, width=16, head_dim=8, action_dim=10, action_space="absolute_6d",
+                                   env_args=with_input_type(default_env_args("Lift"), "absolute")))
+    infos = {}
+    for name, policy in (("delta", lift), ("absolute_6d", six_d)):
+        with served(policy.eval()) as server, PolicyClient(server.url) as client:
+            infos[name] = client.info
+            client.reset(seed=0)
+            assert client.act({k: np.zeros(s) for k, s in OBS.items()}).shape == (7,)
+    delta, absolute = infos["delta"]["action"], infos["absolute_6d"]["action"]
+    assert infos["delta"]["action_dim"] == 7 and infos["absolute_6d"]["action_dim"] == 7  # 6-D rotations go out as 3
+    assert infos["delta"]["control_hz"] == 20.0 and infos["absolute_6d"]["control_hz"] is None
+    assert delta["known"] and delta["kind"] == "delta" and delta["controller"] == "OSC_POSE"
+    assert delta["rotation"].startswith("[3:6] axis-angle rotation change")
+    assert delta["gripper"] == "[6] -1 open, 1 closed"
+    assert absolute["known"] and absolute["kind"] == "absolute" and "rotation vector" in absolute["rotation"]
+    # A version 1 server listed each key's window, [n_obs_steps, *shape]; the client reads either.
+    old = {"version": 1, "obs": {"object": {"shape": [2, 10], "dtype": "float32"}}}
+    new = {"version": 2, "obs": {"object": {"shape": [10], "dtype": "float32"}}}
+    assert step_specs(old) == step_specs(new) == {"object": ((10,), "float32")}
+
+
+def test_prefetch_beyond_what_a_chunk_covers_is_refused() -> None:
+    policy = small("udit")  # horizon 16, n_obs_steps 2, n_action_steps 8: at most 7 steps ahead
+    with served(policy) as server:
+        with PolicyClient(server.url, prefetch=7) as client:
+            assert client.prefetch == 7
+        with pytest.raises(UditError, match=r"^prefetch 8: the served policy allows at most 7 \(n_action_steps 8, "
+                                            r"horizon 16, n_obs_steps 2: "):
+            PolicyClient(server.url, prefetch=8)
+    for bad in (-1, 1.5, "2"):
+        with pytest.raises(UditError, match=r"must be False, True or a number of control steps >= 1$"):
+            PolicyClient("tcp://127.0.0.1:1", prefetch=bad)
