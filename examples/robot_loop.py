@@ -9,8 +9,10 @@ what is left of it (``act(obs, deadline_s=...)``), and a step whose action is se
 (:class:`DeadlineExceeded`: the robot holds still, the session is reset and the loop restarts when
 the next chunk is in), is a missed deadline. Latency is hidden with ``PolicyClient(prefetch=k)``:
 the next chunk is asked for k steps before the queue runs out, so the server computes while the
-robot executes those k actions (``--prefetch``; the policy's chunk bounds k). The first chunk is
-asked for before the clock starts, with the robot at rest.
+robot executes those k actions. ``--prefetch`` sets k; by default it is measured: the slowest of
+three chunks asked for before the loop starts, with half again as margin, in control steps, up to
+what the policy's chunk allows (a smaller k keeps the observations a chunk is conditioned on
+fresher). The first chunk is asked for before the clock starts, with the robot at rest.
 
 The fake robot makes observations of the shapes the server's ``info`` lists (smooth low-dim
 signals, noise images), or replays a recorded demo's (``--replay FILE.hdf5``, which needs h5py), and
@@ -39,7 +41,8 @@ except ImportError:  # the robot's environment: the udit-client distribution (cl
     from udit_client.errors import DeadlineExceeded, UditError
 
 PERCENTILES = (50, 90, 99)
-DEFAULT_PREFETCH = 3  # control steps ahead, when the policy's chunk allows it
+MARGIN = 1.5  # --prefetch by default: the slowest measured chunk times this, in control steps
+PROBES = 3
 
 
 class FakeRobot:
@@ -119,6 +122,7 @@ def run(client: PolicyClient, robot: FakeRobot, steps: int, hz: float, seed: int
         except DeadlineExceeded:
             # No action in time: keep still, start the session again, and restart the clock once the
             # next chunk is in (the steps spent waiting count as missed).
+            act_ms.append((time.monotonic() - began) * 1e3)
             robot.hold()
             missed += 1
             restarts += 1
@@ -145,6 +149,17 @@ def run(client: PolicyClient, robot: FakeRobot, steps: int, hz: float, seed: int
             "server_ms": percentiles(server_ms), "actions": len(robot.actions), "action_dim": robot.action_dim}
 
 
+def slowest_chunk(client: PolicyClient, robot: FakeRobot) -> float:
+    """The longest of :data:`PROBES` chunk round trips, in seconds (the robot at rest)."""
+    times = []
+    for _ in range(PROBES):
+        client.reset()
+        start = time.monotonic()
+        client.act(robot.observe())
+        times.append(time.monotonic() - start)
+    return max(times)
+
+
 def _line(name: str, stats: dict[str, float]) -> str:
     return f"{name:<18}" + "  ".join(f"{k} {v:7.2f}" for k, v in stats.items())
 
@@ -156,8 +171,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--hz", type=float, default=None,
                         help="the control rate (default: the policy's control_hz from info, else 20)")
     parser.add_argument("--prefetch", type=int, default=None,
-                        help=f"control steps ahead to ask for the next chunk (default: {DEFAULT_PREFETCH}, or as "
-                             "many as the policy's chunk allows; 0: off)")
+                        help="control steps ahead to ask for the next chunk (0: off; default: measured, see above)")
     parser.add_argument("--replay", default=None, help="a robomimic-layout HDF5 file whose first demo is observed")
     parser.add_argument("--token_file", default=None, help="the server's token, if it has one")
     parser.add_argument("--seed", type=int, default=0)
@@ -166,11 +180,15 @@ def main(argv: list[str] | None = None) -> int:
     if args.steps < 1 or (args.hz is not None and not args.hz > 0):
         parser.error("--steps must be at least 1 and --hz a rate > 0")
     try:
-        with PolicyClient(args.server, token_file=args.token_file) as probe:  # what the policy allows
+        with PolicyClient(args.server, token_file=args.token_file) as probe:  # what the policy allows, and how fast
             info = probe.info
-        most = min(info["n_action_steps"], info["horizon"] - info["n_obs_steps"] + 1 - info["n_action_steps"])
-        prefetch = min(DEFAULT_PREFETCH, max(most, 0)) if args.prefetch is None else args.prefetch
-        hz = args.hz or info.get("control_hz") or 20.0
+            hz = args.hz or info.get("control_hz") or 20.0
+            chunk_s = slowest_chunk(probe, FakeRobot(info, args.replay, args.seed)) if args.prefetch is None else None
+        most = max(0, min(info["n_action_steps"], info["horizon"] - info["n_obs_steps"] + 1 - info["n_action_steps"]))
+        prefetch = args.prefetch if chunk_s is None else min(most, math.ceil(MARGIN * chunk_s * hz))
+        if chunk_s is not None and MARGIN * chunk_s * hz > most:
+            print(f"robot loop: a chunk took up to {chunk_s * 1e3:.0f} ms, more than the {most} steps at {hz:g} Hz "
+                  "that prefetch can hide: expect missed deadlines", flush=True)
         rate = ("--hz" if args.hz else "the policy's control_hz" if info.get("control_hz")
                 else "the default; the policy does not record its rate")
         with PolicyClient(args.server, token_file=args.token_file, prefetch=prefetch) as client:

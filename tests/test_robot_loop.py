@@ -18,8 +18,10 @@ def test_the_example_robot_loop_drives_a_served_policy_and_reports_its_latency(t
     policy = small("udit")  # horizon 16, 2 observation steps, 8 actions per chunk
     out = tmp_path / "loop.json"
     with served(policy) as server:
-        done = subprocess.run([sys.executable, str(LOOP), "--server", server.url, "--steps", "24", "--out", str(out)],
-                              capture_output=True, text=True, timeout=120)
+        done = subprocess.run([sys.executable, str(LOOP), "--server", server.url, "--steps", "24", "--prefetch", "3",
+                               "--out", str(out)], capture_output=True, text=True, timeout=120)
+        measured = subprocess.run([sys.executable, str(LOOP), "--server", server.url, "--steps", "4"],
+                                  capture_output=True, text=True, timeout=120)
         refused = subprocess.run([sys.executable, str(LOOP), "--server", server.url, "--prefetch", "8"],
                                  capture_output=True, text=True, timeout=120)
     assert done.returncode == 0, done.stderr
@@ -34,5 +36,9 @@ def test_the_example_robot_loop_drives_a_served_policy_and_reports_its_latency(t
     assert result["steps"] == 24 and result["actions"] == 25 and result["action_dim"] == 7
     assert result["prefetch"] == 3 and result["chunks"] >= 25 // 8
     assert result["act_ms"]["p50"] <= result["act_ms"]["max"] and result["server_ms"]["max"] > 0
+    # By default k is measured from three chunks before the loop starts, within what the chunk allows.
+    assert measured.returncode == 0, measured.stderr
+    header = next(line for line in measured.stdout.splitlines() if line.startswith(f"robot loop: {server.url}"))
+    assert 1 <= int(re.fullmatch(r".*, prefetch (\d+)", header).group(1)) <= 7
     assert refused.returncode == 2 and refused.stderr.startswith("robot_loop: error: prefetch 8: the served policy "
                                                                   "allows at most 7 ")
