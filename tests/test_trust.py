@@ -643,7 +643,9 @@ def test_a_resume_from_a_named_checkpoint_refuses_other_model_arguments_too(lift
 
 def test_rollouts_on_a_dataset_without_env_args_are_refused_before_the_trainer(lift_hdf5: Path,
                                                                                tmp_path: Path) -> None:
-    """They used to be skipped with a warning: the run recorded rollouts it never made."""
+    """They used to be skipped with a warning: the run recorded rollouts it never made. Unasked, they
+    are off, in one line, and the run's config.yaml says so (tests/test_any_width.py); asked for on
+    the command line, they are refused."""
     import shutil
 
     import h5py
@@ -654,9 +656,10 @@ def test_rollouts_on_a_dataset_without_env_args_are_refused_before_the_trainer(l
         del f["data"].attrs["env_args"]
     before = data.read_bytes()
     done = subprocess.run([sys.executable, "-m", "udit.cli", "fit", "--data.path", str(data), "--wandb.mode",
-                           "disabled"], cwd=tmp_path, capture_output=True, text=True, timeout=300)
+                           "disabled", "--rollout.n_episodes", "10"], cwd=tmp_path, capture_output=True, text=True,
+                          timeout=300)
     assert done.returncode == 2
     assert done.stderr.strip().splitlines() == [
-        f"udit: error: {data}: it has no data.attrs['env_args'] to build its environment; rollouts need it: fix "
-        "it, or train without them (--rollout.n_episodes 0)"]
+        f"udit: error: --rollout.n_episodes sets rollouts, and {data} has no data.attrs['env_args'], so there is "
+        "no simulator to roll out in: drop it"]
     assert data.read_bytes() == before and sorted(p.name for p in tmp_path.iterdir()) == ["noenv.hdf5"]
