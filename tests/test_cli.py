@@ -170,7 +170,7 @@ def test_the_top_level_help_lists_every_subcommand(flag: str, udit_here: Callabl
     listed = [line.split("  ")[1] for line in done.stdout.splitlines() if line.startswith("  ")]
     assert done.returncode == 0 and done.stderr == ""
     assert listed == ["fit", "validate", "test", "eval", "export", "serve", "serve keygen", "collect", "data info",
-                      "data play", "configs", "params", "grid", "grid report"]
+                      "data play", "data convert", "configs", "params", "grid", "grid report"]
 
 
 def print_config(capsys: pytest.CaptureFixture, *args: str) -> dict:

@@ -121,7 +121,7 @@ def test_real_files_pass_the_checks_compressed_chunks_included(tmp_path: Path) -
     from robomimic_layout import published_file
 
     from udit.data.info import dataset_info
-    from udit.data.robomimic import Demos, _create_obs_dataset
+    from udit.data.robomimic import Demos, create_obs_dataset
 
     path = published_file(tmp_path / "image_v15.hdf5", "lift", images=True, size=84)
     with h5py.File(path, "a") as f:
@@ -129,7 +129,7 @@ def test_real_files_pass_the_checks_compressed_chunks_included(tmp_path: Path) -
             group = f[f"data/{demo}/obs"]
             frames = np.zeros_like(group["agentview_image"][()])
             del group["agentview_image"]
-            _create_obs_dataset(group, "agentview_image", frames)
+            create_obs_dataset(group, "agentview_image", frames)
             assert group["agentview_image"].id.get_storage_size() * 100 < frames.nbytes  # far below nbytes
     info = dataset_info(path)
     assert info["n_demos"] == 3 and info["obs"]["agentview_image"]["shape"] == [84, 84, 3]

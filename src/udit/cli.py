@@ -80,26 +80,50 @@ def collect_main(argv: list[str]) -> None:
 
 
 def data_main(argv: list[str]) -> None:
-    """udit data info FILE: what a robomimic HDF5 file holds; udit data play FILE --demo N --out demo.mp4:
-    one demo's stored simulator states replayed into a video."""
+    """udit data info DATA: what a robomimic HDF5 file or a LeRobot v3.0 dataset folder holds; udit data
+    play DATA --demo N --out demo.mp4: one demo's stored simulator states replayed into a video (or a
+    LeRobot episode's recorded camera); udit data convert SRC DST: robomimic HDF5 <-> LeRobot v3.0."""
     p = ToolParser(prog="udit data", description=data_main.__doc__)
-    commands = p.add_subparsers(dest="command", required=True, metavar="{info,play}")
+    commands = p.add_subparsers(dest="command", required=True, metavar="{info,play,convert}")
     info = commands.add_parser("info", help="demos, lengths, keys and shapes, action ranges, filter keys, environment",
                                description="demos and their lengths, every observation key with its shape and dtype, "
                                            "the actions' per-dimension range, filter keys, the environment and "
                                            "whether simulator states are stored")
-    info.add_argument("file", help="a robomimic HDF5 file")
+    info.add_argument("file", help="a robomimic HDF5 file or a LeRobot v3.0 dataset folder")
     info.add_argument("--json", action="store_true", help="print the summary as one JSON object")
     play = commands.add_parser("play", help="replay a demo's stored states into an mp4",
                                description="replay a demo's stored simulator states (data/demo_N/states) in its "
-                                           "robosuite environment and film them from one camera")
-    play.add_argument("file", help="a robomimic HDF5 file with states and env_args")
-    play.add_argument("--demo", type=int, default=0, help="replay data/demo_N")
+                                           "robosuite environment and film them from one camera; of a LeRobot "
+                                           "dataset, write episode N as its --camera recorded it")
+    play.add_argument("file", help="a robomimic HDF5 file with states and env_args, or a LeRobot v3.0 dataset folder")
+    play.add_argument("--demo", type=int, default=0, help="replay data/demo_N (of a LeRobot dataset: episode N)")
     play.add_argument("--out", required=True, help="the mp4 to write (an existing file is never overwritten)")
     play.add_argument("--camera", default="agentview", help="a camera of the environment's scene")
-    play.add_argument("--size", type=int, default=256, help="frame height and width in pixels (even)")
-    play.add_argument("--fps", type=int, default=20, help="frames per second (robomimic's tasks step at 20 Hz)")
+    play.add_argument("--size", type=int, help="frame height and width in pixels (even; default: 256, or a LeRobot "
+                      "camera's recorded size)")
+    play.add_argument("--fps", type=int, help="frames per second (default: 20, as robomimic's tasks step, or a "
+                      "LeRobot dataset's rate)")
+    convert = commands.add_parser("convert", help="a robomimic HDF5 file to a LeRobot v3.0 dataset folder, or back",
+                                  description="convert a robomimic HDF5 file to a LeRobot v3.0 dataset folder (cameras "
+                                              "as H.264 videos; env_args, filter keys and models kept under udit's "
+                                              "own keys), or a LeRobot v3.0 folder to a robomimic HDF5 file; the "
+                                              "direction is SRC's kind (docs/data.md)")
+    convert.add_argument("src", help="a robomimic HDF5 file or a LeRobot v3.0 dataset folder")
+    convert.add_argument("dst", help="the folder or file to write (never overwritten)")
+    convert.add_argument("--fps", type=float, help="robomimic to LeRobot: the data's rate (default: env_args' "
+                         "control_freq, else 20)")
+    convert.add_argument("--video", choices=["lossless", "compact"], help="robomimic to LeRobot: cameras as "
+                         "H.264 4:4:4 at crf 0, off by RGB-YUV rounding only (lossless, the default), or 4:2:0 at "
+                         "crf 18, which browsers play, about 4 times smaller (compact)")
     a = p.parse_args(argv)
+    if a.command == "convert":
+        from udit.data.convert import convert as convert_data
+
+        done = convert_data(a.src, a.dst, a.fps, a.video)
+        cameras = f", cameras {', '.join(done['cameras'])}" if done["cameras"] else ""
+        print(f"wrote {done['path']}: {done['format']}, {done['episodes']} episodes, {done['frames']} frames at "
+              f"{done['fps']:g} fps{cameras}")
+        return
     if a.command == "info":
         from udit.data.info import dataset_info, format_info
 
@@ -492,7 +516,8 @@ TOOLS = {"collect": collect_main, "configs": configs_main, "data": data_main, "e
 LIGHTNING = ("fit", "validate", "test")
 # For `udit --help`: LightningCLI's own help knows only its subcommands.
 SUBCOMMANDS = {
-    "fit": "train a policy on a robomimic dataset (LightningCLI: --config, --model.*, --data.*, --trainer.*)",
+    "fit": "train a policy on a robomimic or LeRobot dataset (LightningCLI: --config, --model.*, --data.*, "
+           "--trainer.*)",
     "validate": "one pass of a checkpoint over the validation split (--ckpt_path)",
     "test": "one pass of a checkpoint over the test split (--ckpt_path)",
     "eval": "success rate of a checkpoint over seeded robosuite episodes",
@@ -500,8 +525,10 @@ SUBCOMMANDS = {
     "serve": "serve a policy over ZeroMQ for a robot-side PolicyClient and udit eval --server",
     "serve keygen": "a server and a client CURVE key pair for udit serve --curve_keys (encrypted traffic)",
     "collect": "scripted-expert demonstrations in robosuite, written as a robomimic HDF5 file",
-    "data info": "what a robomimic HDF5 file holds: demos, lengths, keys and shapes, action ranges, filter keys",
+    "data info": "what a robomimic HDF5 file or LeRobot dataset holds: demos, lengths, keys and shapes, action "
+                 "ranges, filter keys",
     "data play": "replay a demo's stored simulator states into an mp4 (--demo N --out demo.mp4)",
+    "data convert": "a robomimic HDF5 file to a LeRobot v3.0 dataset folder, or back (SRC DST)",
     "configs": "the configs shipped with udit (--config takes them by name anywhere); copy them out to edit",
     "params": "parameter counts per component and inference FLOPs for a config (udit fit's flags)",
     "grid": "run a grid file's cells x seeds as udit fit runs, resumably (locally or on SLURM)",

@@ -83,8 +83,13 @@ class Demos:
 
     def stats(self) -> dict[str, dict[str, torch.Tensor]]:
         """Min and max of actions and every low-dim observation key."""
-        arrays = {"action": self.actions, **{k: v for k, v in self.obs.items() if not is_image(list(v.shape[1:]))}}
-        return {k: {"min": torch.from_numpy(v.min(0)), "max": torch.from_numpy(v.max(0))} for k, v in arrays.items()}
+        return min_max(self.actions, self.obs)
+
+
+def min_max(actions: np.ndarray, obs: dict[str, Any]) -> dict[str, dict[str, torch.Tensor]]:
+    """Per-dimension min and max of the actions and of every low-dim observation key (the normaliser's)."""
+    arrays = {"action": actions, **{k: v for k, v in obs.items() if not is_image(list(v.shape[1:]))}}
+    return {k: {"min": torch.from_numpy(v.min(0)), "max": torch.from_numpy(v.max(0))} for k, v in arrays.items()}
 
 
 class LazyFrames:
@@ -473,7 +478,7 @@ class Demo:
         return len(self.actions)
 
 
-def _create_obs_dataset(group: h5py.Group, key: str, value: np.ndarray) -> None:
+def create_obs_dataset(group: h5py.Group, key: str, value: np.ndarray) -> None:
     """Store one observation key; images are gzip-compressed (they dominate the file size)."""
     if value.dtype == np.uint8 and value.ndim == 4:
         # One chunk per frame keeps random access to single frames cheap for data loaders.
@@ -502,7 +507,7 @@ def write_demo(data: h5py.Group, name: str, demo: Demo) -> None:
     for group_name, frames in (("obs", demo.obs), ("next_obs", demo.next_obs)):
         obs_group = group.create_group(group_name)
         for key, value in frames.items():
-            _create_obs_dataset(obs_group, key, value)
+            create_obs_dataset(obs_group, key, value)
 
 
 def split_masks(names: list[str], seed: int) -> dict[str, list[str]]:

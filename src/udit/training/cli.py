@@ -273,6 +273,7 @@ class UditCLI(LightningCLI):
             self.datamodule.setup("fit")
         rollout = self.section(self.config_init, "rollout")
         if self.subcommand == "fit" and isinstance(rollout, RolloutCallback):
+            rollouts_off_without_env(rollout, self.datamodule, self._args)
             rollout.check_environment(self.datamodule.env_args, self.datamodule.path, self.model.camera_keys)
         config = self.section(self.config_init, "trainer", default={})
         plugins = config.get("plugins") or []
@@ -295,6 +296,17 @@ def _udit_cause(e: BaseException | None) -> UditError | None:
     while e is not None and not isinstance(e, UditError):
         e = e.__cause__ or e.__context__
     return e
+
+
+def rollouts_off_without_env(rollout: RolloutCallback, datamodule: RobomimicDataModule, args: list[str]) -> None:
+    """A LeRobot dataset seldom says which simulator it was recorded in: without env_args, the rollouts
+    a config asks for are turned off in one line. Asked for on the command line, they are refused as a
+    robomimic file's are (``check_environment``)."""
+    if (rollout.n_episodes and datamodule.lerobot and datamodule.env_args is None
+            and not flags_given(args, ("--rollout.n_episodes",))):
+        rank_zero_info(f"rollouts off: {datamodule.path} has no simulator metadata (env_args); --data.env_task TASK "
+                       "turns them on for data recorded in robosuite")
+        rollout.n_episodes = 0
 
 
 def refuse_unused_filming(args: list[str], n_videos: int, n_episodes: int) -> None:

@@ -1,4 +1,5 @@
-"""Robomimic HDF5 demonstrations as a Lightning datamodule; scripted demonstrations made on first use."""
+"""Demonstrations as a Lightning datamodule: robomimic HDF5 files, LeRobot v3.0 dataset folders, and
+scripted demonstrations made on first use."""
 
 from __future__ import annotations
 
@@ -15,9 +16,11 @@ from torch.utils.data import DataLoader
 
 from udit import actions as actions_lib
 from udit.chunking import ChunkGeometry, PadAfter
+from udit.data.lerobot import read_layout as lerobot_layout
 from udit.data.robomimic import LOWDIM_KEYS, Demos, WindowDataset, published_source, read_layout
 from udit.errors import UditError
-from udit.sim.env import with_input_type
+from udit.shapes import is_image
+from udit.sim.env import default_env_args, with_input_type
 from udit.sim.tasks import TaskName
 
 
@@ -34,17 +37,24 @@ def _identity_collate(batch: dict[str, Any]) -> dict[str, Any]:
 
 
 class RobomimicDataModule(L.LightningDataModule):
-    """Robomimic HDF5 demonstrations; with no ``path``, scripted demonstrations udit makes itself.
+    """Robomimic HDF5 demonstrations or a LeRobot v3.0 dataset; with no ``path``, scripted
+    demonstrations udit makes itself.
 
     Args:
-        path: a robomimic HDF5 file. None: ``{demo_dir}/{demo_task}_scripted_{demo_episodes}.hdf5``
+        path: a robomimic HDF5 file, or a LeRobot v3.0 dataset folder (one holding meta/info.json; see
+            :mod:`udit.data.lerobot`: its episodes are the demos, its splits the filter keys). None:
+            ``{demo_dir}/{demo_task}_scripted_{demo_episodes}.hdf5``
             (``..._{image_size}px.hdf5`` with cameras), collected with udit's scripted expert the
             first time it is needed, recording ``demo_cameras`` if given, in ``demo_workers``
             processes (0: this one; the file is the same for any number).
-        obs_keys: low-dim observation keys under ``data/demo_<i>/obs``.
+        obs_keys: observation keys under ``data/demo_<i>/obs`` (cameras are the ``<camera>_image``
+            keys); of a LeRobot dataset, its features without the ``observation.`` prefix
+            (``state``) and its cameras ``observation.images.<camera>`` as ``<camera>_image``.
         n_demos: use only the first N training demonstrations (the data-scaling study).
         train_filter, valid_filter: ``mask/<name>`` filter keys; without ``mask/<train_filter>`` every
-            demo trains, and without ``mask/<valid_filter>`` there is no validation set.
+            demo trains, and without ``mask/<valid_filter>`` there is no validation set. Of a LeRobot
+            dataset, its ``splits``; without a ``valid_filter`` split a seeded tenth of the training
+            episodes validates (null: none).
         action_space: ``delta`` (the file's ``actions``), ``absolute`` or ``absolute_6d`` (its
             ``actions_abs``); see :mod:`udit.actions`. Rollouts get env_args whose controller
             takes that space's actions.
@@ -53,6 +63,9 @@ class RobomimicDataModule(L.LightningDataModule):
         pad_after: how far a training window may run past a demo's end
             (:meth:`udit.chunking.ChunkGeometry.window_starts`): ``action_steps`` (Diffusion
             Policy's) or ``horizon`` (every step of a demo is the present of one window).
+        env_task: a task of udit's task table whose robosuite environment the data was recorded in,
+            for data that does not say (a LeRobot dataset): rollouts get that task's env_args, with
+            the cameras of ``obs_keys``. Data whose env_args name another task is refused.
     """
 
     def __init__(
@@ -77,6 +90,7 @@ class RobomimicDataModule(L.LightningDataModule):
         action_space: actions_lib.ActionSpace = "delta",
         images_in_memory_gb: NonNegativeFloat = 8.0,
         pad_after: PadAfter = "action_steps",
+        env_task: TaskName | None = None,
     ) -> None:
         super().__init__()
         name = f"{demo_task.lower()}_scripted_{demo_episodes}" + (f"_{demo_image_size}px" if demo_cameras else "")
@@ -93,6 +107,7 @@ class RobomimicDataModule(L.LightningDataModule):
         self.demo_task, self.demo_episodes, self.demo_seed = demo_task, demo_episodes, demo_seed
         self.action_space, self.images_in_memory_gb = action_space, images_in_memory_gb
         self.pad_after = pad_after
+        self.env_task = env_task
         self._meta: dict[str, Any] | None = None
         self.train_demos: Demos | None = None
         self.valid_demos: Demos | None = None
@@ -110,6 +125,8 @@ class RobomimicDataModule(L.LightningDataModule):
         if self.scripted and not self.demo_cameras:  # low-dim: [] is no camera, and no image has a size
             record["demo_cameras"] = None
             del record["demo_image_size"]
+        if self.env_task:  # recorded only when given: runs from before it existed resume as they were
+            record["env_task"] = self.env_task
         meta = self._read_meta()
         record |= {"training demos": len(meta["train"]), "training steps": meta["train_steps"]}
         # Plain JSON values: jsonargparse's PositiveInt is an int subclass, which a safe load refuses.
@@ -134,9 +151,11 @@ class RobomimicDataModule(L.LightningDataModule):
     def _read_meta(self) -> dict[str, Any]:
         if self._meta is None:
             self.prepare_data()
-            layout = read_layout(self.path, self.obs_keys, self.action_space, self.train_filter, self.valid_filter,
-                                 self.n_demos)
-            env_args = None if layout.env_args is None else with_input_type(layout.env_args, self.action_space)
+            reader = lerobot_layout if self.lerobot else read_layout
+            layout = reader(self.path, self.obs_keys, self.action_space, self.train_filter, self.valid_filter,
+                            self.n_demos)
+            env_args = self._task_env_args(layout.env_args, layout.obs_shapes)
+            env_args = None if env_args is None else with_input_type(env_args, self.action_space)
             self._meta = {
                 "obs_shapes": layout.obs_shapes,
                 "stored_action_dim": layout.stored_action_dim,
@@ -149,6 +168,28 @@ class RobomimicDataModule(L.LightningDataModule):
                 "valid": layout.valid,
             }
         return self._meta
+
+    @property
+    def lerobot(self) -> bool:
+        """Whether ``path`` is a LeRobot dataset (a folder) rather than a robomimic file."""
+        return self.path.is_dir()
+
+    def _task_env_args(self, env_args: dict[str, Any] | None,
+                       obs_shapes: dict[str, list[int]]) -> dict[str, Any] | None:
+        """The data's env_args, or with ``env_task`` those udit collect writes for that task (same cameras)."""
+        if self.env_task is None:
+            return env_args
+        if env_args is not None:
+            if env_args["env_name"] != self.env_task:
+                raise UditError(f"--data.env_task {self.env_task}: {self.path} was recorded in "
+                                f"{env_args['env_name']} (its env_args say so)")
+            return env_args
+        cameras = {k.removesuffix("_image"): s for k, s in obs_shapes.items() if is_image(s)}
+        sizes = {s[0] for s in cameras.values()} | {s[1] for s in cameras.values()}
+        if len(sizes) > 1:
+            raise UditError(f"--data.env_task {self.env_task}: rollouts render every camera at one square size; "
+                            f"{self.path}'s cameras are " + ", ".join(f"{k} {s[0]}x{s[1]}" for k, s in cameras.items()))
+        return default_env_args(self.env_task, cameras=list(cameras) or None, image_size=sizes.pop() if sizes else 84)
 
     # Read when the CLI links data shapes into the model, so they never have to be typed twice.
     @property
@@ -167,11 +208,22 @@ class RobomimicDataModule(L.LightningDataModule):
         meta = self._read_meta()
         kwargs = {"action_dim": meta["stored_action_dim"], "action_space": self.action_space,
                   "reference": meta["reference"], "images_in_memory": meta["images_in_memory"]}
+        if self.lerobot:
+            from udit.data.lerobot import Episodes
+
+            if not meta["images_in_memory"]:
+                raise UditError(f"{self.path}: its camera frames take more than --data.images_in_memory_gb="
+                                f"{self.images_in_memory_gb:g} decoded, and udit decodes a LeRobot dataset's videos "
+                                "into memory: raise the limit, or convert it (udit data convert) to read frames lazily")
+            load = Episodes
+            del kwargs["images_in_memory"]
+        else:
+            load = Demos
         if self.train_demos is None:
-            self.train_demos = Demos(self.path, self.obs_keys, meta["train"], **kwargs)
+            self.train_demos = load(self.path, self.obs_keys, meta["train"], **kwargs)
             self._windows(self.train_demos)  # refuse demos too short for one window now, not at the first batch
         if self.valid_demos is None and meta["valid"]:
-            self.valid_demos = Demos(self.path, self.obs_keys, meta["valid"], **kwargs)
+            self.valid_demos = load(self.path, self.obs_keys, meta["valid"], **kwargs)
 
     def stats(self) -> dict[str, dict[str, torch.Tensor]]:
         """Normalisation statistics of the training set."""
