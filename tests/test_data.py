@@ -286,7 +286,9 @@ def test_image_datasets_above_the_memory_limit_stay_on_disk(camera_hdf5: Path) -
 
 
 def test_a_folder_as_the_dataset_path(tmp_path: Path) -> None:
-    with pytest.raises(UditError, match=rf"^{tmp_path}: is a folder, expected a robomimic HDF5 file$"):
+    """A folder is read as a LeRobot dataset; one without its metadata is refused as neither kind."""
+    with pytest.raises(UditError, match=rf"^{tmp_path}/meta/info.json: missing; expected a LeRobot v3.0 dataset "
+                                        r"folder \(meta/info.json, meta/episodes, data/\) or a robomimic HDF5 file$"):
         datamodule(tmp_path)
 
 

@@ -68,9 +68,10 @@ def test_a_lerobot_dataset_reads_as_its_writer_stored_it() -> None:
 
 @pytest.mark.slow
 @pytest.mark.parametrize("obs_keys", ["[state]", "[front_image, state]"])
-def test_a_lerobot_dataset_trains_for_20_steps(obs_keys: str, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
+def test_a_lerobot_dataset_trains_for_20_steps(obs_keys: str, tmp_path: Path, caplog: pytest.LogCaptureFixture) -> None:
     from udit.training.cli import UditCLI
 
+    caplog.set_level("INFO")
     camera = "front_image" in obs_keys
     encoder = ["--model.obs_encoder", "small_cnn", "--model.obs_encoder_kwargs", "{crop: 56}"] if camera else []
     cli = UditCLI(["fit", "--data.path", str(ARM), "--data.obs_keys", obs_keys, "--trainer.default_root_dir",
@@ -81,7 +82,7 @@ def test_a_lerobot_dataset_trains_for_20_steps(obs_keys: str, tmp_path: Path, ca
     assert cli.model.hparams.obs_shapes == {"state": [6], **({"front_image": [64, 64, 3]} if camera else {})}
     assert (tmp_path / "version_0" / "checkpoints" / "last.ckpt").is_file()
     assert (f"rollouts off: {ARM} has no simulator metadata (env_args); --data.env_task TASK turns them on for data "
-            "recorded in robosuite") in capsys.readouterr().err.splitlines()
+            "recorded in robosuite") in caplog.messages
 
 
 def test_rollouts_asked_for_on_the_command_line_are_refused_without_an_environment(tmp_path: Path) -> None:
@@ -181,10 +182,11 @@ REFUSALS = {
     "older version": (older_version, "{root}/meta/info.json: codebase_version 'v2.1'; udit reads LeRobot v3.0 datasets "
                                      "(lerobot's lerobot.datasets.v30.convert_dataset_v21_to_v30 converts v2.1 ones)"),
     "shape disagrees": (wider_state, "{root}/data/chunk-000/file-000.parquet: column 'observation.state' holds 6 "
-                                     "values per row, but meta/info.json's features['observation.state'] has shape [7]"),
+                                     "values per row, but meta/info.json's features['observation.state'] has "
+                                     "shape [7]"),
     "no frame at a timestamp": (late_video, "{root}/videos/observation.images.front/chunk-000/file-000.mp4: no frame "
-                                            "at 5.7500 s (within 0.0001 s) for row 0 of episode 2 (from_timestamp 5.7500 "
-                                            "+ timestamp 0.0000); 30 of its 30 frames are missing"),
+                                            "at 5.7500 s (within 0.0001 s) for row 0 of episode 2 (from_timestamp "
+                                            "5.7500 + timestamp 0.0000); 30 of its 30 frames are missing"),
     "NaN action": (nan_action, "{root}/data/chunk-000/file-000.parquet: action of episode_1 contains NaN or inf "
                                "(first at step 3 of 28)"),
 }
