@@ -345,3 +345,19 @@ def test_env_task_turns_rollouts_on_for_a_converted_lift_dataset(anonymous_lift:
                    "--rollout.max_steps", "10", "--wandb.mode", "disabled", "--trainer.enable_progress_bar", "false"])
     assert "rollout/success_rate" in cli.trainer.logged_metrics
     assert cli.model.hparams.env_args["env_name"] == "Lift"
+
+
+@pytest.mark.slow
+def test_play_renders_a_converted_episodes_simulator_states_as_the_file_does(lift_hdf5: Path, tmp_path: Path,
+                                                                             udit_here: Callable) -> None:
+    import imageio.v3 as iio
+
+    folder = tmp_path / "lift"
+    convert(lift_hdf5, folder)
+    films = {}
+    for name, source in (("file", lift_hdf5), ("folder", folder)):
+        out = tmp_path / f"{name}.mp4"
+        done = udit_here("data", "play", str(source), "--demo", "2", "--size", "64", "--out", str(out), cwd=tmp_path)
+        assert done.returncode == 0, done.stderr
+        films[name] = iio.imread(out)
+    assert films["folder"].shape == films["file"].shape and np.array_equal(films["folder"], films["file"])

@@ -92,8 +92,7 @@ def to_lerobot(src: Path, dst: Path, fps: float | None = None, video: str = "los
         groups = [f["data"][n] for n in names]
         keys = _common_obs_keys(src, names, groups)
         demos = [_read_demo(src, n, g, keys) for n, g in zip(names, groups)]
-        masks = {k: [names.index(n.decode() if isinstance(n, bytes) else str(n)) for n in f["mask"][k][()]]
-                 for k in (f["mask"] if "mask" in f else ())}
+        masks = {k: _mask_indices(src, k, f["mask"][k][()], names) for k in (f["mask"] if "mask" in f else ())}
         extras = {k: all(k in d for d in demos) for k in EXTRAS}
         model_files = [g.attrs.get("model_file") for g in groups]
         seeds = [g.attrs.get("seed") for g in groups]
@@ -104,6 +103,11 @@ def to_lerobot(src: Path, dst: Path, fps: float | None = None, video: str = "los
         raise UditError(f"--video {video}: choose one of {', '.join(CODECS)}")
     cameras = [k for k in keys if is_image(list(demos[0]["obs"][k].shape[1:]))]
     lowdim = [k for k in keys if k not in cameras]
+    for key in cameras:
+        height, width = demos[0]["obs"][key].shape[1:3]
+        if CODECS[video]["pix_fmt"] == "yuv420p" and (height % 2 or width % 2):
+            raise UditError(f"--video {video}: 4:2:0 video needs even frame sides, and {src}'s {key} is {height} x "
+                            f"{width}; use --video lossless")
     out = tmp_path(dst)
     try:
         out.mkdir(parents=True)
@@ -157,6 +161,15 @@ def to_lerobot(src: Path, dst: Path, fps: float | None = None, video: str = "los
             shutil.rmtree(out)
     return {"path": str(dst), "format": f"LeRobot {VERSION}", "episodes": len(demos), "frames": int(bounds[-1]),
             "cameras": cameras, "fps": fps}
+
+
+def _mask_indices(src: Path, key: str, listed: np.ndarray, names: list[str]) -> list[int]:
+    """A ``mask/<key>`` filter key as the episode indices of the demos it lists."""
+    listed = [n.decode() if isinstance(n, bytes) else str(n) for n in listed]
+    missing = [n for n in listed if n not in names]
+    if missing:
+        raise UditError(f"{src}: mask/{key} names demos that are not in data/: {', '.join(missing[:5])}")
+    return [names.index(n) for n in listed]
 
 
 def _common_obs_keys(src: Path, names: list[str], groups: list[h5py.Group]) -> list[str]:
@@ -228,18 +241,21 @@ def encode_video(path: Path, episodes: list[np.ndarray], fps: float, codec: dict
     path.parent.mkdir(parents=True, exist_ok=True)
     height, width = episodes[0].shape[1:3]
     rate = Fraction(fps).limit_denominator(1001)
-    with av.open(str(path), "w") as container:
-        stream = container.add_stream(codec["codec"], rate=rate, options=codec["options"])
-        stream.width, stream.height, stream.pix_fmt = width, height, codec["pix_fmt"]
-        stream.time_base = 1 / rate
-        k = 0
-        for frames in episodes:
-            for image in frames:
-                frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(image), format="rgb24")
-                frame.pts, frame.time_base = k, 1 / rate
-                container.mux(stream.encode(frame))
-                k += 1
-        container.mux(stream.encode())
+    try:
+        with av.open(str(path), "w") as container:
+            stream = container.add_stream(codec["codec"], rate=rate, options=codec["options"])
+            stream.width, stream.height, stream.pix_fmt = width, height, codec["pix_fmt"]
+            stream.time_base = 1 / rate
+            k = 0
+            for frames in episodes:
+                for image in frames:
+                    frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(image), format="rgb24")
+                    frame.pts, frame.time_base = k, 1 / rate
+                    container.mux(stream.encode(frame))
+                    k += 1
+            container.mux(stream.encode())
+    except av.error.FFmpegError as e:
+        raise UditError(f"{path}: {width} x {height} frames cannot be encoded with {codec['codec']} ({e})") from None
     return {"video.height": int(height), "video.width": int(width), "video.codec": "h264",
             "video.pix_fmt": codec["pix_fmt"], "video.is_depth_map": False, "video.fps": int(round(fps)),
             "video.channels": 3, "has_audio": False}

@@ -138,7 +138,7 @@ class LeRobotFolder:
         for name, f in self.features.items():
             if name in BOOKKEEPING or name.startswith("action") or name in EXTRA_FEATURES:
                 continue
-            if f.camera or f.name.startswith("observation.") and _numeric(f.dtype):
+            if f.camera or (f.name.startswith("observation.") and _numeric(f.dtype)):
                 out[obs_key(name)] = f
         return out
 
