@@ -4,6 +4,7 @@ by udit data, refused in one line when malformed, and converted from and to robo
 from __future__ import annotations
 
 import importlib.util
+import io
 import json
 import shutil
 from collections.abc import Callable
@@ -361,3 +362,28 @@ def test_play_renders_a_converted_episodes_simulator_states_as_the_file_does(lif
         assert done.returncode == 0, done.stderr
         films[name] = iio.imread(out)
     assert films["folder"].shape == films["file"].shape and np.array_equal(films["folder"], films["file"])
+
+
+def test_image_features_stored_in_the_data_files_are_cameras(tmp_path: Path) -> None:
+    """LeRobot's `image` dtype keeps each frame as PNG bytes in the data file's rows (a struct of bytes
+    and path, as its embed_images writes it); they decode to the same pixels."""
+    from PIL import Image
+
+    root = copy_arm(tmp_path)
+    rng = np.random.default_rng(0)
+    pictures = rng.integers(0, 256, (82, 8, 8, 3), dtype=np.uint8)
+
+    def png(image: np.ndarray) -> bytes:
+        out = io.BytesIO()
+        Image.fromarray(image).save(out, format="PNG")
+        return out.getvalue()
+
+    table = pq.read_table(root / DATA.relative_to(ARM))
+    kind = pa.struct([("bytes", pa.binary()), ("path", pa.string())])
+    column = pa.array([{"bytes": png(p), "path": None} for p in pictures], kind)
+    pq.write_table(table.append_column("observation.images.top", column), root / DATA.relative_to(ARM))
+    edit_info(root, lambda info: info["features"].update(
+        {"observation.images.top": {"dtype": "image", "shape": [8, 8, 3], "names": ["height", "width", "channel"]}}))
+    dm = datamodule(root, ["top_image", "state"], valid_filter=None)
+    assert dm.obs_shapes["top_image"] == [8, 8, 3]
+    np.testing.assert_array_equal(dm.train_demos.obs["top_image"], pictures)
