@@ -311,7 +311,11 @@ def rollouts_off_without_simulator(rollout: RolloutCallback, datamodule: Any, ar
     off, in one line (True: they were on), and a rollout flag on the command line is refused."""
     if getattr(datamodule, "env_args", None) or rollout.n_episodes == 0:
         return False
-    why = f"{datamodule.path} has no data.attrs['env_args'], so there is no simulator to roll out in"
+    if getattr(datamodule, "lerobot", False):
+        why = (f"{datamodule.path} has no simulator metadata (env_args; --data.env_task TASK names the robosuite "
+               "task of data recorded in one), so there is no simulator to roll out in")
+    else:
+        why = f"{datamodule.path} has no data.attrs['env_args'], so there is no simulator to roll out in"
     given = flags_given(args, ROLLOUT_FLAGS)
     if given:
         raise UditError(f"{given[0]} sets rollouts, and {why}: drop it")
