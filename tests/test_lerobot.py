@@ -82,14 +82,14 @@ def test_a_lerobot_dataset_trains_for_20_steps(obs_keys: str, tmp_path: Path, ca
     assert cli.trainer.global_step == 20 and cli.model.hparams.action_dim == 6
     assert cli.model.hparams.obs_shapes == {"state": [6], **({"front_image": [64, 64, 3]} if camera else {})}
     assert (tmp_path / "version_0" / "checkpoints" / "last.ckpt").is_file()
-    assert (f"rollouts off: {ARM} has no simulator metadata (env_args); --data.env_task TASK turns them on for data "
-            "recorded in robosuite") in caplog.messages
+    assert (f"rollouts: off ({ARM} has no simulator metadata (env_args; --data.env_task TASK names the robosuite "
+            "task of data recorded in one), so there is no simulator to roll out in)") in caplog.messages
 
 
 def test_rollouts_asked_for_on_the_command_line_are_refused_without_an_environment(tmp_path: Path) -> None:
     from udit.training.cli import UditCLI
 
-    with pytest.raises(UditError, match=rf"^{ARM}: it has no data.attrs\['env_args'\]"):
+    with pytest.raises(UditError, match=rf"^--rollout.n_episodes sets rollouts, and {ARM} has no simulator metadata"):
         UditCLI(["fit", "--data.path", str(ARM), "--data.obs_keys", "[state]", "--rollout.n_episodes", "2",
                  "--trainer.default_root_dir", str(tmp_path), "--model.width", "16", "--model.head_dim", "8",
                  "--wandb.mode", "disabled"])
