@@ -14,6 +14,7 @@ import numpy as np
 
 from udit.data.robomimic import check_env_args
 from udit.errors import UditError
+from udit.sim.fast import apply as apply_fast_steps
 from udit.sim.perturb import parse, perturbed_class
 from udit.sim.tasks import get_task
 
@@ -101,8 +102,19 @@ def default_env_args(
     }
 
 
-def make_env(env_args: dict[str, Any]) -> Any:
-    """Build the robosuite environment described by robomimic-style env_args, headless (:func:`headless`)."""
+def make_env(env_args: dict[str, Any], fast: bool = True) -> Any:
+    """Build the robosuite environment described by robomimic-style env_args, headless (:func:`headless`).
+
+    ``fast`` gives it udit's cheaper controller substeps where robosuite's classes allow
+    (:mod:`udit.sim.fast`: the same floats, bit for bit); False keeps robosuite's own, for comparing.
+    """
+    env = _build(env_args)
+    if fast:
+        apply_fast_steps(env)
+    return env
+
+
+def _build(env_args: dict[str, Any]) -> Any:
     robosuite = _robosuite()
     env_args = headless(check_env_args(env_args, "env_args"))
     global RENDERER_CREATED
