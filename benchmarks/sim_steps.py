@@ -55,14 +55,38 @@ def first_difference(a: list, b: list) -> str | None:
     return None
 
 
+# Where an episode's time goes: each part is the functions that own it (file name, function name; "~" for
+# C), summed; a part with two ways (robosuite's, and udit.sim.fast's around it) counts the larger.
+PARTS = {
+    "controller, before each substep": [[("robot_env.py", "_pre_action")], [("fast.py", "pre_action")]],
+    "physics (mj_step1, mj_step2)": [[("~", "<built-in method mujoco._functions.mj_step1>"),
+                                      ("~", "<built-in method mujoco._functions.mj_step2>")]],
+    "observables' clocks and sensors, each substep": [[("base.py", "_update_observables")],
+                                                      [("fast.py", "update_observables")]],
+    "reward, success, observation dict, each step": [[("base.py", "_post_action"),
+                                                      ("base.py", "_get_observations")]],
+}
+
+
 def profile(env: Any, task: str, seed: int, steps: int, top: int) -> str:
+    """One episode under cProfile: its time by part (:data:`PARTS`), then the top functions by own time."""
     profiler = cProfile.Profile()
     profiler.enable()
     run_episode(Wander(), env, task, seed, steps)
     profiler.disable()
     out = io.StringIO()
-    pstats.Stats(profiler, stream=out).sort_stats("tottime").print_stats(top)
-    return out.getvalue()
+    stats = pstats.Stats(profiler, stream=out)
+    total = stats.total_tt
+    lines = [f"episode under cProfile: {total:.2f} s"]
+    owned = 0.0
+    for part, ways in PARTS.items():
+        seconds = max(sum(cumulative for (file, _, name), (_, _, _, cumulative, _) in stats.stats.items()
+                          if any(file.endswith(f) and name == n for f, n in functions)) for functions in ways)
+        owned += seconds
+        lines.append(f"  {part:48s} {seconds:6.2f} s {seconds / total:4.0%}")
+    lines.append(f"  {'the rest (reset, udit loop, agent)':48s} {total - owned:6.2f} s {(total - owned) / total:4.0%}")
+    stats.sort_stats("tottime").print_stats(top)
+    return "\n".join(lines) + "\n" + out.getvalue()
 
 
 def main() -> None:
