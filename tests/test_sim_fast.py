@@ -12,6 +12,7 @@ from unittest import mock
 import numpy as np
 import pytest
 import torch
+from test_env import robosuite_14_env_args
 
 import udit.sim.rollouts as rollouts
 from udit.policy import DiffusionPolicy
@@ -85,6 +86,19 @@ def test_absolute_actions_step_as_robosuite_does() -> None:
         driver.step(action)
         goal = absolute_action(driver, action)
         assert_same_step("Lift", old, new, old.step(goal), new.step(goal), f"absolute step {t}")
+
+
+@pytest.mark.parametrize("control_delta", [True, False])
+def test_robomimic_published_env_args_take_the_cheaper_substeps(control_delta: bool) -> None:
+    """robosuite 1.4 env_args, as robomimic's files store them, upgraded by udit: the same OSC arm."""
+    old, new = envs(robosuite_14_env_args(control_delta))
+    reset(old, 4), reset(new, 4)
+    start = np.concatenate([new.robots[0].part_controllers["right"].goal_pos, [0, 0, 0, 0]])
+    with mock.patch.object(fast._Plan, "control", autospec=True, side_effect=fast._Plan.control) as substeps:
+        for t, action in zip(range(10), wander(4), strict=False):
+            action = action if control_delta else start + 0.1 * action  # absolute: near the arm's start pose
+            assert_same_step("Lift", old, new, old.step(action), new.step(action), f"robosuite 1.4 step {t}")
+    assert substeps.call_count == 24 * 10
 
 
 def test_hard_resets_rebuild_the_plan_on_the_new_simulator() -> None:
