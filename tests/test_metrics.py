@@ -1,18 +1,36 @@
-"""Metrics on torchmetrics: the rollout record udit wrote before them, byte for byte."""
+"""Metrics synced by torchmetrics: rollout episodes (the record udit wrote before them, byte for byte)
+and the sampled-action error, the same for one process as for two."""
 
 from __future__ import annotations
 
 import json
+import os
 import re
+import subprocess
 import time
 import types
 from pathlib import Path
 
 import pytest
-from test_cli import tiny
+import torch
+from test_cli import ROOT, UDIT, fresh_env, tiny
 
+from udit.chunking import ChunkGeometry
 from udit.cli import main
+from udit.policy import DiffusionPolicy
+from udit.sim.episode import EpisodeResult
+from udit.sim.rollouts import Evaluation
 from udit.training.cli import UditCLI
+from udit.training.datamodule import RobomimicDataModule
+from udit.training.metrics import (
+    MeanErrors,
+    action_groups,
+    chunk_errors,
+    merged,
+    quantity_names,
+    sampled_errors,
+    window_indices,
+)
 
 REFERENCE = Path(__file__).parent / "data" / "metrics"
 
@@ -53,3 +71,143 @@ def test_rollout_records_are_the_bytes_udit_wrote_before_torchmetrics(lift_hdf5:
     for name, text in written.items():
         assert text == (REFERENCE / name).read_text(), name
     assert [e["seed"] for e in json.loads(written["rollouts.jsonl"])["episodes"]] == [100000, 100001, 100002]
+
+
+# ---- rollout episodes, synced by torchmetrics -------------------------------------------------------
+
+
+def episodes_of(*specs: tuple) -> list[EpisodeResult]:
+    return [EpisodeResult(seed, success, reward, length, seconds, error) for seed, success, reward, length, seconds,
+            error in specs]
+
+
+def test_merged_episodes_are_the_record_of_the_episodes_themselves() -> None:
+    """Alone, the synced evaluation writes the very record of the one it was given: every value a
+    float64 holds exactly, booleans and integers as such, errors (any text) and their absence kept."""
+    episodes = episodes_of((7, True, 0.1 + 0.2, 31, 1.2345678901234567, None),
+                           (3, False, -1e-300, 400, 0.0, "RuntimeError: out of memory"),
+                           (5, False, 2.5, 12, 3.0, "Ünïcode ✓ crash\nsecond line"), (9, True, 1.0, 1, 1e9, ""))
+    mine = Evaluation("Lift", 400, sorted(episodes, key=lambda e: e.seed), 12.75, 2, 1)
+    again = merged(Evaluation("Lift", 400, episodes, 12.75, 2, 1))
+    assert json.dumps(again.to_dict()) == json.dumps(mine.to_dict())
+    assert [type(e.success) for e in again.episodes] == [bool] * 4
+
+
+def test_an_evaluation_without_episodes_merges_to_none() -> None:
+    empty = merged(Evaluation("Lift", 10, [], 0.5))
+    assert empty.episodes == [] and empty.seconds == 0.5 and empty.success_rate == 0.0
+
+
+# ---- sampled-action error -------------------------------------------------------------------------------
+
+
+def test_action_groups_are_named_for_the_layouts_udit_knows_and_none_for_others() -> None:
+    assert action_groups(7, "delta") == {"position": slice(0, 3), "rotation": slice(3, 6), "gripper": slice(6, 7)}
+    assert action_groups(10, "absolute_6d") == {"position": slice(0, 3), "rotation": slice(3, 9),
+                                                "gripper": slice(9, 10)}
+    assert action_groups(4, "delta") == {} and action_groups(7, "absolute_6d") == {}
+    assert quantity_names({}, 1) == ["mse", "executed_mse", "rest_mse"]
+
+
+def test_chunk_errors_split_groups_and_steps_and_keep_the_nearest_sample() -> None:
+    geometry = ChunkGeometry(horizon=4, n_obs_steps=2, n_action_steps=2)  # executed: steps 1 and 2
+    groups = action_groups(7, "delta")
+    demo = torch.zeros(1, 4, 7)
+    far = torch.zeros(4, 7)
+    far[:, 6] = 2.0  # the gripper wrong by 2 at every step
+    near = torch.zeros(4, 7)
+    near[1, :3] = 1.0  # the position wrong by 1 at one executed step
+    errors = chunk_errors(torch.stack([far, near])[None], demo, geometry, groups)[0]
+    values = dict(zip(quantity_names(groups, 2), errors.tolist(), strict=True))
+    assert values["mse"] == pytest.approx(16 / 28) and values["gripper_mse"] == 4.0
+    assert values["position_mse"] == values["rotation_mse"] == 0.0
+    assert values["executed_mse"] == values["rest_mse"] == pytest.approx(4 / 7)
+    # The nearest sample (3 / 28 against 16 / 28) is reported whole.
+    assert values["min_mse"] == pytest.approx(3 / 28) and values["min_position_mse"] == pytest.approx(3 / 12)
+    assert values["min_gripper_mse"] == 0.0 and values["min_rest_mse"] == 0.0
+    assert values["min_executed_mse"] == pytest.approx(3 / 14)
+
+
+def test_window_indices_spread_over_the_set_and_take_all_of_a_small_one() -> None:
+    assert window_indices(4, 100) == [0, 33, 66, 99]
+    assert window_indices(8, 5) == [0, 1, 2, 3, 4]
+
+
+def test_a_windows_error_does_not_depend_on_how_the_windows_are_split(lift_hdf5: Path) -> None:
+    """What lets DDP processes each take some windows and sum: a window's error is its own, however
+    the windows are batched or shared out."""
+    dm = RobomimicDataModule(path=str(lift_hdf5), horizon=16, batch_size=32)
+    torch.manual_seed(0)
+    policy = DiffusionPolicy(width=16, head_dim=8, horizon=16, action_dim=dm.action_dim, obs_shapes=dm.obs_shapes,
+                             sampler="ddpm", num_inference_steps=5).eval()  # ddpm: noise at every step too
+    policy.normalizer.fit(dm.stats())
+    dm.setup("fit")
+    dataset = dm.val_dataloader().dataset
+    indices = window_indices(6, len(dataset))
+    together = sampled_errors(policy, dataset, indices, 3)
+    apart = torch.cat([sampled_errors(policy, dataset, indices[r::2], 3) for r in range(2)])
+    order = [indices.index(i) for r in range(2) for i in indices[r::2]]
+    torch.testing.assert_close(apart, together[order])
+    mean = MeanErrors(together.shape[1])
+    for r in range(2):
+        mean.update(sampled_errors(policy, dataset, indices[r::2], 3))
+    torch.testing.assert_close(mean.compute(), together.mean(0))
+    assert together.shape == (6, len(quantity_names(action_groups(7, "delta"), 3)))
+
+
+# Each process writes what it measured and recorded (the test's window on the run: `udit test` has no logger).
+DUMP_RESULTS = """
+import json, os
+from pathlib import Path
+import udit.training.callback, udit.training.metrics
+rank = os.environ.get("LOCAL_RANK", "0")
+out = Path(os.environ["UDIT_TEST_DUMP"])
+measure = udit.training.metrics.SampledActionError._measure
+def _measure(self, *args):
+    measure(self, *args)
+    (out / f"action{rank}.json").write_text(json.dumps(self._measured))
+udit.training.metrics.SampledActionError._measure = _measure
+run_rollout = udit.training.callback.RolloutCallback.run_rollout
+def _run_rollout(self, *args, **kwargs):
+    record = run_rollout(self, *args, **kwargs)
+    (out / f"rollout{rank}.json").write_text(json.dumps({**record, "minutes": 0}))
+    return record
+udit.training.callback.RolloutCallback.run_rollout = _run_rollout
+"""
+
+
+@pytest.mark.slow
+def test_two_ddp_processes_measure_what_one_process_measures(lift_hdf5: Path, tmp_path: Path) -> None:
+    """The acceptance test: a checkpoint tested by two CPU DDP processes logs the sampled-action error
+    and the rollout record one process logs (each process takes half the windows and episodes)."""
+    runs = tmp_path / "runs"
+    UditCLI(tiny(lift_hdf5, runs, "--trainer.max_steps", "2", "--rollout.n_episodes", "0", "--wandb.mode",
+                 "disabled", "--trainer.accelerator", "cpu"))
+    site = tmp_path / "site"
+    site.mkdir()
+    (site / "sitecustomize.py").write_text(DUMP_RESULTS)
+    measured = {}
+    for devices in (1, 2):
+        out = tmp_path / f"devices{devices}"
+        out.mkdir()
+        env = {**fresh_env(), "UDIT_TEST_DUMP": str(out)}
+        env["PYTHONPATH"] = os.pathsep.join([str(site), *filter(None, [env.get("PYTHONPATH")])])
+        ckpt = runs / "version_0" / "checkpoints" / "last.ckpt"
+        flags = ["test", *tiny(lift_hdf5, runs)[1:], "--ckpt_path", str(ckpt), "--trainer.accelerator", "cpu",
+                 "--trainer.devices", str(devices), "--rollout.n_episodes", "3", "--rollout.max_steps", "8",
+                 "--rollout.n_videos", "0", "--val_action.n_windows", "5"]
+        if devices > 1:
+            flags += ["--trainer.strategy", "ddp"]
+        result = subprocess.run([*UDIT, *flags], capture_output=True, text=True, env=env, cwd=ROOT, timeout=600)
+        assert result.returncode == 0, result.stderr[-3000:]
+        measured[devices] = {p.name: json.loads(p.read_text()) for p in out.iterdir()}
+    assert sorted(measured[2]) == ["action0.json", "action1.json", "rollout0.json", "rollout1.json"]
+    one, two = measured[1]["action0.json"], measured[2]["action0.json"]
+    assert sorted(one) == sorted(two) and "test_action/min_gripper_mse" in one
+    assert two == measured[2]["action1.json"]  # every process holds the synced values
+    assert two == pytest.approx(one, rel=1e-6)
+    # The episodes, gathered in seed order, are those one process runs (timings apart).
+    untimed = [{**r, "seconds": 0, "episodes": [{**e, "seconds": 0} for e in r["episodes"]]}
+               for r in (measured[1]["rollout0.json"], measured[2]["rollout0.json"], measured[2]["rollout1.json"])]
+    assert untimed[0] == untimed[1] == untimed[2]
+    assert [e["seed"] for e in untimed[0]["episodes"]] == [100000, 100001, 100002]

@@ -86,6 +86,9 @@ class Policy(L.LightningModule, abc.ABC):
             (``action_space`` says how predicted actions become env actions; :mod:`udit.actions`).
     """
 
+    # Whether a chunk is drawn from noise (a generator changes it): several samples of one observation
+    # then differ, and the sampled-action error keeps the nearest of them (udit.training.metrics).
+    samples_noise: bool = True
     # Set by set_out_of_range, not an argument: how a trained policy is run, as its sampling is.
     out_of_range: str = "clip"
     out_of_range_values: int = 0
@@ -585,6 +588,8 @@ class ACTPolicy(Policy):
             4, 7, 0.1; its released code used only the first decoder layer, so 1 is the default here).
         **kwargs: the arguments every policy shares (:class:`Policy`; ACT's paper: lr 1e-5, weight decay 1e-4).
     """
+
+    samples_noise = False  # the chunk is a regression: one per observation
 
     def __init__(
         self,

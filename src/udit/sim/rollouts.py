@@ -57,6 +57,11 @@ class Evaluation:
         return sum(e.total_reward for e in self.episodes) / max(1, len(self.episodes))
 
     @property
+    def mean_length(self) -> float:
+        """Steps per episode, on average: the episodes that succeed end early."""
+        return sum(e.length for e in self.episodes) / max(1, len(self.episodes))
+
+    @property
     def errors(self) -> list[EpisodeResult]:
         return [e for e in self.episodes if e.error]
 
@@ -66,13 +71,6 @@ class Evaluation:
                 "n_episodes": len(self.episodes), "n_errors": len(self.errors), "max_steps": self.max_steps,
                 "n_workers": self.n_workers, "n_envs": self.n_envs, "seconds": self.seconds,
                 "episodes": [e.to_dict() for e in self.episodes]}
-
-    @classmethod
-    def merge(cls, parts: list[Evaluation]) -> Evaluation:
-        """Evaluations of disjoint seed sets (DDP ranks) as one; the slowest part's seconds."""
-        episodes = sorted((e for p in parts for e in p.episodes), key=lambda e: e.seed)
-        return cls(parts[0].task, parts[0].max_steps, episodes, max(p.seconds for p in parts), parts[0].n_workers,
-                   parts[0].n_envs)
 
 
 def roll_out(

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import json
 import logging
 import time
@@ -28,6 +27,7 @@ from udit.sim.perturb import parse as parse_perturbations
 from udit.sim.preview import check_builds
 from udit.sim.rollouts import Evaluation, EvaluationStopped, check_video_size, roll_out, video_spec, write_video
 from udit.training.ema import EMA
+from udit.training.metrics import merged
 from udit.training.runs import ROLLOUTS, Checkpoints, final_epoch, read_rollouts, saved_together, stop_together
 
 log = logging.getLogger(__name__)
@@ -37,11 +37,13 @@ class RolloutCallback(L.Callback):
     """Runs ``n_episodes`` seeded episodes every ``every_n_epochs`` epochs and at the end of training.
 
     Episodes use the EMA weights when an :class:`~udit.training.ema.EMA` callback is present, seeds
-    ``seed, seed + 1, ...`` (fixed, so checkpoints compare), and are split over DDP ranks; the logged
-    ``rollout/success_rate``, ``rollout/<task>/success_rate`` and ``rollout/mean_return`` count every
-    episode of every rank once. Each evaluation is appended to ``rollouts.jsonl`` in the run
-    directory, in the schema of ``udit eval``'s result file, with step, epoch and minutes added. The
-    first ``n_videos`` episodes are filmed from ``video_camera`` at ``video_fps`` (real time, a frame
+    ``seed, seed + 1, ...`` (fixed, so checkpoints compare), and are split over DDP ranks, whose
+    episodes torchmetrics gathers (:class:`~udit.training.metrics.EpisodeOutcomes`): the logged
+    ``rollout/success_rate``, ``rollout/mean_return`` and ``rollout/mean_length`` (and each under
+    ``rollout/<task>/``) count every episode of every rank once. Each evaluation is appended to
+    ``rollouts.jsonl`` in the run directory, in the schema of ``udit eval``'s result file, with step,
+    epoch and minutes added. The first ``n_videos`` episodes are filmed from ``video_camera`` at
+    ``video_fps`` (real time, a frame
     every 2 steps of a 20 Hz task at the default 10): mp4 files in ``<run>/videos`` and,
     with a wandb logger, ``rollout/video`` there. ``n_episodes=0`` turns rollouts off;
     ``n_workers >= 1`` runs the episodes in that many processes, ``n_envs >= 2`` that many
@@ -179,18 +181,20 @@ class RolloutCallback(L.Callback):
         for e in mine.errors:  # on the rank that ran it
             log.warning(f"rollout seed {e.seed} crashed and counts as a failure: {e.error}")
         filmed = [e for e in mine.episodes if e.frames is not None]
-        result = Evaluation.merge(_all_gather(trainer, mine))
-        under = {c: Evaluation.merge(_all_gather(trainer, e)) for c, e in conditions.items()}
+        device = trainer.strategy.root_device
+        result = merged(mine, device)
+        under = {c: merged(e, device) for c, e in conditions.items()}
         record = {"step": step, "epoch": epoch, "minutes": (time.perf_counter() - self._fit_start) / 60,
                   **result.to_dict()}
         if under:
             record["conditions"] = {c: e.to_dict() for c, e in under.items()}
-        # Every rank holds the same gathered numbers, so logging them needs no further reduction.
+        # Every rank holds the same synced episodes, so logging them needs no further reduction.
         self.best_success_rate = max(result.success_rate, self.best_success_rate or 0.0)
-        metrics = {"rollout/success_rate": result.success_rate,
-                   f"rollout/{result.task}/success_rate": result.success_rate,
-                   "rollout/best_success_rate": self.best_success_rate,  # so the wandb summary keeps it
-                   "rollout/mean_return": result.mean_return}
+        summary = {"success_rate": result.success_rate, "mean_return": result.mean_return,
+                   "mean_length": result.mean_length}
+        metrics = {**{f"rollout/{k}": v for k, v in summary.items()},
+                   **{f"rollout/{result.task}/{k}": v for k, v in summary.items()},
+                   "rollout/best_success_rate": self.best_success_rate}  # so the wandb summary keeps it
         metrics.update({f"rollout/{c}/success_rate": e.success_rate for c, e in under.items()})
         if resumed:  # before training starts, where LightningModule.log is not allowed: straight to the loggers
             for logger in trainer.loggers:
@@ -305,19 +309,6 @@ class BestCheckpoints(ModelCheckpoint):
                 link_or_copy(source, tmp)  # the same bytes: one file with two names, where hard links exist
         trainer.strategy.barrier("BestCheckpoints.adopt")
         self._last_checkpoint_saved = filepath
-
-
-
-
-
-def _all_gather(trainer: L.Trainer, mine: Evaluation) -> list[Evaluation]:
-    """Every rank's evaluation, on every rank (frames stay on the rank that filmed them)."""
-    if trainer.world_size == 1 or not torch.distributed.is_initialized():
-        return [mine]
-    light = dataclasses.replace(mine, episodes=[dataclasses.replace(e, frames=None) for e in mine.episodes])
-    parts: list[Any] = [None] * trainer.world_size
-    torch.distributed.all_gather_object(parts, light)
-    return parts
 
 
 def _averaged_policy(trainer: L.Trainer) -> torch.nn.Module | None:

@@ -20,6 +20,7 @@ from udit.policy import DiffusionPolicy, Policy, policy_classes
 from udit.training.callback import BestCheckpoints, RolloutCallback
 from udit.training.datamodule import RobomimicDataModule
 from udit.training.ema import EMA
+from udit.training.metrics import SampledActionError
 from udit.training.quiet import quiet
 from udit.training.resume import check_resume
 from udit.training.runs import AtomicCheckpointIO, Checkpoints, finish_wandb, resolve_run_dir, wandb_logger, wandb_mode
@@ -186,7 +187,7 @@ class UditCLI(LightningCLI):
         if config is None or not names:
             return message
         key = next(a or b for a, b in names)
-        sections = ("trainer", "checkpoint", "best_checkpoints", "rollout", "ema", "data")
+        sections = ("trainer", "checkpoint", "best_checkpoints", "rollout", "val_action", "ema", "data")
         values = {s: self.section(config, s)[key] for s in sections if key in (self.section(config, s) or {})}
         if len(values) > 1:  # --checkpoint.every_n_epochs or --rollout.every_n_epochs: the one holding the value
             values = {s: v for s, v in values.items()
@@ -198,6 +199,7 @@ class UditCLI(LightningCLI):
         parser.set_defaults({"model": {"class_path": f"{DiffusionPolicy.__module__}.{DiffusionPolicy.__name__}"}})
         parser.add_lightning_class_args(EMA, "ema")
         parser.add_lightning_class_args(RolloutCallback, "rollout")
+        parser.add_lightning_class_args(SampledActionError, "val_action")
         # Best first: at an epoch's end the best-k save comes before last.ckpt, so last.ckpt records it.
         parser.add_lightning_class_args(BestCheckpoints, "best_checkpoints")
         parser.add_lightning_class_args(Checkpoints, "checkpoint")
@@ -223,6 +225,8 @@ class UditCLI(LightningCLI):
         refuse_unused_filming(self._args, rollout.n_videos, rollout.n_episodes)
         video_size = rollout.video_size if rollout.n_videos else None
         RolloutCallback.check_arguments(rollout.n_workers, rollout.n_envs, video_size)
+        val_action = self.section(self.config, "val_action")
+        refuse_unused_sampling(self._args, val_action.every_n_validations, val_action.n_samples, policy_class)
         if self.subcommand != "fit":
             return
         config = self.config.fit
@@ -271,6 +275,12 @@ class UditCLI(LightningCLI):
             # The data is read and checked (NaN, masks, windows) before the Trainer prints its device
             # lines, so a bad file is the only line; the trainer's own setup then finds it loaded.
             self.datamodule.setup("fit")
+        if (self.subcommand in ("fit", "validate", "test") and not self.datamodule.valid_demos
+                and "--val_action.every_n_validations" in flags_given(self._args, ("--val_action.every_n_validations",))
+                and self.section(self.config, "val_action").every_n_validations > 0):
+            raise UditError(f"--val_action.every_n_validations samples actions for validation windows, and "
+                            f"{self.datamodule.path} has no validation demos: give a file with "
+                            f"mask/{self.datamodule.valid_filter}, or drop the flag")
         rollout = self.section(self.config_init, "rollout")
         if self.subcommand == "fit" and isinstance(rollout, RolloutCallback):
             rollout.check_environment(self.datamodule.env_args, self.datamodule.path, self.model.camera_keys)
@@ -309,6 +319,18 @@ def refuse_unused_filming(args: list[str], n_videos: int, n_episodes: int) -> No
     if filming and (n_videos == 0 or n_episodes == 0):
         raise UditError(f"{filming[0]} sets how rollouts are filmed, and none is: give --rollout.n_videos N "
                         "(and --rollout.n_episodes) to film the first N")
+
+
+def refuse_unused_sampling(args: list[str], every: int, n_samples: int, policy_class: type) -> None:
+    """Refuse a sampled-action-error flag that would not take effect: a sample count or window count
+    with the measurement off, or several samples of a policy whose chunk draws no noise (ACT)."""
+    given = flags_given(args, ("--val_action.n_samples", "--val_action.n_windows"))
+    if given and every == 0:
+        raise UditError(f"{given[0]} sets how the sampled-action error is measured, and "
+                        "--val_action.every_n_validations 0 turns it off: give a schedule or drop the flag")
+    if "--val_action.n_samples" in given and n_samples > 1 and not policy_class.samples_noise:
+        raise UditError(f"--val_action.n_samples {n_samples}: {policy_class.__name__} draws no noise, so every "
+                        "sample of a window is the same chunk; it is sampled once (give 1, or drop the flag)")
 
 
 def refuse_dropped_model_args(args: list[str]) -> None:

@@ -30,6 +30,7 @@ SECTIONS = {
               "udit fit --model.help ACTPolicy lists)"),
     "data": ("training/datamodule.py", ["RobomimicDataModule"], None),
     "rollout": ("training/callback.py", ["RolloutCallback"], None),
+    "val_action": ("training/metrics.py", ["SampledActionError"], None),
     "ema": ("training/ema.py", ["EMA"], None),
     "best_checkpoints": ("training/callback.py", ["BestCheckpoints"], None),
 }

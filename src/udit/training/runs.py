@@ -28,6 +28,7 @@ from udit.files import atomic_path, handling, link_over, remove_stale_tmps, writ
 
 WANDB_ID_FILE = "wandb_run_id"
 ROLLOUTS = "rollouts.jsonl"  # one line per in-training rollout (udit.training.callback)
+VAL_ACTION = "val_action.jsonl"  # one line per sampled-action error (udit.training.metrics)
 
 
 def read_run_config(run_dir: Path | None) -> dict[str, Any] | None:
@@ -41,9 +42,10 @@ def read_run_config(run_dir: Path | None) -> dict[str, Any] | None:
     return config if isinstance(config, dict) else None
 
 
-def read_rollouts(run_dir: Path | None) -> list[dict[str, Any]]:
-    """The records of a run directory's rollouts.jsonl, oldest first (a line torn by a kill counts for none)."""
-    path = Path(run_dir) / ROLLOUTS if run_dir else None
+def read_rollouts(run_dir: Path | None, name: str = ROLLOUTS) -> list[dict[str, Any]]:
+    """The records of a run directory's rollouts.jsonl (or another of its JSONL records, ``name``),
+    oldest first (a line torn by a kill counts for none)."""
+    path = Path(run_dir) / name if run_dir else None
     if path is None or not path.is_file():
         return []
     records = []
