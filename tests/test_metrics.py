@@ -6,9 +6,11 @@ from __future__ import annotations
 import json
 import os
 import re
+import shutil
 import subprocess
 import time
 import types
+from collections.abc import Callable
 from pathlib import Path
 
 import pytest
@@ -31,6 +33,7 @@ from udit.training.metrics import (
     sampled_errors,
     window_indices,
 )
+from udit.training.runs import VAL_ACTION, read_rollouts
 
 REFERENCE = Path(__file__).parent / "data" / "metrics"
 
@@ -211,3 +214,57 @@ def test_two_ddp_processes_measure_what_one_process_measures(lift_hdf5: Path, tm
                for r in (measured[1]["rollout0.json"], measured[2]["rollout0.json"], measured[2]["rollout1.json"])]
     assert untimed[0] == untimed[1] == untimed[2]
     assert [e["seed"] for e in untimed[0]["episodes"]] == [100000, 100001, 100002]
+
+
+@pytest.mark.slow
+def test_the_error_is_measured_every_nth_validation_and_recorded_beside_the_rollouts(lift_hdf5: Path,
+                                                                                     tmp_path: Path) -> None:
+    """In its own wandb panel group (val_action/), in val_action.jsonl with val/loss; 0 turns it off."""
+    for every in (2, 0):
+        runs = tmp_path / f"every{every}"
+        flags = tiny(lift_hdf5, runs, "--trainer.max_steps", "12", "--trainer.check_val_every_n_epoch", "1",
+                     "--rollout.n_episodes", "0", "--wandb.mode", "disabled", "--val_action.every_n_validations",
+                     str(every))
+        cli = UditCLI(flags[:flags.index("--trainer.max_steps")] + flags[flags.index("--trainer.max_steps") + 2:]
+                      + ["--trainer.max_epochs", "3"])
+        per_epoch = cli.trainer.num_training_batches
+        logged = {k for k in cli.trainer.logged_metrics if k.startswith("val_action/")}
+        records = read_rollouts(runs / "version_0", VAL_ACTION)
+        if every == 0:
+            assert logged == set() and records == []
+            continue
+        assert logged == {f"val_action/{n}" for n in quantity_names(action_groups(7, "delta"), 4)}
+        assert [(r["step"], r["epoch"]) for r in records] == [(2 * per_epoch, 1)]  # the 2nd of 3 validations
+        assert records[0]["val_loss"] > 0 and records[0]["val_action/min_mse"] <= records[0]["val_action/mse"]
+
+
+def test_sampled_action_flags_that_would_not_take_effect_are_refused(tmp_path: Path, udit_here: Callable) -> None:
+    done = udit_here("fit", "--val_action.every_n_validations", "0", "--val_action.n_windows", "4", cwd=tmp_path)
+    assert done.returncode == 2 and done.stderr.strip().splitlines() == [
+        "udit: error: --val_action.n_windows sets how the sampled-action error is measured, and "
+        "--val_action.every_n_validations 0 turns it off: give a schedule or drop the flag"]
+    done = udit_here("fit", "--model", "ACTPolicy", "--val_action.n_samples", "3", cwd=tmp_path)
+    assert done.returncode == 2 and done.stderr.strip().splitlines() == [
+        "udit: error: --val_action.n_samples 3: ACTPolicy draws no noise, so every sample of a window is the same "
+        "chunk; it is sampled once (give 1, or drop the flag)"]
+    assert list(tmp_path.iterdir()) == []
+
+
+@pytest.mark.slow
+def test_without_validation_demos_the_error_is_off_in_one_line_or_refused_when_asked_for(
+        lift_hdf5: Path, tmp_path: Path, udit_here: Callable, caplog: pytest.LogCaptureFixture) -> None:
+    import h5py
+
+    data = tmp_path / "no_valid.hdf5"
+    shutil.copy(lift_hdf5, data)
+    with h5py.File(data, "a") as f:
+        del f["mask/valid"]
+    runs = tmp_path / "runs"
+    asked = udit_here(*tiny(data, runs, "--val_action.every_n_validations", "3"), cwd=tmp_path)
+    assert asked.returncode == 2 and asked.stderr.strip().splitlines() == [
+        f"udit: error: --val_action.every_n_validations samples actions for validation windows, and {data} has no "
+        "validation demos: give a file with mask/valid, or drop the flag"]
+    done = udit_here(*tiny(data, runs, "--trainer.max_steps", "1", "--rollout.n_episodes", "0", "--wandb.mode",
+                           "disabled"), cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+    assert f"sampled-action error: off, {data} has no validation demos" in caplog.messages
