@@ -22,6 +22,7 @@ from udit.cli import main
 from udit.policy import DiffusionPolicy
 from udit.sim.episode import EpisodeResult
 from udit.sim.rollouts import Evaluation
+from udit.study.signals import paired, success_correlation
 from udit.training.cli import UditCLI
 from udit.training.datamodule import RobomimicDataModule
 from udit.training.metrics import (
@@ -268,3 +269,22 @@ def test_without_validation_demos_the_error_is_off_in_one_line_or_refused_when_a
                            "disabled"), cwd=tmp_path)
     assert done.returncode == 0, done.stderr
     assert f"sampled-action error: off, {data} has no validation demos" in caplog.messages
+
+
+def test_the_error_is_rank_correlated_with_the_next_rollouts_success(tmp_path: Path) -> None:
+    runs = []
+    for seed, rows in enumerate([[(10, 0.9, 0.5, 0.2), (20, 0.5, 0.4, 0.6), (30, 0.2, 0.45, 0.9)],
+                                 [(10, 0.95, 0.5, 0.1), (20, 0.6, 0.3, 0.5), (25, 0.3, 0.3, None)]]):
+        run = tmp_path / f"seed{seed}"
+        run.mkdir()
+        (run / VAL_ACTION).write_text("".join(json.dumps({"step": s, "val_loss": loss, "val_action/min_mse": e})
+                                              + "\n" for s, e, loss, _ in rows))
+        # A rollout a step after its measurement pairs with it; one with no rollout before the next pairs with none.
+        (run / "rollouts.jsonl").write_text("".join(json.dumps({"step": s + seed, "success_rate": ok}) + "\n"
+                                                    for s, _, _, ok in rows if ok is not None))
+        runs.append(run)
+    assert [(m["step"], r["step"]) for m, r in paired(runs[1])] == [(10, 11), (20, 21)]
+    result = success_correlation(runs, ("val_action/min_mse", "val_loss", "val_action/mse"))
+    assert result["n"] == 5
+    assert result["val_action/min_mse"] == pytest.approx(-1.0)  # less error, more success, in every pair
+    assert -1.0 < result["val_loss"] < 0 and result["val_action/mse"] is None  # never recorded
