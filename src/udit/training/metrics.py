@@ -198,7 +198,7 @@ class SampledActionError(L.Callback):
         n_windows: validation windows measured.
     """
 
-    def __init__(self, every_n_validations: NonNegativeInt = 20, n_samples: PositiveInt = 4,
+    def __init__(self, every_n_validations: NonNegativeInt = 25, n_samples: PositiveInt = 4,
                  n_windows: PositiveInt = 8) -> None:
         self.every_n_validations, self.n_samples, self.n_windows = every_n_validations, n_samples, n_windows
         self.validations = 0  # of this fit, resumes included (state_dict)
