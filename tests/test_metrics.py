@@ -68,10 +68,14 @@ def test_rollout_records_are_the_bytes_udit_wrote_before_torchmetrics(lift_hdf5:
     UditCLI(tiny(lift_hdf5, runs, "--trainer.max_steps", "4", "--rollout.n_episodes", "3", "--rollout.max_steps",
                  "12", "--rollout.n_videos", "0", "--wandb.mode", "disabled", "--trainer.accelerator", "cpu"))
     out = tmp_path / "eval.json"
+    # Acting eagerly, as the reference's code did; its one new key, how the policy acted (frozen acting
+    # came after the reference was written), is the only line that may differ.
     main(["eval", "--ckpt_path", str(runs / "version_0" / "checkpoints" / "last.ckpt"), "--n_episodes", "2",
-          "--max_steps", "12", "--out", str(out)])
+          "--max_steps", "12", "--out", str(out), "--acting", "eager"])
+    acting = '  "acting": "eager",\n'
+    assert acting in out.read_text()
     written = {"rollouts.jsonl": (runs / "version_0" / "rollouts.jsonl").read_text(),
-               "eval.json": without_file_identity(out.read_text(), tmp_path)}
+               "eval.json": without_file_identity(out.read_text().replace(acting, "", 1), tmp_path)}
     for name, text in written.items():
         assert text == (REFERENCE / name).read_text(), name
     assert [e["seed"] for e in json.loads(written["rollouts.jsonl"])["episodes"]] == [100000, 100001, 100002]
