@@ -9,6 +9,7 @@ On the CPU, acting runs on one thread, as udit's evaluations do; training on all
 
     python benchmarks/policy_speed.py                                   # configs/cpu: U-DiT, DP-U, DiT
     python benchmarks/policy_speed.py --configs configs/cpu/udit.yaml --steps 1 2 4 8 16 --compile
+    python benchmarks/policy_speed.py --frozen --steps 1 2 4 10   # eager against frozen acting (udit eval's)
     python benchmarks/policy_speed.py --gpu        # the GPU script: paper sizes, fp32 and bf16, in minutes
 """
 
@@ -66,8 +67,27 @@ def percentiles(fn: Callable[[], Any], device: str, repeats: int, warmup: int = 
     return times[len(times) // 2], times[min(len(times) - 1, round(0.99 * (len(times) - 1)))]
 
 
+def interleaved(fns: dict[str, Callable[[], Any]], repeats: int, warmup: int = 3) -> dict[str, tuple[float, float]]:
+    """p50 and p99 seconds per call of each function, called in turn, so that a machine whose load
+    moves (this CPU's does by 30%) moves every one of them alike."""
+    for fn in fns.values():
+        for _ in range(warmup):
+            fn()
+    times: dict[str, list[float]] = {name: [] for name in fns}
+    for _ in range(repeats):
+        for name, fn in fns.items():
+            start = time.perf_counter()
+            fn()
+            times[name].append(time.perf_counter() - start)
+    out = {}
+    for name, t in times.items():
+        t.sort()
+        out[name] = (t[len(t) // 2], t[min(len(t) - 1, round(0.99 * (len(t) - 1)))])
+    return out
+
+
 def measure(policy: Policy, precision: str, compiled: bool, device: str, batch_size: int, steps: list[int],
-            train_repeats: int, act_repeats: int) -> dict[str, Any]:
+            train_repeats: int, act_repeats: int, frozen: bool = False) -> dict[str, Any]:
     hp = policy.hparams
     B, To = batch_size, hp.n_obs_steps
     shapes = hp.obs_shapes
@@ -110,8 +130,29 @@ def measure(policy: Policy, precision: str, compiled: bool, device: str, batch_s
                 with autocast:
                     policy.predict_action(window)
 
-            p50, p99 = percentiles(act, device, act_repeats)
-            row["act_ms"][str(k or "one pass")] = {"p50": p50 * 1000, "p99": p99 * 1000}
+            key = str(k or "one pass")
+            if frozen:  # eager and frozen acting, call by call, in this one thread
+                begin = time.perf_counter()
+                policy.set_acting("frozen").prepare_acting(1)
+                trace_s = time.perf_counter() - begin
+                graph = policy._frozen  # one traced graph, swapped in and out rather than traced again
+
+                def eager_act() -> None:
+                    policy._frozen = None
+                    act()
+
+                def frozen_act(graph: Any = graph) -> None:
+                    policy._frozen = graph
+                    act()
+
+                both = interleaved({"eager": eager_act, "frozen": frozen_act}, act_repeats)
+                policy.set_acting("eager")
+                (p50, p99), (f50, f99) = both["eager"], both["frozen"]
+                row.setdefault("frozen_act_ms", {})[key] = {"p50": f50 * 1000, "p99": f99 * 1000,
+                                                            "eager_over_frozen_p50": p50 / f50, "trace_s": trace_s}
+            else:
+                p50, p99 = percentiles(act, device, act_repeats)
+            row["act_ms"][key] = {"p50": p50 * 1000, "p99": p99 * 1000}
     finally:
         torch.set_num_threads(threads)
         if not diffusion:
@@ -129,6 +170,8 @@ def main() -> None:
     p.add_argument("--device", default=None, help="default: cuda with --gpu, else cpu")
     p.add_argument("--precision", nargs="+", default=None, choices=["fp32", "bf16"])
     p.add_argument("--compile", action="store_true", help="also measure torch.compile'd networks")
+    p.add_argument("--frozen", action="store_true",
+                   help="also measure frozen acting (udit eval's and udit serve's), interleaved with eager")
     p.add_argument("--steps", type=int, nargs="+", default=None, help="sampling steps per chunk (default 2 10)")
     p.add_argument("--objective", choices=["epsilon", "flow"], help="override the configs' objective")
     p.add_argument("--horizon", type=int, default=None, help="override the configs' horizon")
@@ -149,11 +192,15 @@ def main() -> None:
         for precision in precisions:
             for compiled in modes:
                 row = measure(policy, precision, compiled, device, a.batch_size, steps, a.train_repeats,
-                              a.act_repeats)
+                              a.act_repeats, frozen=a.frozen and device == "cpu" and not compiled)
                 row.update(config=config, precision=precision, compiled=compiled, horizon=hp.horizon,
                            objective=hp.get("objective"), params=sum(q.numel() for q in policy.parameters()))
                 results.append(row)
                 acts = ", ".join(f"{k}: {v['p50']:.1f} / {v['p99']:.1f}" for k, v in row["act_ms"].items())
+                if "frozen_act_ms" in row:
+                    acts += "; frozen " + ", ".join(f"{k}: {v['p50']:.1f} / {v['p99']:.1f} "
+                                                    f"({v['eager_over_frozen_p50']:.1f}x)"
+                                                    for k, v in row["frozen_act_ms"].items())
                 print(f"{config} {precision}{' compiled' if compiled else ''}: {row['params'] / 1e6:.2f}M params, "
                       f"train {row['samples_per_s']:.0f} samples/s; act p50 / p99 ms by steps {acts}", flush=True)
     base = results[0]
