@@ -13,6 +13,9 @@ products; "from memory" is fresh copies of the weights, 8 MB of them, which a la
 
     python benchmarks/matmul_bound.py                                   # configs/cpu: U-DiT and DiT
     python benchmarks/matmul_bound.py --configs configs/cpu/udit.yaml --horizon 32
+
+The call is timed eagerly and frozen (:mod:`udit.frozen`, one ONNX Runtime graph, as udit eval and
+udit serve act), each against the products alone.
 """
 
 from __future__ import annotations
@@ -27,6 +30,8 @@ import torch
 import torch.nn.functional as F
 from policy_speed import build
 from torch.overrides import TorchFunctionMode
+
+from udit.frozen import FrozenFunction
 
 PRODUCTS = {F.linear, torch.matmul, torch.mm, torch.addmm, torch.bmm, torch.Tensor.__matmul__, torch.Tensor.matmul}
 
@@ -80,6 +85,10 @@ def measure(config: str, horizon: int | None, repeats: int) -> dict[str, Any]:
         conditioning = policy.step_conditions(t, cond)[0]
         args = (x, t.expand(1), cond) + (() if conditioning is None else (conditioning,))
         call_s = p50(lambda: net(*args), repeats)
+        # The same call frozen (udit.frozen, as udit eval and udit serve act): one ONNX Runtime graph.
+        flat = (x, t.expand(1), cond, *(conditioning or []))
+        frozen_net = FrozenFunction(net, lambda x, t, cond, *c: net(x, t, cond, list(c)) if c else net(x, t, cond))
+        frozen_call_s = p50(lambda: frozen_net(*flat), repeats)
         # The whole chunk as acting runs it (normalisation, encoders, every sampling step), for scale.
         chunk_s = p50(lambda: policy.predict_action(obs), max(10, repeats // 5))
         with Recorder() as recorder:
@@ -104,7 +113,8 @@ def measure(config: str, horizon: int | None, repeats: int) -> dict[str, Any]:
         big = (a[:i - 1] + (wide,) + a[i:])
         big_s = p50(lambda: func(*big, **kw), max(10, repeats // 10))
     return {"config": config, "horizon": hp.horizon, "steps": hp.num_inference_steps, "chunk_ms": chunk_s * 1e3,
-            "products": len(recorder.calls), "call_ms": call_s * 1e3,
+            "products": len(recorder.calls), "call_ms": call_s * 1e3, "frozen_call_ms": frozen_call_s * 1e3,
+            "frozen_call_over_products_hot": frozen_call_s / hot,
             "products_hot_ms": hot * 1e3, "products_cold_ms": cold * 1e3,
             "gflops_per_s_hot": total_flops / hot / 1e9, "gflops_per_s_cold": total_flops / cold / 1e9,
             "gflops_per_s_256_rows": flops(func, big) / big_s / 1e9}
@@ -121,7 +131,8 @@ def main() -> None:
     rows = [measure(c, a.horizon, a.repeats) for c in a.configs]
     for r in rows:
         print(f"{r['config']} (horizon {r['horizon']}): a {r['steps']}-step chunk {r['chunk_ms']:.2f} ms; one network "
-              f"call {r['call_ms']:.2f} ms; its {r['products']} matrix "
+              f"call {r['call_ms']:.2f} ms eager, {r['frozen_call_ms']:.2f} ms frozen "
+              f"({r['frozen_call_over_products_hot']:.2f}x its products in cache); its {r['products']} matrix "
               f"products alone {r['products_hot_ms']:.2f} ms with weights in cache, {r['products_cold_ms']:.2f} ms "
               f"from memory ({r['gflops_per_s_hot']:.0f} / {r['gflops_per_s_cold']:.0f} GFLOP/s; the largest "
               f"weight at 256 rows: {r['gflops_per_s_256_rows']:.0f} GFLOP/s)")

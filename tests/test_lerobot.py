@@ -387,3 +387,47 @@ def test_image_features_stored_in_the_data_files_are_cameras(tmp_path: Path) -> 
     dm = datamodule(root, ["top_image", "state"], valid_filter=None)
     assert dm.obs_shapes["top_image"] == [8, 8, 3]
     np.testing.assert_array_equal(dm.train_demos.obs["top_image"], pictures)
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("obs_keys", ["[state]", "[front_image, state]"])
+def test_a_lerobot_dataset_trains_exports_and_is_served(obs_keys: str, tmp_path: Path, udit_here: Callable) -> None:
+    """LeRobot's own writer's dataset, from training to a robot's client: 20 steps, udit export, udit
+    serve, and PolicyClient acting with the dataset's 6-wide actions at its 10 fps."""
+    import subprocess
+    import sys
+
+    from udit.checkpoints import load_policy
+    from udit.serve.client import PolicyClient
+    from udit.training.cli import UditCLI
+
+    camera = "front_image" in obs_keys
+    encoder = ["--model.obs_encoder", "small_cnn", "--model.obs_encoder_kwargs", "{crop: 56}"] if camera else []
+    UditCLI(["fit", "--data.path", str(ARM), "--data.obs_keys", obs_keys, "--trainer.default_root_dir",
+             str(tmp_path / "runs"), "--model.width", "16", "--model.head_dim", "8", "--model.horizon", "16",
+             "--model.num_inference_steps", "2", "--data.batch_size", "32", "--trainer.max_steps", "20",
+             "--trainer.enable_progress_bar", "false", "--wandb.mode", "disabled", *encoder])
+    ckpt = tmp_path / "runs" / "version_0" / "checkpoints" / "last.ckpt"
+    assert udit_here("export", "--ckpt_path", str(ckpt), "--out", "exported", cwd=tmp_path).returncode == 0
+    folder = tmp_path / "exported"
+    server = subprocess.Popen([sys.executable, "-m", "udit.cli", "serve", "--ckpt_path", str(folder), "--port", "0",
+                               "--device", "cpu"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=ROOT)
+    rng = np.random.default_rng(0)
+    steps = [{"state": rng.uniform(-1, 1, 6).astype(np.float32),
+              **({"front_image": rng.integers(0, 256, (64, 64, 3), dtype=np.uint8)} if camera else {})}
+             for _ in range(9)]
+    try:
+        banner = server.stdout.readline()
+        assert " on tcp://127.0.0.1:" in banner, server.stderr.read()
+        with PolicyClient(banner.split(" on ")[1].split(";")[0]) as client:
+            assert client.info["action_dim"] == 6 and client.info["control_hz"] == 10.0
+            assert client.info["obs"]["state"] == {"shape": [6], "dtype": "float32"}
+            client.reset(seed=3)
+            remote = np.stack([client.act(o) for o in steps])
+    finally:
+        server.terminate()
+        server.communicate(timeout=30)
+    policy = load_policy(folder)
+    policy.reset(seed=3)
+    local = np.stack([policy.act(o) for o in steps])
+    assert remote.shape == (9, 6) and np.allclose(remote, local, atol=1e-5)

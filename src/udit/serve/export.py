@@ -114,7 +114,7 @@ def export_checkpoint(ckpt_path: str | Path, out: str | Path, evaluations: list[
 
 def _check_round_trip(original: Any, folder: Path) -> None:
     """The folder, loaded as a user would load it, holds exactly the checkpoint's weights and ranges."""
-    exported = load_policy(folder)
+    exported = load_policy(folder, acting="eager")  # as the checkpoint's policy here acts: the same arithmetic
     mine, theirs = original.state_dict(), exported.state_dict()
     differ = [k for k in mine if k not in theirs or not bool((mine[k] == theirs[k]).all())]
     if differ or mine.keys() != theirs.keys():
