@@ -154,3 +154,18 @@ def test_a_frozen_policy_acts_out_the_eager_episode_and_its_workers_act_frozen(l
     here = roll_out(policy, dm.env_args, [11, 12], 24).episodes
     assert [(e.seed, e.success, e.length, e.error) for e in in_workers] == \
         [(e.seed, e.success, e.length, e.error) for e in here]
+
+
+def test_reading_the_sampling_back_keeps_the_traced_graph_and_a_change_traces_anew() -> None:
+    """udit serve traces its batch-1 graph before the first request and then reads the sampling back
+    (with_sampling with nothing to change): the graph it traced must be the one that answers."""
+    from udit.checkpoints import with_sampling
+
+    policy = trained_looking(DiffusionPolicy(obs_shapes=OBS, width=32, head_dim=16, num_inference_steps=2))
+    policy.set_acting("frozen").prepare_acting(1)
+    graph = policy._frozen
+    assert len(graph.sessions) == 1
+    with_sampling(policy, None, None)
+    assert policy._frozen is graph and len(graph.sessions) == 1
+    policy.set_sampling(num_inference_steps=3)  # another step count: another graph
+    assert policy._frozen is not graph and policy._frozen.sessions == {} and policy.acting == "frozen"

@@ -559,7 +559,8 @@ class DiffusionPolicy(Policy):
         for key in changes:
             self.hparams[key] = args[key]
         # A frozen graph holds the old sampler's steps; and whether the new one can be frozen is its own.
-        return self.set_acting(self.acting_asked)
+        # Nothing changed (udit serve reading the sampling back), nothing is traced again.
+        return self.set_acting(self.acting_asked) if any(v is not None for v in changes.values()) else self
 
     @staticmethod
     def backbone_knobs(args: dict[str, Any]) -> dict[str, Knob]:

@@ -317,12 +317,12 @@ def serve_checkpoint(ckpt_path: str, host: str, port: int, token: str | None, de
     # One thread by default, as in-process evaluation acts, so both compute the same arithmetic.
     torch.set_num_threads(threads)
     policy = load_policy(ckpt_path, device, acting)
-    policy.prepare_acting(1)  # the graph of a robot's one observation, traced before the first request
     server = PolicyServer(policy, host, port, token, max_message_mb, max_sessions, max_sessions_per_client,
                           out_of_range, curve)
     # So a result made through the server says what it evaluated, as udit eval --out does in-process.
     server.info.update(source=str(ckpt_path), sha256=policy.loaded_files, sampling=with_sampling(policy, None, None),
                        acting=policy.acting)
+    policy.prepare_acting(1)  # the graph of a robot's one observation, traced before the banner and any request
     stop = threading.Event()
     for sig in (signal.SIGINT, signal.SIGTERM):
         signal.signal(sig, lambda *_: stop.set())
