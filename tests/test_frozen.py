@@ -128,20 +128,15 @@ def test_an_unknown_acting_mode_is_refused() -> None:
 def test_a_frozen_policy_acts_out_the_eager_episode_and_its_workers_act_frozen(lift_hdf5) -> None:
     """Seeded Lift episodes, step by step: the actions a frozen policy sends are eager's to float
     tolerance, in this process and in worker processes (each traces its own graph)."""
+    from test_rollout import moving_policy
+
     from udit.sim.env import make_env
     from udit.sim.episode import run_episode
     from udit.sim.rollouts import roll_out
-    from udit.training.datamodule import RobomimicDataModule
 
-    dm = RobomimicDataModule(path=str(lift_hdf5), horizon=16)
-    torch.manual_seed(0)
-    policy = DiffusionPolicy(width=16, head_dim=8, horizon=16, action_dim=dm.action_dim, obs_shapes=dm.obs_shapes,
-                             env_args=dm.env_args, num_inference_steps=4)
-    policy.normalizer.fit(dm.stats())
-    for p in policy.noise_net.parameters():  # a non-trivial policy: the arm moves
-        torch.nn.init.normal_(p, std=0.05)
-    policy.eval()
-    env = make_env(dm.env_args)
+    policy = moving_policy(lift_hdf5, num_inference_steps=4).eval()
+    env_args = policy.hparams.env_args
+    env = make_env(env_args)
     actions = {}
     for mode in ("eager", "frozen"):
         policy.set_acting(mode)
@@ -150,8 +145,8 @@ def test_a_frozen_policy_acts_out_the_eager_episode_and_its_workers_act_frozen(l
     env.close()
     assert np.abs(actions["eager"]).max() > 0.05
     np.testing.assert_allclose(actions["frozen"], actions["eager"], atol=1e-4, rtol=0)
-    in_workers = roll_out(policy, dm.env_args, [11, 12], 24, n_workers=2).episodes
-    here = roll_out(policy, dm.env_args, [11, 12], 24).episodes
+    in_workers = roll_out(policy, env_args, [11, 12], 24, n_workers=2).episodes
+    here = roll_out(policy, env_args, [11, 12], 24).episodes
     assert [(e.seed, e.success, e.length, e.error) for e in in_workers] == \
         [(e.seed, e.success, e.length, e.error) for e in here]
 

@@ -17,16 +17,22 @@ from udit.sim.rollouts import roll_out
 from udit.training.datamodule import RobomimicDataModule
 
 
-@pytest.fixture(scope="module")
-def policy(lift_hdf5: Path) -> DiffusionPolicy:
+def moving_policy(lift_hdf5: Path, **kwargs) -> DiffusionPolicy:
+    """A small untrained U-DiT for the Lift file whose random weights move the arm (a zero-initialised
+    output layer would not); ``kwargs`` go to the policy."""
     dm = RobomimicDataModule(path=str(lift_hdf5), horizon=16)
     torch.manual_seed(0)
     policy = DiffusionPolicy(width=16, head_dim=8, horizon=16, action_dim=dm.action_dim, obs_shapes=dm.obs_shapes,
-                             env_args=dm.env_args)
+                             env_args=dm.env_args, **kwargs)
     policy.normalizer.fit(dm.stats())
     for p in policy.noise_net.parameters():  # a non-trivial policy: the arm moves
         torch.nn.init.normal_(p, std=0.05)
     return policy
+
+
+@pytest.fixture(scope="module")
+def policy(lift_hdf5: Path) -> DiffusionPolicy:
+    return moving_policy(lift_hdf5)
 
 
 def run(policy: DiffusionPolicy, seeds: list[int], **kwargs) -> list:

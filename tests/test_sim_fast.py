@@ -11,15 +11,14 @@ from unittest import mock
 
 import numpy as np
 import pytest
-import torch
 from test_env import robosuite_14_env_args
+from test_rollout import moving_policy
 
 import udit.sim.rollouts as rollouts
 from udit.policy import DiffusionPolicy
 from udit.sim import fast
 from udit.sim.env import absolute_action, default_env_args, make_env, observation, reset, with_input_type
 from udit.sim.tasks import get_task, success_check
-from udit.training.datamodule import RobomimicDataModule
 
 
 def wander(seed: int):
@@ -131,14 +130,7 @@ def test_removed_fast_steps_are_robosuites_again() -> None:
 
 @pytest.fixture(scope="module")
 def policy(lift_hdf5: Path) -> DiffusionPolicy:
-    dm = RobomimicDataModule(path=str(lift_hdf5), horizon=16)
-    torch.manual_seed(0)
-    policy = DiffusionPolicy(width=16, head_dim=8, horizon=16, action_dim=dm.action_dim, obs_shapes=dm.obs_shapes,
-                             env_args=dm.env_args)
-    policy.normalizer.fit(dm.stats())
-    for p in policy.noise_net.parameters():  # a non-trivial policy: the arm moves
-        torch.nn.init.normal_(p, std=0.05)
-    return policy.eval()
+    return moving_policy(lift_hdf5).eval()
 
 
 def test_rollout_outcomes_are_the_same_on_both_paths(policy: DiffusionPolicy) -> None:
