@@ -322,9 +322,13 @@ class Policy(L.LightningModule, abc.ABC):
         """Trace the frozen graph for ``batch`` observations now rather than at the first chunk."""
         if self._frozen is None:
             return
-        obs = {k: torch.zeros(batch, self.geometry.n_obs_steps, *s, dtype=torch.uint8 if is_image(s) else torch.float32)
-               for k, s in (self.hparams.obs_shapes or {}).items() if k in self.obs_encoder.keys}
-        self._frozen.prepare(*self.chunk_inputs(obs, torch.Generator().manual_seed(0)))
+        self._frozen.prepare(*self.chunk_inputs(self.zero_window(batch), torch.Generator().manual_seed(0)))
+
+    def zero_window(self, batch: int = 1) -> dict[str, Tensor]:
+        """An all-zero observation window [batch, n_obs_steps, ...] of every key, in each key's dtype."""
+        To = self.geometry.n_obs_steps
+        return {k: torch.zeros(batch, To, *s, dtype=torch.uint8 if is_image(s) else torch.float32)
+                for k, s in (self.hparams.obs_shapes or {}).items()}
 
     def acting_line(self) -> str:
         """The line ``udit eval`` and ``udit serve`` print of how the policy acts."""

@@ -43,7 +43,6 @@ from udit.checkpoints import (
 from udit.errors import UditError
 from udit.evaluation import file_stamp, run_folder
 from udit.files import read_json, sync
-from udit.shapes import is_image
 from udit.sim.perturb import condition_name
 from udit.training.runs import read_rollouts, read_run_config
 
@@ -121,9 +120,7 @@ def _check_round_trip(original: Any, folder: Path) -> None:
         raise UditError(f"the exported policy differs from its checkpoint in {differ[:3]}; nothing was written")
     # Equal weights act alike only if the arguments read back from JSON (lists for tuples) build the same
     # policy: one chunk from the same observation and noise must be identical.
-    shapes = original.hparams.get("obs_shapes") or {}
-    obs = {k: torch.zeros(1, original.geometry.n_obs_steps, *s, dtype=torch.uint8 if is_image(s) else torch.float32)
-           for k, s in shapes.items()}
+    obs = original.zero_window(1)
     a, b = (p.predict_action(obs, torch.Generator().manual_seed(0)) for p in (original, exported))
     if not torch.equal(a, b):
         raise UditError("the exported policy acts differently from its checkpoint; nothing was written")
