@@ -302,6 +302,21 @@ def test_a_final_rollout_cut_short_by_sigterm_runs_on_resume_and_its_checkpoint_
     assert len((run / "rollouts.jsonl").read_text().splitlines()) == 1
 
 
+def test_udit_params_in_process_leaves_udits_own_lines_on_and_lightnings_seed_line_off(
+        lift_hdf5: Path, capsys: pytest.CaptureFixture, caplog: pytest.LogCaptureFixture) -> None:
+    # A notebook that counts parameters and then fits still sees the fit's lines: udit params once
+    # raised Lightning's log level for good, and every later line of that process was lost.
+    from lightning.fabric.utilities.seed import seed_everything
+    from lightning.pytorch.utilities import rank_zero_info
+
+    main(["params", "--config", str(ROOT / "configs" / "cpu" / "udit.yaml"), "--data.path", str(lift_hdf5), "--json"])
+    assert json.loads(capsys.readouterr().out)["params"]["noise_net"] > 0
+    caplog.set_level("INFO")
+    rank_zero_info("rollouts: off (the channel udit's own lines take)")
+    seed_everything(3)
+    assert caplog.messages == ["rollouts: off (the channel udit's own lines take)"]
+
+
 @pytest.mark.slow
 def test_a_resume_with_other_model_arguments_changes_nothing_and_names_them(lift_hdf5: Path, tmp_path: Path,
                                                                            udit_here: Callable) -> None:

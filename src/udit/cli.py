@@ -7,7 +7,6 @@ from __future__ import annotations
 import argparse
 import contextlib
 import json
-import logging
 import os
 import signal
 import sys
@@ -18,6 +17,7 @@ from typing import Any
 
 from udit import __version__
 from udit.errors import ArgumentError, UditError, flag_suggestion, flags_given
+from udit.training.quiet import quiet
 
 
 def __getattr__(name: str) -> Any:
@@ -359,7 +359,6 @@ def params_main(argv: list[str]) -> None:
     from udit.training.cli import UditCLI
 
     as_json = "--json" in argv
-    logging.getLogger("lightning.pytorch").setLevel(logging.WARNING)  # the Trainer's device banner
     cli = UditCLI(args=[a for a in argv if a != "--json"], run=False)
     counts, flops = cli.model.parameter_counts(), cli.model.inference_flops()
     if as_json:
@@ -554,7 +553,7 @@ def print_help() -> None:
 def main(argv: list[str] | None = None) -> None:
     """Entry point of the ``udit`` console script."""
     args = sys.argv[1:] if argv is None else list(argv)
-    logging.getLogger("lightning.fabric.utilities.seed").setLevel(logging.WARNING)  # "Seed set to 0"
+    quiet()
     try:
         if args[:1] in (["-h"], ["--help"]):
             print_help()

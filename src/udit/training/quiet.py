@@ -16,6 +16,7 @@ LIGHTNING_LINES = re.compile(
     r"(GPU|TPU|HPU|IPU) available: "  # the device banner: udit's run line and --trainer.* say what runs
     r"|💡 Tip"  # advertisements of Lightning's other products
     r"|`Trainer\.fit` stopped: "  # udit's closing run line gives the step reached
+    r"|Seed set to "  # the seed is in the run's config.yaml and in every record udit writes
 )
 # Warnings about choices udit makes on purpose, or about the libraries' own internals.
 WARNINGS = [
@@ -30,9 +31,10 @@ class _Banner(logging.Filter):
 
 
 def quiet() -> None:
-    """Install the filters (idempotent: a notebook may fit many times)."""
+    """Install the filters (idempotent: a notebook may fit many times). Filters, not logger levels: a
+    level raised here would also silence udit's own lines, which go through Lightning's loggers."""
     for name in ("lightning.pytorch.utilities.rank_zero", "lightning.fabric.utilities.rank_zero",
-                 "lightning.pytorch.accelerators.cuda"):
+                 "lightning.pytorch.accelerators.cuda", "lightning.fabric.utilities.seed"):
         logger = logging.getLogger(name)
         if not any(isinstance(f, _Banner) for f in logger.filters):
             logger.addFilter(_Banner())
