@@ -9,9 +9,10 @@ time against those two sums says whether latency is per-operator overhead (sums 
 call) or the products themselves (sums near it), and the GFLOP/s of these few-row products
 against a 256-row product of the same weights says what the processor makes of them. Attention's
 products (``F.scaled_dot_product_attention``) are not recorded, so they count as work around the
-products; "from memory" is fresh copies of the weights, 8 MB of them, which a large L3 may still hold.
+products; DP-U's convolutions are (a convolution is a product over its taps), its 256-row rate is its
+largest linear layer's; "from memory" is fresh copies of the weights, 8 MB of them, which a large L3 may still hold.
 
-    python benchmarks/matmul_bound.py                                   # configs/cpu: U-DiT and DiT
+    python benchmarks/matmul_bound.py                                   # configs/cpu: U-DiT, DiT, DP-U
     python benchmarks/matmul_bound.py --configs configs/cpu/udit.yaml --horizon 32
 
 The call is timed eagerly and frozen (:mod:`udit.frozen`, one ONNX Runtime graph, as udit eval and
@@ -34,6 +35,7 @@ from torch.overrides import TorchFunctionMode
 from udit.frozen import FrozenFunction
 
 PRODUCTS = {F.linear, torch.matmul, torch.mm, torch.addmm, torch.bmm, torch.Tensor.__matmul__, torch.Tensor.matmul}
+CONVOLUTIONS = {F.conv1d, F.conv_transpose1d}  # DP-U's products: a convolution is a matrix product over taps
 
 
 class Recorder(TorchFunctionMode):
@@ -45,7 +47,7 @@ class Recorder(TorchFunctionMode):
 
     def __torch_function__(self, func, types, args=(), kwargs=None):  # noqa: ANN001 - torch's signature
         kwargs = kwargs or {}
-        if func in PRODUCTS:
+        if func in PRODUCTS or func in CONVOLUTIONS:
             self.calls.append((func, args, kwargs))
         return func(*args, **kwargs)
 
@@ -63,6 +65,10 @@ def p50(fn: Callable[[], Any], repeats: int) -> float:
 
 def flops(func: Callable, args: tuple) -> int:
     """Multiply-adds x 2 of one product (the weight is the last matrix argument)."""
+    if func is F.conv1d:  # weight [out, in / groups, taps]: each output element sums in / groups x taps
+        return 2 * func(*args).numel() * args[1].shape[1] * args[1].shape[2]
+    if func is F.conv_transpose1d:  # weight [in, out / groups, taps]: each input element feeds out x taps
+        return 2 * args[0].numel() * args[1].shape[1] * args[1].shape[2]
     a, b = (args[1], args[2]) if func is torch.addmm else (args[0], args[1])
     rows = a.numel() // a.shape[-1]
     out = b.shape[0] if func is F.linear else b.shape[-1]
@@ -107,7 +113,8 @@ def measure(config: str, horizon: int | None, repeats: int) -> dict[str, Any]:
             cold += p50(fresh, repeats)
             total_flops += flops(func, a)
         # The same weights at 256 rows: the rate these products could reach with rows enough.
-        func, a, kw = max(recorder.calls, key=lambda c: c[1][weight_index(c[0])].numel())
+        func, a, kw = max((c for c in recorder.calls if c[0] not in CONVOLUTIONS),
+                          key=lambda c: c[1][weight_index(c[0])].numel())
         i = weight_index(func)
         wide = a[i - 1].new_empty(256, a[i - 1].shape[-1]).normal_()
         big = (a[:i - 1] + (wide,) + a[i:])
@@ -122,8 +129,8 @@ def measure(config: str, horizon: int | None, repeats: int) -> dict[str, Any]:
 
 def main() -> None:
     p = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
-    # Transformers: their products are all matmuls (DP-U's convolutions are not recorded).
-    p.add_argument("--configs", nargs="+", default=["configs/cpu/udit.yaml", "configs/cpu/dit.yaml"])
+    p.add_argument("--configs", nargs="+", default=["configs/cpu/udit.yaml", "configs/cpu/dit.yaml",
+                                                    "configs/cpu/dp_unet.yaml"])
     p.add_argument("--horizon", type=int, default=None)
     p.add_argument("--repeats", type=int, default=100)
     a = p.parse_args()

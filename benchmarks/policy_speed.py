@@ -115,8 +115,9 @@ def measure(policy: Policy, precision: str, compiled: bool, device: str, batch_s
         optimizer.step()
 
     policy.train()
-    step_s, _ = percentiles(train_step, device, train_repeats)
-    row: dict[str, Any] = {"samples_per_s": B / step_s, "act_ms": {}}
+    # train_repeats 0: acting alone (a paper-size training step on a CPU takes the better part of a minute)
+    step_s = percentiles(train_step, device, train_repeats)[0] if train_repeats else None
+    row: dict[str, Any] = {"samples_per_s": B / step_s if step_s else None, "act_ms": {}}
     policy.eval()
     threads = torch.get_num_threads()
     if device == "cpu":

@@ -164,3 +164,16 @@ def test_reading_the_sampling_back_keeps_the_traced_graph_and_a_change_traces_an
     assert policy._frozen is graph and len(graph.sessions) == 1
     policy.set_sampling(num_inference_steps=3)  # another step count: another graph
     assert policy._frozen is not graph and policy._frozen.sessions == {} and policy.acting == "frozen"
+
+
+def test_the_graph_traced_before_the_first_request_answers_a_simulators_float64_observations() -> None:
+    """udit serve and udit eval trace their graph before acting; robosuite's observations are float64,
+    and the first of them must not wait for a second trace (it once did: 12 s at an episode's first step)."""
+    policy = trained_looking(DiffusionPolicy(obs_shapes=OBS, width=32, head_dim=16, num_inference_steps=2))
+    policy.set_acting("frozen").prepare_acting(1)
+    graph = policy._frozen
+    doubles = {k: v.double() for k, v in window().items()}
+    frozen = policy.env_chunk(doubles, torch.Generator().manual_seed(7))
+    assert policy._frozen is graph and len(graph.sessions) == 1
+    eager = policy.set_acting("eager").env_chunk(doubles, torch.Generator().manual_seed(7))
+    torch.testing.assert_close(frozen, eager, atol=ATOL, rtol=0)

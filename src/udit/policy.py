@@ -344,8 +344,11 @@ class Policy(L.LightningModule, abc.ABC):
         return None
 
     def chunk_inputs(self, obs: dict[str, Tensor], generator: Generators) -> list[Tensor]:
-        """What the frozen graph takes for one chunk: the observations [B, To, ...] in encoder order."""
-        return [obs[k] for k in self.obs_encoder.keys]
+        """What the frozen graph takes for one chunk: the observations [B, To, ...] in encoder order,
+        the normalised keys in float32 as :meth:`condition` makes them (a simulator's float64 state
+        would otherwise be a second graph, traced at an episode's first step, after the warm-up's)."""
+        ranges = self.normalizer.ranges
+        return [obs[k].float() if k in ranges else obs[k] for k in self.obs_encoder.keys]
 
     def chunk_from(self, *inputs: Tensor) -> Tensor:
         """The normalised chunk of :meth:`chunk_inputs`' tensors: the function the frozen graph traces."""
