@@ -444,6 +444,38 @@ def test_every_scored_episode_is_recorded_published_and_pairs_two_methods_by_sta
     assert [by[adaln.cell][s] - by[causal.cell][s] for s in shared] == [0, 1, 0]
 
 
+def test_a_report_of_runs_that_measured_their_sampled_action_error_ranks_it_against_success(
+        tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """Issue 37's question, answered by the report: per cell, Spearman's rho between each signal a
+    run without a simulator has and the success of the rollout after it, as a CSV, a table and a plot."""
+    import json
+
+    import udit.checkpoints
+    from udit.study.report import report
+
+    grid = load_grid(grid_file(tmp_path, protocol={"episodes": 3, "seed_blocks": 1, "top_k": 1, "last": False}))
+    first, other = grid.runs[0], next(r for r in grid.runs if r.cell != grid.runs[0].cell)
+    # first: the error falls as success rises (a useful signal), its loss does not follow; other: no errors recorded
+    records = [(100, 0.30, 0.10, 0.0), (200, 0.20, 0.08, 0.3), (300, 0.10, 0.09, 0.6), (400, 0.05, 0.07, 0.9)]
+    for run in (first, other):
+        fake_finished(run, grid, {"best-epoch0001-step000010-success1.00.ckpt": 1.0})
+        folder = run.folder / "version_0"
+        (folder / "checkpoints" / "last.ckpt").write_bytes(b"weights, never evaluated")
+        (folder / "rollouts.jsonl").write_text("".join(
+            json.dumps({"step": step, "success_rate": ok, "n_episodes": 10}) + "\n" for step, _, _, ok in records))
+    (first.folder / "version_0" / "val_action.jsonl").write_text("".join(
+        json.dumps({"step": step, "val_action/min_mse": e, "val_action/mse": 2 * e, "val_loss": loss}) + "\n"
+        for step, e, loss, _ in records))
+    monkeypatch.setattr(udit.checkpoints, "load_policy", lambda path: pytest.fail(f"evaluated {path}"))
+    folder = report(grid, progress=False)
+    rows = list(csv.DictReader(open(folder / "signals.csv")))
+    assert rows == [{"grid": "tiny", "cell": first.cell, "pairs": "4", "rho_min_mse": "-1.0000", "rho_mse": "-1.0000",
+                     "rho_val_loss": "-0.8000"}]
+    markdown = (folder / "results.md").read_text()
+    assert f"| {first.cell} | 4 | -1.00 | -1.00 | -0.80 |" in markdown and other.cell + " | 4" not in markdown
+    assert (folder / "signals.png").read_bytes()[:4] == b"\x89PNG"
+
+
 def test_a_protocol_without_the_last_checkpoint_scores_the_top_ones_alone(
         tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
     """protocol last: false evaluates only the best checkpoints (a run without any still scores its

@@ -16,7 +16,11 @@ finished, evaluates only what is new. Written to ``<root>/report/``:
   and training minutes (with a ``perturb`` axis, also a table of each training under each condition);
 - ``success_per_cell.png`` and ``success_vs_step.png`` (from each run's ``rollouts.jsonl``);
 - with a ``perturb`` axis, ``conditions.png``: the first frame of the protocol's first seed under
-  every condition, from each camera the policies observe (a contact sheet).
+  every condition, from each camera the policies observe (a contact sheet);
+- where runs measured their sampled-action error (``val_action.jsonl``), ``signals.csv`` and
+  ``signals.png``: per cell, Spearman's rho between each signal a run without a simulator has (that
+  error, and the denoising validation loss) and the success of the rollout that followed it
+  (:mod:`udit.study.signals`), also a table in ``results.md``.
 """
 
 from __future__ import annotations
@@ -34,8 +38,9 @@ from udit.evaluation import file_stamp
 from udit.files import atomic_path, exclusive, write_json, write_text
 from udit.sim.perturb import SCENE_VERSION, condition_name, perturbed
 from udit.study.grid import DONE, PERTURB, Grid, Protocol, Run, grid_status, read_json, run_dir, status, trainings
+from udit.study.signals import paired, success_correlation
 from udit.study.stats import interval95, success_interval
-from udit.training.runs import read_rollouts
+from udit.training.runs import VAL_ACTION, read_rollouts
 
 
 @dataclass
@@ -246,7 +251,13 @@ def report(grid: Grid, progress: bool = True, cached_only: bool = False, stop: A
         _write_rollouts_csv(out / "rollouts.csv", grid)
         _write_episodes_csv(out / EPISODES, grid, scored)
         cells = cell_table(grid.runs, grid.protocol.top_k, scored, grid.protocol.rank)
-        write_text(out / "results.md", _markdown(grid, cells, len(scored), picks))
+        signals = signal_table(finished)
+        text = _markdown(grid, cells, len(scored), picks)
+        if signals:
+            _write_signals_csv(out / SIGNALS, grid, signals)
+            save_plot(out / "signals.png", plot_signals, grid.name, signals)
+            text = text.rstrip("\n") + "\n\n" + signals_markdown(signals)
+        write_text(out / "results.md", text)
         save_plot(out / "success_per_cell.png", plot_cells, grid.name, grid.protocol.top_k, cells)
         save_plot(out / "success_vs_step.png", plot_curves, grid.name, curves(grid))
         if PERTURB in grid.runs[0].values and finished:  # drawn from a checkpoint here
@@ -616,6 +627,63 @@ def plot_curves(ax: Any, title: str, by_cell: dict[str, dict[int, list[float]]])
     ax.set_ylabel("rollout success (mean over seeds)")
     ax.set_ylim(0, 1.05)
     ax.set_title(f"{title}: in-training rollouts")
+    ax.legend(fontsize=8)
+
+
+SIGNALS = "signals.csv"
+# What a run without a simulator can rank its checkpoints by: the sampled-action error (the nearest of
+# K chunks, and one chunk) and the denoising validation loss; a useful one correlates negatively.
+SIGNAL_KEYS = ("val_action/min_mse", "val_action/mse", "val_loss")
+
+
+def signal_table(finished: list[Run]) -> list[dict[str, Any]]:
+    """Per trained cell whose runs recorded sampled-action errors: the pairs of a measurement and the
+    rollout after it, over the cell's seeds, and each signal's Spearman rho against that success."""
+    by_cell: dict[str, list[Path]] = {}
+    for run in trainings(finished):
+        folder = run_dir(run)
+        if folder is not None and read_rollouts(folder, VAL_ACTION):
+            by_cell.setdefault(run.training, []).append(folder)
+    return [{"cell": cell, "pairs": [p for f in folders for p in paired(f)],
+             **success_correlation(folders, SIGNAL_KEYS)} for cell, folders in by_cell.items()]
+
+
+def _write_signals_csv(path: Path, grid: Grid, signals: list[dict[str, Any]]) -> None:
+    with atomic_path(path) as tmp, open(tmp, "w", newline="") as f:
+        writer = csv.writer(f)
+        writer.writerow(["grid", "cell", "pairs", *(f"rho_{k.split('/')[-1]}" for k in SIGNAL_KEYS)])
+        for row in signals:
+            writer.writerow([grid.name, row["cell"], row["n"],
+                             *("" if row[k] is None else f"{row[k]:.4f}" for k in SIGNAL_KEYS)])
+
+
+def signals_markdown(signals: list[dict[str, Any]]) -> str:
+    def rho(value: float | None) -> str:
+        return "n/a" if value is None else f"{value:+.2f}"
+
+    lines = ["### Does a signal without a simulator predict success?", "",
+             "Spearman's rho between each signal and the success of the in-training rollout that followed it, "
+             "over the cell's measurements (negative: less error, more success).", "",
+             "| cell | pairs | sampled-action error, nearest of K | one sample | denoising val loss |",
+             "|---|---|---|---|---|"]
+    lines += [f"| {r['cell']} | {r['n']} | " + " | ".join(rho(r[k]) for k in SIGNAL_KEYS) + " |" for r in signals]
+    return "\n".join(lines) + "\n"
+
+
+def plot_signals(ax: Any, title: str, signals: list[dict[str, Any]]) -> None:
+    """Each measurement's sampled-action error (nearest of K) against the next rollout's success, per cell."""
+    for row in signals:
+        points = [(m["val_action/min_mse"], r["success_rate"]) for m, r in row["pairs"]
+                  if m.get("val_action/min_mse") is not None]
+        if points:
+            x, y = zip(*points)
+            rho = row["val_action/min_mse"]
+            ax.scatter(x, y, label=f"{row['cell']} (rho {'n/a' if rho is None else f'{rho:+.2f}'})", alpha=0.8)
+    ax.set_xscale("log")
+    ax.set_xlabel("sampled-action error, nearest of K (normalised MSE)")
+    ax.set_ylabel("next rollout's success")
+    ax.set_ylim(-0.05, 1.05)
+    ax.set_title(f"{title}: sampled-action error against success")
     ax.legend(fontsize=8)
 
 
