@@ -320,3 +320,79 @@ def test_only_the_chunk_queue_it_knows_lets_a_policy_skip_observations() -> None
     # 8 actions a chunk from 2 observations: the 7th and 8th steps' next observations are seen
     assert seen[DiffusionPolicy] == [False] * 6 + [True, True] + [False] * 6 + [True, True]
     assert seen[OwnActing] == [True] * 16
+
+
+def narrow_policy(lift_hdf5: Path, width: float) -> DiffusionPolicy:
+    """The moving policy, told that 'object' (the cube and the gripper's offset to it) spanned only
+    ``width`` of its training range: its own motion takes the scene past what it accepts."""
+    policy = moving_policy(lift_hdf5)
+    dm = RobomimicDataModule(path=str(lift_hdf5), horizon=16)
+    stats = dm.stats()
+    low, high = stats["object"]["min"], stats["object"]["max"]
+    mid, half = (low + high) / 2, (high - low) / 2 * width
+    policy.normalizer.fit({**stats, "object": {"min": mid - half, "max": mid + half}})
+    return policy.eval()
+
+
+@pytest.mark.parametrize("n_envs", [1, 2])
+def test_an_episode_the_policy_refuses_to_act_in_fails_and_the_rollout_goes_on(lift_hdf5: Path, n_envs: int) -> None:
+    """An early policy drives the scene where it was never shown (the cube off the table): it computes
+    no action from such an observation, and that episode ends there, failed and saying why, rather than
+    stopping the rollout, and the training it rolls out for, in one line (the signal study's U-DiT
+    died so at its first rollout)."""
+    from udit.policy import OBS_LIMIT
+
+    policy = narrow_policy(lift_hdf5, 1 / (4 * OBS_LIMIT))
+    episodes = run(policy, [3, 4], max_steps=30, n_envs=n_envs)
+    assert [e.seed for e in episodes] == [3, 4] and not any(e.success for e in episodes)
+    for e in episodes:
+        assert e.error.startswith(f"the policy refused to act at step {e.length}: observation 'object' is far "
+                                  "outside the range the policy was trained on"), e.error
+        assert e.length < 30
+    wide = run(moving_policy(lift_hdf5).eval(), [3], max_steps=30)
+    assert wide[0].error is None and wide[0].length == 30  # the same policy, told the data's own range
+
+
+def test_a_row_refused_in_lockstep_ends_its_episode_and_the_others_step_on_unchanged(lift_hdf5: Path) -> None:
+    """In lockstep, one refused row must not stop, skip or shift the others: the policy takes none of
+    that step's observations, the refused episode ends, and the step is taken again without it (a
+    running episode's observation stands in for it, its action dropped)."""
+    from udit.errors import ObservationOutOfRange
+    from udit.sim.env import make_env
+    from udit.sim.episode import run_episode, run_episodes
+
+    policy = moving_policy(lift_hdf5).eval()
+
+    class RefusesSeed4At5:
+        def __init__(self) -> None:
+            self.calls = 0
+
+        def reset_envs(self, seeds: list[int]) -> None:
+            self.seeds, self.calls = seeds, 0
+            policy.reset_envs(seeds)
+
+        def act_envs(self, observations: list) -> np.ndarray:
+            self.calls += 1
+            if self.calls == 6 and 4 in self.seeds:
+                raise ObservationOutOfRange({self.seeds.index(4): "observation 'object' is made up"})
+            actions = policy.act_envs(observations)
+            taken.append(actions[0])
+            return actions
+
+        def reset(self, env: object, seed: int) -> None:
+            self.reset_envs([seed])
+
+        def act(self, obs: dict) -> np.ndarray:
+            return self.act_envs([obs])[0]
+
+        def uses_next_observation(self) -> bool:
+            return True
+
+    env_args, taken = policy.hparams.env_args, []
+    both = run_episodes(RefusesSeed4At5(), [make_env(env_args), make_env(env_args)], "Lift", [3, 4], 12)
+    assert (both[1].length, both[1].error) == (5, "the policy refused to act at step 5: observation 'object' is "
+                                                   "made up")
+    in_lockstep, taken = taken, []
+    alone = run_episode(RefusesSeed4At5(), make_env(env_args), "Lift", 3, 12)  # seed 4 absent: never refuses
+    assert (both[0].length, both[0].error, alone.length, alone.error) == (12, None, 12, None)
+    np.testing.assert_allclose(np.stack(in_lockstep), np.stack(taken), atol=1e-5)  # step for step, unshifted

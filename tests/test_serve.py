@@ -371,7 +371,8 @@ def test_no_non_finite_action_leaves_the_policy_the_server_or_the_client(monkeyp
         policy.act({k: v[0] for k, v in huge.items()})
     with served(policy) as server, PolicyClient(server.url) as client:
         client.reset(seed=0)
-        with pytest.raises(UditError, match=r"refused: the policy failed: UditError: observation 'object' is far "):
+        with pytest.raises(UditError, match=r"refused: the policy failed: ObservationOutOfRange: observation "
+                                            r"'object' is far "):
             client.predict(huge)
         client.reset(seed=0)
         assert np.isfinite(client.predict(good)).all()  # the server serves on

@@ -16,6 +16,21 @@ class NonFiniteAction(UditError):
     (:func:`udit.actions.to_env`); the episode loop adds where it happened."""
 
 
+class ObservationOutOfRange(UditError):
+    """An observation far outside what the policy was trained on, from which it computes no action
+    (:meth:`udit.Policy.check_observations`). A robot loop stops on it; a simulated episode ends there,
+    failed (the policy drove the scene where it was never shown, as an early policy knocking the cube
+    off the table does), and the evaluation or the training it rolls out for goes on. ``rows``: the
+    message of each refused row of a batch."""
+
+    def __init__(self, rows: dict[int, str]) -> None:
+        super().__init__(next(iter(rows.values())))
+        self.rows = rows
+
+    def __reduce__(self) -> tuple:  # raised in a worker process, rebuilt in the parent with its rows
+        return type(self), (self.rows,)
+
+
 class DeadlineExceeded(UditError):
     """No reply from ``udit serve`` within the deadline a robot loop gave ``PolicyClient.act``: the loop
     holds the robot or stops it, then resets the client (a late reply is never taken for a later request's)."""

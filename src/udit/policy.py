@@ -34,7 +34,7 @@ from torch import Tensor
 from udit import actions as actions_lib
 from udit import frozen, registry
 from udit.chunking import ChunkGeometry
-from udit.errors import ArgumentError, UditError
+from udit.errors import ArgumentError, ObservationOutOfRange, UditError
 from udit.nn.act import ACTTransformer
 from udit.normalizer import Normalizer
 from udit.registry import Knob
@@ -286,13 +286,18 @@ class Policy(L.LightningModule, abc.ABC):
         """Refuse a low-dim observation far outside what the policy was trained on: normalised, the
         training data spans [-1, 1], and a value beyond ``OBS_LIMIT`` (50 training ranges away: a
         unit error, a broken sensor, 1e30) would overflow the network into arbitrary or NaN actions."""
+        refused: dict[int, str] = {}
         for key in self.obs_encoder.keys:
             if key in self.normalizer.ranges and key in obs:
-                worst = float(self.normalizer.normalize(key, obs[key].float()).abs().max())
-                if not worst <= OBS_LIMIT:
-                    raise UditError(f"observation {key!r} is far outside the range the policy was trained on "
-                                    f"(normalised {worst:.3g}; the training data spans [-1, 1] and beyond "
-                                    f"{OBS_LIMIT:g} is refused): no action is computed from it")
+                x = obs[key].float()
+                worst = self.normalizer.normalize(key, x).abs().reshape(len(x), -1).amax(1)  # per row
+                for row in torch.nonzero(~(worst <= OBS_LIMIT)).flatten().tolist():  # NaN is refused too
+                    refused.setdefault(row, f"observation {key!r} is far outside the range the policy was trained "
+                                            f"on (normalised {float(worst[row]):.3g}; the training data spans "
+                                            f"[-1, 1] and beyond {OBS_LIMIT:g} is refused): no action is computed "
+                                            "from it")
+        if refused:
+            raise ObservationOutOfRange(dict(sorted(refused.items())))
 
     @torch.inference_mode()
     def predict_action(self, obs: dict[str, Tensor], generator: Generators = None) -> Tensor:
@@ -412,6 +417,11 @@ class Policy(L.LightningModule, abc.ABC):
         Predicts a chunk for all environments when the queue of ``n_action_steps`` actions runs out
         (receding horizon). The first observation of an episode fills the whole observation window.
         """
+        # Each step's observations are checked before any enters a window: a refused row leaves every
+        # history as it was, so an episode loop can end that episode and step the others again.
+        self.check_observations({k: torch.from_numpy(np.stack([np.asarray(o[k]) for o in observations])).to(self.device)
+                                 for k in self.obs_encoder.keys
+                                 if k in self.normalizer.ranges and all(k in o for o in observations)})
         for history, obs in zip(self._history, observations, strict=True):
             history.extend([obs] * (history.maxlen if not history else 1))
         if not self._queue:

@@ -14,7 +14,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from udit.data.robomimic import Demo
-from udit.errors import NonFiniteAction, UditError
+from udit.errors import NonFiniteAction, ObservationOutOfRange, UditError
 from udit.sim.env import absolute_action, observation, render, reset, set_cameras
 from udit.sim.tasks import success_check
 
@@ -193,6 +193,10 @@ class _Episode:
                 self.error = str(e)
         self.seconds = time.perf_counter() - self.start
 
+    def refuse(self, why: str) -> None:
+        """End the episode where the policy refused to act on what it observed: failed, and saying why."""
+        self._end(f"the policy refused to act at step {self.steps}: {why}")
+
     def result(self) -> EpisodeResult:
         ok = self.error is None
         return EpisodeResult(self.seed, self.success and ok, self.total, self.steps, self.seconds, self.error,
@@ -204,14 +208,19 @@ def run_episode(agent: Agent, env: Any, env_name: str, seed: int, max_steps: int
                 record: bool = False, steps_after_success: int = 0) -> EpisodeResult:
     """Run ``agent`` from the initial state of ``seed`` for at most ``max_steps`` control steps
     (:class:`_Episode` says when it ends and succeeds). An exception from the agent is an error
-    (:func:`_checked`), not a failed episode."""
+    (:func:`_checked`), not a failed episode, but for a policy's refusal of an observation far outside
+    its training data, which ends the episode failed (:class:`udit.errors.ObservationOutOfRange`)."""
     episode = _Episode(env, env_name, seed, max_steps, video, record, steps_after_success)
     if not episode.ended:
         agent.reset(env, seed)
     observed = _observed(agent)
     while not episode.ended:
         state = episode.state()
-        action = _checked(agent, agent.act, episode.obs, [seed], episode.steps)
+        try:
+            action = _checked(agent, agent.act, episode.obs, [seed], episode.steps)
+        except ObservationOutOfRange as refusal:
+            episode.refuse(str(refusal))
+            break
         episode.step(action, state, observed())
     return episode.result()
 
@@ -233,10 +242,20 @@ def run_episodes(agent: Any, envs: list[Any], env_name: str, seeds: list[int], m
     agent.reset_envs(seeds)
     observed = _observed(agent)
     step = 0
+    stand_ins: set[int] = set()  # refused rows: a running episode's observation stands in for theirs
     while not all(e.ended for e in episodes):
         if stop is not None:
             stop()  # raises to stop
-        actions = _checked(agent, agent.act_envs, [e.obs for e in episodes], seeds, step)
+        running = next(e for e in episodes if not e.ended)
+        batch = [running.obs if i in stand_ins else e.obs for i, e in enumerate(episodes)]
+        try:
+            actions = _checked(agent, agent.act_envs, batch, seeds, step)
+        except ObservationOutOfRange as refusal:  # the policy took none of this step's observations
+            for i, why in refusal.rows.items():
+                if not episodes[i].ended:
+                    episodes[i].refuse(why)
+                stand_ins.add(i)
+            continue
         seen = observed()  # one queue for all of them
         for episode, action in zip(episodes, actions, strict=True):
             if not episode.ended:

@@ -181,7 +181,7 @@ class RolloutCallback(L.Callback):
         conditions = {c: self._rollout(trainer, policy, perturbed(env_args, c), seeds, VideoSpec())
                       for c in self.perturb}
         for e in mine.errors:  # on the rank that ran it
-            log.warning(f"rollout seed {e.seed} crashed and counts as a failure: {e.error}")
+            log.warning(f"rollout seed {e.seed} counts as a failure: {e.error}")
         filmed = [e for e in mine.episodes if e.frames is not None]
         device = trainer.strategy.root_device
         result = merged(mine, device)
