@@ -300,7 +300,7 @@ def test_the_shipped_grids_run_only_cells_udit_fit_accepts(tmp_path: Path) -> No
 
     grids = sorted((ROOT / "configs" / "grid").rglob("*.yaml"))
     assert [g.relative_to(ROOT / "configs" / "grid").as_posix() for g in grids] == [
-        "ablations.yaml", "backbones.yaml", "data_scaling.yaml", "diagnostics.yaml",
+        "ablations.yaml", "action_signal.yaml", "backbones.yaml", "data_scaling.yaml", "diagnostics.yaml",
         "paired_pilot.yaml", "paper/ablations.yaml", "paper/backbones.yaml", "paper/data_scaling.yaml", "pilot.yaml",
         "robustness.yaml"]
     cells = {}
@@ -309,7 +309,7 @@ def test_the_shipped_grids_run_only_cells_udit_fit_accepts(tmp_path: Path) -> No
         for run in {r.cell: r for r in grid.runs}.values():
             check_run(run)  # parses as udit fit would, and refuses a knob that would not take effect
         cells[path.relative_to(ROOT / "configs" / "grid").as_posix()] = sorted({r.cell for r in grid.runs})
-        one_seed = path.name in ("pilot.yaml", "diagnostics.yaml", "paired_pilot.yaml")
+        one_seed = path.name in ("pilot.yaml", "diagnostics.yaml", "paired_pilot.yaml", "action_signal.yaml")
         assert {r.seed for r in grid.runs} == ({0} if one_seed else {0, 1, 2})
     variants = ["adaln", "causal", "cross_attn", "film_extra", "symmetric"]
     assert cells["paper/ablations.yaml"] == variants
@@ -318,7 +318,7 @@ def test_the_shipped_grids_run_only_cells_udit_fit_accepts(tmp_path: Path) -> No
                                        for lr in ("0.0003", "0.001") for k in (1, 2)]
     assert cells["paper/backbones.yaml"] == ["act", "dit", "transformer", "udit", "unet", "unet_93m"]
     assert cells["data_scaling.yaml"] == [f"{b}-d{n}" for b in ("dit", "udit") for n in (10, 100)]
-    assert cells["paired_pilot.yaml"] == ["dit", "udit", "unet"]
+    assert cells["paired_pilot.yaml"] == cells["action_signal.yaml"] == ["dit", "udit", "unet"]
     assert cells["pilot.yaml"] == [f"{t}-{b}" for t in ("can", "door", "lift_d10", "lift_d10_h32", "square", "stack")
                                    for b in ("udit", "unet")]
     assert cells["diagnostics.yaml"] == ["dit-h32", "dit-h32_padded", "dit-long", "dit-table", "udit-deep", "udit-h32",

@@ -19,6 +19,13 @@ import torch
 TRACEBACKS = ("Traceback", "KeyboardInterrupt", "BrokenPipeError", "Process ForkPoolWorker", "Process SpawnPoolWorker")
 
 
+def _ctrl_c_live() -> None:
+    """In the child, before udit starts: Ctrl+C at its default, as in a terminal. A test run started as
+    a background job of a non-interactive shell (`cmd &` in a script) inherits SIGINT ignored, as POSIX
+    has it, and udit rightly keeps an ignored SIGINT ignored."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 class Udit:
     """``udit ARGS`` as a process of its own session (so a signal to its group reaches its workers, as
     Ctrl+C in a terminal does), its stdout and stderr read together as they come."""
@@ -26,7 +33,8 @@ class Udit:
     def __init__(self, *args: str, cwd: Path) -> None:
         env = {**os.environ, "PYTHONUNBUFFERED": "1", "WANDB_MODE": "disabled"}
         self.proc = subprocess.Popen([sys.executable, "-m", "udit.cli", *args], cwd=cwd, stdout=subprocess.PIPE,
-                                     stderr=subprocess.STDOUT, start_new_session=True, env=env)
+                                     stderr=subprocess.STDOUT, start_new_session=True, env=env,
+                                     preexec_fn=_ctrl_c_live)
         self.output = b""
         self.reader = threading.Thread(target=self._read, daemon=True)
         self.reader.start()
