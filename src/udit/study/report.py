@@ -38,7 +38,7 @@ from udit.evaluation import file_stamp
 from udit.files import atomic_path, exclusive, write_json, write_text
 from udit.sim.perturb import SCENE_VERSION, condition_name, perturbed
 from udit.study.grid import DONE, PERTURB, Grid, Protocol, Run, grid_status, read_json, run_dir, status, trainings
-from udit.study.signals import paired, success_correlation
+from udit.study.signals import correlation, paired
 from udit.study.stats import interval95, success_interval
 from udit.training.runs import VAL_ACTION, read_rollouts
 
@@ -644,8 +644,11 @@ def signal_table(finished: list[Run]) -> list[dict[str, Any]]:
         folder = run_dir(run)
         if folder is not None and read_rollouts(folder, VAL_ACTION):
             by_cell.setdefault(run.training, []).append(folder)
-    return [{"cell": cell, "pairs": [p for f in folders for p in paired(f)],
-             **success_correlation(folders, SIGNAL_KEYS)} for cell, folders in by_cell.items()]
+    table = []
+    for cell, folders in by_cell.items():
+        pairs = [p for f in folders for p in paired(f)]
+        table.append({"cell": cell, "pairs": pairs, **correlation(pairs, SIGNAL_KEYS)})
+    return table
 
 
 def _write_signals_csv(path: Path, grid: Grid, signals: list[dict[str, Any]]) -> None:

@@ -35,7 +35,11 @@ def success_correlation(run_dirs: list[Path], signals: tuple[str, ...] = ("val_a
                                                                           "val_loss")) -> dict[str, Any]:
     """Spearman's rho between each signal and the next rollout's success over the runs' pairs: ``{"n":
     pairs, signal: rho}``; a rho is None with fewer than 3 pairs or a constant side."""
-    pairs = [p for run in run_dirs for p in paired(Path(run))]
+    return correlation([p for run in run_dirs for p in paired(Path(run))], signals)
+
+
+def correlation(pairs: list[tuple[dict[str, Any], dict[str, Any]]], signals: tuple[str, ...]) -> dict[str, Any]:
+    """:func:`success_correlation` of pairs already made (:func:`paired`)."""
     out: dict[str, Any] = {"n": len(pairs)}
     for signal in signals:
         kept = [(m[signal], r["success_rate"]) for m, r in pairs if m.get(signal) is not None]
