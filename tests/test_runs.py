@@ -103,3 +103,21 @@ def test_wandb_auto_asks_the_server_at_the_port_its_url_names(listener: int, mon
         wandb_mode("auto")
     monkeypatch.setenv("WANDB_MODE", "disabled")
     assert wandb_mode("auto") == "disabled"
+
+
+@pytest.mark.slow
+def test_a_run_resumed_from_an_epochs_end_keeps_its_epochs_steps(lift_hdf5: Path, tmp_path: Path) -> None:
+    """A last.ckpt written at the end of an epoch with no validation (the scheduled save, or a rollout
+    that SIGTERM cut short) resumes there: the next epochs end at the same steps as in a run never
+    stopped, so the rollouts and checkpoints of a resumed run are those of an uninterrupted one."""
+    runs = tmp_path / "runs"
+    flags = ["fit", "--data.path", str(lift_hdf5), "--trainer.default_root_dir", str(runs), "--model.width", "16",
+             "--model.head_dim", "8", "--data.batch_size", "32", "--rollout.n_episodes", "0", "--wandb.mode",
+             "disabled", "--trainer.enable_progress_bar", "false", "--trainer.check_val_every_n_epoch", "3",
+             "--checkpoint.every_n_epochs", "1", "--checkpoint.save_top_k", "-1"]
+    first = UditCLI([*flags, "--trainer.max_steps", "10"])
+    per_epoch = first.trainer.num_training_batches
+    assert 10 % per_epoch == 0  # the run stopped at an epoch's end: its last.ckpt was written there
+    UditCLI([*flags, "--trainer.max_steps", str(10 + 2 * per_epoch), "--ckpt_path", "last"])
+    steps = sorted(int(p.stem.rsplit("step", 1)[1]) for p in (runs / "version_0" / "checkpoints").glob("epoch*.ckpt"))
+    assert steps == list(range(per_epoch, 10 + 2 * per_epoch + 1, per_epoch))  # not one more batch at the resume

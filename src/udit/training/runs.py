@@ -145,6 +145,8 @@ class Checkpoints(ModelCheckpoint):
     A SIGTERM (SLURM preemption, ``timeout``) or Ctrl+C saves ``last.ckpt`` at the step reached, which
     ``--ckpt_path last`` continues."""
 
+    _resumed_at_epoch_end = False  # this fit resumed from a checkpoint its epoch's end hooks wrote
+
     def on_train_epoch_end(self, trainer: Any, pl_module: Any) -> None:
         super().on_train_epoch_end(trainer, pl_module)
         # ModelCheckpoint has no public "save now" nor "saved at this step": its own private steps and
@@ -154,6 +156,30 @@ class Checkpoints(ModelCheckpoint):
             self._save_topk_checkpoint(trainer, candidates)
             if self.save_last:
                 self._save_last_checkpoint(trainer, candidates)
+
+    def on_train_start(self, trainer: Any, pl_module: Any) -> None:
+        super().on_train_start(trainer, pl_module)
+        # A checkpoint written by the hooks that end an epoch (this callback's save, a rollout that
+        # SIGTERM cut short) resumes at that epoch's end, where Lightning (2.6, its issue #19403)
+        # waits for the epoch's validation before it ends the epoch: where the epoch had none, it
+        # trains one batch more than the epoch holds, and every later step, rollout and checkpoint
+        # of the run is one off. Those hooks run after the epoch's last batch and its validation, so
+        # the resumed epoch is marked as validated, and ends at once. (Lightning's private loop
+        # state, read and set here alone.)
+        loop = trainer.fit_loop
+        self._resumed_at_epoch_end = loop.restarted_on_epoch_end and loop.epoch_loop.restarted_on_last
+        if self._resumed_at_epoch_end:
+            loop.epoch_loop.val_loop._has_run = True
+
+    def on_train_epoch_start(self, trainer: Any, pl_module: Any) -> None:
+        super().on_train_epoch_start(trainer, pl_module)
+        if self._resumed_at_epoch_end:
+            # The resumed epoch ended without a batch, so its loop never finished an iteration, which is
+            # where Lightning ends a restart: ended here, or the next epoch would "resume" at its end too.
+            epoch_loop = trainer.fit_loop.epoch_loop
+            epoch_loop.restarting = False
+            epoch_loop.on_iteration_done()
+            self._resumed_at_epoch_end = False
 
     def _save_checkpoint(self, trainer: Any, filepath: str) -> None:
         saved_together(trainer, partial(super()._save_checkpoint, trainer, filepath))
