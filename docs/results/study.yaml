@@ -12,7 +12,8 @@ intro: |
   two-stage Stack (at most +0.05, against the paper's +0.20), and U-DiT's robustness to light
   (it loses as much as DP-U in weak light and more in darkness; one seed). Undecided: U-DiT
   against DP-U, and the symmetric decoder. Not tested: RLBench, the real arm, cameras at the
-  paper's scale, the paper's horizon at 3 seeds (issue 35's paired comparison is under way).
+  paper's scale, the paper's horizon at 3 seeds: the paired comparison designed for it (the last
+  section) did not fit this CPU's 16-hour budget, and its one-seed pilot did not finish inside it.
 
   The U-DiT paper's evidence is RLBench and a real arm, neither of which runs here. This page is
   udit's own evidence: robosuite tasks with udit's scripted demonstrations, low-dim observations,
@@ -34,8 +35,8 @@ intro: |
   the mask. The claims table holds only orderings the paper claims (U-DiT above each baseline, the
   full model above each ablation, U-DiT above DP-U under perturbation); the other orderings read
   from the same runs are in a table of their own. At horizon 16 the CPU U-DiT's stages are 16, 8
-  and 4 steps, not the paper's 32, 16 and 8; only the one-seed `h32_padded` cells (and issue 35's
-  paired comparison, under way) test the paper's shape. Every method's best setting sits at the
+  and 4 steps, not the paper's 32, 16 and 8; only the one-seed `h32_padded` cells, and the unfinished
+  pilot of the last section, test the paper's shape. Every method's best setting sits at the
   edge of the tuning sweep (lr 1e-3, 2000 steps), and DP-T and ACT have not learned Lift at that
   budget: every comparison here is at this budget.
 
@@ -310,3 +311,37 @@ sections:
     relative_to: normal
     claims: [[udit-weak_light, unet-weak_light, 0.4], [udit-dark, unet-dark, 0.1],
              [udit-similar_distractors, unet-similar_distractors]]
+  - grid: paired_pilot
+    title: "At the paper's shape on a long task: the pilot of a paired comparison, which did not fit the budget (PickPlaceCan)"
+    seeds: 1
+    text: |
+      `udit grid configs/grid/paired_pilot.yaml --jobs 2`, fixed on 2026-12-23 before any run of it
+      started: U-DiT, DiT and DP-U at the paper's shape (horizon 32, U-DiT's stages 32, 16 and 8,
+      every demo step a window's present) on PickPlaceCan, whose scripted demonstrations (about
+      116 steps) hold a 32-step chunk several times over; the `configs/cpu/` sizes; one recipe for
+      all three (lr 1e-3, 4000 steps on its own cosine schedule); in-training rollouts of 10
+      episodes every 492 steps (9 ranked checkpoints a run); the 3 best and the last each over the
+      same 50 fresh start states, so that methods pair episode by episode. Its one seed a method
+      was to show that the task is off floor and ceiling for all three at this budget before a
+      comparison of 5 seeds a method. All of it was to fit in 16 hours of wall time on this 2-core
+      CPU, two runs at a time.
+
+      It did not: this is that pilot, unfinished, and the comparison was not run. After 12.4 hours
+      of wall time over five sessions (two fits at a time, each resumed from its `last.ckpt`, on a
+      CPU shared with the sessions' other work), U-DiT had reached step 1848 of 4000, DiT step 617,
+      and DP-U had not started. Its in-training rollouts, with every episode's start seed, outcome
+      and length, are in [`results/paired_pilot/`](results/paired_pilot/): U-DiT 1, 2 and 2 of 10
+      at steps 492, 984 and 1477; DiT 0 of 10 at step 493. (U-DiT's step-1477 rollout ran again at
+      step 1478 after a resume, with the same two successes: the extra batch Lightning trains when
+      a run resumes at an epoch's end, its issue #19403, which udit has corrected since; DiT's
+      first rollout at 493 is the same step's shift.) So at the paper's shape U-DiT is off the
+      floor by step 1000 and far from the ceiling, DiT's 0 of 10 at step 493 is no different from
+      U-DiT's 1 of 10 at 492, and of DP-U nothing is known.
+
+      Why it does not fit: a 10-episode rollout of a policy that mostly fails takes 3 to 4 minutes
+      here (174 to 241 s when the CPU was not shared; every failed episode runs the 400-step
+      budget), and the U-DiT run's first 492 steps took 102 minutes beside DiT's. At that pace one
+      4000-step run takes about 14 hours two at a time, the pilot more than 20, and the
+      comparison (15 runs, 4 scored checkpoints each) more than 100. A budget cut to fit 16 hours
+      (about 2 hours a run, some 500 steps) stops where U-DiT is at 1 of 10. This comparison needs
+      a GPU (`configs/grid/paper/`).
