@@ -52,7 +52,9 @@ def test_every_config_is_a_delta_that_changes_everything_it_sets(path: Path) -> 
 
 def test_the_cpu_udit_config_is_the_default_run_in_its_own_folder(lift_hdf5: Path) -> None:
     def config(*args: str) -> dict:
-        cli = UditCLI(["--data.path", str(lift_hdf5), *args], run=False)
+        # --data.path after the config, which sets data.path: null (given before, the config undid it,
+        # and instantiating the datamodule collected the 100 scripted demos into data/: a minute).
+        cli = UditCLI([*args, "--data.path", str(lift_hdf5)], run=False)
         return {k: v for k, v in leaves(cli.config.as_dict()).items() if not k.startswith("config")}
 
     default, cpu = config("--config", str(CONFIGS / "udit.yaml")), config("--config", str(CONFIGS / "cpu/udit.yaml"))
