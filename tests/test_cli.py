@@ -45,9 +45,11 @@ def run_udit(*args: str, **kwargs) -> subprocess.CompletedProcess:
 @pytest.mark.slow
 def test_fit_then_eval_end_to_end(lift_hdf5: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     runs = tmp_path / "runs"
+    # Two sampling steps: every load of this checkpoint below (here, each eval and eval worker, the
+    # notebook) traces the frozen graph once, and the trace unrolls each step. The eval's record says 2.
     cli = UditCLI(tiny(lift_hdf5, runs, "--trainer.max_steps", "6", "--rollout.n_episodes", "1",
                        "--rollout.max_steps", "16", "--wandb.mode", "offline", "--trainer.log_every_n_steps", "1",
-                       "--trainer.check_val_every_n_epoch", "1"))
+                       "--trainer.check_val_every_n_epoch", "1", "--model.num_inference_steps", "2"))
     logged = set(cli.trainer.logged_metrics)
     expected = {"train/loss", "train/lr", "train/grad_norm", "val/loss", "rollout/success_rate",
                 "rollout/Lift/success_rate"}
@@ -88,8 +90,8 @@ def test_fit_then_eval_end_to_end(lift_hdf5: Path, tmp_path: Path, capsys: pytes
     assert result["perturb"] == [] and result["acting"] == "frozen"  # unperturbed, one graph per chunk
     last = run / "checkpoints" / "last.ckpt"  # which version of the file was evaluated (it is rewritten)
     assert result["checkpoint"] == {"size": last.stat().st_size, "mtime_ns": last.stat().st_mtime_ns}
-    assert result["sampling"] == {"objective": "epsilon", "sampler": "ddim", "num_inference_steps": 10,
-                                  "timestep_spacing": "leading"}
+    assert result["sampling"] == {"objective": "epsilon", "sampler": "ddim", "num_inference_steps": 2,
+                                  "timestep_spacing": "leading"}  # the checkpoint's
     assert all(e["length"] == 10 or e["success"] for e in result["episodes"])
 
     main(["eval", "--ckpt_path", str(run / "checkpoints" / "last.ckpt"), "--n_episodes", "2", "--max_steps", "10",

@@ -22,10 +22,13 @@ ROOT = Path(__file__).resolve().parents[1]
 
 def grid_file(folder: Path, data: Path | None = None, **changes) -> Path:
     """A grid of the default config, at a few seconds per run when ``data`` is the small test file."""
+    # Two sampling steps, not the default 10: the report scores each checkpoint with frozen acting,
+    # whose ONNX trace unrolls every step (most of a tiny run's evaluation), and the rollouts sample less.
     flags = [] if data is None else [
         "--data.path", str(data), "--model.width", "16", "--model.head_dim", "8", "--data.batch_size", "32",
-        "--trainer.max_steps", "10", "--rollout.n_episodes", "1", "--rollout.max_steps", "20",
-        "--rollout.n_videos", "0", "--wandb.mode", "disabled", "--trainer.enable_progress_bar", "false"]
+        "--model.num_inference_steps", "2", "--trainer.max_steps", "10", "--rollout.n_episodes", "1",
+        "--rollout.max_steps", "20", "--rollout.n_videos", "0", "--wandb.mode", "disabled",
+        "--trainer.enable_progress_bar", "false"]
     spec = {"name": "tiny", "base": str(ROOT / "configs" / "udit.yaml"), "flags": flags,
             "protocol": {"episodes": 2, "seed_blocks": 2, "top_k": 3, "max_steps": 20},
             "axes": {"block": {"adaln": [], "cross_attn": ["--model.block=cross_attn"]},
