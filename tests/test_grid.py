@@ -149,6 +149,9 @@ def completed_fits(run_folder: Path) -> int:
 @pytest.mark.slow
 def test_a_killed_grid_run_again_completes_only_the_missing_runs(lift_hdf5: Path, tmp_path: Path,
                                                                  udit_here: Callable) -> None:
+    """A grid killed mid-run and run again trains only the runs it lacks, and reports them all. Run
+    again with --publish, it also scores and publishes each run as it finishes (checked here rather
+    than on a grid trained for it alone: the runs are what costs)."""
     cells = [{"block": "adaln", "decoder": "asymmetric"}, {"block": "cross_attn", "decoder": "symmetric"}]
     path = grid_file(tmp_path, lift_hdf5, cells=cells)
     command = [sys.executable, "-m", "udit.cli", "grid", str(path)]
@@ -164,10 +167,24 @@ def test_a_killed_grid_run_again_completes_only_the_missing_runs(lift_hdf5: Path
     proc.wait()
     assert [status(r) for r in grid.runs] == ["done", "pending", "pending", "pending"]
 
-    done = udit_here(*command[3:], "--jobs", "2", cwd=tmp_path)  # its fits are processes all the same
+    (tmp_path / "page").mkdir()  # the results page the grid publishes to as its runs finish
+    (tmp_path / "page" / "study.yaml").write_text(yaml.safe_dump({
+        "title": "Tiny", "sections": [{"grid": "tiny", "title": "Tiny grid", "seeds": 2,
+                                       "claims": [["adaln-asymmetric", "cross_attn-symmetric"]]}]}))
+    page = tmp_path / "page.md"
+    done = udit_here(*command[3:], "--jobs", "2", "--publish", str(page), cwd=tmp_path)  # its fits are processes
     assert done.returncode == 0, done.stderr[-2000:]
     assert "tiny: 4 runs: 4 done, 0 running, 0 queued, 0 failed, 0 pending" in done.stdout.splitlines()
     assert [completed_fits(r.folder) for r in grid.runs] == [1, 1, 1, 1]  # none twice
+    # --publish: each run that finished here was scored and in the page's CSV before the next one ended
+    # (two at a time: in either order), so a machine that goes away keeps every run it finished.
+    published = sorted(line for line in done.stdout.splitlines() if "scored, and published" in line)
+    assert published == sorted(f"{r.training_name}: scored, and published to {page}" for r in grid.runs[1:])
+    page_rows = list(csv.DictReader((tmp_path / "page" / "tiny.csv").open()))
+    assert sorted({(r["cell"], r["seed"]) for r in page_rows}) == [
+        ("adaln-asymmetric", "0"), ("adaln-asymmetric", "1"), ("cross_attn-symmetric", "0"),
+        ("cross_attn-symmetric", "1")]
+    assert "| adaln-asymmetric |" in page.read_text()
     again = udit_here(*command[3:], cwd=tmp_path)  # nothing left to train: the grid in this process
     assert again.returncode == 0 and [completed_fits(r.folder) for r in grid.runs] == [1, 1, 1, 1]
     assert "evaluating" not in again.stdout  # its report found every evaluation cached
@@ -188,26 +205,22 @@ def test_a_killed_grid_run_again_completes_only_the_missing_runs(lift_hdf5: Path
     assert len(curves) == 4 and {r["step"] for r in curves} == {"10"}  # one rollout, at the end of each run
     run_notebook(path)
 
-    # Published: the grid's CSVs beside a results page, and the page made from them.
-    (tmp_path / "page").mkdir()
-    (tmp_path / "page" / "study.yaml").write_text(yaml.safe_dump({
-        "title": "Tiny", "sections": [{"grid": "tiny", "title": "Tiny grid", "seeds": 2,
-                                       "claims": [["adaln-asymmetric", "cross_attn-symmetric"]]}]}))
+    # Published by udit grid report: the grid's CSVs beside a results page, and the page made from them.
     published = udit_here("grid", "report", str(path), "--publish", str(tmp_path / "page.md"), "--wandb.mode",
                           "disabled", cwd=tmp_path)
     assert published.returncode == 0 and "evaluating" not in published.stdout, published.stderr[-2000:]
     assert (tmp_path / "page" / "tiny.csv").read_bytes() == (out / "results.csv").read_bytes()
-    page = (tmp_path / "page.md").read_text()
-    assert "| Tiny grid | adaln-asymmetric | cross_attn-symmetric |" in page and "| adaln-asymmetric |" in page
+    page_text = page.read_text()
+    assert "| Tiny grid | adaln-asymmetric | cross_attn-symmetric |" in page_text
+    assert "| adaln-asymmetric |" in page_text
     assert sorted(p.name for p in (tmp_path / "page").glob("*.png")) == ["tiny_cells.png", "tiny_curves.png"]
 
 
-@pytest.mark.slow
-def test_a_published_grid_scores_and_publishes_each_run_as_it_finishes(lift_hdf5: Path, tmp_path: Path,
-                                                                        udit_here: Callable) -> None:
-    """udit grid --publish: each finished run is in the page's CSV before the next one ends, so a machine
-    that goes away keeps every run it finished."""
-    path = grid_file(tmp_path, lift_hdf5, cells=[{"block": "adaln", "decoder": "asymmetric"}])
+def test_a_grid_that_runs_nothing_or_ends_in_slurm_jobs_refuses_to_publish(tmp_path: Path,
+                                                                           udit_here: Callable) -> None:
+    """The refusals of udit grid --publish, before any run; what it publishes as each run finishes is
+    checked by test_a_killed_grid_run_again_completes_only_the_missing_runs."""
+    path = grid_file(tmp_path, cells=[{"block": "adaln", "decoder": "asymmetric"}])
     (tmp_path / "page").mkdir()
     (tmp_path / "page" / "study.yaml").write_text(yaml.safe_dump({
         "title": "Tiny", "sections": [{"grid": "tiny", "title": "Tiny grid", "seeds": 2}]}))
@@ -219,14 +232,6 @@ def test_a_published_grid_scores_and_publishes_each_run_as_it_finishes(lift_hdf5
         refused = udit_here("grid", str(path), "--publish", str(page), *flags, cwd=tmp_path)
         assert refused.returncode == 2 and refused.stderr.splitlines() == [f"udit: error: --publish: {why}"]
     assert not page.exists()
-
-    done = udit_here("grid", str(path), "--publish", str(page), cwd=tmp_path)
-    assert done.returncode == 0, done.stderr[-2000:]
-    published = [line for line in done.stdout.splitlines() if "scored, and published" in line]
-    assert published == [f"adaln-asymmetric/seed{s}: scored, and published to {page}" for s in (0, 1)]
-    rows = list(csv.DictReader((tmp_path / "page" / "tiny.csv").open()))
-    assert sorted({(r["cell"], r["seed"]) for r in rows}) == [("adaln-asymmetric", "0"), ("adaln-asymmetric", "1")]
-    assert "| adaln-asymmetric |" in page.read_text()
 
 
 def run_notebook(grid: Path) -> None:
