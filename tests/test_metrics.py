@@ -185,9 +185,13 @@ udit.training.callback.RolloutCallback.run_rollout = _run_rollout
 
 
 @pytest.mark.slow
-def test_two_ddp_processes_measure_what_one_process_measures(lift_hdf5: Path, tmp_path: Path) -> None:
+def test_two_ddp_processes_measure_what_one_process_measures(lift_hdf5: Path, tmp_path: Path,
+                                                             monkeypatch: pytest.MonkeyPatch) -> None:
     """The acceptance test: a checkpoint tested by two CPU DDP processes logs the sampled-action error
     and the rollout record one process logs (each process takes half the windows and episodes)."""
+    from udit.training.callback import RolloutCallback
+    from udit.training.metrics import SampledActionError
+
     runs = tmp_path / "runs"
     UditCLI(tiny(lift_hdf5, runs, "--trainer.max_steps", "2", "--rollout.n_episodes", "0", "--wandb.mode",
                  "disabled", "--trainer.accelerator", "cpu"))
@@ -198,16 +202,24 @@ def test_two_ddp_processes_measure_what_one_process_measures(lift_hdf5: Path, tm
     for devices in (1, 2):
         out = tmp_path / f"devices{devices}"
         out.mkdir()
-        env = {**fresh_env(), "UDIT_TEST_DUMP": str(out)}
-        env["PYTHONPATH"] = os.pathsep.join([str(site), *filter(None, [env.get("PYTHONPATH")])])
         ckpt = runs / "version_0" / "checkpoints" / "last.ckpt"
         flags = ["test", *tiny(lift_hdf5, runs)[1:], "--ckpt_path", str(ckpt), "--trainer.accelerator", "cpu",
                  "--trainer.devices", str(devices), "--rollout.n_episodes", "3", "--rollout.max_steps", "8",
                  "--rollout.n_videos", "0", "--val_action.n_windows", "5"]
-        if devices > 1:
-            flags += ["--trainer.strategy", "ddp"]
-        result = subprocess.run([*UDIT, *flags], capture_output=True, text=True, env=env, cwd=ROOT, timeout=600)
-        assert result.returncode == 0, result.stderr[-3000:]
+        if devices == 1:
+            # The one-process reference is no process of its own (an interpreter start saved): udit test
+            # in this one, with the sitecustomize's patches applied here and undone after the test.
+            monkeypatch.setenv("UDIT_TEST_DUMP", str(out))
+            for cls, name in ((SampledActionError, "_measure"), (RolloutCallback, "run_rollout")):
+                monkeypatch.setattr(cls, name, getattr(cls, name))  # what monkeypatch puts back
+            exec(DUMP_RESULTS, {})
+            UditCLI(flags)
+        else:  # the two DDP processes, real ones, each patched by the sitecustomize
+            env = {**fresh_env(), "UDIT_TEST_DUMP": str(out)}
+            env["PYTHONPATH"] = os.pathsep.join([str(site), *filter(None, [env.get("PYTHONPATH")])])
+            result = subprocess.run([*UDIT, *flags, "--trainer.strategy", "ddp"], capture_output=True, text=True,
+                                    env=env, cwd=ROOT, timeout=600)
+            assert result.returncode == 0, result.stderr[-3000:]
         measured[devices] = {p.name: json.loads(p.read_text()) for p in out.iterdir()}
     assert sorted(measured[2]) == ["action0.json", "action1.json", "rollout0.json", "rollout1.json"]
     one, two = measured[1]["action0.json"], measured[2]["action0.json"]
