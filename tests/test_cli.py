@@ -234,7 +234,7 @@ def test_sigkill_then_resume_from_last(lift_hdf5: Path, tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_sigterm_in_a_rollout_stops_within_one_episode_and_the_run_resumes_to_its_final_step(
-        lift_hdf5: Path, tmp_path: Path) -> None:
+        lift_hdf5: Path, tmp_path: Path, udit_here: Callable) -> None:
     runs = tmp_path / "runs"
     # No scheduled checkpoint before the SIGTERM (the first is at step 20): last.ckpt is SIGTERM's alone.
     args = tiny(lift_hdf5, runs, "--trainer.max_steps", "30", "--checkpoint.every_n_epochs", "4",
@@ -259,7 +259,8 @@ def test_sigterm_in_a_rollout_stops_within_one_episode_and_the_run_resumes_to_it
 
     stale = run / "checkpoints" / ".epoch0001-step000010.ckpt.tmp"  # what a kill during a save leaves
     stale.write_bytes(b"half a checkpoint")
-    result = run_udit(*args, "--rollout.n_episodes", "0", "--ckpt_path", "last", timeout=300)
+    # The resume in this process (an interpreter start saved): the signal was the process's above.
+    result = udit_here(*args, "--rollout.n_episodes", "0", "--ckpt_path", "last", cwd=ROOT)
     assert result.returncode == 0, result.stderr[-2000:]
     assert torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] == 30
     assert not stale.exists() and not list((run / "checkpoints").glob("last-v*.ckpt"))
@@ -379,8 +380,9 @@ def test_a_resume_with_other_model_arguments_changes_nothing_and_names_them(lift
     moved.parent.mkdir()
     moved.write_bytes(lift_hdf5.read_bytes())
     flags = [moved if a == str(lift_hdf5) else a for a in args]
-    result = run_udit(*map(str, flags), "--data.num_workers", "1", "--trainer.max_steps", "6", "--ckpt_path", "last",
-                      timeout=300)
+    # In this process (an interpreter start saved): what is tested is the resume, not a process.
+    result = udit_here(*map(str, flags), "--data.num_workers", "1", "--trainer.max_steps", "6", "--ckpt_path",
+                       "last", cwd=ROOT)
     assert result.returncode == 0, result.stderr[-2000:]
     assert str(moved) in (run / "config.yaml").read_text()
 
