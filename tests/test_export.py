@@ -375,8 +375,10 @@ def test_udit_eval_of_an_exported_run_gives_the_checkpoints_episodes(lift_hdf5: 
     from udit.training.cli import UditCLI
 
     runs = tmp_path / "runs"
+    # Two sampling steps: each eval below traces its frozen graph, which unrolls every sampling step.
     UditCLI(["fit", "--data.path", str(lift_hdf5), "--trainer.default_root_dir", str(runs), "--model.width", "16",
-             "--model.head_dim", "8", "--data.batch_size", "32", "--trainer.max_steps", "4",
+             "--model.head_dim", "8", "--model.num_inference_steps", "2", "--data.batch_size", "32",
+             "--trainer.max_steps", "4",
              "--rollout.n_episodes", "1", "--rollout.max_steps", "8", "--rollout.n_videos", "0",
              "--wandb.mode", "disabled", "--trainer.enable_progress_bar", "false",
              "--trainer.enable_model_summary", "false"])
