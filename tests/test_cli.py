@@ -45,9 +45,11 @@ def run_udit(*args: str, **kwargs) -> subprocess.CompletedProcess:
 @pytest.mark.slow
 def test_fit_then_eval_end_to_end(lift_hdf5: Path, tmp_path: Path, capsys: pytest.CaptureFixture) -> None:
     runs = tmp_path / "runs"
+    # Two sampling steps: every load of this checkpoint below (here, each eval and eval worker, the
+    # notebook) traces the frozen graph once, and the trace unrolls each step. The eval's record says 2.
     cli = UditCLI(tiny(lift_hdf5, runs, "--trainer.max_steps", "6", "--rollout.n_episodes", "1",
                        "--rollout.max_steps", "16", "--wandb.mode", "offline", "--trainer.log_every_n_steps", "1",
-                       "--trainer.check_val_every_n_epoch", "1"))
+                       "--trainer.check_val_every_n_epoch", "1", "--model.num_inference_steps", "2"))
     logged = set(cli.trainer.logged_metrics)
     expected = {"train/loss", "train/lr", "train/grad_norm", "val/loss", "rollout/success_rate",
                 "rollout/Lift/success_rate"}
@@ -88,8 +90,8 @@ def test_fit_then_eval_end_to_end(lift_hdf5: Path, tmp_path: Path, capsys: pytes
     assert result["perturb"] == [] and result["acting"] == "frozen"  # unperturbed, one graph per chunk
     last = run / "checkpoints" / "last.ckpt"  # which version of the file was evaluated (it is rewritten)
     assert result["checkpoint"] == {"size": last.stat().st_size, "mtime_ns": last.stat().st_mtime_ns}
-    assert result["sampling"] == {"objective": "epsilon", "sampler": "ddim", "num_inference_steps": 10,
-                                  "timestep_spacing": "leading"}
+    assert result["sampling"] == {"objective": "epsilon", "sampler": "ddim", "num_inference_steps": 2,
+                                  "timestep_spacing": "leading"}  # the checkpoint's
     assert all(e["length"] == 10 or e["success"] for e in result["episodes"])
 
     main(["eval", "--ckpt_path", str(run / "checkpoints" / "last.ckpt"), "--n_episodes", "2", "--max_steps", "10",
@@ -232,7 +234,7 @@ def test_sigkill_then_resume_from_last(lift_hdf5: Path, tmp_path: Path) -> None:
 
 @pytest.mark.slow
 def test_sigterm_in_a_rollout_stops_within_one_episode_and_the_run_resumes_to_its_final_step(
-        lift_hdf5: Path, tmp_path: Path) -> None:
+        lift_hdf5: Path, tmp_path: Path, udit_here: Callable) -> None:
     runs = tmp_path / "runs"
     # No scheduled checkpoint before the SIGTERM (the first is at step 20): last.ckpt is SIGTERM's alone.
     args = tiny(lift_hdf5, runs, "--trainer.max_steps", "30", "--checkpoint.every_n_epochs", "4",
@@ -257,7 +259,8 @@ def test_sigterm_in_a_rollout_stops_within_one_episode_and_the_run_resumes_to_it
 
     stale = run / "checkpoints" / ".epoch0001-step000010.ckpt.tmp"  # what a kill during a save leaves
     stale.write_bytes(b"half a checkpoint")
-    result = run_udit(*args, "--rollout.n_episodes", "0", "--ckpt_path", "last", timeout=300)
+    # The resume in this process (an interpreter start saved): the signal was the process's above.
+    result = udit_here(*args, "--rollout.n_episodes", "0", "--ckpt_path", "last", cwd=ROOT)
     assert result.returncode == 0, result.stderr[-2000:]
     assert torch.load(run / "checkpoints" / "last.ckpt", weights_only=True)["global_step"] == 30
     assert not stale.exists() and not list((run / "checkpoints").glob("last-v*.ckpt"))
@@ -377,8 +380,9 @@ def test_a_resume_with_other_model_arguments_changes_nothing_and_names_them(lift
     moved.parent.mkdir()
     moved.write_bytes(lift_hdf5.read_bytes())
     flags = [moved if a == str(lift_hdf5) else a for a in args]
-    result = run_udit(*map(str, flags), "--data.num_workers", "1", "--trainer.max_steps", "6", "--ckpt_path", "last",
-                      timeout=300)
+    # In this process (an interpreter start saved): what is tested is the resume, not a process.
+    result = udit_here(*map(str, flags), "--data.num_workers", "1", "--trainer.max_steps", "6", "--ckpt_path",
+                       "last", cwd=ROOT)
     assert result.returncode == 0, result.stderr[-2000:]
     assert str(moved) in (run / "config.yaml").read_text()
 
