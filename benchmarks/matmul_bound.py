@@ -14,6 +14,7 @@ largest linear layer's; "from memory" is fresh copies of the weights, 8 MB of th
 
     python benchmarks/matmul_bound.py                                   # configs/cpu: U-DiT, DiT, DP-U
     python benchmarks/matmul_bound.py --configs configs/cpu/udit.yaml --horizon 32
+    python benchmarks/matmul_bound.py --runs 5                          # each ratio five times, and its median
 
 The call is timed eagerly and frozen (:mod:`udit.frozen`, one ONNX Runtime graph, as udit eval and
 udit serve act), each against the products alone.
@@ -23,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import statistics
 import time
 from collections.abc import Callable
 from typing import Any
@@ -133,9 +135,19 @@ def main() -> None:
                                                     "configs/cpu/dp_unet.yaml"])
     p.add_argument("--horizon", type=int, default=None)
     p.add_argument("--repeats", type=int, default=100)
+    p.add_argument("--runs", type=int, default=1,
+                   help="measure each config this many times and print each frozen / products ratio and their "
+                        "median (the products' side moves most between runs)")
     a = p.parse_args()
     torch.set_num_threads(1)  # as evaluations act
-    rows = [measure(c, a.horizon, a.repeats) for c in a.configs]
+    rows = []
+    for c in a.configs:
+        runs = [measure(c, a.horizon, a.repeats) for _ in range(a.runs)]
+        ratios = sorted(r["frozen_call_over_products_hot"] for r in runs)
+        if a.runs > 1:
+            print(f"{c}: frozen / products over {a.runs} runs: {', '.join(f'{x:.2f}' for x in ratios)} "
+                  f"(median {statistics.median(ratios):.2f}x)")
+        rows.append(sorted(runs, key=lambda r: r["frozen_call_over_products_hot"])[len(runs) // 2])  # the median run
     for r in rows:
         print(f"{r['config']} (horizon {r['horizon']}): a {r['steps']}-step chunk {r['chunk_ms']:.2f} ms; one network "
               f"call {r['call_ms']:.2f} ms eager, {r['frozen_call_ms']:.2f} ms frozen "
