@@ -106,18 +106,21 @@ def test_wandb_auto_asks_the_server_at_the_port_its_url_names(listener: int, mon
 
 
 @pytest.mark.slow
-def test_a_run_resumed_from_an_epochs_end_keeps_its_epochs_steps(lift_hdf5: Path, tmp_path: Path) -> None:
-    """A last.ckpt written at the end of an epoch with no validation (the scheduled save, or a rollout
-    that SIGTERM cut short) resumes there: the next epochs end at the same steps as in a run never
-    stopped, so the rollouts and checkpoints of a resumed run are those of an uninterrupted one."""
+@pytest.mark.parametrize("val_every", [3, 2], ids=["no-validation-there", "validated-there"])
+def test_a_run_resumed_from_an_epochs_end_keeps_its_epochs_steps(val_every: int, lift_hdf5: Path,
+                                                                 tmp_path: Path) -> None:
+    """A last.ckpt written at the end of an epoch (the scheduled save, or a rollout that SIGTERM cut
+    short) resumes there, whether or not that epoch validated: the next epochs end at the same steps
+    as in a run never stopped, so the rollouts and checkpoints of a resumed run are an uninterrupted
+    one's. (The first run's last epoch is its 2nd: validated at every 2nd epoch, not at every 3rd.)"""
     runs = tmp_path / "runs"
     flags = ["fit", "--data.path", str(lift_hdf5), "--trainer.default_root_dir", str(runs), "--model.width", "16",
              "--model.head_dim", "8", "--data.batch_size", "32", "--rollout.n_episodes", "0", "--wandb.mode",
-             "disabled", "--trainer.enable_progress_bar", "false", "--trainer.check_val_every_n_epoch", "3",
-             "--checkpoint.every_n_epochs", "1", "--checkpoint.save_top_k", "-1"]
+             "disabled", "--trainer.enable_progress_bar", "false", "--trainer.check_val_every_n_epoch",
+             str(val_every), "--checkpoint.every_n_epochs", "1", "--checkpoint.save_top_k", "-1"]
     first = UditCLI([*flags, "--trainer.max_steps", "10"])
     per_epoch = first.trainer.num_training_batches
-    assert 10 % per_epoch == 0  # the run stopped at an epoch's end: its last.ckpt was written there
+    assert 10 == 2 * per_epoch  # the run stopped at its 2nd epoch's end, where its last.ckpt was written
     UditCLI([*flags, "--trainer.max_steps", str(10 + 2 * per_epoch), "--ckpt_path", "last"])
     steps = sorted(int(p.stem.rsplit("step", 1)[1]) for p in (runs / "version_0" / "checkpoints").glob("epoch*.ckpt"))
     assert steps == list(range(per_epoch, 10 + 2 * per_epoch + 1, per_epoch))  # not one more batch at the resume
