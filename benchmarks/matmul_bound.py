@@ -142,12 +142,13 @@ def main() -> None:
     torch.set_num_threads(1)  # as evaluations act
     rows = []
     for c in a.configs:
-        runs = [measure(c, a.horizon, a.repeats) for _ in range(a.runs)]
-        ratios = sorted(r["frozen_call_over_products_hot"] for r in runs)
+        runs = sorted((measure(c, a.horizon, a.repeats) for _ in range(a.runs)),
+                      key=lambda r: r["frozen_call_over_products_hot"])
+        ratios = [r["frozen_call_over_products_hot"] for r in runs]
         if a.runs > 1:
             print(f"{c}: frozen / products over {a.runs} runs: {', '.join(f'{x:.2f}' for x in ratios)} "
                   f"(median {statistics.median(ratios):.2f}x)")
-        rows.append(sorted(runs, key=lambda r: r["frozen_call_over_products_hot"])[len(runs) // 2])  # the median run
+        rows.append(runs[len(runs) // 2])  # the median run
     for r in rows:
         print(f"{r['config']} (horizon {r['horizon']}): a {r['steps']}-step chunk {r['chunk_ms']:.2f} ms; one network "
               f"call {r['call_ms']:.2f} ms eager, {r['frozen_call_ms']:.2f} ms frozen "

@@ -113,11 +113,12 @@ def test_a_run_resumed_from_an_epochs_end_keeps_its_epochs_steps(val_every: int,
     short) resumes there, whether or not that epoch validated: the next epochs end at the same steps
     as in a run never stopped, so the rollouts and checkpoints of a resumed run are an uninterrupted
     one's. (The first run's last epoch is its 2nd: validated at every 2nd epoch, not at every 3rd.)"""
+    from test_cli import tiny
+
     runs = tmp_path / "runs"
-    flags = ["fit", "--data.path", str(lift_hdf5), "--trainer.default_root_dir", str(runs), "--model.width", "16",
-             "--model.head_dim", "8", "--data.batch_size", "32", "--rollout.n_episodes", "0", "--wandb.mode",
-             "disabled", "--trainer.enable_progress_bar", "false", "--trainer.check_val_every_n_epoch",
-             str(val_every), "--checkpoint.every_n_epochs", "1", "--checkpoint.save_top_k", "-1"]
+    flags = tiny(lift_hdf5, runs, "--rollout.n_episodes", "0", "--wandb.mode", "disabled",
+                 "--trainer.check_val_every_n_epoch", str(val_every), "--checkpoint.every_n_epochs", "1",
+                 "--checkpoint.save_top_k", "-1")
     first = UditCLI([*flags, "--trainer.max_steps", "10"])
     per_epoch = first.trainer.num_training_batches
     assert 10 == 2 * per_epoch  # the run stopped at its 2nd epoch's end, where its last.ckpt was written
