@@ -396,3 +396,34 @@ def test_a_row_refused_in_lockstep_ends_its_episode_and_the_others_step_on_uncha
     alone = run_episode(RefusesSeed4At5(), make_env(env_args), "Lift", 3, 12)  # seed 4 absent: never refuses
     assert (both[0].length, both[0].error, alone.length, alone.error) == (12, None, 12, None)
     np.testing.assert_allclose(np.stack(in_lockstep), np.stack(taken), atol=1e-5)  # step for step, unshifted
+
+
+def test_a_cube_knocked_onto_its_side_is_a_scene_the_policy_acts_in_and_a_unit_error_is_not(lift_hdf5: Path) -> None:
+    """Scripted demonstrations never tilt the cube, so the tilt's training range is a few thousandths
+    wide and a cube an early policy knocks onto its side lies hundreds of those ranges out; it is an
+    ordinary scene, though, and the policy acts in it (early rollouts ended refused so). The same key
+    in millimetres, or 1e30, is still refused."""
+    from udit.errors import ObservationOutOfRange
+    from udit.policy import OBS_LIMIT
+    from udit.sim.env import make_env, observation, reset
+
+    policy = moving_policy(lift_hdf5).eval()
+    env = make_env(policy.hparams.env_args)
+    reset(env, 3)
+    joint = env.cube.joints[0]
+    qpos = env.sim.data.get_joint_qpos(joint).copy()
+    qpos[3:] = [np.cos(np.pi / 4), np.sin(np.pi / 4), 0.0, 0.0]  # MuJoCo's w, x, y, z: a quarter turn about x
+    env.sim.data.set_joint_qpos(joint, qpos)
+    env.sim.forward()
+    on_its_side = observation(env._get_observations(force_update=True))
+    normalised = policy.normalizer.normalize("object", torch.as_tensor(on_its_side["object"]).float())
+    assert normalised.abs().max() > OBS_LIMIT  # the old rule's measure: refused
+    policy.reset(seed=0)
+    assert np.isfinite(policy.act(on_its_side)).all()
+
+    for wrong in ({**on_its_side, "object": on_its_side["object"] * 1000},  # metres read as millimetres
+                  {**on_its_side, "object": np.full_like(on_its_side["object"], 1e30)}):
+        policy.reset(seed=0)
+        with pytest.raises(ObservationOutOfRange, match=r"observation 'object' is far outside the range the policy "
+                                                        r"was trained on \([0-9.e+]+ half-ranges"):
+            policy.act(wrong)

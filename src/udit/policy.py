@@ -69,6 +69,11 @@ ENCODER_CONTRACT = {"obs_shapes"}
 # How far outside its training range (normalised to [-1, 1]) an observation may be before acting on it
 # is refused: 100 is 50 training ranges away, far past any real drift, short of an overflow.
 OBS_LIMIT = 100.0
+# ...where a dimension's range counts as at least this fraction of its key's widest: demonstrations
+# that never moved a dimension say little about how far it can go. Scripted Lift never tilts the cube:
+# the tilt's half-range is 0.006 where its key's widest (the cube's turn about the vertical) is 1, so a
+# cube knocked onto its side sat 113 half-ranges out and was refused; against a tenth of 1 it is 7.
+OBS_RANGE_FLOOR = 0.1
 BACKBONE_CONTRACT = {"action_dim", "horizon", "cond_dim", "n_obs_steps"}
 # What a policy does with an action value outside its training data's range (Policy.env_actions).
 OUT_OF_RANGE = ("clip", "report")
@@ -285,16 +290,22 @@ class Policy(L.LightningModule, abc.ABC):
     def check_observations(self, obs: dict[str, Tensor]) -> None:
         """Refuse a low-dim observation far outside what the policy was trained on: normalised, the
         training data spans [-1, 1], and a value beyond ``OBS_LIMIT`` (50 training ranges away: a
-        unit error, a broken sensor, 1e30) would overflow the network into arbitrary or NaN actions."""
+        unit error, a broken sensor, 1e30) would overflow the network into arbitrary or NaN actions.
+        A dimension's range counts as at least ``OBS_RANGE_FLOOR`` of its key's widest."""
         refused: dict[int, str] = {}
         for key in self.obs_encoder.keys:
             if key in self.normalizer.ranges and key in obs:
                 x = obs[key].float()
-                worst = self.normalizer.normalize(key, x).abs().reshape(len(x), -1).amax(1)  # per row
+                r = self.normalizer.ranges[key]
+                # 1 / scale is a dimension's half-range (1 for a constant or a rotation's): the floor
+                # widens only a dimension narrower than a tenth of the key's widest half-range
+                leeway = (OBS_RANGE_FLOOR * float((r.high - r.low).amax()) / 2 * r.scale).clamp_min(1.0)
+                distance = self.normalizer.normalize(key, x).abs() / leeway
+                worst = distance.reshape(len(x), -1).amax(1)  # per row
                 for row in torch.nonzero(~(worst <= OBS_LIMIT)).flatten().tolist():  # NaN is refused too
                     refused.setdefault(row, f"observation {key!r} is far outside the range the policy was trained "
-                                            f"on (normalised {float(worst[row]):.3g}; the training data spans "
-                                            f"[-1, 1] and beyond {OBS_LIMIT:g} is refused): no action is computed "
+                                            f"on ({float(worst[row]):.3g} half-ranges of its training data from "
+                                            f"their middle, beyond {OBS_LIMIT:g} is refused): no action is computed "
                                             "from it")
         if refused:
             raise ObservationOutOfRange(dict(sorted(refused.items())))
