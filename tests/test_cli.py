@@ -464,6 +464,7 @@ def test_ddp_on_two_cpu_processes_counts_every_rollout_episode_once(lift_hdf5: P
                             "--trainer.strategy", "ddp", "--trainer.max_steps", "4", "--rollout.n_episodes", "3",
                             "--rollout.max_steps", "8", "--wandb.mode", "disabled"), timeout=600)
     assert result.returncode == 0, result.stderr[-3000:]
+    assert "sync_dist" not in result.stderr  # no advice to reduce metrics every rank already holds
     assert sorted(p.name for p in runs.iterdir()) == ["version_0"]  # both ranks wrote into one run
     records = [json.loads(line) for line in (runs / "version_0" / "rollouts.jsonl").read_text().splitlines()]
     assert len(records) == 1  # written once, by rank 0

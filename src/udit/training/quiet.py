@@ -22,6 +22,9 @@ LIGHTNING_LINES = re.compile(
 WARNINGS = [
     r"The number of training batches \(\d+\) is smaller than the logging interval",  # short epochs: steps count
     r"`isinstance\(treespec, LeafSpec\)` is deprecated",  # inside Lightning, not udit's to change
+    # under DDP: the rollouts' episodes and the sampled-action errors are gathered on every rank before
+    # they are logged, so Lightning's advice to reduce them across ranks does not apply
+    r"It is recommended to use `self\.log\('(rollout|val_action|test_action)/",
 ]
 
 
