@@ -1067,3 +1067,38 @@ def test_a_cached_evaluation_counts_only_for_its_condition_and_scene_version(tmp
     assert not cached(perturb=["lighting=weak"], scene=SCENE_VERSION)  # another condition's record
     normal = next(r for r in grid.runs if r.cell == "adaln-normal" and r.seed == 0)
     assert not score_kept(normal, grid, progress=False, cached_only=True)  # its own evaluation is not there
+
+
+def test_an_evaluation_cached_before_the_observation_check_widened_is_scored_again_only_where_it_refused(
+        tmp_path: Path) -> None:
+    """The check now refuses less (udit.policy.OBS_RANGE_FLOOR): an episode an older check let run
+    runs the same, but one it ended refused would now run on, so only such an evaluation is stale."""
+    import json
+
+    from udit.policy import OBS_CHECK_VERSION
+    from udit.study.report import _cache, score_kept
+
+    grid = load_grid(grid_file(tmp_path))
+    run = grid.runs[0]
+    folder = run.folder / "version_0"
+    (folder / "checkpoints").mkdir(parents=True)
+    ckpt = folder / "checkpoints" / "last.ckpt"
+    ckpt.write_bytes(b"weights")
+    stamp = {"size": ckpt.stat().st_size, "mtime_ns": ckpt.stat().st_mtime_ns}
+    (run.folder / "done.json").write_text(json.dumps({"exit": 0, "minutes": 1.0}))
+    refused = {"seed": 100000, "success": False, "return": 0.0, "length": 31, "error": "the policy refused to act "
+               "at step 31: observation 'object' is far outside the range the policy was trained on (normalised 102; "
+               "the training data spans [-1, 1] and beyond 100 is refused): no action is computed from it"}
+    ran = {**refused, "length": 400, "error": None}
+
+    def cached(episode: dict, **record) -> list:
+        for block in range(grid.protocol.seed_blocks):
+            path = _cache(folder, "last.ckpt", grid.protocol.seeds(block), grid.protocol)
+            path.parent.mkdir(exist_ok=True)
+            path.write_text(json.dumps({"checkpoint": stamp, "step": 10, "success_rate": 0.0, "perturb": [],
+                                        "episodes": [episode], **record}))
+        return score_kept(run, grid, progress=False, cached_only=True)
+
+    assert not cached(refused)  # refused by the older check: scored again
+    assert cached(ran)  # no episode refused: what the older check let run runs the same
+    assert cached(refused, obs_check=OBS_CHECK_VERSION)  # refused by this check

@@ -74,6 +74,9 @@ OBS_LIMIT = 100.0
 # the tilt's half-range is 0.006 where its key's widest (the cube's turn about the vertical) is 1, so a
 # cube knocked onto its side sat 113 half-ranges out and was refused; against a tenth of 1 it is 7.
 OBS_RANGE_FLOOR = 0.1
+# The check's rule, kept with every cached evaluation (udit.study.report). Raise it with any change: a
+# change that only refuses less (as 2 did) leaves stale just the evaluations that ended episodes refused.
+OBS_CHECK_VERSION = 2
 BACKBONE_CONTRACT = {"action_dim", "horizon", "cond_dim", "n_obs_steps"}
 # What a policy does with an action value outside its training data's range (Policy.env_actions).
 OUT_OF_RANGE = ("clip", "report")

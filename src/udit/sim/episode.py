@@ -18,6 +18,9 @@ from udit.errors import NonFiniteAction, ObservationOutOfRange, UditError
 from udit.sim.env import absolute_action, observation, render, reset, set_cameras
 from udit.sim.tasks import success_check
 
+# How an episode's error begins when it ended where the policy refused an observation (_Episode.refuse).
+REFUSED = "the policy refused to act at step "
+
 
 class Agent(Protocol):
     def reset(self, env: Any, seed: int) -> None:
@@ -195,7 +198,7 @@ class _Episode:
 
     def refuse(self, why: str) -> None:
         """End the episode where the policy refused to act on what it observed: failed, and saying why."""
-        self._end(f"the policy refused to act at step {self.steps}: {why}")
+        self._end(f"{REFUSED}{self.steps}: {why}")
 
     def result(self) -> EpisodeResult:
         ok = self.error is None

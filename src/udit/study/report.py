@@ -36,6 +36,7 @@ from typing import Any
 from udit.errors import UditError
 from udit.evaluation import file_stamp
 from udit.files import atomic_path, exclusive, write_json, write_text
+from udit.sim.episode import REFUSED
 from udit.sim.perturb import SCENE_VERSION, condition_name, perturbed
 from udit.study.grid import DONE, PERTURB, Grid, Protocol, Run, grid_status, read_json, run_dir, status, trainings
 from udit.study.signals import correlation, paired
@@ -76,7 +77,12 @@ def score_kept(run: Run, grid: Grid, progress: bool = True, cached_only: bool = 
     (``cached_only``: nothing when an evaluation is not cached). ``stop()`` true ends an evaluation
     within an episode (``udit.sim.rollouts.EvaluationStopped``); what was cached stays."""
     from udit.checkpoints import load_policy
+    from udit.policy import OBS_CHECK_VERSION
     from udit.sim.rollouts import roll_out
+
+    def refused_by_an_older_check(record: dict[str, Any]) -> bool:
+        return record.get("obs_check") != OBS_CHECK_VERSION and any(
+            (e.get("error") or "").startswith(REFUSED) for e in record.get("episodes", []))
 
     folder = run_dir(run)
     if folder is None:
@@ -88,7 +94,8 @@ def score_kept(run: Run, grid: Grid, progress: bool = True, cached_only: bool = 
         blocks = [protocol.seeds(b) for b in range(protocol.seed_blocks)]
         records = [read_json(_cache(folder, ckpt.name, seeds, protocol, run.perturb)) for seeds in blocks]
         stale = [r is None or r.get("checkpoint") != stamp or r.get("perturb", []) != list(run.perturb)
-                 or (run.perturb and r.get("scene") != SCENE_VERSION) for r in records]
+                 or (run.perturb and r.get("scene") != SCENE_VERSION) or refused_by_an_older_check(r)
+                 for r in records]
         if any(stale) and cached_only:
             return []
         # The same weights score the same on the same seeds: a twin's evaluation, not a second one.
@@ -112,7 +119,7 @@ def score_kept(run: Run, grid: Grid, progress: bool = True, cached_only: bool = 
                 result = roll_out(policy, env_args, seeds, protocol.max_steps, n_workers=protocol.n_workers,
                                   stop=stop)
                 record = {"step": _step(ckpt), "perturb": list(run.perturb), "acting": policy.acting,
-                          **result.to_dict()}
+                          "obs_check": OBS_CHECK_VERSION, **result.to_dict()}
                 if run.perturb:
                     record["scene"] = SCENE_VERSION
             records[b] = {**record, "checkpoint": stamp}
