@@ -130,6 +130,9 @@ def test_the_model_card_names_the_data_steps_and_evaluations_of_a_real_run(tmp_p
                     "perturb": ["lighting=dark"]}))
     (run / "eval" / "last-seed300000-n50-stepsNone.json").write_text(  # of an older last.ckpt: left out
         json.dumps({"checkpoint": {**stamp, "size": 1}, "step": 5, "success_rate": 0.1, "n_episodes": 50}))
+    refused = {"seed": 400000, "success": False, "error": "the policy refused to act at step 9: observation ..."}
+    (run / "eval" / "last-seed400000-n50-stepsNone.json").write_text(  # refused under an older check: left out
+        json.dumps({"checkpoint": stamp, "step": 7, "success_rate": 0.3, "n_episodes": 50, "episodes": [refused]}))
     sampling = {"objective": "epsilon", "sampler": "ddim", "num_inference_steps": 10, "timestep_spacing": "leading"}
     mine = tmp_path / "eval.json"
     mine.write_text(json.dumps({"ckpt_path": str(ckpt), "checkpoint": stamp, "seed": 500, "sampling": sampling,

@@ -152,6 +152,10 @@ def test_a_killed_grid_run_again_completes_only_the_missing_runs(lift_hdf5: Path
     """A grid killed mid-run and run again trains only the runs it lacks, and reports them all. Run
     again with --publish, it also scores and publishes each run as it finishes (checked here rather
     than on a grid trained for it alone: the runs are what costs)."""
+    import json
+
+    from udit.policy import OBS_CHECK_VERSION
+
     cells = [{"block": "adaln", "decoder": "asymmetric"}, {"block": "cross_attn", "decoder": "symmetric"}]
     path = grid_file(tmp_path, lift_hdf5, cells=cells)
     command = [sys.executable, "-m", "udit.cli", "grid", str(path)]
@@ -199,8 +203,9 @@ def test_a_killed_grid_run_again_completes_only_the_missing_runs(lift_hdf5: Path
     table = (out / "results.md").read_text()
     assert "| adaln-asymmetric |" in table and "| cross_attn-symmetric |" in table and "| 2 | 4 |" in table
     assert (out / "success_per_cell.png").stat().st_size > 1000 and (out / "success_vs_step.png").stat().st_size > 1000
-    cached = sorted(p.name for p in (grid.runs[0].folder).glob("version_*/eval/*.json"))
+    cached = sorted((grid.runs[0].folder).glob("version_*/eval/*.json"))
     assert len(cached) == 4  # two checkpoints x two blocks
+    assert all(json.loads(p.read_text())["obs_check"] == OBS_CHECK_VERSION for p in cached)  # the check it ran under
     curves = list(csv.DictReader((out / "rollouts.csv").open()))
     assert len(curves) == 4 and {r["step"] for r in curves} == {"10"}  # one rollout, at the end of each run
     run_notebook(path)

@@ -421,8 +421,11 @@ def test_a_cube_knocked_onto_its_side_is_a_scene_the_policy_acts_in_and_a_unit_e
     policy.reset(seed=0)
     assert np.isfinite(policy.act(on_its_side)).all()
 
+    broken_tilt = on_its_side["object"].copy()
+    broken_tilt[3] = 20.0  # the tilt alone, far past any quaternion: a narrow dimension's floor still bounds it
     for wrong in ({**on_its_side, "object": on_its_side["object"] * 1000},  # metres read as millimetres
-                  {**on_its_side, "object": np.full_like(on_its_side["object"], 1e30)}):
+                  {**on_its_side, "object": np.full_like(on_its_side["object"], 1e30)},
+                  {**on_its_side, "object": broken_tilt}):
         policy.reset(seed=0)
         with pytest.raises(ObservationOutOfRange, match=r"observation 'object' is far outside the range the policy "
                                                         r"was trained on \([0-9.e+]+ half-ranges"):

@@ -366,8 +366,9 @@ def test_no_non_finite_action_leaves_the_policy_the_server_or_the_client(monkeyp
     huge = {**good, "object": np.full((2, 10), 1e30, np.float32)}
     policy.reset(seed=0)
     with pytest.raises(UditError, match=r"^observation 'object' is far outside the range the policy was trained on "
-                                        r"\([0-9.e+]+ half-ranges of its training data from their middle, beyond 100 "
-                                        r"is refused\): no action is computed from it$"):
+                                        r"\([0-9.e+]+ half-ranges from the middle of its training data, a half-range "
+                                        r"counted as at least 0.1 of the key's widest; beyond 100 is refused\): no "
+                                        r"action is computed from it$"):
         policy.act({k: v[0] for k, v in huge.items()})
     with served(policy) as server, PolicyClient(server.url) as client:
         client.reset(seed=0)

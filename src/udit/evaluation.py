@@ -16,7 +16,9 @@ from typing import Any
 from udit.checkpoints import check_device, load_policy, loaded_line, with_sampling
 from udit.errors import UditError
 from udit.files import check_writable, write_json
+from udit.policy import OBS_CHECK_VERSION
 from udit.sim.env import check_env
+from udit.sim.episode import REFUSED
 from udit.sim.perturb import check_applies, condition_name, perturbed
 from udit.sim.perturb import parse as parse_perturbations
 from udit.sim.preview import check_builds, write_contact_sheet
@@ -120,6 +122,14 @@ def file_stamp(path: Path) -> dict[str, int] | None:
         return None
     stat = path.stat()
     return {"size": stat.st_size, "mtime_ns": stat.st_mtime_ns}
+
+
+def refused_by_an_older_check(record: dict[str, Any]) -> bool:
+    """Whether a cached evaluation (``udit grid report``'s) ended an episode refused under an older
+    observation check (:data:`udit.policy.OBS_CHECK_VERSION`, which the record carries). The check
+    has only ever come to refuse less, so an evaluation with no refused episode stands as it is."""
+    return record.get("obs_check") != OBS_CHECK_VERSION and any(
+        (e.get("error") or "").startswith(REFUSED) for e in record.get("episodes", []))
 
 
 def evaluate_agent(agent: Any, env_args: dict[str, Any], spec: EvalSpec, source: str, record: dict[str, Any],

@@ -301,15 +301,17 @@ class Policy(L.LightningModule, abc.ABC):
                 x = obs[key].float()
                 r = self.normalizer.ranges[key]
                 # 1 / scale is a dimension's half-range (1 for a constant or a rotation's): the floor
-                # widens only a dimension narrower than a tenth of the key's widest half-range
+                # widens only one narrower than a tenth of the key's widest. A checkpoint older than
+                # low/high has them rebuilt as +-1 about a constant (normalizer._Range), which can
+                # widen that key's floor: such a check is laxer, never stricter.
                 leeway = (OBS_RANGE_FLOOR * float((r.high - r.low).amax()) / 2 * r.scale).clamp_min(1.0)
                 distance = self.normalizer.normalize(key, x).abs() / leeway
                 worst = distance.reshape(len(x), -1).amax(1)  # per row
                 for row in torch.nonzero(~(worst <= OBS_LIMIT)).flatten().tolist():  # NaN is refused too
                     refused.setdefault(row, f"observation {key!r} is far outside the range the policy was trained "
-                                            f"on ({float(worst[row]):.3g} half-ranges of its training data from "
-                                            f"their middle, beyond {OBS_LIMIT:g} is refused): no action is computed "
-                                            "from it")
+                                            f"on ({float(worst[row]):.3g} half-ranges from the middle of its training "
+                                            f"data, a half-range counted as at least {OBS_RANGE_FLOOR:g} of the key's "
+                                            f"widest; beyond {OBS_LIMIT:g} is refused): no action is computed from it")
         if refused:
             raise ObservationOutOfRange(dict(sorted(refused.items())))
 

@@ -41,7 +41,7 @@ from udit.checkpoints import (
     with_sampling,
 )
 from udit.errors import UditError
-from udit.evaluation import file_stamp, run_folder
+from udit.evaluation import file_stamp, refused_by_an_older_check, run_folder
 from udit.files import read_json, sync
 from udit.sim.perturb import condition_name
 from udit.training.runs import read_rollouts, read_run_config
@@ -170,7 +170,8 @@ def evaluation_records(ckpt: Path, checkpoint: dict[str, Any], files: list[str],
     stamp = file_stamp(ckpt)
     for cached in sorted((folder / "eval").glob(f"{ckpt.stem}-seed*.json")):
         record = read_json(cached)
-        if isinstance(record, dict) and record.get("checkpoint") == stamp:  # of this file, not an older one
+        # of this file, not an older one, and not one the grid's report would score again
+        if isinstance(record, dict) and record.get("checkpoint") == stamp and not refused_by_an_older_check(record):
             first = cached.stem.removeprefix(f"{ckpt.stem}-seed").split("-")[0]
             found.append({"kind": "udit grid report", "step": step, "first_seed": int(first),
                           "condition": condition_name(record), **{k: record.get(k) for k in summary}})

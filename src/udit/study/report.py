@@ -34,9 +34,8 @@ from pathlib import Path
 from typing import Any
 
 from udit.errors import UditError
-from udit.evaluation import file_stamp
+from udit.evaluation import file_stamp, refused_by_an_older_check
 from udit.files import atomic_path, exclusive, write_json, write_text
-from udit.sim.episode import REFUSED
 from udit.sim.perturb import SCENE_VERSION, condition_name, perturbed
 from udit.study.grid import DONE, PERTURB, Grid, Protocol, Run, grid_status, read_json, run_dir, status, trainings
 from udit.study.signals import correlation, paired
@@ -79,10 +78,6 @@ def score_kept(run: Run, grid: Grid, progress: bool = True, cached_only: bool = 
     from udit.checkpoints import load_policy
     from udit.policy import OBS_CHECK_VERSION
     from udit.sim.rollouts import roll_out
-
-    def refused_by_an_older_check(record: dict[str, Any]) -> bool:
-        return record.get("obs_check") != OBS_CHECK_VERSION and any(
-            (e.get("error") or "").startswith(REFUSED) for e in record.get("episodes", []))
 
     folder = run_dir(run)
     if folder is None:
