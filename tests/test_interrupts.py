@@ -6,6 +6,7 @@ real udit processes, each sent once a marker in their output shows the work is u
 from __future__ import annotations
 
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -54,6 +55,16 @@ class Udit:
             assert time.time() < deadline, f"no {marker!r} in {timeout} s: {self.text[-2000:]}"
             time.sleep(0.2)
 
+    def wait_for_count(self, n: int, total: int, timeout: float) -> None:
+        """Until a progress bar has counted at least ``n`` of ``total``. Not the text "n/total": two
+        workers often finish together, the bar goes 1, 3, 5, ..., and "2/40" first appeared as "32/40",
+        as the collection ended, so the signal came after it and the test saw exit 0."""
+        deadline = time.time() + timeout
+        while max(map(int, re.findall(rf"(\d+)/{total}\b", self.text)), default=0) < n:
+            assert self.proc.poll() is None, f"ended before {n}/{total}: {self.text[-2000:]}"
+            assert time.time() < deadline, f"not {n}/{total} in {timeout} s: {self.text[-2000:]}"
+            time.sleep(0.2)
+
     def wait_for_processes(self, n: int, timeout: float) -> None:
         """Until ``n`` processes of its group run (itself and its workers)."""
         deadline = time.time() + timeout
@@ -99,7 +110,7 @@ def test_collect_with_workers_stops_in_one_line_and_writes_nothing(signum: int, 
                                                                    tmp_path: Path) -> None:
     out = tmp_path / "demos.hdf5"
     udit = Udit("collect", "--task", "Lift", "--n_episodes", "40", "--n_workers", "2", "--out", str(out), cwd=tmp_path)
-    udit.wait_for("2/40", timeout=60)  # both workers are running episodes
+    udit.wait_for_count(2, 40, timeout=60)  # both workers are running episodes
     # Ctrl+C reaches the whole group, workers included; a SIGTERM (kill, a scheduler) the parent alone.
     (udit.signal_group if signum == signal.SIGINT else udit.signal)(signum)
     ended, lines = udit.end()
