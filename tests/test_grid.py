@@ -1045,6 +1045,19 @@ def test_a_perturb_grid_is_evaluated_condition_by_condition_and_reported_in_grid
     assert [r["cell"] for r in rows] == [r.cell for r in grid.runs]  # the CSV keeps the grid's order
 
 
+def finished_run_with_last_ckpt(run) -> tuple[Path, dict]:
+    """A grid run's folder as a finished fit leaves it, with a stand-in last.ckpt: (its version folder,
+    the checkpoint's stamp), for tests of what the report takes from the evaluation cache."""
+    import json
+
+    folder = run.folder / "version_0"
+    (folder / "checkpoints").mkdir(parents=True)
+    ckpt = folder / "checkpoints" / "last.ckpt"
+    ckpt.write_bytes(b"weights")
+    (run.folder / "done.json").write_text(json.dumps({"exit": 0, "minutes": 1.0}))
+    return folder, {"size": ckpt.stat().st_size, "mtime_ns": ckpt.stat().st_mtime_ns}
+
+
 def test_a_cached_evaluation_counts_only_for_its_condition_and_scene_version(tmp_path: Path) -> None:
     import json
 
@@ -1053,12 +1066,7 @@ def test_a_cached_evaluation_counts_only_for_its_condition_and_scene_version(tmp
 
     grid = load_grid(grid_file(tmp_path, axes={"block": {"adaln": []}, "perturb": PERTURB_AXIS}))
     dark = next(r for r in grid.runs if r.cell == "adaln-dark" and r.seed == 0)
-    folder = dark.folder / "version_0"
-    (folder / "checkpoints").mkdir(parents=True)
-    ckpt = folder / "checkpoints" / "last.ckpt"
-    ckpt.write_bytes(b"weights")
-    stamp = {"size": ckpt.stat().st_size, "mtime_ns": ckpt.stat().st_mtime_ns}
-    (dark.folder / "done.json").write_text(json.dumps({"exit": 0, "minutes": 1.0}))
+    folder, stamp = finished_run_with_last_ckpt(dark)
 
     def cached(**record) -> list:
         for block in range(grid.protocol.seed_blocks):
@@ -1085,12 +1093,7 @@ def test_an_evaluation_cached_before_the_observation_check_widened_is_scored_aga
 
     grid = load_grid(grid_file(tmp_path))
     run = grid.runs[0]
-    folder = run.folder / "version_0"
-    (folder / "checkpoints").mkdir(parents=True)
-    ckpt = folder / "checkpoints" / "last.ckpt"
-    ckpt.write_bytes(b"weights")
-    stamp = {"size": ckpt.stat().st_size, "mtime_ns": ckpt.stat().st_mtime_ns}
-    (run.folder / "done.json").write_text(json.dumps({"exit": 0, "minutes": 1.0}))
+    folder, stamp = finished_run_with_last_ckpt(run)
     refused = {"seed": 100000, "success": False, "return": 0.0, "length": 31, "error": "the policy refused to act "
                "at step 31: observation 'object' is far outside the range the policy was trained on (normalised 102; "
                "the training data spans [-1, 1] and beyond 100 is refused): no action is computed from it"}

@@ -304,7 +304,7 @@ class Policy(L.LightningModule, abc.ABC):
                 # widens only one narrower than a tenth of the key's widest. A checkpoint older than
                 # low/high has them rebuilt as +-1 about a constant (normalizer._Range), which can
                 # widen that key's floor: such a check is laxer, never stricter.
-                leeway = (OBS_RANGE_FLOOR * float((r.high - r.low).amax()) / 2 * r.scale).clamp_min(1.0)
+                leeway = (OBS_RANGE_FLOOR * (r.high - r.low).amax() / 2 * r.scale).clamp_min(1.0)  # no host sync
                 distance = self.normalizer.normalize(key, x).abs() / leeway
                 worst = distance.reshape(len(x), -1).amax(1)  # per row
                 for row in torch.nonzero(~(worst <= OBS_LIMIT)).flatten().tolist():  # NaN is refused too

@@ -36,6 +36,7 @@ from typing import Any
 from udit.errors import UditError
 from udit.evaluation import file_stamp, refused_by_an_older_check
 from udit.files import atomic_path, exclusive, write_json, write_text
+from udit.policy import OBS_CHECK_VERSION
 from udit.sim.perturb import SCENE_VERSION, condition_name, perturbed
 from udit.study.grid import DONE, PERTURB, Grid, Protocol, Run, grid_status, read_json, run_dir, status, trainings
 from udit.study.signals import correlation, paired
@@ -76,7 +77,6 @@ def score_kept(run: Run, grid: Grid, progress: bool = True, cached_only: bool = 
     (``cached_only``: nothing when an evaluation is not cached). ``stop()`` true ends an evaluation
     within an episode (``udit.sim.rollouts.EvaluationStopped``); what was cached stays."""
     from udit.checkpoints import load_policy
-    from udit.policy import OBS_CHECK_VERSION
     from udit.sim.rollouts import roll_out
 
     folder = run_dir(run)
